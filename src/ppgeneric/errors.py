@@ -1,0 +1,54 @@
+"""One root exception and specific subclasses that carry context.
+
+Every subclass also derives from the matching built-in (``ValueError``,
+``RuntimeError``) so that callers that do not know ppgeneric can still catch
+them sensibly.
+"""
+
+from __future__ import annotations
+
+
+class PPGenericError(Exception):
+    """Root of every error raised by ppgeneric."""
+
+
+class URDFError(PPGenericError, ValueError):
+    """A URDF that cannot be used: not a URDF, malformed, no actuated joint."""
+
+
+class FloatingBaseError(PPGenericError, ValueError):
+    """A robot with a floating base: out of scope for ppgeneric (fixed-base arms only)."""
+
+
+class JointNotFound(PPGenericError, KeyError):
+    """A joint name that the robot does not have; lists the valid names."""
+
+    def __init__(self, name: str, valid: list[str], what: str = "joint") -> None:
+        self.name = name
+        self.valid = list(valid)
+        super().__init__(f"unknown {what} {name!r}; the robot's joints are: {', '.join(self.valid)}")
+
+    def __str__(self) -> str:  # KeyError quotes its argument; keep the message readable
+        return str(self.args[0])
+
+
+class InvalidInertia(PPGenericError, ValueError):
+    """A (perturbed) link inertia that is not physically valid."""
+
+
+class ScenarioError(PPGenericError, ValueError):
+    """A scenario file or object that does not validate; names the key and the problem."""
+
+
+class SimulationDiverged(PPGenericError, RuntimeError):
+    """A run whose state became NaN or ran away; carries the time and joint."""
+
+    def __init__(self, t: float, joint: str, reason: str) -> None:
+        self.t = t
+        self.joint = joint
+        self.reason = reason
+        super().__init__(f"simulation diverged at t = {t:.4f} s in joint {joint!r}: {reason}")
+
+
+class VisualizerError(PPGenericError, RuntimeError):
+    """The meshcat visualiser could not start or connect."""

@@ -1,0 +1,392 @@
+"""Loading any fixed-base arm into Pinocchio: from a URDF file or an example-robot-data name.
+
+A :class:`Robot` bundles the Pinocchio model (the *nominal* model a controller
+knows), its visual geometry, the URDF document it came from and the joint
+limits, with the conventions ppgeneric uses everywhere:
+
+- configurations ``q`` live in ``R^nq``, velocities and every per-joint signal
+  (errors, torques) in the tangent space ``R^nv``; errors are
+  ``pin.difference(q_d, q)`` and integration is ``pin.integrate``, so arms
+  with continuous joints (``nq != nv``, e.g. Kinova) work unchanged;
+- a URDF is first read as a document by yourdfpy, which gives a clear error
+  for a malformed file before Pinocchio sees it;
+- ``package://NAME/...`` paths are resolved by searching upwards from the URDF
+  for a folder called NAME, plus any ``package_dirs`` given.
+"""
+
+from __future__ import annotations
+
+import os
+import warnings
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+import pinocchio as pin
+import yourdfpy
+
+from .errors import FloatingBaseError, JointNotFound, URDFError
+
+#: Gravity of the paper [m/s^2]; Pinocchio's default is 9.81.
+PAPER_GRAVITY = 9.8
+
+#: Joint-name fragments locked by default for arms nobody wrote a scenario for.
+GRIPPER_WORDS = ("finger", "gripper", "hand", "head", "jaw", "claw")
+
+
+@dataclass
+class Robot:
+    """A fixed-base arm: Pinocchio model, geometry and the URDF it came from.
+
+    Attributes:
+        model: Pinocchio model of the actuated joints (locked joints removed).
+        visual_model: visual geometry (may be empty), reduced like ``model``.
+        urdf_path: the URDF file the model was built from.
+        urdf_xml: the URDF document as text (used to build perturbed plants).
+        package_dirs: folders used to resolve ``package://`` paths.
+        locked_joints: names of joints removed from the model, with their
+            locked positions [rad or m].
+        source: how the robot was named (URDF path or example-robot-data name).
+    """
+
+    model: pin.Model
+    visual_model: pin.GeometryModel
+    urdf_path: Path
+    urdf_xml: str
+    package_dirs: list[str]
+    locked_joints: dict[str, float] = field(default_factory=dict)
+    source: str = ""
+
+    # ----------------------------------------------------------------- sizes
+    @property
+    def nq(self) -> int:
+        return self.model.nq
+
+    @property
+    def nv(self) -> int:
+        return self.model.nv
+
+    @property
+    def joint_names(self) -> list[str]:
+        """Names of the actuated joints, one per tangent coordinate."""
+        return [self.model.names[j] for j in range(1, self.model.njoints)]
+
+    # ---------------------------------------------------------------- limits
+    @property
+    def effort_limit(self) -> np.ndarray:
+        """Effort limits [N m or N] per velocity coordinate (0 or inf: missing)."""
+        return np.array(self.model.effortLimit, dtype=float)
+
+    @property
+    def velocity_limit(self) -> np.ndarray:
+        """Velocity limits [rad/s or m/s] per velocity coordinate (0: missing)."""
+        return np.array(self.model.velocityLimit, dtype=float)
+
+    def position_bounds(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Per-joint (lower, upper, bounded) in tangent coordinates.
+
+        A joint is bounded only if ``lower < upper``, both finite and the range
+        under 2 pi (continuous joints and placeholder limits are unbounded).
+        """
+        lower = np.full(self.nv, -np.inf)
+        upper = np.full(self.nv, np.inf)
+        bounded = np.zeros(self.nv, dtype=bool)
+        for j in range(1, self.model.njoints):
+            jm = self.model.joints[j]
+            if jm.nq != jm.nv or jm.nv != 1:
+                continue  # continuous (cos/sin) or multi-dof: no scalar bound
+            lo = self.model.lowerPositionLimit[jm.idx_q]
+            hi = self.model.upperPositionLimit[jm.idx_q]
+            if np.isfinite(lo) and np.isfinite(hi) and lo < hi and hi - lo < 2 * np.pi - 1e-9:
+                lower[jm.idx_v], upper[jm.idx_v], bounded[jm.idx_v] = lo, hi, True
+        return lower, upper, bounded
+
+    def is_revolute(self) -> np.ndarray:
+        """True per velocity coordinate for rotational joints (rad), False for prismatic (m)."""
+        out = np.ones(self.nv, dtype=bool)
+        for j in range(1, self.model.njoints):
+            jm = self.model.joints[j]
+            if "Prismatic" in jm.shortname():
+                out[jm.idx_v : jm.idx_v + jm.nv] = False
+        return out
+
+    # ----------------------------------------------------------------- misc
+    def joint_index(self, name: str) -> int:
+        """Tangent index of an actuated joint by name; :class:`JointNotFound` otherwise."""
+        names = self.joint_names
+        if name not in names:
+            raise JointNotFound(name, names)
+        return self.model.joints[self.model.getJointId(name)].idx_v
+
+    def set_gravity(self, g: float) -> None:
+        """Gravity magnitude [m/s^2] along world -z."""
+        self.model.gravity.linear = np.array([0.0, 0.0, -float(g)])
+
+    @property
+    def gravity(self) -> float:
+        return float(-self.model.gravity.linear[2])
+
+    def copy(self) -> "Robot":
+        return Robot(
+            model=self.model.copy(),
+            visual_model=self.visual_model.copy(),
+            urdf_path=self.urdf_path,
+            urdf_xml=self.urdf_xml,
+            package_dirs=list(self.package_dirs),
+            locked_joints=dict(self.locked_joints),
+            source=self.source,
+        )
+
+
+# ---------------------------------------------------------------------------
+# URDF documents
+# ---------------------------------------------------------------------------
+
+
+def read_urdf_document(path: str | os.PathLike) -> yourdfpy.URDF:
+    """Read and check a URDF with yourdfpy, raising :class:`URDFError` with the reason.
+
+    Checks: the file exists, parses as XML with a ``<robot>`` root, has at least
+    one actuated (non-fixed) joint, and no floating or planar joint (a floating
+    base is out of scope for ppgeneric).
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise URDFError(f"URDF file not found: {path}")
+    try:
+        doc = yourdfpy.URDF.load(
+            str(path), build_scene_graph=False, load_meshes=False, load_collision_meshes=False
+        )
+    except Exception as e:  # yourdfpy/lxml raise many types; wrap them all
+        raise URDFError(f"{path} is not a valid URDF: {type(e).__name__}: {e}") from e
+    if doc.robot is None:
+        raise URDFError(f"{path} is not a valid URDF: no <robot> element")
+    kinds = {j.name: j.type for j in doc.robot.joints}
+    floating = [n for n, k in kinds.items() if k in ("floating", "planar")]
+    if floating:
+        raise FloatingBaseError(
+            f"{path}: joint(s) {floating} are floating/planar; ppgeneric handles fixed-base "
+            "arms only (a floating base is out of scope)"
+        )
+    if not any(k in ("revolute", "continuous", "prismatic") for k in kinds.values()):
+        raise URDFError(f"{path} has no actuated joint (all joints are fixed); nothing to control")
+    return doc
+
+
+def _package_dirs_for(urdf_path: Path, xml: str, extra: Sequence[str] = ()) -> list[str]:
+    """Folders that resolve every ``package://NAME/`` used by the URDF."""
+    import re
+
+    dirs: list[str] = [str(Path(d)) for d in extra]
+    for name in sorted(set(re.findall(r"package://([^/]+)/", xml))):
+        for parent in urdf_path.resolve().parents:
+            if (parent / name).is_dir():
+                if str(parent) not in dirs:
+                    dirs.append(str(parent))
+                break
+    if str(urdf_path.resolve().parent) not in dirs:
+        dirs.append(str(urdf_path.resolve().parent))
+    return dirs
+
+
+def _build_visual(model: pin.Model, urdf_path: Path, package_dirs: list[str]) -> pin.GeometryModel:
+    try:
+        return pin.buildGeomFromUrdf(model, str(urdf_path), pin.GeometryType.VISUAL, package_dirs=package_dirs)
+    except Exception as e:  # missing meshes must not stop the dynamics
+        warnings.warn(f"visual geometry of {urdf_path} not loaded ({e}); continuing without it")
+        return pin.GeometryModel()
+
+
+def model_from_urdf_xml(xml: str) -> pin.Model:
+    """Pinocchio model (fixed base) from URDF text."""
+    try:
+        return pin.buildModelFromXML(xml)
+    except Exception as e:
+        raise URDFError(f"Pinocchio could not build the model: {e}") from e
+
+
+def _check_fixed_base(model: pin.Model, where: str) -> None:
+    if model.njoints > 1:
+        first = model.joints[1].shortname()
+        if "FreeFlyer" in first or "Planar" in first:
+            raise FloatingBaseError(
+                f"{where} has a floating base ({first}); ppgeneric handles fixed-base arms only "
+                "(a floating base is out of scope)"
+            )
+
+
+def lock_joints(
+    model: pin.Model,
+    visual: pin.GeometryModel,
+    names: Sequence[str],
+    positions: dict[str, float] | None = None,
+) -> tuple[pin.Model, pin.GeometryModel, dict[str, float]]:
+    """Remove joints from a model through Pinocchio's reduced models.
+
+    Each locked joint is held at ``positions[name]`` if given, else at 0 clipped
+    to its limits. Raises :class:`JointNotFound` for a name the model lacks.
+    """
+    positions = dict(positions or {})
+    valid = [model.names[j] for j in range(1, model.njoints)]
+    for name in list(names) + list(positions):
+        if name not in valid:
+            raise JointNotFound(name, valid, what="joint to lock")
+    if not names:
+        return model, visual, {}
+    q_ref = pin.neutral(model)
+    locked: dict[str, float] = {}
+    ids = []
+    for name in names:
+        jid = model.getJointId(name)
+        jm = model.joints[jid]
+        if jm.nq != 1:
+            raise URDFError(f"joint {name!r} has {jm.nq} configuration coordinates; only 1-dof joints can be locked")
+        lo, hi = model.lowerPositionLimit[jm.idx_q], model.upperPositionLimit[jm.idx_q]
+        value = positions.get(name, 0.0)
+        if np.isfinite(lo) and np.isfinite(hi) and lo <= hi:
+            value = float(np.clip(value, lo, hi))
+        q_ref[jm.idx_q] = value
+        locked[name] = float(value)
+        ids.append(jid)
+    if len(ids) >= model.njoints - 1:
+        raise URDFError("locking these joints leaves no actuated joint")
+    if visual.ngeoms:
+        reduced, reduced_visual = pin.buildReducedModel(model, visual, ids, q_ref)
+    else:
+        reduced, reduced_visual = pin.buildReducedModel(model, ids, q_ref), pin.GeometryModel()
+    return reduced, reduced_visual, locked
+
+
+def default_locked_joints(model: pin.Model) -> list[str]:
+    """Gripper, finger, hand and head joints (by name), unless that locks most of the robot."""
+    names = [model.names[j] for j in range(1, model.njoints)]
+    locked = [n for n in names if any(w in n.lower() for w in GRIPPER_WORDS)]
+    return locked if len(locked) < len(names) / 2 else []
+
+
+# ---------------------------------------------------------------------------
+# Public loaders
+# ---------------------------------------------------------------------------
+
+
+def load_urdf(
+    path: str | os.PathLike,
+    locked_joints: Sequence[str] = (),
+    locked_positions: dict[str, float] | None = None,
+    package_dirs: Sequence[str] = (),
+    gravity: float | None = None,
+) -> Robot:
+    """Load a fixed-base arm from a URDF file.
+
+    Args:
+        path: URDF file.
+        locked_joints: joints to remove (held fixed), e.g. Panda's fingers.
+        locked_positions: where each locked joint is held [rad or m] (default 0).
+        package_dirs: extra folders for ``package://`` paths.
+        gravity: gravity magnitude [m/s^2]; default Pinocchio's 9.81.
+    """
+    path = Path(path)
+    read_urdf_document(path)
+    xml = path.read_text()
+    dirs = _package_dirs_for(path, xml, package_dirs)
+    model = model_from_urdf_xml(xml)
+    _check_fixed_base(model, str(path))
+    visual = _build_visual(model, path, dirs)
+    model, visual, locked = lock_joints(model, visual, locked_joints, locked_positions)
+    robot = Robot(model, visual, path, xml, dirs, locked, source=str(path))
+    if gravity is not None:
+        robot.set_gravity(gravity)
+    return robot
+
+
+def example_robot_names() -> list[str]:
+    """Names that example-robot-data's loaders know."""
+    from example_robot_data import robots_loader
+
+    return sorted(robots_loader.ROBOTS)
+
+
+def load_example_robot(
+    name: str,
+    locked_joints: Sequence[str] = (),
+    locked_positions: dict[str, float] | None = None,
+    gravity: float | None = None,
+) -> Robot:
+    """Load an arm of example-robot-data by name (``ur5``, ``panda``, ``kinova``, ``z1``, ...).
+
+    The model is the loader's own (so any rotor parameters it reads from its
+    SRDF are kept); the URDF path it came from is recorded for the plant.
+    """
+    from example_robot_data import robots_loader
+
+    if name not in robots_loader.ROBOTS:
+        raise URDFError(
+            f"unknown example-robot-data robot {name!r}; known names: {', '.join(example_robot_names())}"
+        )
+    cls = robots_loader.ROBOTS[name]
+    if getattr(cls, "free_flyer", False):
+        raise FloatingBaseError(
+            f"example-robot-data robot {name!r} has a floating base; ppgeneric handles fixed-base "
+            "arms only (a floating base is out of scope)"
+        )
+    if not getattr(cls, "urdf_filename", ""):
+        raise URDFError(f"example-robot-data robot {name!r} has no URDF (SDF only); not supported")
+    inst = robots_loader.loader(name)
+    urdf_path = Path(inst.df_path)
+    read_urdf_document(urdf_path)
+    xml = urdf_path.read_text()
+    model = inst.robot.model.copy()
+    _check_fixed_base(model, f"example-robot-data robot {name!r}")
+    visual = inst.robot.visual_model.copy()
+    dirs = _package_dirs_for(urdf_path, xml, [os.path.normpath(os.path.join(inst.model_path, "../.."))])
+    model, visual, locked = lock_joints(model, visual, locked_joints, locked_positions)
+    robot = Robot(model, visual, urdf_path, xml, dirs, locked, source=name)
+    if gravity is not None:
+        robot.set_gravity(gravity)
+    return robot
+
+
+def load_robot(
+    source: str | os.PathLike,
+    locked_joints: Sequence[str] | None = (),
+    locked_positions: dict[str, float] | None = None,
+    gravity: float | None = None,
+) -> Robot:
+    """Load a robot from a URDF path (``*.urdf`` or an existing file) or an example-robot-data name.
+
+    ``locked_joints=None`` locks the default gripper/finger/hand/head joints.
+    """
+    s = str(source)
+    is_file = s.lower().endswith(".urdf") or os.path.sep in s or Path(s).is_file()
+    if locked_joints is None:
+        if is_file:
+            read_urdf_document(s)
+            base = model_from_urdf_xml(Path(s).read_text())
+        else:
+            base = load_example_robot(s).model
+        locked_joints = default_locked_joints(base)
+    if is_file:
+        return load_urdf(s, locked_joints, locked_positions, gravity=gravity)
+    return load_example_robot(s, locked_joints, locked_positions, gravity=gravity)
+
+
+def tangent_error(model: pin.Model, q: np.ndarray, q_ref: np.ndarray) -> np.ndarray:
+    """Position error ``q - q_ref`` in the tangent space [rad or m], via ``pin.difference``."""
+    return pin.difference(model, q_ref, q)
+
+
+__all__ = [
+    "PAPER_GRAVITY",
+    "Robot",
+    "default_locked_joints",
+    "example_robot_names",
+    "load_example_robot",
+    "load_robot",
+    "load_urdf",
+    "lock_joints",
+    "model_from_urdf_xml",
+    "read_urdf_document",
+    "tangent_error",
+]
+

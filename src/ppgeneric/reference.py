@@ -1,0 +1,154 @@
+"""Reference trajectories ``q_d(t), v_d(t), a_d(t)``.
+
+A reference is a tangent-space offset ``delta(t)`` about a home configuration:
+``q_d = pin.integrate(home, delta)``, ``v_d = delta'``, ``a_d = delta''``. For
+revolute, prismatic and continuous joints this is exact, so the same
+reference works when ``nq != nv``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import NamedTuple, Sequence
+
+import numpy as np
+import pinocchio as pin
+
+
+class RefSample(NamedTuple):
+    """Reference at one instant: configuration ``q`` (nq), velocity ``v`` and acceleration ``a`` (nv)."""
+
+    q: np.ndarray
+    v: np.ndarray
+    a: np.ndarray
+
+
+class Reference:
+    """Base class: ``sample(t)`` returns a :class:`RefSample`."""
+
+    model: pin.Model
+    home: np.ndarray
+
+    def offset(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # pragma: no cover
+        raise NotImplementedError
+
+    def sample(self, t: float) -> RefSample:
+        d, dv, da = self.offset(t)
+        return RefSample(pin.integrate(self.model, self.home, d), dv, da)
+
+    __call__ = sample
+
+
+@dataclass
+class SinusoidReference(Reference):
+    """Per joint ``delta_i(t) = offset_i + sum_k A_ik cos(omega_ik t + phi_ik)``.
+
+    Args:
+        model: Pinocchio model (for ``integrate``).
+        home: home configuration (nq).
+        offset: constant tangent offset per joint (nv) [rad or m].
+        terms: per joint, a list of ``(amplitude, omega [rad/s], phase [rad])``.
+    """
+
+    model: pin.Model
+    home: np.ndarray
+    offset_: np.ndarray
+    terms: list[list[tuple[float, float, float]]]
+
+    def __post_init__(self) -> None:
+        nv = self.model.nv
+        self.home = np.asarray(self.home, dtype=float)
+        self.offset_ = np.asarray(self.offset_, dtype=float)
+        if self.home.shape != (self.model.nq,) or self.offset_.shape != (nv,) or len(self.terms) != nv:
+            raise ValueError("reference: home needs nq entries, offset and terms nv entries")
+        k = max((len(t) for t in self.terms), default=0)
+        self._A = np.zeros((nv, k))
+        self._w = np.zeros((nv, k))
+        self._p = np.zeros((nv, k))
+        for i, ts in enumerate(self.terms):
+            for j, (a, w, p) in enumerate(ts):
+                self._A[i, j], self._w[i, j], self._p[i, j] = a, w, p
+
+    def offset(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        ph = self._w * t + self._p
+        c, s = np.cos(ph), np.sin(ph)
+        d = self.offset_ + (self._A * c).sum(axis=1)
+        dv = -(self._A * self._w * s).sum(axis=1)
+        da = -(self._A * self._w**2 * c).sum(axis=1)
+        return d, dv, da
+
+    def max_velocity(self) -> np.ndarray:
+        return np.abs(self._A * self._w).sum(axis=1)
+
+
+def paper_reference(model: pin.Model, offset: Sequence[float] = (0.0, 0.0)) -> SinusoidReference:
+    """``q_d = [0.08 cos(0.2 t), 0.08 cos(0.28 t) - 0.1 sin(0.04 t)]`` [rad] (paper, Section IV-A)."""
+    return SinusoidReference(
+        model,
+        pin.neutral(model),
+        np.asarray(offset, dtype=float),
+        [[(0.08, 0.2, 0.0)], [(0.08, 0.28, 0.0), (0.1, 0.04, np.pi / 2)]],
+    )
+
+
+@dataclass
+class QuinticReference(Reference):
+    """Rest-to-rest quintic moves through waypoints (tangent offsets about ``home``).
+
+    Args:
+        model: Pinocchio model.
+        home: home configuration (nq).
+        waypoints: (K, nv) tangent offsets; the reference starts at the first.
+        durations: (K-1,) duration of each move [s] (> 0). After the last
+            move the reference holds the last waypoint.
+    """
+
+    model: pin.Model
+    home: np.ndarray
+    waypoints: np.ndarray
+    durations: np.ndarray
+
+    def __post_init__(self) -> None:
+        self.home = np.asarray(self.home, dtype=float)
+        self.waypoints = np.atleast_2d(np.asarray(self.waypoints, dtype=float))
+        self.durations = np.asarray(self.durations, dtype=float).ravel()
+        if self.waypoints.shape[1] != self.model.nv or len(self.durations) != len(self.waypoints) - 1:
+            raise ValueError("quintic reference: waypoints (K, nv) need K-1 durations")
+        if np.any(self.durations <= 0):
+            raise ValueError("quintic reference: every duration must be > 0 s")
+        self._t = np.concatenate([[0.0], np.cumsum(self.durations)])
+
+    def offset(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        nv = self.model.nv
+        if t >= self._t[-1] or len(self.durations) == 0:
+            return self.waypoints[-1].copy(), np.zeros(nv), np.zeros(nv)
+        k = int(np.searchsorted(self._t, t, side="right") - 1)
+        k = max(k, 0)
+        T = self.durations[k]
+        s = (t - self._t[k]) / T
+        p0, p1 = self.waypoints[k], self.waypoints[k + 1]
+        # minimum-jerk blend: 10 s^3 - 15 s^4 + 6 s^5
+        b = 10 * s**3 - 15 * s**4 + 6 * s**5
+        db = (30 * s**2 - 60 * s**3 + 30 * s**4) / T
+        ddb = (60 * s - 180 * s**2 + 120 * s**3) / T**2
+        dp = p1 - p0
+        return p0 + b * dp, db * dp, ddb * dp
+
+
+@dataclass
+class CombinedReference(Reference):
+    """Sum of the tangent offsets of several references about one home."""
+
+    model: pin.Model
+    home: np.ndarray
+    parts: list[Reference]
+
+    def offset(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        nv = self.model.nv
+        d, dv, da = np.zeros(nv), np.zeros(nv), np.zeros(nv)
+        for p in self.parts:
+            a, b, c = p.offset(t)
+            d += a
+            dv += b
+            da += c
+        return d, dv, da
