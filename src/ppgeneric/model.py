@@ -21,6 +21,7 @@ import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Sequence
+from xml.etree import ElementTree
 
 import numpy as np
 import pinocchio as pin
@@ -154,6 +155,10 @@ def read_urdf_document(path: str | os.PathLike) -> yourdfpy.URDF:
     path = Path(path)
     if not path.is_file():
         raise URDFError(f"URDF file not found: {path}")
+    try:  # strict parse first: yourdfpy silently recovers from malformed XML
+        ElementTree.parse(path)
+    except ElementTree.ParseError as e:
+        raise URDFError(f"{path} is not a valid URDF: malformed XML: {e}") from e
     try:
         doc = yourdfpy.URDF.load(
             str(path), build_scene_graph=False, load_meshes=False, load_collision_meshes=False

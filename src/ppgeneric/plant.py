@@ -157,7 +157,7 @@ def build_true_model(robot: Robot, perturbation: Perturbation) -> TruePlantModel
     else:
         doc = perturb_document(str(robot.urdf_path), perturbation)
         _write_friction(doc, robot, perturbation)
-        xml = doc.write_xml_string()
+        xml = _xml_text(doc)
         full = model_from_urdf_xml(xml)
         model, _, _ = lock_joints(full, pin.GeometryModel(), list(robot.locked_joints), robot.locked_joints)
         if model.nv != robot.nv or [model.names[j] for j in range(1, model.njoints)] != robot.joint_names:
@@ -172,8 +172,14 @@ def build_true_model(robot: Robot, perturbation: Perturbation) -> TruePlantModel
     if np.any(np.asarray(perturbation.viscous) != 0) or np.any(np.asarray(perturbation.coulomb) != 0):
         doc = yourdfpy.URDF.load(str(robot.urdf_path), build_scene_graph=False, load_meshes=False)
         _write_friction(doc, robot, perturbation)
-        xml = doc.write_xml_string()
+        xml = _xml_text(doc)
     return TruePlantModel(model, xml)
+
+
+def _xml_text(doc: yourdfpy.URDF) -> str:
+    """The document as URDF text (yourdfpy's ``write_xml_string`` returns bytes)."""
+    xml = doc.write_xml_string()
+    return xml.decode("utf-8") if isinstance(xml, bytes) else xml
 
 
 def _write_friction(doc: yourdfpy.URDF, robot: Robot, p: Perturbation) -> None:
@@ -287,9 +293,14 @@ class Plant:
 
     # ---------------------------------------------------------------- energy
     def energy(self, q: np.ndarray, v: np.ndarray) -> float:
-        """Kinetic plus potential energy of the true arm [J]."""
+        """Kinetic plus potential energy of the true arm [J].
+
+        Includes the rotor (armature) energy ``0.5 sum armature v^2``, which ABA
+        accounts for but ``pin.computeKineticEnergy`` does not.
+        """
         return float(
             pin.computeKineticEnergy(self.model, self.data, q, v)
+            + 0.5 * np.dot(self.model.armature, np.square(v))
             + pin.computePotentialEnergy(self.model, self.data, q)
         )
 
