@@ -1,0 +1,64 @@
+"""Python API mirroring the CLI: build, run and inspect a scenario from a notebook.
+
+>>> from ppgeneric.api import load_scenario, run
+>>> run_ = run(load_scenario("scenarios/paper_2dof.toml"), out="results/paper")
+>>> run_.metrics["actuated_joints"]["steady"]["RMSE"]
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+from .results import compute_metrics, save_results
+from .scenario import Scenario, Setup, build, load_scenario, scenario_from_dict, scenario_to_dict
+from .simulate import SimulationResult, simulate
+
+
+@dataclass
+class Run:
+    """A finished run: its setup, recorded result, metrics and (if written) results folder."""
+
+    setup: Setup
+    result: SimulationResult
+    metrics: dict
+    out: Path | None = None
+
+
+def run_setup(setup: Setup, progress: bool = False, horizon: float | None = None) -> SimulationResult:
+    """Simulate a built setup (optionally over a shorter horizon)."""
+    return simulate(
+        setup.plant,
+        setup.controller,
+        setup.reference,
+        setup.q0,
+        setup.v0,
+        horizon if horizon is not None else setup.horizon,
+        setup.control_dt,
+        setup.substeps,
+        setup.integrator,
+        progress=progress,
+    )
+
+
+def run(
+    scenario: Scenario | str | os.PathLike,
+    out: str | os.PathLike | None = None,
+    progress: bool = False,
+    horizon: float | None = None,
+    plots: bool = True,
+) -> Run:
+    """Run a scenario (object or TOML path); write a results folder if ``out`` is given."""
+    sc = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
+    if horizon is not None:
+        sc = sc.model_copy(update={"simulation": sc.simulation.model_copy(update={"horizon": float(horizon)})})
+    setup = build(sc)
+    result = run_setup(setup, progress=progress)
+    if out is not None:
+        metrics = save_results(out, result, setup.steady_from, scenario_to_dict(sc), setup.plant.urdf_xml, plots=plots, model=setup.robot.model)
+        return Run(setup, result, metrics, Path(out))
+    return Run(setup, result, compute_metrics(result, setup.steady_from))
+
+
+__all__ = ["Run", "build", "load_scenario", "run", "run_setup", "scenario_from_dict", "scenario_to_dict"]

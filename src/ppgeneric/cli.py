@@ -1,0 +1,103 @@
+"""The ``ppgeneric`` command.
+
+``ppgeneric run [SCENARIO] [--out DIR]`` runs a scenario (default: the paper's
+main case, ``scenarios/paper_2dof.toml``) with a progress bar and writes a
+results folder.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from .errors import PPGenericError
+
+PAPER_SCENARIO = "paper_2dof.toml"
+
+
+def _repo_scenarios() -> list[Path]:
+    here = Path(__file__).resolve()
+    return [Path.cwd() / "scenarios", here.parents[2] / "scenarios"]
+
+
+def find_scenario(name: str | None) -> Path:
+    """A scenario path: as given, or looked up in ``scenarios/`` (cwd, then the source tree)."""
+    if name is None:
+        name = PAPER_SCENARIO
+    p = Path(name)
+    if p.is_file():
+        return p
+    for d in _repo_scenarios():
+        for cand in (d / name, d / f"{name}.toml"):
+            if cand.is_file():
+                return cand
+    raise PPGenericError(f"scenario {name!r} not found (looked in the current folder and in {', '.join(str(d) for d in _repo_scenarios())})")
+
+
+def _print_summary(metrics: dict, out: Path) -> None:
+    def row(label: str, m: dict) -> str:
+        return f"  {label:<28} RMSE {m['RMSE']:.4g}  ME {m['ME']:.4g}  SD {m['SD']:.4g}  MAE {m['MAE']:.4g}"
+
+    print(f"controller: {metrics['controller']}   completed: {metrics['completed']}")
+    if metrics["divergence"]:
+        d = metrics["divergence"]
+        print(f"  DIVERGED at t = {d['t']:.4f} s in joint {d['joint']}: {d['reason']}")
+    allj = metrics["all_joints"]
+    print(f"tracking error TE = ||q - q_d|| [rad], steady window {allj['window_steady']}:")
+    print(row("all joints, whole run", allj["whole"]))
+    print(row("all joints, steady window", allj["steady"]))
+    for name, pj in allj["per_joint"].items():
+        print(row(f"{name}, steady window", pj["steady"]))
+    for lost in metrics["loss_of_actuation"]:
+        until = "the end" if lost["until"] is None else f"{lost['until']:.3f} s"
+        print(f"  joint {lost['joint']} lost actuation ({'/'.join(lost['modes'])}) from {lost['from']:.3f} s until {until}")
+    if metrics["loss_of_actuation"]:
+        print(row("actuated joints, steady", metrics["actuated_joints"]["steady"]))
+    env = metrics.get("envelope")
+    if env:
+        print(f"  samples outside the envelope: whole run {env['whole']['samples_outside']}, steady window {env['steady']['samples_outside']}")
+    print(f"results: {out}")
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    from .api import run
+
+    path = find_scenario(args.scenario)
+    out = Path(args.out) if args.out else Path("results") / path.stem
+    print(f"scenario: {path}")
+    r = run(path, out=out, progress=not args.no_progress, horizon=args.horizon, plots=not args.no_plots)
+    _print_summary(r.metrics, out)
+    return 0 if r.result.completed else 3
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="ppgeneric", description="RL-PPFTC and baselines on any URDF arm")
+    sub = p.add_subparsers(dest="command")
+    r = sub.add_parser("run", help="run a scenario and write a results folder")
+    r.add_argument("scenario", nargs="?", default=None, help=f"scenario TOML (default: scenarios/{PAPER_SCENARIO})")
+    r.add_argument("--out", help="results folder (default: results/<scenario name>)")
+    r.add_argument("--horizon", type=float, help="override the simulated time [s]")
+    r.add_argument("--no-progress", action="store_true", help="no progress bar")
+    r.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
+    r.set_defaults(func=cmd_run)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if not argv:
+        argv = ["run"]
+    args = build_parser().parse_args(argv)
+    if not hasattr(args, "func"):
+        build_parser().print_help()
+        return 2
+    try:
+        return args.func(args)
+    except PPGenericError as e:
+        print(f"ppgeneric: error: {e}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

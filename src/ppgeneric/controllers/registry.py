@@ -1,0 +1,124 @@
+"""Controllers by name, for scenario files: each with a validated parameter model.
+
+A controller author adds a module to ``controllers/`` and one :func:`register`
+call here; the scenario format, the CLI and the study pick it up.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+from typing import Any, Callable
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, field_validator
+
+from ..model import Robot
+from .computed_torque import ComputedTorque
+from .controller import Controller
+from .pd_gravity import PDGravity
+from .rl_ppftc import PAPER_SWITCHES, RLPPFTC, RLPPFTCGains
+
+
+class _Params(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+FloatOrList = float | list[float]
+
+
+class CTCParams(_Params):
+    """Computed torque: ``omega`` [rad/s] (scalar or per joint)."""
+
+    omega: FloatOrList = 10.0
+
+
+class PDGParams(_Params):
+    """PD + gravity: ``omega`` [rad/s] (scalar or per joint); D from ``M0`` at the reference home."""
+
+    omega: FloatOrList = 10.0
+
+
+_GAIN_FIELDS = {f.name for f in fields(RLPPFTCGains)}
+
+
+class RLPPFTCParams(_Params):
+    """RL-PPFTC: envelope, presets, gains (any field of :class:`RLPPFTCGains`)."""
+
+    preset: str = "spec"
+    T_d: float | None = Field(default=None, description="prescribed time [s]; default the scenario's T_d")
+    aleph_inf: FloatOrList = 0.78
+    kappa: float = 2.0
+    clamp_fraction: float = 0.9
+    effectiveness_belief: FloatOrList | None = None
+    xi_min: float = 0.05
+    velocity_limit: FloatOrList | None = None
+    gains: dict[str, Any] = Field(default_factory=dict)
+
+    @field_validator("preset")
+    @classmethod
+    def _preset(cls, v: str) -> str:
+        if v not in ("spec", "paper"):
+            raise ValueError(f"preset must be 'spec' or 'paper', got {v!r}")
+        return v
+
+    @field_validator("gains")
+    @classmethod
+    def _gains(cls, v: dict) -> dict:
+        unknown = sorted(set(v) - _GAIN_FIELDS)
+        if unknown:
+            raise ValueError(f"unknown gain(s) {unknown}; valid gains: {', '.join(sorted(_GAIN_FIELDS))}")
+        return v
+
+
+@dataclass
+class ControllerSpec:
+    """A registered controller: its parameter model and a factory."""
+
+    name: str
+    params: type[_Params]
+    factory: Callable[[Robot, Any, dict], Controller]
+    description: str
+
+
+REGISTRY: dict[str, ControllerSpec] = {}
+
+
+def register(name: str, params: type[_Params], factory: Callable[[Robot, Any, dict], Controller], description: str) -> None:
+    REGISTRY[name] = ControllerSpec(name, params, factory, description)
+
+
+def _arr(x):
+    return None if x is None else np.asarray(x, dtype=float)
+
+
+def rl_ppftc_gains(p: RLPPFTCParams, **overrides: Any) -> RLPPFTCGains:
+    base = dict(PAPER_SWITCHES) if p.preset == "paper" else {}
+    base.update(overrides)
+    base.update(p.gains)
+    return RLPPFTCGains(**base)
+
+
+def _rl_ppftc(robot: Robot, p: RLPPFTCParams, ctx: dict) -> Controller:
+    return RLPPFTC(
+        robot,
+        gains=rl_ppftc_gains(p),
+        T_d=p.T_d if p.T_d is not None else ctx["T_d"],
+        aleph_inf=_arr(p.aleph_inf),
+        kappa=p.kappa,
+        clamp_fraction=p.clamp_fraction,
+        effectiveness_belief=_arr(p.effectiveness_belief),
+        xi_min=p.xi_min,
+        velocity_limit=_arr(p.velocity_limit),
+        torque_limit=ctx.get("torque_limit"),
+    )
+
+
+register("rl_ppftc", RLPPFTCParams, _rl_ppftc, "RL-PPFTC (spec sections 3-7): predefined-time envelope, identifier-critic-actor, robust fault term")
+register("ctc", CTCParams, lambda r, p, ctx: ComputedTorque(r, _arr(p.omega), torque_limit=ctx.get("torque_limit")),
+         "computed torque with the nominal model")
+register("pdg", PDGParams, lambda r, p, ctx: PDGravity(r, _arr(p.omega), home=ctx.get("home"), torque_limit=ctx.get("torque_limit")),
+         "PD with nominal gravity compensation")
+
+
+def controller_names() -> list[str]:
+    return sorted(REGISTRY)

@@ -1,0 +1,398 @@
+"""RL-PPFTC: identifier-critic-actor prescribed-performance fault-tolerant control, for n joints.
+
+Spec sections 3-7 (``shared/spec/rl_ppftc.md``); paper eqs. 6-30. Per control
+step, with ``e = q - q_d`` (tangent space):
+
+Step 1 (virtual velocity, eq. 23)::
+
+    (z1, varpi, h) = transformation(t, e)              # z1' = varpi e' - h
+    x1 = [z1, aleph, q_d, v_d]                         # per joint, 4-D
+    alpha = -(k1 z1 + 1/2 W_A1.Omega1 + W_U1.Omega1) / varpi
+
+Step 2 (fault-tolerant torque, eq. 28)::
+
+    z2 = v - alpha
+    x2 = [z2, aleph, q, v, v_d]                        # per joint, 5-D
+    u = (C0 v + G0 + M0 (-k2 z2 - varpi z1 - 1/2 W_A2.Omega2 - W_U2.Omega2
+                         - phi s(z2))) / xi_hat
+
+(one RNEA on the nominal model), and the six weight laws of eqs. 20-24 and 30
+integrated at the control rate (explicit Euler over the control period).
+
+The critic and actor laws contain neither the error nor the cost: they are
+linear decays (spec section 7b). From any start both weight sets decay to
+zero at a rate of at least ``Gamma mu``; after about a second the controller
+is backstepping plus identifiers plus the robust term. This class implements
+the laws as written; :meth:`RLPPFTC.report` and the tests make the decay
+visible rather than hiding it.
+
+Where the spec departs from the paper, the spec is the default and the paper
+an option (:meth:`RLPPFTC.paper`): per-joint robust gains (paper: one scalar
+gain fed by ``||z2||_1``), ``tanh`` robust term (paper: ``sign``), clamping of
+an error that reaches its envelope at 90 % of it, the virtual velocity
+saturated to the joint velocity limits and anti-windup on the adaptive laws
+(paper: unsaturated).
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, replace
+
+import numpy as np
+
+from ..model import Robot
+from ..performance import PredefinedTimeTan, Transformation
+from ..rbf import RBFFeatures, column_dot, gram_apply, halton_centres
+from ..reference import RefSample
+from .controller import Controller, State
+
+
+@dataclass(frozen=True)
+class RLPPFTCGains:
+    """Gains and switches of RL-PPFTC (defaults: spec section 7; paper gains k1, k2, mu).
+
+    Attributes:
+        k1, k2: step-1 and step-2 feedback gains [1/s].
+        mu: the actor-critic's ``mu`` (> 0).
+        gamma_u1, gamma_u2: identifier learning rates.
+        lambda_u: identifier leakage.
+        gamma_a, gamma_c: actor and critic learning rates.
+        gamma_phi, lambda_phi: robust gain adaptation rate and leakage.
+        phi0: initial robust gain (>= 0).
+        epsilon: width of ``tanh(z2/epsilon)`` [rad/s].
+        critic_init, actor_init: initial critic and actor weights (every entry).
+        r1, r2: centres of the step-1 and step-2 networks.
+        width: RBF width ``b``.
+        centre_box: centres spread over ``[-centre_box, centre_box]``.
+        centre_seed: seed of the scrambled Halton centres.
+        actor_critic: use the actor-critic terms (off: PPC / PPFTC baselines).
+        robust: use the robust fault term ``phi s(z2)``.
+        robust_fn: ``"tanh"`` (default) or ``"sign"`` (paper).
+        robust_gain: ``"per_joint"`` (default) or ``"scalar"`` (paper).
+        exact_feedforward: use the closed form ``U1 = -(varpi v_d + h)`` instead of learning it.
+        command_filter: time constant [s] of a first-order filter giving
+            ``alpha'`` explicitly (dynamic surface); 0 leaves ``alpha'`` to the identifier.
+        velocity_saturation: clip ``alpha`` to the joint velocity limits.
+        anti_windup: no adaptation in the direction that deepens a saturation.
+        braking_limit: where torque limits are finite, also limit ``|alpha - v_d|``
+            to ``sqrt(2 a_b |e|)``, the speed from which the joint can still stop
+            within its error, with ``a_b = braking_margin (limit - |G0|) / M0_ii``
+            (the arm cannot brake harder than its actuators allow).
+        braking_margin: fraction of the available deceleration planned with.
+        torque_scaling: where the command exceeds the torque limits, scale the
+            desired acceleration (keeping its direction in joint space) so that
+            ``M0 w + C0 v + G0`` fits, instead of letting the plant clip each
+            joint independently (which distorts the direction and couples the joints).
+    """
+
+    k1: float = 30.0
+    k2: float = 20.0
+    mu: float = 2.7
+    gamma_u1: float = 5.0
+    gamma_u2: float = 20.0
+    lambda_u: float = 0.01
+    gamma_a: float = 2.0
+    gamma_c: float = 1.0
+    gamma_phi: float = 2.0
+    lambda_phi: float = 0.1
+    phi0: float = 0.0
+    epsilon: float = 0.05
+    critic_init: float = 0.5
+    actor_init: float = 0.5
+    r1: int = 21
+    r2: int = 28
+    width: float = 2.0
+    centre_box: float = np.pi
+    centre_seed: int = 0
+    actor_critic: bool = True
+    robust: bool = True
+    robust_fn: str = "tanh"
+    robust_gain: str = "per_joint"
+    exact_feedforward: bool = False
+    command_filter: float = 0.0
+    velocity_saturation: bool = True
+    anti_windup: bool = True
+    braking_limit: bool = True
+    braking_margin: float = 0.5
+    torque_scaling: bool = True
+
+    def __post_init__(self) -> None:
+        positive = ("k1", "k2", "mu", "gamma_u1", "gamma_u2", "gamma_a", "gamma_c", "gamma_phi", "epsilon", "width", "centre_box")
+        for name in positive:
+            if not getattr(self, name) > 0:
+                raise ValueError(f"RL-PPFTC gain {name} must be > 0, got {getattr(self, name)}")
+        for name in ("lambda_u", "lambda_phi", "phi0", "command_filter"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"RL-PPFTC gain {name} must be >= 0, got {getattr(self, name)}")
+        if self.r1 < 1 or self.r2 < 1:
+            raise ValueError("RL-PPFTC needs r1, r2 >= 1 centres")
+        if self.robust_fn not in ("tanh", "sign"):
+            raise ValueError(f"robust_fn must be 'tanh' or 'sign', got {self.robust_fn!r}")
+        if self.robust_gain not in ("per_joint", "scalar"):
+            raise ValueError(f"robust_gain must be 'per_joint' or 'scalar', got {self.robust_gain!r}")
+
+
+#: The paper's own choices where the spec departs from it.
+PAPER_SWITCHES = dict(
+    robust_fn="sign", robust_gain="scalar", velocity_saturation=False, anti_windup=False, braking_limit=False, torque_scaling=False
+)
+
+
+class RLPPFTC(Controller):
+    """RL-PPFTC for an n-joint arm (spec sections 3-7).
+
+    Args:
+        robot: nominal robot.
+        transformation: error transformation (default: predefined-time ``tan``
+            with ``T_d``, ``aleph_inf``, ``kappa``, ``clamp_fraction``).
+        gains: :class:`RLPPFTCGains`.
+        T_d, aleph_inf, kappa, clamp_fraction: of the default transformation.
+        effectiveness_belief: ``xi_hat`` per joint (default 1, fault-agnostic),
+            clipped to ``[xi_min, 1]``; a fault estimator may update it
+            (:meth:`set_effectiveness`).
+        xi_min: lower clip of the belief.
+        velocity_limit: ``alpha`` saturation [rad/s]; default the URDF's
+            velocity limits (missing ones: no saturation).
+        torque_limit: the actuator limits the controller is told [N m], used
+            for anti-windup and the saturation report.
+    """
+
+    name = "rl_ppftc"
+
+    def __init__(
+        self,
+        robot: Robot,
+        transformation: Transformation | None = None,
+        gains: RLPPFTCGains | None = None,
+        T_d: float = 2.0,
+        aleph_inf: float | np.ndarray = 0.78,
+        kappa: float = 2.0,
+        clamp_fraction: float = 0.9,
+        effectiveness_belief: np.ndarray | float | None = None,
+        xi_min: float = 0.05,
+        velocity_limit: np.ndarray | float | None = None,
+        torque_limit: np.ndarray | float | None = None,
+    ) -> None:
+        super().__init__(robot, torque_limit)
+        n = self.n
+        self.gains = gains or RLPPFTCGains()
+        self.transformation = transformation or PredefinedTimeTan(n, T_d, aleph_inf, kappa, clamp_fraction)
+        g = self.gains
+        self.feat1 = RBFFeatures(halton_centres(g.r1, 4, -g.centre_box, g.centre_box, g.centre_seed), g.width)
+        self.feat2 = RBFFeatures(halton_centres(g.r2, 5, -g.centre_box, g.centre_box, g.centre_seed + 1), g.width)
+        if not 0 < xi_min <= 1:
+            raise ValueError(f"xi_min must be in (0, 1], got {xi_min}")
+        self.xi_min = float(xi_min)
+        self._xi_default = np.ones(n) if effectiveness_belief is None else np.broadcast_to(np.asarray(effectiveness_belief, float), (n,)).copy()
+        if velocity_limit is None:
+            vl = robot.velocity_limit.copy()
+            vl[(vl <= 0) | ~np.isfinite(vl)] = np.inf
+        else:
+            vl = np.broadcast_to(np.asarray(velocity_limit, float), (n,)).copy()
+        self.velocity_limit = vl
+        self._limited = bool(np.all(np.isfinite(self.torque_limit)))
+        self._alloc()
+
+    # ------------------------------------------------------------------ presets
+    @classmethod
+    def paper(cls, robot: Robot, gains: RLPPFTCGains | None = None, **kw) -> "RLPPFTC":
+        """The paper's own choices: scalar robust gain, ``sign``, no saturation handling."""
+        return cls(robot, gains=replace(gains or RLPPFTCGains(), **PAPER_SWITCHES), **kw)
+
+    # ------------------------------------------------------------------ state
+    def _alloc(self) -> None:
+        n, g = self.n, self.gains
+        self.W_U1 = np.zeros((g.r1, n))
+        self.W_C1 = np.full((g.r1, n), g.critic_init if g.actor_critic else 0.0)
+        self.W_A1 = np.full((g.r1, n), g.actor_init if g.actor_critic else 0.0)
+        self.W_U2 = np.zeros((g.r2, n))
+        self.W_C2 = np.full((g.r2, n), g.critic_init if g.actor_critic else 0.0)
+        self.W_A2 = np.full((g.r2, n), g.actor_init if g.actor_critic else 0.0)
+        self.phi = np.full(n, g.phi0)
+        self.xi_hat = np.clip(self._xi_default, self.xi_min, 1.0)
+        self.index1 = np.zeros(n)  # performance index of step 1, paper Fig. 10
+        self.index2 = np.zeros(n)
+        self.alpha_f = None
+        self._tel: dict[str, np.ndarray] = {}
+        self._episodes: list[dict] = []
+        self._open: dict[int, dict] = {}
+        self._clamped_samples = np.zeros(n, dtype=int)
+        self._alpha_sat_steps = np.zeros(n, dtype=int)
+        self._torque_sat_steps = np.zeros(n, dtype=int)
+        self._steps = 0
+        self._t_last = 0.0
+
+    def reset(self, t0: float, state: State, dt: float) -> None:
+        super().reset(t0, state, dt)
+        self._alloc()
+
+    def set_effectiveness(self, xi_hat: np.ndarray) -> None:
+        self.xi_hat = np.clip(np.asarray(xi_hat, dtype=float), self.xi_min, 1.0)
+
+    # ------------------------------------------------------------------ step
+    def compute(self, t: float, state: State, ref: RefSample) -> np.ndarray:
+        g, dt, dyn = self.gains, self.dt, self.dyn
+        q, v = state.q, state.v
+        e = dyn.error(q, ref.q)
+        if self._steps == 0:
+            self.transformation.check_initial(e)
+        tr = self.transformation(t, e)
+        z1, varpi, h = tr.z1, tr.varpi, tr.h
+        self._track_envelope(t, e, tr.bound, tr.violated, tr.clamped)
+
+        # ---- step 1: virtual velocity
+        q_d = dyn.tangent(ref.q)
+        X1 = np.column_stack((z1, tr.angle, q_d, ref.v))
+        Om1 = self.feat1(X1)
+        U1 = -(varpi * ref.v + h) if g.exact_feedforward else column_dot(self.W_U1, Om1)
+        A1 = column_dot(self.W_A1, Om1) if g.actor_critic else 0.0
+        alpha_raw = -(g.k1 * z1 + 0.5 * A1 + U1) / varpi
+        alpha = alpha_raw
+        if g.braking_limit and self._limited:
+            M = dyn.mass(q)
+            a_b = g.braking_margin * np.maximum(self.torque_limit - np.abs(dyn.gravity(q)), 0.0) / np.diag(M)
+            vb = np.sqrt(2.0 * a_b * np.abs(e))
+            alpha = np.clip(alpha, ref.v - vb, ref.v + vb)
+        if g.velocity_saturation:
+            alpha = np.clip(alpha, -self.velocity_limit, self.velocity_limit)
+        alpha_sat = alpha != alpha_raw
+        if g.command_filter > 0:
+            if self.alpha_f is None:
+                self.alpha_f = alpha.copy()
+            alpha_dot = (alpha - self.alpha_f) / g.command_filter
+            alpha_used = self.alpha_f
+        else:
+            alpha_dot = 0.0
+            alpha_used = alpha
+
+        # ---- step 2: fault-tolerant torque
+        z2 = v - alpha_used
+        X2 = np.column_stack((z2, tr.angle, dyn.tangent(q), v, ref.v))
+        Om2 = self.feat2(X2)
+        U2 = column_dot(self.W_U2, Om2)
+        A2 = column_dot(self.W_A2, Om2) if g.actor_critic else 0.0
+        if g.robust:
+            s = np.tanh(z2 / g.epsilon) if g.robust_fn == "tanh" else np.sign(z2)
+            robust = self.phi * s
+        else:
+            s = np.zeros(self.n)
+            robust = 0.0
+        w = alpha_dot - g.k2 * z2 - varpi * z1 - 0.5 * A2 - U2 - robust
+        u = dyn.inverse_dynamics(q, v, w) / self.xi_hat
+        u_sat = np.abs(u) > self.torque_limit
+        if g.torque_scaling and np.any(u_sat):
+            hv = dyn.nonlinear(q, v) / self.xi_hat
+            u = hv + self._fit_scale(u - hv, hv) * (u - hv)
+
+        # ---- adaptation (explicit Euler over the control period)
+        if not g.exact_feedforward:
+            dW = dt * g.gamma_u1 * (Om1 * z1[None, :] - g.lambda_u * self.W_U1)
+            if g.anti_windup and np.any(alpha_sat):
+                # alpha grows when U1 falls: block the direction that deepens the saturation
+                dU = column_dot(dW, Om1)
+                deepen = alpha_sat & (np.sign(-dU) == np.sign(alpha_raw))
+                dW[:, deepen] = 0.0
+            self.W_U1 += dW
+        dW = dt * g.gamma_u2 * (Om2 * z2[None, :] - g.lambda_u * self.W_U2)
+        dphi = None
+        if g.robust:
+            if g.robust_gain == "per_joint":
+                dphi = dt * g.gamma_phi * (np.abs(z2) - g.lambda_phi * self.phi)
+            else:
+                dphi = np.full(self.n, dt * g.gamma_phi * (np.abs(z2).sum() - g.lambda_phi * self.phi[0]))
+        if g.anti_windup and np.any(u_sat):
+            # diagonal approximation: joint i's own adaptation moves u_i through M0_ii > 0
+            sgn = np.sign(u)
+            deepen = u_sat & (np.sign(-column_dot(dW, Om2)) == sgn)
+            dW[:, deepen] = 0.0
+            if dphi is not None:
+                deepen_phi = u_sat & (np.sign(-dphi * s) == sgn) & (dphi != 0)
+                if g.robust_gain == "per_joint":
+                    dphi[deepen_phi] = 0.0
+                elif np.any(deepen_phi):
+                    dphi[:] = 0.0
+        self.W_U2 += dW
+        if dphi is not None:
+            self.phi = np.maximum(self.phi + dphi, 0.0)
+        if g.actor_critic:
+            for W_C, W_A, Om in ((self.W_C1, self.W_A1, Om1), (self.W_C2, self.W_A2, Om2)):
+                dC = -dt * g.gamma_c * gram_apply(Om, W_C, g.mu)
+                dA = -dt * gram_apply(Om, g.gamma_a * (W_A - W_C) + g.gamma_c * W_C, g.mu)
+                W_C += dC
+                W_A += dA
+        if g.command_filter > 0:
+            self.alpha_f = self.alpha_f + dt * alpha_dot
+
+        # ---- bookkeeping
+        self.index1 += dt * (z1 * z1 + alpha * alpha)
+        self.index2 += dt * (z2 * z2 + u * u)
+        self._alpha_sat_steps += alpha_sat
+        self._torque_sat_steps += u_sat
+        self._steps += 1
+        self._t_last = t
+        self._tel = {
+            "z1": z1,
+            "z2": z2,
+            "alpha": alpha,
+            "envelope": tr.bound,
+            "weight_norms": self._weight_norms(),
+            "robust_gain": self.phi.copy(),
+            "index1": self.index1.copy(),
+            "index2": self.index2.copy(),
+            "xi_hat": self.xi_hat.copy(),
+            "clamped": tr.clamped.astype(np.int8),
+        }
+        return u
+
+    def _fit_scale(self, b: np.ndarray, c: np.ndarray) -> float:
+        """Largest ``s`` in [0, 1] with ``|c + s b| <= limit`` for every joint that can fit."""
+        lim = self.torque_limit
+        with np.errstate(divide="ignore", invalid="ignore"):
+            upper = np.where(b > 0, (lim - c) / b, np.where(b < 0, (-lim - c) / b, np.inf))
+        upper = upper[np.abs(c) < lim]  # a joint whose bias alone exceeds its limit cannot fit
+        return float(np.clip(upper.min(), 0.0, 1.0)) if upper.size else 0.0
+
+    WEIGHT_NAMES = ("U1", "C1", "A1", "U2", "C2", "A2")
+
+    def _weight_norms(self) -> np.ndarray:
+        """(6, n) per-joint norms of ``W_U1, W_C1, W_A1, W_U2, W_C2, W_A2`` (paper Fig. 9)."""
+        return np.stack([np.linalg.norm(W, axis=0) for W in (self.W_U1, self.W_C1, self.W_A1, self.W_U2, self.W_C2, self.W_A2)])
+
+    # ------------------------------------------------------------------ envelope
+    def _track_envelope(self, t: float, e: np.ndarray, bound: np.ndarray, violated: np.ndarray, clamped: np.ndarray) -> None:
+        self._clamped_samples += clamped
+        for i in np.flatnonzero(violated | np.isin(np.arange(self.n), list(self._open))):
+            if violated[i]:
+                ratio = float(abs(e[i]) / bound[i])
+                ep = self._open.get(i)
+                if ep is None:
+                    ep = {"joint": self.robot.joint_names[i], "t_start": float(t), "t_end": None, "max_ratio": ratio, "max_error": float(abs(e[i]))}
+                    self._open[i] = ep
+                    self._episodes.append(ep)
+                else:
+                    ep["max_ratio"] = max(ep["max_ratio"], ratio)
+                    ep["max_error"] = max(ep["max_error"], float(abs(e[i])))
+            else:
+                self._open.pop(i)["t_end"] = float(t)
+
+    # ------------------------------------------------------------------ outputs
+    def telemetry(self) -> dict[str, np.ndarray]:
+        return self._tel
+
+    def report(self) -> dict:
+        names = self.robot.joint_names
+        return {
+            "gains": asdict(self.gains),
+            "envelope": {
+                "violations": len(self._episodes),
+                "episodes": self._episodes,
+                "clamped_samples": dict(zip(names, self._clamped_samples.tolist())),
+                "clamp_fraction": self.transformation.clamp_fraction,
+            },
+            "saturation": {
+                "alpha_saturated_s": dict(zip(names, (self._alpha_sat_steps * self.dt).tolist())),
+                "torque_saturated_s": dict(zip(names, (self._torque_sat_steps * self.dt).tolist())),
+            },
+            "final_weight_norms": {k: v.tolist() for k, v in zip(self.WEIGHT_NAMES, self._weight_norms())},
+            "final_robust_gain": self.phi.tolist(),
+        }

@@ -1,0 +1,159 @@
+"""PNG plots of a run (matplotlib, headless): tracking, errors in their envelopes, torques, weights."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from .faults import MODES  # noqa: E402
+from .io import atomic_path  # noqa: E402
+from .simulate import SimulationResult  # noqa: E402
+
+FAULT_COLOURS = {"bias": "#f5c542", "stuck": "#e05050", "outage": "#808080", "loe": "#f08a3c"}
+
+
+def _save(fig, path: Path) -> None:
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, format="png", dpi=110, bbox_inches="tight")
+    plt.close(fig)
+
+
+def _shade_faults(ax, result: SimulationResult, i: int) -> None:
+    fm = result.fault_mode[:, i]
+    if not np.any(fm):
+        return
+    t = result.t
+    change = np.flatnonzero(np.diff(fm.astype(int))) + 1
+    starts = np.concatenate([[0], change])
+    ends = np.concatenate([change, [len(fm)]])
+    for s, e in zip(starts, ends):
+        if fm[s]:
+            mode = MODES[fm[s]]
+            ax.axvspan(t[s], t[min(e, len(t) - 1)], color=FAULT_COLOURS.get(mode, "#cccccc"), alpha=0.15, lw=0, label=f"fault: {mode}")
+
+
+def _grid(n: int, height: float = 2.0):
+    fig, axes = plt.subplots(n, 1, figsize=(8, max(2.5, height * n)), sharex=True, squeeze=False)
+    return fig, axes[:, 0]
+
+
+def joint_positions(result: SimulationResult, model=None) -> tuple[np.ndarray, np.ndarray]:
+    """Joint positions and reference as angles (tangent coordinates about neutral, unwrapped)."""
+    if result.q.shape[1] == result.n or model is None:
+        return result.q[:, : result.n], result.q_ref[:, : result.n]
+    import pinocchio as pin
+
+    neutral = pin.neutral(model)
+    q_ref_t = np.unwrap(np.array([pin.difference(model, neutral, q) for q in result.q_ref]), axis=0)
+    return q_ref_t + result.error, q_ref_t
+
+
+def plot_tracking(path: Path, result: SimulationResult, model=None) -> None:
+    fig, axes = _grid(result.n)
+    q_t, q_ref_t = joint_positions(result, model)
+    for i, ax in enumerate(axes):
+        ax.plot(result.t, q_ref_t[:, i], "k--", lw=1, label="reference")
+        ax.plot(result.t, q_t[:, i], lw=1.2, label="joint")
+        _shade_faults(ax, result, i)
+        ax.set_ylabel(f"{result.joint_names[i]}\n[rad]")
+        ax.grid(alpha=0.3)
+    axes[0].legend(loc="upper right", fontsize=8)
+    axes[0].set_title(f"{result.controller_name}: joint tracking")
+    axes[-1].set_xlabel("t [s]")
+    _save(fig, path)
+
+
+def plot_errors(path: Path, result: SimulationResult, steady_from: float) -> None:
+    fig, axes = _grid(result.n)
+    env = result.signals.get("envelope")
+    for i, ax in enumerate(axes):
+        e = result.error[:, i]
+        ax.plot(result.t, e, lw=1.2, label="error e")
+        if env is not None:
+            b = np.where(np.isfinite(env[:, i]), env[:, i], np.nan)
+            ax.plot(result.t, b, "r--", lw=1, label="envelope ±tan(ℵ)")
+            ax.plot(result.t, -b, "r--", lw=1)
+        late = result.t >= min(steady_from, result.t[-1])
+        span = np.max(np.abs(e)) if not np.any(late) else max(np.max(np.abs(e[late])) * 4, 1e-4)
+        lim = max(span, np.max(np.abs(e[: max(1, len(e) // 50)])) if len(e) else span)
+        if env is not None and np.any(late):
+            lim = max(lim, float(np.nanmax(np.abs(env[late, i])) * 1.2))
+        ax.set_ylim(-1.05 * lim, 1.05 * lim)
+        _shade_faults(ax, result, i)
+        ax.axvline(steady_from, color="grey", lw=0.8, ls=":")
+        ax.set_ylabel(f"{result.joint_names[i]}\n[rad]")
+        ax.grid(alpha=0.3)
+    axes[0].legend(loc="upper right", fontsize=8)
+    axes[0].set_title(f"{result.controller_name}: tracking error inside its envelope (dotted line: T_d)")
+    axes[-1].set_xlabel("t [s]")
+    _save(fig, path)
+
+
+def plot_torques(path: Path, result: SimulationResult) -> None:
+    fig, axes = _grid(result.n)
+    for i, ax in enumerate(axes):
+        u, tau = result.commanded_torque[:, i], result.applied_torque[:, i]
+        ax.plot(result.t, u, lw=1, label="commanded u")
+        ax.plot(result.t, tau, lw=1, ls="--", label="applied τ")
+        body = np.concatenate([u[len(u) // 20 :], tau]) if len(u) > 40 else np.concatenate([u, tau])
+        lo, hi = np.percentile(body, [0.5, 99.5]) if body.size else (-1, 1)
+        pad = 0.2 * max(hi - lo, 1e-3)
+        ax.set_ylim(lo - pad, hi + pad)
+        _shade_faults(ax, result, i)
+        ax.set_ylabel(f"{result.joint_names[i]}\n[N m]")
+        ax.grid(alpha=0.3)
+    axes[0].legend(loc="upper right", fontsize=8)
+    axes[0].set_title(f"{result.controller_name}: commanded vs applied torque (axis clipped to 99 % of samples)")
+    axes[-1].set_xlabel("t [s]")
+    _save(fig, path)
+
+
+def plot_weights(path: Path, result: SimulationResult) -> None:
+    W = result.signals["weight_norms"]  # (K, 6, n)
+    names = ("U1", "C1", "A1", "U2", "C2", "A2")
+    fig, axes = _grid(result.n)
+    for i, ax in enumerate(axes):
+        for k, nm in enumerate(names):
+            ax.plot(result.t, W[:, k, i], lw=1, label=f"‖Θ_{nm}‖")
+        ax.set_ylabel(result.joint_names[i])
+        ax.grid(alpha=0.3)
+    axes[0].legend(loc="upper right", fontsize=7, ncol=3)
+    axes[0].set_title("weight norms (paper Fig. 9): identifiers U, critics C, actors A")
+    axes[-1].set_xlabel("t [s]")
+    _save(fig, path)
+
+
+def plot_indices(path: Path, result: SimulationResult) -> None:
+    fig, axes = _grid(result.n)
+    for i, ax in enumerate(axes):
+        ax.plot(result.t, result.signals["index1"][:, i], lw=1, label="Ξ1 = ∫ z1² + α²")
+        ax.plot(result.t, result.signals["index2"][:, i], lw=1, label="Ξ2 = ∫ z2² + u²")
+        ax.set_yscale("symlog", linthresh=1.0)
+        ax.set_ylabel(result.joint_names[i])
+        ax.grid(alpha=0.3)
+    axes[0].legend(loc="lower right", fontsize=8)
+    axes[0].set_title("performance indices (paper Fig. 10): integrals of non-negative terms, so never decreasing")
+    axes[-1].set_xlabel("t [s]")
+    _save(fig, path)
+
+
+def plot_all(out: Path, result: SimulationResult, steady_from: float, model=None) -> list[Path]:
+    out = Path(out)
+    if len(result.t) < 2:
+        return []
+    written = [out / "tracking.png", out / "errors.png", out / "torques.png"]
+    plot_tracking(written[0], result, model)
+    plot_errors(written[1], result, steady_from)
+    plot_torques(written[2], result)
+    if "weight_norms" in result.signals:
+        plot_weights(out / "weights.png", result)
+        written.append(out / "weights.png")
+    if "index1" in result.signals:
+        plot_indices(out / "performance_index.png", result)
+        written.append(out / "performance_index.png")
+    return written

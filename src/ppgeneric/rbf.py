@@ -1,0 +1,74 @@
+"""Gaussian radial-basis-function features ``Omega_k(x) = exp(-||x - c_k||^2 / b^2)`` (paper eq. 11).
+
+Centre scheme (spec section 5): every joint has its own small networks whose
+input is that joint's own signals (4-D for step 1, 5-D for step 2), and all
+joints share one set of ``r`` centres drawn from a scrambled Halton sequence
+over a box (the paper's ``[-pi, pi]``). Each network therefore holds an
+``(r, n)`` weight matrix, one column per joint, and evaluating the features
+of all joints costs ``O(r n d)``: the number of weights and the cost per step
+grow linearly with the number of joints ``n`` (a full grid over the stacked
+``d n``-dimensional input would grow exponentially).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.stats import qmc
+
+
+def halton_centres(r: int, dim: int, low: float = -np.pi, high: float = np.pi, seed: int = 0) -> np.ndarray:
+    """``r`` centres (r, dim) from a scrambled Halton sequence spread over ``[low, high]^dim``."""
+    if r < 1 or dim < 1:
+        raise ValueError(f"need r >= 1 centres of dimension >= 1, got r={r}, dim={dim}")
+    if not high > low:
+        raise ValueError(f"centre box needs high > low, got [{low}, {high}]")
+    sample = qmc.Halton(d=dim, scramble=True, seed=seed).random(r)
+    return low + (high - low) * sample
+
+
+class RBFFeatures:
+    """Features of per-joint inputs at shared centres.
+
+    Args:
+        centres: (r, d) centres.
+        width: ``b`` (> 0).
+    """
+
+    def __init__(self, centres: np.ndarray, width: float = 2.0) -> None:
+        self.centres = np.asarray(centres, dtype=float)
+        if self.centres.ndim != 2:
+            raise ValueError("centres must be an (r, d) array")
+        if not width > 0:
+            raise ValueError(f"RBF width must be > 0, got {width}")
+        self.width = float(width)
+        self._inv_b2 = 1.0 / self.width**2
+        self._c2 = np.einsum("kd,kd->k", self.centres, self.centres)
+
+    @property
+    def r(self) -> int:
+        return self.centres.shape[0]
+
+    @property
+    def dim(self) -> int:
+        return self.centres.shape[1]
+
+    def __call__(self, X: np.ndarray) -> np.ndarray:
+        """Features ``Omega`` (r, n) of the inputs ``X`` (n, d): column ``i`` for joint ``i``."""
+        X = np.asarray(X, dtype=float)
+        # ||x - c||^2 = |x|^2 - 2 c.x + |c|^2, without an (r, n, d) temporary
+        d2 = self._c2[:, None] - 2.0 * (self.centres @ X.T) + np.einsum("id,id->i", X, X)[None, :]
+        np.maximum(d2, 0.0, out=d2)
+        return np.exp(-d2 * self._inv_b2)
+
+
+def column_dot(W: np.ndarray, Omega: np.ndarray) -> np.ndarray:
+    """Per-joint network outputs ``W[:, i] . Omega[:, i]`` (n,)."""
+    return np.einsum("ki,ki->i", W, Omega)
+
+
+def gram_apply(Omega: np.ndarray, W: np.ndarray, mu: float) -> np.ndarray:
+    """Per joint ``(Omega_i Omega_i^T + mu I) W_i`` computed as ``Omega_i (Omega_i^T W_i) + mu W_i``.
+
+    Never forms an r x r matrix: O(r n) work.
+    """
+    return Omega * column_dot(W, Omega)[None, :] + mu * W

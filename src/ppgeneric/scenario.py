@@ -1,0 +1,519 @@
+"""Scenario files (TOML) parsed into typed, validated objects, and built into a runnable setup.
+
+A scenario says: the robot (URDF path or example-robot-data name, locked
+joints, gravity), the plant (perturbation, friction, torque limits), the
+disturbance, the faults, the reference, the initial state, the controller and
+its gains, the horizon, integrator and rates, and the metric window.
+Validation happens at the boundary: unknown keys, wrong types, impossible
+values (``T_d <= 0``, negative masses, ...) and unknown joint or link names
+raise :class:`~ppgeneric.errors.ScenarioError` naming the key and the problem.
+
+Units: time [s], angles [rad], torques [N m], rates [Hz].
+Joint positions in a scenario (``home``, ``initial.q``, waypoints) are
+tangent coordinates about Pinocchio's neutral configuration, i.e. joint
+angles, also for continuous joints.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+import pinocchio as pin
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+from .controllers.controller import Controller
+from .controllers.registry import REGISTRY, controller_names
+from .disturbances import BandLimitedNoise, ConstantDisturbance, Disturbance, PaperDisturbance, SinusoidDisturbance, SumDisturbance, ZeroDisturbance
+from .errors import JointNotFound, PPGenericError, ScenarioError
+from .faults import MODES, Fault, FaultSchedule, intermittent_faults
+from .model import Robot, load_robot
+from .plant import LinkPerturbation, Perturbation, Plant
+from .reference import CombinedReference, QuinticReference, Reference, SinusoidReference, paper_reference
+
+FloatOrList = float | list[float]
+
+
+class _Model(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+# --------------------------------------------------------------------------- sections
+
+
+class RobotSection(_Model):
+    source: str = Field(description="URDF path (relative to the scenario file) or example-robot-data name")
+    locked_joints: list[str] | Literal["default"] = "default"
+    locked_positions: dict[str, float] = Field(default_factory=dict)
+    gravity: float = 9.81
+
+    @field_validator("gravity")
+    @classmethod
+    def _g(cls, v: float) -> float:
+        if not (np.isfinite(v) and v >= 0):
+            raise ValueError(f"gravity must be a magnitude >= 0 m/s^2, got {v}")
+        return v
+
+
+class LinkPerturbationSection(_Model):
+    mass_scale: float = 1.0
+    com_offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    inertia_scale: float = 1.0
+
+    @field_validator("mass_scale", "inertia_scale")
+    @classmethod
+    def _pos(cls, v: float) -> float:
+        if not v > 0:
+            raise ValueError(f"must be > 0 (a scale of a physical mass or inertia), got {v}")
+        return v
+
+
+class PerturbationSection(_Model):
+    random_size: float = 0.0
+    seed: int = 0
+    links: dict[str, LinkPerturbationSection] = Field(default_factory=dict)
+    viscous: FloatOrList = 0.0
+    coulomb: FloatOrList = 0.0
+    coulomb_velocity: float = 0.01
+
+    @field_validator("random_size")
+    @classmethod
+    def _size(cls, v: float) -> float:
+        if not 0 <= v < 1:
+            raise ValueError(f"must be in [0, 1) (relative size), got {v}")
+        return v
+
+    @field_validator("viscous", "coulomb")
+    @classmethod
+    def _fric(cls, v):
+        if np.any(np.asarray(v, dtype=float) < 0):
+            raise ValueError(f"friction coefficients must be >= 0, got {v}")
+        return v
+
+    @field_validator("coulomb_velocity")
+    @classmethod
+    def _cv(cls, v: float) -> float:
+        if not v > 0:
+            raise ValueError(f"must be > 0 rad/s, got {v}")
+        return v
+
+
+class PlantSection(_Model):
+    torque_limit: Literal["urdf", "none"] | FloatOrList = "urdf"
+    perturbation: PerturbationSection = Field(default_factory=PerturbationSection)
+
+    @field_validator("torque_limit")
+    @classmethod
+    def _lim(cls, v):
+        if not isinstance(v, str) and np.any(np.asarray(v, dtype=float) <= 0):
+            raise ValueError(f"torque limits must be > 0 N m, got {v}")
+        return v
+
+
+class DisturbanceSection(_Model):
+    kind: Literal["paper", "constant", "sinusoid", "noise"]
+    scale: float = 0.7
+    omega: FloatOrList = 0.1
+    value: FloatOrList | None = None
+    amplitude: FloatOrList | None = None
+    phase: FloatOrList = 0.0
+    offset: FloatOrList = 0.0
+    rms: FloatOrList = 0.0
+    f_low: float = 0.1
+    f_high: float = 5.0
+    seed: int = 0
+
+    @model_validator(mode="after")
+    def _need(self):
+        if self.kind == "constant" and self.value is None:
+            raise ValueError("a constant disturbance needs 'value' [N m]")
+        if self.kind == "sinusoid" and self.amplitude is None:
+            raise ValueError("a sinusoid disturbance needs 'amplitude' [N m]")
+        if self.kind == "noise" and not 0 <= self.f_low < self.f_high:
+            raise ValueError(f"noise needs 0 <= f_low < f_high [Hz], got {self.f_low}, {self.f_high}")
+        return self
+
+
+class FaultSection(_Model):
+    joint: str
+    mode: str
+    start: float
+    end: float | None = None
+    effectiveness: float = 1.0
+    value: float | None = None
+    amplitude: float = 0.0
+    omega: float = 0.0
+
+    @field_validator("mode")
+    @classmethod
+    def _mode(cls, v: str) -> str:
+        if v not in MODES or v == "normal":
+            raise ValueError(f"unknown fault mode {v!r}; valid: {', '.join(m for m in MODES if m != 'normal')}")
+        return v
+
+    @model_validator(mode="after")
+    def _check(self):
+        if self.start < 0:
+            raise ValueError(f"fault start must be >= 0 s, got {self.start}")
+        if self.end is not None and self.end <= self.start:
+            raise ValueError(f"fault end ({self.end} s) must be after its start ({self.start} s)")
+        if self.mode == "loe" and not 0 < self.effectiveness < 1:
+            raise ValueError(f"loe effectiveness must be in (0, 1), got {self.effectiveness}")
+        if self.mode == "bias" and self.value is None and self.amplitude == 0:
+            raise ValueError("a bias fault needs 'value' or 'amplitude' [N m]")
+        return self
+
+
+class IntermittentSection(_Model):
+    joint: str
+    mode: str
+    seed: int = 0
+    rate: float = 0.5
+    mean_duration: float = 0.5
+    start_after: float = 0.0
+    effectiveness: float = 1.0
+    value: float | None = None
+    amplitude: float = 0.0
+    omega: float = 0.0
+
+    @field_validator("rate", "mean_duration")
+    @classmethod
+    def _pos(cls, v: float) -> float:
+        if not v > 0:
+            raise ValueError(f"must be > 0, got {v}")
+        return v
+
+
+class TermSection(_Model):
+    joint: str
+    amplitude: float
+    omega: float
+    phase: float = 0.0
+
+
+class ReferenceSection(_Model):
+    kind: Literal["paper", "sinusoid", "quintic"] = "sinusoid"
+    home: list[float] | None = None
+    offset: list[float] | None = None
+    terms: list[TermSection] = Field(default_factory=list)
+    waypoints: list[list[float]] = Field(default_factory=list)
+    durations: list[float] = Field(default_factory=list)
+
+    @model_validator(mode="after")
+    def _check(self):
+        if self.durations and any(d <= 0 for d in self.durations):
+            raise ValueError("every quintic duration must be > 0 s")
+        if self.kind == "quintic" and len(self.waypoints) < 2:
+            raise ValueError("a quintic reference needs at least 2 waypoints")
+        if self.waypoints and len(self.durations) != len(self.waypoints) - 1:
+            raise ValueError(f"{len(self.waypoints)} waypoints need {len(self.waypoints) - 1} durations, got {len(self.durations)}")
+        return self
+
+
+class InitialSection(_Model):
+    q: list[float] | None = None
+    error: list[float] | None = None
+    v: list[float] | Literal["reference"] = "reference"
+
+    @model_validator(mode="after")
+    def _one(self):
+        if self.q is not None and self.error is not None:
+            raise ValueError("give either 'q' (joint positions) or 'error' (offset from the reference), not both")
+        return self
+
+
+class ControllerSection(BaseModel):
+    model_config = ConfigDict(extra="allow")
+    kind: str
+
+    @field_validator("kind")
+    @classmethod
+    def _kind(cls, v: str) -> str:
+        if v not in REGISTRY:
+            raise ValueError(f"unknown controller {v!r}; valid: {', '.join(controller_names())}")
+        return v
+
+    def params(self) -> dict[str, Any]:
+        return dict(self.model_extra or {})
+
+
+class SimulationSection(_Model):
+    horizon: float = 20.0
+    control_rate: float = 1000.0
+    substeps: int = 1
+    integrator: Literal["rk4", "euler"] = "rk4"
+    T_d: float = 2.0
+
+    @field_validator("horizon", "control_rate", "T_d")
+    @classmethod
+    def _pos(cls, v: float, info) -> float:
+        if not (np.isfinite(v) and v > 0):
+            unit = {"horizon": "s", "control_rate": "Hz", "T_d": "s"}[info.field_name]
+            raise ValueError(f"must be > 0 {unit}, got {v}")
+        return v
+
+    @field_validator("substeps")
+    @classmethod
+    def _sub(cls, v: int) -> int:
+        if v < 1:
+            raise ValueError(f"must be >= 1, got {v}")
+        return v
+
+
+class MetricsSection(_Model):
+    steady_from: float | None = Field(default=None, description="start of the steady window [s]; default T_d")
+
+
+class Scenario(_Model):
+    """A whole scenario file."""
+
+    name: str = "scenario"
+    description: str = ""
+    robot: RobotSection
+    plant: PlantSection = Field(default_factory=PlantSection)
+    disturbance: list[DisturbanceSection] = Field(default_factory=list)
+    faults: list[FaultSection] = Field(default_factory=list)
+    intermittent_faults: list[IntermittentSection] = Field(default_factory=list)
+    reference: ReferenceSection = Field(default_factory=ReferenceSection)
+    initial: InitialSection = Field(default_factory=InitialSection)
+    controller: ControllerSection
+    simulation: SimulationSection = Field(default_factory=SimulationSection)
+    metrics: MetricsSection = Field(default_factory=MetricsSection)
+
+    #: folder of the scenario file: relative URDF paths are resolved from here
+    base_dir: str = "."
+
+    @property
+    def steady_from(self) -> float:
+        return self.metrics.steady_from if self.metrics.steady_from is not None else self.simulation.T_d
+
+
+# --------------------------------------------------------------------------- parsing
+
+
+def _format_validation(err: ValidationError, where: str) -> str:
+    lines = []
+    for e in err.errors():
+        key = ".".join(str(p) for p in e["loc"]) or "(top level)"
+        msg = e["msg"]
+        if e["type"] == "extra_forbidden":
+            msg = "unknown key"
+        elif e["type"] == "missing":
+            msg = "required key is missing"
+        got = e.get("input")
+        got_s = "" if e["type"] in ("missing",) or isinstance(got, dict) else f" (got {got!r})"
+        lines.append(f"  {key}: {msg}{got_s}")
+    return f"invalid scenario {where}:\n" + "\n".join(lines)
+
+
+def scenario_from_dict(data: dict, base_dir: str | Path = ".", where: str = "") -> Scenario:
+    """Validate a scenario given as a dict (e.g. from TOML)."""
+    try:
+        sc = Scenario.model_validate({**data, "base_dir": str(base_dir)})
+    except ValidationError as e:
+        raise ScenarioError(_format_validation(e, where or "(dict)")) from None
+    # controller parameters: validated by the controller's own model
+    spec = REGISTRY[sc.controller.kind]
+    try:
+        spec.params.model_validate(sc.controller.params())
+    except ValidationError as e:
+        msg = _format_validation(e, where or "(dict)").replace("\n  ", "\n  controller.")
+        raise ScenarioError(msg) from None
+    return sc
+
+
+def load_scenario(path: str | Path) -> Scenario:
+    """Read and validate a TOML scenario file."""
+    path = Path(path)
+    if not path.is_file():
+        raise ScenarioError(f"scenario file not found: {path}")
+    try:
+        data = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as e:
+        raise ScenarioError(f"{path} is not valid TOML: {e}") from None
+    return scenario_from_dict(data, path.parent.resolve(), str(path))
+
+
+# --------------------------------------------------------------------------- building
+
+
+@dataclass
+class Setup:
+    """Everything a run needs, built from a scenario."""
+
+    scenario: Scenario
+    robot: Robot
+    plant: Plant
+    controller: Controller
+    reference: Reference
+    q0: np.ndarray
+    v0: np.ndarray
+    horizon: float
+    control_dt: float
+    substeps: int
+    integrator: str
+    steady_from: float
+
+
+def _vec(x, n: int, key: str) -> np.ndarray:
+    a = np.asarray(x, dtype=float)
+    if a.ndim == 0:
+        return np.full(n, float(a))
+    if a.shape != (n,):
+        raise ScenarioError(f"{key}: expected {n} values (one per joint), got {a.size}")
+    return a
+
+
+def _joint(robot: Robot, name: str, key: str) -> int:
+    try:
+        return robot.joint_index(name)
+    except JointNotFound as e:
+        raise ScenarioError(f"{key}: {e}") from None
+
+
+def resolve_robot_source(sc: Scenario) -> str:
+    src = sc.robot.source
+    if src.lower().endswith(".urdf") or "/" in src:
+        p = Path(src)
+        if not p.is_absolute():
+            p = Path(sc.base_dir) / p
+        return str(p)
+    return src
+
+
+def build_robot(sc: Scenario) -> Robot:
+    locked = None if sc.robot.locked_joints == "default" else sc.robot.locked_joints
+    try:
+        return load_robot(resolve_robot_source(sc), locked, sc.robot.locked_positions, gravity=sc.robot.gravity)
+    except PPGenericError as e:
+        raise ScenarioError(f"robot: {e}") from None
+
+
+def build_reference(sc: Scenario, robot: Robot) -> Reference:
+    r = sc.reference
+    n = robot.nv
+    neutral = pin.neutral(robot.model)
+    home_t = _vec(r.home if r.home is not None else 0.0, n, "reference.home")
+    home = pin.integrate(robot.model, neutral, home_t)
+    if r.kind == "paper":
+        if n != 2:
+            raise ScenarioError(f"reference.kind = 'paper' is the two-link reference; this robot has {n} joints")
+        return paper_reference(robot.model, r.offset if r.offset is not None else (0.0, 0.0))
+    offset = _vec(r.offset if r.offset is not None else 0.0, n, "reference.offset")
+    terms: list[list[tuple[float, float, float]]] = [[] for _ in range(n)]
+    for k, t in enumerate(r.terms):
+        terms[_joint(robot, t.joint, f"reference.terms[{k}].joint")].append((t.amplitude, t.omega, t.phase))
+    parts: list[Reference] = [SinusoidReference(robot.model, home, offset, terms)]
+    if r.waypoints:
+        wp = np.asarray(r.waypoints, dtype=float)
+        if wp.shape[1] != n:
+            raise ScenarioError(f"reference.waypoints: each waypoint needs {n} values, got {wp.shape[1]}")
+        parts.append(QuinticReference(robot.model, home, wp, np.asarray(r.durations)))
+    return parts[0] if len(parts) == 1 else CombinedReference(robot.model, home, parts)
+
+
+def build_disturbance(sc: Scenario, n: int) -> Disturbance:
+    parts: list[Disturbance] = []
+    for k, d in enumerate(sc.disturbance):
+        key = f"disturbance[{k}]"
+        if d.kind == "paper":
+            parts.append(PaperDisturbance(n, d.scale, float(np.asarray(d.omega).ravel()[0])))
+        elif d.kind == "constant":
+            parts.append(ConstantDisturbance(_vec(d.value, n, key + ".value")))
+        elif d.kind == "sinusoid":
+            parts.append(SinusoidDisturbance(_vec(d.amplitude, n, key + ".amplitude"), _vec(d.omega, n, key + ".omega"), _vec(d.phase, n, key + ".phase"), _vec(d.offset, n, key + ".offset")))
+        else:
+            parts.append(BandLimitedNoise(n, _vec(d.rms, n, key + ".rms"), d.f_low, d.f_high, d.seed))
+    if not parts:
+        return ZeroDisturbance(n)
+    return parts[0] if len(parts) == 1 else SumDisturbance(n, parts)
+
+
+def build_faults(sc: Scenario, robot: Robot) -> FaultSchedule:
+    faults: list[Fault] = []
+    for k, f in enumerate(sc.faults):
+        j = _joint(robot, f.joint, f"faults[{k}].joint")
+        faults.append(Fault(j, f.mode, f.start, f.end, f.effectiveness, f.value, f.amplitude, f.omega))
+    for k, f in enumerate(sc.intermittent_faults):
+        j = _joint(robot, f.joint, f"intermittent_faults[{k}].joint")
+        try:
+            faults += intermittent_faults(j, f.mode, sc.simulation.horizon, f.seed, f.rate, f.mean_duration, f.start_after,
+                                          effectiveness=f.effectiveness, value=f.value, amplitude=f.amplitude, omega=f.omega)
+        except ValueError as e:
+            raise ScenarioError(f"intermittent_faults[{k}]: {e}") from None
+    return FaultSchedule(robot.nv, faults)
+
+
+def build_perturbation(sc: Scenario, robot: Robot) -> Perturbation:
+    p = sc.plant.perturbation
+    return Perturbation(
+        links={name: LinkPerturbation(lp.mass_scale, tuple(lp.com_offset), lp.inertia_scale) for name, lp in p.links.items()},
+        random_size=p.random_size,
+        seed=p.seed,
+        viscous=_vec(p.viscous, robot.nv, "plant.perturbation.viscous"),
+        coulomb=_vec(p.coulomb, robot.nv, "plant.perturbation.coulomb"),
+        coulomb_velocity=p.coulomb_velocity,
+    )
+
+
+def torque_limit_of(sc: Scenario, robot: Robot) -> np.ndarray | None:
+    lim = sc.plant.torque_limit
+    if lim == "urdf":
+        return None
+    if lim == "none":
+        return np.full(robot.nv, np.inf)
+    return _vec(lim, robot.nv, "plant.torque_limit")
+
+
+def build(sc: Scenario, robot: Robot | None = None) -> Setup:
+    """Build the robot, plant, controller, reference and initial state of a scenario."""
+    robot = robot or build_robot(sc)
+    n = robot.nv
+    reference = build_reference(sc, robot)
+    lim = torque_limit_of(sc, robot)
+    try:
+        plant = Plant(robot, build_perturbation(sc, robot), build_disturbance(sc, n), build_faults(sc, robot), lim)
+    except PPGenericError as e:
+        raise ScenarioError(f"plant: {e}") from None
+    except ValueError as e:
+        raise ScenarioError(f"plant: {e}") from None
+    ref0 = reference.sample(0.0)
+    neutral = pin.neutral(robot.model)
+    if sc.initial.q is not None:
+        q0 = pin.integrate(robot.model, neutral, _vec(sc.initial.q, n, "initial.q"))
+    elif sc.initial.error is not None:
+        q0 = pin.integrate(robot.model, ref0.q, _vec(sc.initial.error, n, "initial.error"))
+    else:
+        q0 = ref0.q.copy()
+    v0 = ref0.v.copy() if sc.initial.v == "reference" else _vec(sc.initial.v, n, "initial.v")
+    spec = REGISTRY[sc.controller.kind]
+    params = spec.params.model_validate(sc.controller.params())
+    ctx = {"T_d": sc.simulation.T_d, "torque_limit": lim, "home": reference.home}
+    try:
+        controller = spec.factory(robot, params, ctx)
+    except (ValueError, PPGenericError) as e:
+        raise ScenarioError(f"controller: {e}") from None
+    return Setup(
+        scenario=sc,
+        robot=robot,
+        plant=plant,
+        controller=controller,
+        reference=reference,
+        q0=q0,
+        v0=v0,
+        horizon=sc.simulation.horizon,
+        control_dt=1.0 / sc.simulation.control_rate,
+        substeps=sc.simulation.substeps,
+        integrator=sc.simulation.integrator,
+        steady_from=sc.steady_from,
+    )
+
+
+def scenario_to_dict(sc: Scenario) -> dict:
+    """Plain dict of the scenario (as validated), for recording with results."""
+    d = sc.model_dump(mode="json", exclude={"base_dir"})
+    d["controller"] = {"kind": sc.controller.kind, **sc.controller.params()}
+    return d
