@@ -8,12 +8,17 @@ results folder.
 from __future__ import annotations
 
 import argparse
+import importlib
 import sys
 from pathlib import Path
 
 from .errors import PPGenericError
 
 PAPER_SCENARIO = "paper_2dof.toml"
+
+#: Modules that each add one subcommand through ``add_subparser(subparsers)``
+#: (a subcommand's ``func(args) -> int`` is set with ``set_defaults``).
+SUBCOMMAND_MODULES: tuple[str, ...] = ()
 
 
 def _repo_scenarios() -> list[Path]:
@@ -81,6 +86,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--no-progress", action="store_true", help="no progress bar")
     r.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     r.set_defaults(func=cmd_run)
+    for module in SUBCOMMAND_MODULES:
+        importlib.import_module(f"ppgeneric.{module}").add_subparser(sub)
     return p
 
 

@@ -58,7 +58,7 @@ ROOT = "ppgeneric"
 FAULT_COLOR = (0.9, 0.05, 0.05)
 #: Colour and opacity of the reference ghost.
 GHOST_COLOR = (0.25, 0.85, 0.35)
-GHOST_OPACITY = 0.35
+GHOST_OPACITY = 0.3
 #: Background gradient (top, bottom): light grey, so link colours stand out.
 BACKGROUND = ((0.98, 0.98, 0.98), (0.8, 0.8, 0.8))
 #: Default seconds to wait for a meshcat server to start or answer.
@@ -366,7 +366,7 @@ def _set_camera(vis, points: np.ndarray) -> None:
     lo, hi = points.min(axis=0), points.max(axis=0)
     centre = (lo + hi) / 2
     radius = max(float(np.max(np.linalg.norm(points - centre, axis=1))), 0.2)
-    direction = np.array([0.9, -2.0, 0.8])
+    direction = np.array([0.9, -2.0, 1.0])
     offset = direction / np.linalg.norm(direction) * 1.1 * radius / np.sin(np.radians(75.0) / 2)
     shift = np.eye(4)
     shift[:3, 3] = -centre
@@ -389,11 +389,19 @@ def _set_background(vis) -> None:
 
 
 class _Scene:
-    """ppgeneric's nodes in one meshcat visualiser: robot, ghost, red copies."""
+    """ppgeneric's nodes in one meshcat visualiser: robot, ghost, red copies.
 
-    def __init__(self, vis, robot) -> None:
+    ``live``: whether Python also sets visibility outside animations (the live
+    viewer). A static export must not: three.js' animation mixer only writes a
+    property when the track's value *changes*, so a static ``visible`` applied
+    after the mixer's first write would win for good (and meshcat's static
+    page runs its commands in no guaranteed order).
+    """
+
+    def __init__(self, vis, robot, live: bool) -> None:
         self.vis = vis
         self.robot = robot
+        self.live = live
         self.names = _node_names(robot.visual_model)
         self.objects = list(robot.visual_model.geometryObjects)
         self.place = _Placer(robot)
@@ -427,7 +435,10 @@ class _Scene:
             warnings.warn("the robot has no visual geometry; nothing to draw")
 
     def draw_ghost(self) -> None:
+        """Transparent copies of the geometry that moves (fixed-base links would only overlap)."""
         for i in self.drawn:
+            if self.objects[i].parentJoint == 0:
+                continue
             if self.cache.set_plain(self.ghost_node(i), self.objects[i], i, GHOST_COLOR, GHOST_OPACITY):
                 self.ghost_drawn.append(i)
 
@@ -436,7 +447,8 @@ class _Scene:
             return
         node = self.robot_node(i, "fault")
         if self.cache.set_plain(node, self.objects[i], i, FAULT_COLOR, 1.0):
-            node.set_property("visible", False)
+            if self.live:
+                node.set_property("visible", False)
             self.fault_drawn.add(i)
 
     def geometries_of(self, joint_ids: Iterable[int]) -> list[int]:
@@ -556,7 +568,10 @@ class _RecordingWindow:
 
     def __init__(self) -> None:
         from meshcat.servers.tree import SceneTree
-        from meshcat.servers.zmqserver import ZMQWebSocketBridge
+
+        with warnings.catch_warnings():  # meshcat imports pyzmq's deprecated zmq.eventloop.ioloop
+            warnings.simplefilter("ignore", DeprecationWarning)
+            from meshcat.servers.zmqserver import ZMQWebSocketBridge
 
         self._handle = ZMQWebSocketBridge.handle_zmq
         self.tree = SceneTree()
@@ -590,6 +605,7 @@ def export_static_html(
     q_ref: np.ndarray | None = None,
     fault_mode: np.ndarray | None = None,
     fps: float = 30,
+    loop: bool = True,
 ) -> Path:
     """Write a self-contained HTML animation of a run that opens offline in a browser.
 
@@ -603,28 +619,29 @@ def export_static_html(
             the links of a joint are red while any of its codes is non-zero.
         fps: animation frames per second of run time [1/s]; the run is
             subsampled to the samples nearest to ``t0 + k / fps`` plus the last.
+        loop: repeat the animation forever (else it plays once). Large meshes
+            take seconds to load in the browser while the animation already
+            runs, so a single play may be over before the robot appears.
 
     Returns:
-        The path written. The animation plays once on opening, at real time;
+        The path written. The animation plays on opening, at real time (key
+        ``time`` values are frames: seconds from ``t[0]`` times ``fps``);
         "Open Controls" > Animations has play / pause / reset and a time slider.
     """
     import meshcat
 
     t, q, q_ref, fault_mode = _check_run(robot, t, q, q_ref, fault_mode, fps)
     vis = meshcat.Visualizer(window=_RecordingWindow())
-    scene = _Scene(vis, robot)
+    scene = _Scene(vis, robot, live=False)
     _set_background(vis)
     scene.draw_robot()
     if q_ref is not None:
         scene.draw_ghost()
+    # the animation alone places and colours the nodes (see _Scene)
     anim = scene.animation(t, q, q_ref, fault_mode, fps)
-    # the first frame also as the static scene (shown before / without the animation)
-    scene.set_pose(q[0])
-    if q_ref is not None:
-        scene.set_pose(q_ref[0], ghost=True)
     idx = _frame_indices(t, fps)
     _set_camera(vis, _corners(robot, (scene.place(q[k]) for k in idx[:: max(1, len(idx) // 50)])))
-    vis.set_animation(anim, play=True, repetitions=1)
+    vis.set_animation(anim, play=True, repetitions=float("inf") if loop else 1)
     html = vis.static_html()
     path = Path(path)
     with atomic_path(path) as tmp:
@@ -787,7 +804,7 @@ class ViewerSession:
                 self.window.connect_zmq()  # as meshcat does: reconnect after asking for the URL
             self.window.web_url = web_url
             self.vis = meshcat.Visualizer(window=self.window)
-            self.scene = _Scene(self.vis, robot)
+            self.scene = _Scene(self.vis, robot, live=True)
             self.vis[ROOT].delete()
             _set_background(self.vis)
             self.scene.draw_robot()

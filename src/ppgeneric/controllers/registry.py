@@ -15,7 +15,11 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator
 from ..model import Robot
 from .computed_torque import ComputedTorque
 from .controller import Controller
+from .ftc import FTC
 from .pd_gravity import PDGravity
+from .ppc import PPC
+from .ppftc import PPFTC, PPFTC_GAINS
+from .rl_nn import RLNN
 from .rl_ppftc import PAPER_SWITCHES, RLPPFTC, RLPPFTCGains
 
 
@@ -39,6 +43,19 @@ class PDGParams(_Params):
 
 
 _GAIN_FIELDS = {f.name for f in fields(RLPPFTCGains)}
+
+
+class FTCParams(_Params):
+    """Fixed-time sliding mode: surface slope, reaching gains and exponents, adaptive gain."""
+
+    lam: float = 10.0
+    c1: float = 5.0
+    c2: float = 5.0
+    p: float = 0.5
+    q: float = 1.5
+    gamma: float = 5.0
+    sigma: float = 0.1
+    epsilon: float = 0.05
 
 
 class RLPPFTCParams(_Params):
@@ -98,14 +115,15 @@ def rl_ppftc_gains(p: RLPPFTCParams, **overrides: Any) -> RLPPFTCGains:
     return RLPPFTCGains(**base)
 
 
-def _rl_ppftc(robot: Robot, p: RLPPFTCParams, ctx: dict) -> Controller:
-    return RLPPFTC(
-        robot,
-        gains=rl_ppftc_gains(p),
-        T_d=p.T_d if p.T_d is not None else ctx["T_d"],
-        aleph_inf=_arr(p.aleph_inf),
-        kappa=p.kappa,
-        clamp_fraction=p.clamp_fraction,
+class PPFTCParams(RLPPFTCParams):
+    """PPFTC: the RL-PPFTC parameters plus the funnel's ``rho0`` and ``rate``."""
+
+    rho0: FloatOrList = 2.1
+    rate: float = 3.9
+
+
+def _family_kwargs(p: RLPPFTCParams, ctx: dict) -> dict:
+    return dict(
         effectiveness_belief=_arr(p.effectiveness_belief),
         xi_min=p.xi_min,
         velocity_limit=_arr(p.velocity_limit),
@@ -113,7 +131,33 @@ def _rl_ppftc(robot: Robot, p: RLPPFTCParams, ctx: dict) -> Controller:
     )
 
 
+def _envelope_kwargs(p: RLPPFTCParams, ctx: dict) -> dict:
+    return dict(T_d=p.T_d if p.T_d is not None else ctx["T_d"], aleph_inf=_arr(p.aleph_inf), kappa=p.kappa, clamp_fraction=p.clamp_fraction)
+
+
+def _rl_ppftc(robot: Robot, p: RLPPFTCParams, ctx: dict) -> Controller:
+    return RLPPFTC(robot, gains=rl_ppftc_gains(p), **_envelope_kwargs(p, ctx), **_family_kwargs(p, ctx))
+
+
+def _ppc(robot: Robot, p: RLPPFTCParams, ctx: dict) -> Controller:
+    return PPC(robot, gains=rl_ppftc_gains(p), **_envelope_kwargs(p, ctx), **_family_kwargs(p, ctx))
+
+
+def _ppftc(robot: Robot, p: PPFTCParams, ctx: dict) -> Controller:
+    return PPFTC(robot, gains=rl_ppftc_gains(p, **PPFTC_GAINS), rho0=_arr(p.rho0), rate=p.rate, aleph_inf=_arr(p.aleph_inf),
+                 clamp_fraction=p.clamp_fraction, **_family_kwargs(p, ctx))
+
+
+def _rl_nn(robot: Robot, p: RLPPFTCParams, ctx: dict) -> Controller:
+    return RLNN(robot, gains=rl_ppftc_gains(p), **_family_kwargs(p, ctx))
+
+
 register("rl_ppftc", RLPPFTCParams, _rl_ppftc, "RL-PPFTC (spec sections 3-7): predefined-time envelope, identifier-critic-actor, robust fault term")
+register("ppc", RLPPFTCParams, _ppc, "PPC: predefined-time envelope + identifiers, no actor-critic, no robust fault term")
+register("ppftc", PPFTCParams, _ppftc, "PPFTC: classic exponential funnel + identifiers + robust fault term, no actor-critic")
+register("rl_nn", RLPPFTCParams, _rl_nn, "RL-NN: identifier-critic-actor backstepping on the raw error, no envelope, no robust term")
+register("ftc", FTCParams, lambda r, p, ctx: FTC(r, **p.model_dump(), torque_limit=ctx.get("torque_limit")),
+         "FTC: adaptive fixed-time sliding-mode fault-tolerant control, no envelope")
 register("ctc", CTCParams, lambda r, p, ctx: ComputedTorque(r, _arr(p.omega), torque_limit=ctx.get("torque_limit")),
          "computed torque with the nominal model")
 register("pdg", PDGParams, lambda r, p, ctx: PDGravity(r, _arr(p.omega), home=ctx.get("home"), torque_limit=ctx.get("torque_limit")),

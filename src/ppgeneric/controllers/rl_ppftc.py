@@ -114,7 +114,7 @@ class RLPPFTCGains:
     anti_windup: bool = True
     braking_limit: bool = True
     braking_margin: float = 0.5
-    torque_scaling: bool = True
+    torque_scaling: bool = False
 
     def __post_init__(self) -> None:
         positive = ("k1", "k2", "mu", "gamma_u1", "gamma_u2", "gamma_a", "gamma_c", "gamma_phi", "epsilon", "width", "centre_box")

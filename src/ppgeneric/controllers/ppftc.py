@@ -1,0 +1,43 @@
+"""PPFTC baseline: the classic exponential funnel with a log transformation, identifiers and the robust fault term."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+
+from ..model import Robot
+from ..performance import ExponentialFunnel
+from .rl_ppftc import RLPPFTC, RLPPFTCGains
+
+#: The paper's PPFTC gains (k1, k2, mu); mu has no effect without the actor-critic.
+PPFTC_GAINS = dict(k1=70.0, k2=40.0, mu=7.1)
+
+
+class PPFTC(RLPPFTC):
+    """Funnel-based prescribed-performance fault-tolerant control (Bechlioulis-Rovithakis funnel).
+
+    ``rho(t) = (rho0 - rho_inf) exp(-rate t) + rho_inf`` with ``rho0 = 2.1``,
+    ``rate = 3.9`` (the paper's printed values) and ``rho_inf = tan(aleph_inf)``
+    (the same steady bound as RL-PPFTC, for a fair comparison); identifiers and
+    the robust fault term of RL-PPFTC, no actor-critic. Unlike the
+    predefined-time design it needs ``|e(0)| < rho0``: it refuses to start
+    otherwise (``ValueError`` at the first step). A stand-in for the cited
+    design, not a copy of it.
+    """
+
+    name = "ppftc"
+
+    def __init__(
+        self,
+        robot: Robot,
+        gains: RLPPFTCGains | None = None,
+        rho0: float | np.ndarray = 2.1,
+        rate: float = 3.9,
+        aleph_inf: float | np.ndarray = 0.78,
+        clamp_fraction: float = 0.9,
+        **kw,
+    ) -> None:
+        g = replace(gains or RLPPFTCGains(**PPFTC_GAINS), actor_critic=False, robust=True)
+        funnel = ExponentialFunnel(robot.nv, rho0, np.tan(np.asarray(aleph_inf, dtype=float)), rate, clamp_fraction)
+        super().__init__(robot, transformation=funnel, gains=g, **kw)
