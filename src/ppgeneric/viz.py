@@ -74,10 +74,19 @@ _Y_TO_Z = np.array([[1.0, 0.0, 0.0, 0.0], [0.0, 0.0, -1.0, 0.0], [0.0, 1.0, 0.0,
 # ---------------------------------------------------------------------------
 
 
-def _mg():
-    import meshcat.geometry as mg
+def _meshcat():
+    """meshcat, imported without the DeprecationWarning its server module triggers in pyzmq >= 17."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DeprecationWarning)
+        import meshcat
+        import meshcat.animation
+        import meshcat.geometry
+        import meshcat.servers.zmqserver  # noqa: F401
+    return meshcat
 
-    return mg
+
+def _mg():
+    return _meshcat().geometry
 
 
 def _hex(rgb: Sequence[float]) -> int:
@@ -93,7 +102,7 @@ def _material(rgba: Sequence[float], opacity: float | None = None, ghost: bool =
 
 
 def _column_major(matrix: np.ndarray) -> list[float]:
-    """A 4x4 matrix as the column-major list that three.js' ``Matrix4.fromArray`` reads."""
+    """Flatten a 4x4 matrix column-major, as three.js' ``Matrix4.fromArray`` reads it."""
     return [float(x) for x in np.asarray(matrix, dtype=float).T.flatten()]
 
 
@@ -184,8 +193,14 @@ def _capsule(length: float, radius: float, n_lon: int = 24, n_cap: int = 6):
     offset = np.concatenate([np.full(n_cap + 1, -length / 2), np.full(n_cap + 1, length / 2)])
     lon = np.linspace(0.0, 2 * np.pi, n_lon, endpoint=False)
     th, ph = np.meshgrid(lat, lon, indexing="ij")
-    v = np.stack([radius * np.cos(th) * np.cos(ph), radius * np.cos(th) * np.sin(ph),
-                  radius * np.sin(th) + offset[:, None]], axis=-1).reshape(-1, 3)
+    v = np.stack(
+        [
+            radius * np.cos(th) * np.cos(ph),
+            radius * np.cos(th) * np.sin(ph),
+            radius * np.sin(th) + offset[:, None],
+        ],
+        axis=-1,
+    ).reshape(-1, 3)
     i, j = np.meshgrid(np.arange(len(lat) - 1), np.arange(n_lon), indexing="ij")
     a, b = i * n_lon + j, i * n_lon + (j + 1) % n_lon
     c, d = a + n_lon, b + n_lon
@@ -194,7 +209,7 @@ def _capsule(length: float, radius: float, n_lon: int = 24, n_cap: int = 6):
 
 
 def _primitive(geometry):
-    """A meshcat geometry for a coal primitive, or ``None`` if it is not one we draw."""
+    """Return the meshcat geometry of a coal primitive, or ``None`` if it is not one we draw."""
     import coal
 
     mg = _mg()
@@ -207,7 +222,9 @@ def _primitive(geometry):
     if isinstance(geometry, coal.Cylinder):
         return _with_matrix(mg.Cylinder(2.0 * float(geometry.halfLength), float(geometry.radius)), _Y_TO_Z)
     if isinstance(geometry, coal.Cone):
-        cone = mg.Cylinder(2.0 * float(geometry.halfLength), radiusTop=0.0, radiusBottom=float(geometry.radius))
+        cone = mg.Cylinder(
+            2.0 * float(geometry.halfLength), radiusTop=0.0, radiusBottom=float(geometry.radius)
+        )
         return _with_matrix(cone, _Y_TO_Z)
     if isinstance(geometry, coal.Ellipsoid):
         return mg.Ellipsoid([float(x) for x in geometry.radii])
@@ -260,7 +277,9 @@ class _GeometryCache:
         color = np.asarray(obj.meshColor, dtype=float)
         if mesh is not None and mesh.suffix.lower() == ".dae" and not obj.overrideMaterial:
             text = mesh.read_text(errors="replace")
-            node.window.send(_MeshFileObject(node.path, text, "dae", obj.meshScale, _dae_textures(mesh, text)))
+            node.window.send(
+                _MeshFileObject(node.path, text, "dae", obj.meshScale, _dae_textures(mesh, text))
+            )
             return True
         if mesh is not None and _primitive(obj.geometry) is None:
             node.set_object(mg.Mesh(self._file_geometry(mesh, obj.meshScale), _material(color)))
@@ -271,7 +290,9 @@ class _GeometryCache:
         node.set_object(mg.Mesh(geom, _material(color)))
         return True
 
-    def set_plain(self, node, obj: pin.GeometryObject, index: int, rgb: Sequence[float], opacity: float) -> bool:
+    def set_plain(
+        self, node, obj: pin.GeometryObject, index: int, rgb: Sequence[float], opacity: float
+    ) -> bool:
         geom = self.plain(obj, index)
         if geom is None:
             return False
@@ -350,7 +371,9 @@ def _corners(robot, placements: Iterable[list[np.ndarray]]) -> np.ndarray:
             lo = hi = np.zeros(3)
         if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
             lo = hi = np.zeros(3)
-        boxes.append(np.array([[x, y, z, 1.0] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])]))
+        boxes.append(
+            np.array([[x, y, z, 1.0] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+        )
     pts = [(T @ box.T).T[:, :3] for frame in placements for T, box in zip(frame, boxes)]
     return np.concatenate(pts) if pts else np.zeros((1, 3))
 
@@ -430,7 +453,9 @@ class _Scene:
             if ok:
                 self.drawn.append(i)
             else:
-                warnings.warn(f"geometry {obj.name!r} ({type(obj.geometry).__name__}) cannot be drawn; skipped")
+                warnings.warn(
+                    f"geometry {obj.name!r} ({type(obj.geometry).__name__}) cannot be drawn; skipped"
+                )
         if not self.objects:
             warnings.warn("the robot has no visual geometry; nothing to draw")
 
@@ -477,9 +502,15 @@ class _Scene:
         self.red = red
 
     # --- animation ------------------------------------------------------------
-    def animation(self, t: np.ndarray, q: np.ndarray, q_ref: np.ndarray | None,
-                  fault_mode: np.ndarray | None, fps: float):
-        """A meshcat Animation of the run: key times in frames of ``1/fps`` s from ``t[0]``."""
+    def animation(
+        self,
+        t: np.ndarray,
+        q: np.ndarray,
+        q_ref: np.ndarray | None,
+        fault_mode: np.ndarray | None,
+        fps: float,
+    ):
+        """Build the meshcat Animation of a run: key times in frames of ``1/fps`` s from ``t[0]``."""
         from meshcat.animation import Animation
 
         anim = Animation(default_framerate=fps)
@@ -507,12 +538,14 @@ class _Scene:
                         on = bool(active[k, j])
                         with anim.at_frame(self.vis, float((t[k] - t[0]) * fps)) as f:
                             f[f"{ROOT}/robot/{self.names[i]}/fault"].set_property("visible", "boolean", on)
-                            f[f"{ROOT}/robot/{self.names[i]}/visual"].set_property("visible", "boolean", not on)
+                            f[f"{ROOT}/robot/{self.names[i]}/visual"].set_property(
+                                "visible", "boolean", not on
+                            )
         return anim
 
 
 def _check_run(robot, t, q, q_ref, fault_mode, fps):
-    """Validated arrays (truncated before the first non-finite configuration)."""
+    """Validate a run's arrays; truncate them before the first non-finite configuration."""
     t = np.asarray(t, dtype=float).reshape(-1)
     q = np.asarray(q, dtype=float)
     K, nq, nv = len(t), robot.model.nq, robot.model.nv
@@ -567,11 +600,9 @@ class _RecordingWindow:
             self.data = data
 
     def __init__(self) -> None:
+        _meshcat()
         from meshcat.servers.tree import SceneTree
-
-        with warnings.catch_warnings():  # meshcat imports pyzmq's deprecated zmq.eventloop.ioloop
-            warnings.simplefilter("ignore", DeprecationWarning)
-            from meshcat.servers.zmqserver import ZMQWebSocketBridge
+        from meshcat.servers.zmqserver import ZMQWebSocketBridge
 
         self._handle = ZMQWebSocketBridge.handle_zmq
         self.tree = SceneTree()
@@ -627,9 +658,9 @@ def export_static_html(
         The path written. The animation plays on opening, at real time (key
         ``time`` values are frames: seconds from ``t[0]`` times ``fps``);
         "Open Controls" > Animations has play / pause / reset and a time slider.
-    """
-    import meshcat
 
+    """
+    meshcat = _meshcat()
     t, q, q_ref, fault_mode = _check_run(robot, t, q, q_ref, fault_mode, fps)
     vis = meshcat.Visualizer(window=_RecordingWindow())
     scene = _Scene(vis, robot, live=False)
@@ -685,8 +716,7 @@ def _stop_process(proc: subprocess.Popen | None, logs: Sequence[str] = ()) -> No
 
 def _start_server(port: int | None, timeout: float) -> tuple[subprocess.Popen, str, str, list[str]]:
     """Start a meshcat server; (process, zmq_url, web_url, log files) or VisualizerError."""
-    import meshcat
-
+    meshcat = _meshcat()
     out_fd, out_path = tempfile.mkstemp(prefix="ppgeneric-meshcat-", suffix=".out")
     err_fd, err_path = tempfile.mkstemp(prefix="ppgeneric-meshcat-", suffix=".err")
     env = dict(os.environ)
@@ -695,7 +725,10 @@ def _start_server(port: int | None, timeout: float) -> tuple[subprocess.Popen, s
     try:
         proc = subprocess.Popen(
             [sys.executable, "-u", "-c", _SERVER_SCRIPT, "-" if port is None else str(int(port))],
-            stdin=subprocess.DEVNULL, stdout=out_fd, stderr=err_fd, env=env,
+            stdin=subprocess.DEVNULL,
+            stdout=out_fd,
+            stderr=err_fd,
+            env=env,
         )
     finally:
         os.close(out_fd)
@@ -720,6 +753,7 @@ def _start_server(port: int | None, timeout: float) -> tuple[subprocess.Popen, s
 
 
 def _window_class():
+    _meshcat()
     from meshcat.visualizer import ViewerWindow
 
     class _LiveWindow(ViewerWindow):
@@ -771,6 +805,7 @@ class ViewerSession:
     Raises:
         VisualizerError: the server could not start (e.g. ``port`` in use) or
             did not answer within ``timeout``.
+
     """
 
     def __init__(
@@ -781,9 +816,9 @@ class ViewerSession:
         timeout: float = DEFAULT_TIMEOUT,
         open: bool = False,
     ) -> None:
-        import meshcat
         import zmq
 
+        meshcat = _meshcat()
         if zmq_url is not None and port is not None:
             raise ValueError("give zmq_url (an existing server) or port (for a new server), not both")
         if not timeout > 0:
@@ -811,10 +846,14 @@ class ViewerSession:
             self.scene.draw_ghost()
             self.scene.set_ghost_visible(False)
             self.scene.set_pose(pin.neutral(robot.model))
-            _set_camera(self.vis, _corners(robot, [self.scene.place(q) for q in _sample_configurations(robot)]))
+            _set_camera(
+                self.vis, _corners(robot, [self.scene.place(q) for q in _sample_configurations(robot)])
+            )
         except zmq.Again as e:
             self.close()
-            raise VisualizerError(f"the meshcat server at {zmq_url} did not answer within {self.timeout:g} s") from e
+            raise VisualizerError(
+                f"the meshcat server at {zmq_url} did not answer within {self.timeout:g} s"
+            ) from e
         except zmq.ZMQError as e:
             self.close()
             raise VisualizerError(f"cannot talk to the meshcat server at {zmq_url}: {e}") from e
@@ -845,7 +884,9 @@ class ViewerSession:
         try:
             return fn(*args)
         except zmq.Again as e:
-            raise VisualizerError(f"the meshcat server at {self.zmq_url} did not answer within {self.timeout:g} s") from e
+            raise VisualizerError(
+                f"the meshcat server at {self.zmq_url} did not answer within {self.timeout:g} s"
+            ) from e
         except zmq.ZMQError as e:
             raise VisualizerError(f"lost the meshcat server at {self.zmq_url}: {e}") from e
 
@@ -859,14 +900,30 @@ class ViewerSession:
             else:
                 j = int(j)
                 if not 0 <= j < model.nv:
-                    raise ValueError(f"faulty joint index {j} out of range 0..{model.nv - 1} (tangent indices)")
-                ids.append(next(k for k in range(1, model.njoints)
-                                if model.joints[k].idx_v <= j < model.joints[k].idx_v + model.joints[k].nv))
+                    raise ValueError(
+                        f"faulty joint index {j} out of range 0..{model.nv - 1} (tangent indices)"
+                    )
+                ids.append(
+                    next(
+                        k
+                        for k in range(1, model.njoints)
+                        if model.joints[k].idx_v <= j < model.joints[k].idx_v + model.joints[k].nv
+                    )
+                )
         return ids
 
-    def display(self, q: np.ndarray, q_ref: np.ndarray | None = None, faulty_joints: Iterable[int | str] = ()) -> None:
-        """Show configuration ``q`` [rad or m], the ghost at ``q_ref`` (hidden if ``None``),
-        and the links of ``faulty_joints`` (names, or tangent indices as in ``fault_mode``) in red.
+    def display(
+        self, q: np.ndarray, q_ref: np.ndarray | None = None, faulty_joints: Iterable[int | str] = ()
+    ) -> None:
+        """Show configuration ``q`` [rad or m], its reference ghost and faulty links.
+
+        Args:
+            q: (nq,) configuration [rad or m].
+            q_ref: (nq,) reference, drawn as the ghost; ``None`` hides the ghost.
+            faulty_joints: joints whose links are drawn red: names, or tangent
+                indices as in ``fault_mode`` columns. Links of other joints
+                get their own colour back.
+
         """
         nq = self.robot.model.nq
         q = np.asarray(q, dtype=float).reshape(-1)
@@ -898,7 +955,7 @@ class ViewerSession:
         self._send(send)
 
     def static_html(self) -> str:
-        """The current scene as a self-contained HTML page (meshcat's ``static_html``)."""
+        """Return the current scene as a self-contained HTML page (meshcat's ``static_html``)."""
         return self._send(self.vis.static_html)
 
     # --------------------------------------------------------------- closing
@@ -930,14 +987,17 @@ def _sample_configurations(robot, n: int = 12) -> list[np.ndarray]:
     qs = [pin.neutral(model)]
     lo, hi, bounded = robot.position_bounds()
     for _ in range(n):
-        delta = np.where(bounded, rng.uniform(np.where(bounded, lo, -np.pi), np.where(bounded, hi, np.pi)),
-                         rng.uniform(-np.pi, np.pi, model.nv))
+        delta = np.where(
+            bounded,
+            rng.uniform(np.where(bounded, lo, -np.pi), np.where(bounded, hi, np.pi)),
+            rng.uniform(-np.pi, np.pi, model.nv),
+        )
         qs.append(pin.integrate(model, pin.neutral(model), delta))
     return qs
 
 
 def live_viewer(robot, zmq_url: str | None = None, port: int | None = None, **kwargs) -> ViewerSession:
-    """A :class:`ViewerSession` for ``robot`` (starts a meshcat server unless ``zmq_url`` is given)."""
+    """Open a :class:`ViewerSession` for ``robot`` (starts a meshcat server unless ``zmq_url`` is given)."""
     return ViewerSession(robot, zmq_url=zmq_url, port=port, **kwargs)
 
 
@@ -958,16 +1018,27 @@ def replay(
     time are dropped, so the replay keeps to the clock.
 
     Args:
-        robot, t, q, q_ref, fault_mode, fps: as for :func:`export_static_html`.
+        robot: the :class:`~ppgeneric.model.Robot` that ran.
+        t: (K,) sample times [s], non-decreasing.
+        q: (K, nq) configurations [rad or m].
+        q_ref: (K, nq) reference configurations (the ghost), optional.
+        fault_mode: (K, nv) fault mode codes; links of faulty joints are red.
         speed: playback rate (2: twice real time), > 0.
         session: the viewer to use; ``None`` starts one (with :func:`live_viewer`).
+        fps: display and animation frames per second [1/s].
 
     Returns:
         The session used, left open: close it when done.
+
     """
     if not speed > 0:
         raise ValueError(f"speed must be > 0, got {speed}")
     t, q, q_ref, fault_mode = _check_run(robot, t, q, q_ref, fault_mode, fps)
+    if session is not None and (session.robot.model.nq, session.robot.model.nv) != (robot.nq, robot.nv):
+        raise ValueError(
+            f"the session shows a robot with (nq, nv) = ({session.robot.model.nq}, {session.robot.model.nv}); "
+            f"this run has ({robot.nq}, {robot.nv})"
+        )
     own = session is None
     session = session or live_viewer(robot)
     try:
