@@ -98,6 +98,19 @@ class PredefinedTimeAngle:
             raise ValueError(f"aleph_inf must be in (0, pi/2) rad, got {a}")
         self.aleph_inf = a
 
+    def evaluate(self, t: float, value: np.ndarray, derivative: np.ndarray) -> None:
+        """``aleph(t)`` and ``aleph'(t)`` written into the given arrays (no allocation)."""
+        if t >= self.T_d:
+            value[:] = self.aleph_inf
+            derivative[:] = 0.0
+            return
+        s = (self.T_d - max(t, 0.0)) / self.T_d
+        gap = HALF_PI - self.aleph_inf
+        sk1 = s ** (self.kappa - 1)
+        np.multiply(gap, sk1 * s, out=value)
+        value += self.aleph_inf
+        np.multiply(gap, -self.kappa * sk1 / self.T_d, out=derivative)
+
     def value(self, t: float) -> np.ndarray:
         if t >= self.T_d:
             return np.broadcast_to(self.aleph_inf, np.shape(self.aleph_inf)).astype(float)

@@ -25,6 +25,21 @@ class State(NamedTuple):
     v: np.ndarray
 
 
+def is_flat(model: pin.Model) -> bool:
+    """True when every joint is 1-dof revolute or prismatic (``nq == nv``, neutral 0).
+
+    Then ``pin.difference(a, b) == b - a`` and ``pin.integrate(q, d) == q + d``
+    exactly, so the hot paths can skip the calls (checked in the tests).
+    """
+    if model.nq != model.nv:
+        return False
+    for j in range(1, model.njoints):
+        name = model.joints[j].shortname()
+        if model.joints[j].nq != 1 or not any(k in name for k in ("RevoluteUnaligned", "RX", "RY", "RZ", "PX", "PY", "PZ", "PrismaticUnaligned")):
+            return False
+    return bool(np.all(pin.neutral(model) == 0.0))
+
+
 class NominalDynamics:
     """``M0, C0, G0`` of the nominal model through Pinocchio, with its data reused.
 
@@ -36,12 +51,20 @@ class NominalDynamics:
         self.model = robot.model
         self.data = self.model.createData()
         self.neutral = pin.neutral(self.model)
+        #: every joint is a 1-dof revolute or prismatic joint with nq == nv and a zero
+        #: neutral configuration: then difference(a, b) = b - a and integrate(q, d) = q + d
+        self.flat = is_flat(self.model)
 
     def mass(self, q: np.ndarray) -> np.ndarray:
         """``M0(q)`` (nv, nv), symmetrised (``crba`` fills the upper triangle)."""
         pin.crba(self.model, self.data, q)
         M = self.data.M
         return np.triu(M) + np.triu(M, 1).T
+
+    def mass_diagonal(self, q: np.ndarray) -> np.ndarray:
+        """Diagonal of ``M0(q)`` (nv,) [kg m^2 or kg]."""
+        pin.crba(self.model, self.data, q)
+        return self.data.M.diagonal().copy()
 
     def coriolis(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
         """``C0(q, v)`` (nv, nv) with ``M0' = C0 + C0^T``."""
@@ -61,10 +84,14 @@ class NominalDynamics:
 
     def error(self, q: np.ndarray, q_ref: np.ndarray) -> np.ndarray:
         """Tangent position error ``q - q_ref`` (``pin.difference``)."""
+        if self.flat:
+            return q - q_ref
         return pin.difference(self.model, q_ref, q)
 
     def tangent(self, q: np.ndarray) -> np.ndarray:
         """Tangent coordinates of ``q`` about the neutral configuration (joint angles)."""
+        if self.flat:
+            return q
         return pin.difference(self.model, self.neutral, q)
 
 

@@ -46,6 +46,14 @@ from ..rbf import RBFFeatures, column_dot, gram_apply, halton_centres
 from ..reference import RefSample
 from .controller import Controller, State
 
+try:  # the compiled kernels are optional: the numpy path is the reference
+    from . import _rl_kernels as _K
+
+    _HAVE_NUMBA = True
+except ImportError:  # pragma: no cover - numba missing
+    _K = None
+    _HAVE_NUMBA = False
+
 
 @dataclass(frozen=True)
 class RLPPFTCGains:
@@ -172,6 +180,7 @@ class RLPPFTC(Controller):
         xi_min: float = 0.05,
         velocity_limit: np.ndarray | float | None = None,
         torque_limit: np.ndarray | float | None = None,
+        backend: str = "auto",
     ) -> None:
         super().__init__(robot, torque_limit)
         n = self.n
@@ -191,6 +200,12 @@ class RLPPFTC(Controller):
             vl = np.broadcast_to(np.asarray(velocity_limit, float), (n,)).copy()
         self.velocity_limit = vl
         self._limited = bool(np.all(np.isfinite(self.torque_limit)))
+        if backend not in ("auto", "numba", "numpy"):
+            raise ValueError(f"backend must be 'auto', 'numba' or 'numpy', got {backend!r}")
+        compiled_ok = isinstance(self.transformation, PredefinedTimeTan)
+        if backend == "numba" and not compiled_ok:
+            raise ValueError("the numba backend compiles only the predefined-time tan transformation")
+        self.backend = "numba" if (backend == "numba" or (backend == "auto" and compiled_ok and _HAVE_NUMBA)) else "numpy"
         self._alloc()
 
     # ------------------------------------------------------------------ presets
@@ -210,6 +225,7 @@ class RLPPFTC(Controller):
         self.W_A2 = np.full((g.r2, n), g.actor_init if g.actor_critic else 0.0)
         self.phi = np.full(n, g.phi0)
         self.xi_hat = np.clip(self._xi_default, self.xi_min, 1.0)
+        self._xi_changed = True
         self.index1 = np.zeros(n)  # performance index of step 1, paper Fig. 10
         self.index2 = np.zeros(n)
         self.alpha_f = None
@@ -221,16 +237,112 @@ class RLPPFTC(Controller):
         self._torque_sat_steps = np.zeros(n, dtype=int)
         self._steps = 0
         self._t_last = 0.0
+        if self.backend == "numba":
+            self._alloc_buffers()
 
-    def reset(self, t0: float, state: State, dt: float) -> None:
-        super().reset(t0, state, dt)
-        self._alloc()
+    def _alloc_buffers(self) -> None:
+        """Packed buffers of the compiled path; the weights become views into them."""
+        n, g = self.n, self.gains
+        R = _K.R
+        self._V = np.zeros((len(_K.ROWS), n))
+        self._B = np.zeros((4, n), dtype=np.bool_)
+        self._I = np.zeros((3, n), dtype=np.int64)
+        self._W1 = np.stack([self.W_U1, self.W_C1, self.W_A1])
+        self._W2 = np.stack([self.W_U2, self.W_C2, self.W_A2])
+        self.W_U1, self.W_C1, self.W_A1 = self._W1
+        self.W_U2, self.W_C2, self.W_A2 = self._W2
+        V = self._V
+        V[R["phi"]] = self.phi
+        V[R["vlim"]] = self.velocity_limit
+        V[R["aleph_inf"]] = self.transformation.angle.aleph_inf
+        V[R["u_lim"]] = self.torque_limit
+        V[R["xi_hat"]] = self.xi_hat
+        self.phi, self.index1, self.index2 = V[R["phi"]], V[R["index1"]], V[R["index2"]]
+        self._clamped_samples, self._alpha_sat_steps, self._torque_sat_steps = self._I
+        self._X1, self._X2 = np.zeros((n, 4)), np.zeros((n, 5))
+        self._Om1, self._Om2 = np.zeros((g.r1, n)), np.zeros((g.r2, n))
+        self._norms = np.zeros((6, n))
+        self._P = np.array([g.k1, g.k2, g.epsilon, self.transformation.clamp_fraction, g.command_filter or 1.0, self.dt,
+                            g.gamma_u1, g.gamma_u2, g.lambda_u, g.gamma_a, g.gamma_c, g.mu, g.gamma_phi, g.lambda_phi,
+                            self.feat1._inv_b2, self.feat2._inv_b2,
+                            0.0, self.transformation.angle.T_d, self.transformation.angle.kappa, g.braking_margin])
+        self._F = np.array([g.exact_feedforward, g.actor_critic, g.robust, g.robust_fn == "sign", g.velocity_saturation,
+                            g.braking_limit and self._limited, False, g.robust_gain == "scalar", g.anti_windup,
+                            g.command_filter > 0], dtype=np.int64)
+        self._clamped_i8 = np.zeros(n, dtype=np.int8)
+        self._rows = {k: V[R[k]] for k in _K.ROWS}
+        self._tel = {
+            "z1": self._rows["z1"],
+            "z2": self._rows["z2"],
+            "alpha": self._rows["alpha"],
+            "envelope": self._rows["bound"],
+            "weight_norms": self._norms,
+            "robust_gain": self.phi,
+            "index1": self.index1,
+            "index2": self.index2,
+            "xi_hat": self.xi_hat,
+            "clamped": self._clamped_i8,
+        }
 
     def set_effectiveness(self, xi_hat: np.ndarray) -> None:
         self.xi_hat = np.clip(np.asarray(xi_hat, dtype=float), self.xi_min, 1.0)
+        self._xi_changed = True
+        if "xi_hat" in self._tel:
+            self._tel["xi_hat"] = self.xi_hat
 
     # ------------------------------------------------------------------ step
     def compute(self, t: float, state: State, ref: RefSample) -> np.ndarray:
+        if self.backend == "numba":
+            return self._compute_compiled(t, state, ref)
+        return self._compute_numpy(t, state, ref)
+
+    def _compute_compiled(self, t: float, state: State, ref: RefSample) -> np.ndarray:
+        """The same step as :meth:`_compute_numpy`, its arithmetic in numba kernels."""
+        g, dyn, rows, V, B, P, F = self.gains, self.dyn, self._rows, self._V, self._B, self._P, self._F
+        q, v = state.q, state.v
+        e = rows["e"]
+        e[:] = dyn.error(q, ref.q)
+        if self._steps == 0:
+            self.transformation.check_initial(e)
+            P[5] = self.dt
+        if self._xi_changed:
+            rows["xi_hat"][:] = self.xi_hat
+            self._xi_changed = False
+        rows["v"][:] = v
+        rows["vd"][:] = ref.v
+        if dyn.flat:
+            rows["qd_t"][:] = ref.q
+            rows["q_t"][:] = q
+        else:
+            rows["qd_t"][:] = dyn.tangent(ref.q)
+            rows["q_t"][:] = dyn.tangent(q)
+        P[16] = t
+        if F[5]:  # braking limit needs the nominal G0 and diag(M0)
+            rows["gravity"][:] = dyn.gravity(q)
+            rows["m_diag"][:] = dyn.mass_diagonal(q)
+        filt = g.command_filter > 0
+        F[6] = filt and self._steps > 0
+        W1, W2, c1, c2, X1, X2, O1, O2 = self._W1, self._W2, self.feat1.centres, self.feat2.centres, self._X1, self._X2, self._Om1, self._Om2
+        n_viol = _K.packed_pre(V, B, P, F, W1, W2, c1, c2, X1, X2, O1, O2)
+        if filt and self._steps == 0:  # the filter starts at the first virtual velocity
+            rows["alpha_f"][:] = rows["alpha"]
+            F[6] = 1
+            n_viol = _K.packed_pre(V, B, P, F, W1, W2, c1, c2, X1, X2, O1, O2)
+        if n_viol or self._open:
+            self._track_envelope(t, e, rows["bound"], B[1])
+        rows["u"][:] = dyn.inverse_dynamics(q, v, rows["w"])
+        if _K.finish_torque(V, B) and g.torque_scaling:
+            u = rows["u"]
+            hv = dyn.nonlinear(q, v) / self.xi_hat
+            u[:] = hv + self._fit_scale(u - hv, hv) * (u - hv)
+        _K.packed_adapt(V, B, self._I, P, F, W1, W2, O1, O2, self._norms)
+        self._clamped_i8[:] = B[0]
+        self._steps += 1
+        self._t_last = t
+        return rows["u"].copy()
+
+    def _compute_numpy(self, t: float, state: State, ref: RefSample) -> np.ndarray:
+        """Reference implementation: vectorised numpy, one allocation per intermediate."""
         g, dt, dyn = self.gains, self.dt, self.dyn
         q, v = state.q, state.v
         e = dyn.error(q, ref.q)
@@ -238,7 +350,8 @@ class RLPPFTC(Controller):
             self.transformation.check_initial(e)
         tr = self.transformation(t, e)
         z1, varpi, h = tr.z1, tr.varpi, tr.h
-        self._track_envelope(t, e, tr.bound, tr.violated, tr.clamped)
+        self._track_envelope(t, e, tr.bound, tr.violated)
+        self._clamped_samples += tr.clamped
 
         # ---- step 1: virtual velocity
         q_d = dyn.tangent(ref.q)
@@ -359,12 +472,14 @@ class RLPPFTC(Controller):
         return np.stack([np.linalg.norm(W, axis=0) for W in (self.W_U1, self.W_C1, self.W_A1, self.W_U2, self.W_C2, self.W_A2)])
 
     # ------------------------------------------------------------------ envelope
-    def _track_envelope(self, t: float, e: np.ndarray, bound: np.ndarray, violated: np.ndarray, clamped: np.ndarray) -> None:
-        self._clamped_samples += clamped
-        for i in np.flatnonzero(violated | np.isin(np.arange(self.n), list(self._open))):
+    def _track_envelope(self, t: float, e: np.ndarray, bound: np.ndarray, violated: np.ndarray) -> None:
+        """Record each episode of an error at or beyond its envelope (onset, end, worst size)."""
+        if not (self._open or violated.any()):
+            return
+        for i in range(self.n):
+            ep = self._open.get(i)
             if violated[i]:
                 ratio = float(abs(e[i]) / bound[i])
-                ep = self._open.get(i)
                 if ep is None:
                     ep = {"joint": self.robot.joint_names[i], "t_start": float(t), "t_end": None, "max_ratio": ratio, "max_error": float(abs(e[i]))}
                     self._open[i] = ep
@@ -372,7 +487,7 @@ class RLPPFTC(Controller):
                 else:
                     ep["max_ratio"] = max(ep["max_ratio"], ratio)
                     ep["max_error"] = max(ep["max_error"], float(abs(e[i])))
-            else:
+            elif ep is not None:
                 self._open.pop(i)["t_end"] = float(t)
 
     # ------------------------------------------------------------------ outputs
@@ -394,5 +509,6 @@ class RLPPFTC(Controller):
                 "torque_saturated_s": dict(zip(names, (self._torque_sat_steps * self.dt).tolist())),
             },
             "final_weight_norms": {k: v.tolist() for k, v in zip(self.WEIGHT_NAMES, self._weight_norms())},
+            "backend": self.backend,
             "final_robust_gain": self.phi.tolist(),
         }
