@@ -93,6 +93,23 @@ class FaultSchedule:
                 raise ValueError(f"fault on joint index {f.joint}, but the robot has {self.n} joints")
         self._latched: dict[int, float] = {}
         self._by_joint = [[f for f in self.faults if f.joint == i] for i in range(self.n)]
+        # the active set only changes at a start or an end: cache it per interval
+        edges = {f.start for f in self.faults} | {f.end for f in self.faults if f.end is not None}
+        self._edges = np.array(sorted(edges))
+        self._cache_key = -1
+        self._cache: list[tuple[int, Fault]] = []
+        self._codes = np.zeros(self.n, dtype=np.int8)
+
+    def _active(self, t: float) -> list[tuple[int, "Fault"]]:
+        """(joint, fault) pairs active at ``t``, cached between fault edges."""
+        key = int(np.searchsorted(self._edges, t, side="right"))
+        if key != self._cache_key:
+            self._cache = [(i, f) for i in range(self.n) if (f := self.active_fault(i, t)) is not None]
+            self._codes = np.zeros(self.n, dtype=np.int8)
+            for i, f in self._cache:
+                self._codes[i] = MODE_CODE[f.mode]
+            self._cache_key = key
+        return self._cache
 
     def reset(self) -> None:
         self._latched.clear()
@@ -115,10 +132,7 @@ class FaultSchedule:
             tau[:] = u
         if not self.faults:
             return tau
-        for i in range(self.n):
-            f = self.active_fault(i, t)
-            if f is None:
-                continue
+        for i, f in self._active(t):
             key = id(f)
             if f.mode == "loe":
                 tau[i] = f.effectiveness * u[i]
@@ -137,12 +151,10 @@ class FaultSchedule:
 
     def mode_codes(self, t: float) -> np.ndarray:
         """Per joint, the index in :data:`MODES` of the active mode at ``t``."""
-        out = np.zeros(self.n, dtype=np.int8)
-        for i in range(self.n):
-            f = self.active_fault(i, t)
-            if f is not None:
-                out[i] = MODE_CODE[f.mode]
-        return out
+        if not self.faults:
+            return np.zeros(self.n, dtype=np.int8)
+        self._active(t)
+        return self._codes.copy()
 
     def true_effectiveness(self, t: float) -> np.ndarray:
         """``xi zeta`` per joint at ``t`` (0 under TLOE): the truth a diagnoser estimates."""

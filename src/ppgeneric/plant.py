@@ -241,18 +241,25 @@ class Plant:
         if np.any(lim <= 0):
             raise ValueError(f"torque limits must be positive, got {lim}")
         self.torque_limit = lim
+        self._neg_limit = -lim
+        self._unlimited = bool(np.all(np.isinf(lim)))
         self.viscous = np.broadcast_to(np.asarray(self.perturbation.viscous, float), (n,)).copy()
         self.coulomb = np.broadcast_to(np.asarray(self.perturbation.coulomb, float), (n,)).copy()
         self.coulomb_velocity = float(self.perturbation.coulomb_velocity)
         self._has_friction = bool(np.any(self.viscous) or np.any(self.coulomb))
-        self._tau = np.zeros(n)
+        from .controllers.controller import is_flat  # structural helper only, no controller state
+
+        #: revolute/prismatic joints only: ``pin.integrate(q, d) == q + d`` exactly
+        self.flat = is_flat(self.model)
 
     # ---------------------------------------------------------------- actuation
     def reset(self) -> None:
         self.faults.reset()
 
     def saturate(self, u: np.ndarray) -> np.ndarray:
-        return np.clip(u, -self.torque_limit, self.torque_limit)
+        if self._unlimited:
+            return np.array(u, dtype=float, copy=True)
+        return np.minimum(np.maximum(u, self._neg_limit), self.torque_limit)
 
     def actuate(self, t: float, u: np.ndarray) -> np.ndarray:
         """Applied actuator torque ``tau`` for command ``u`` at ``t``: saturation, then faults."""
@@ -262,33 +269,39 @@ class Plant:
         return self.viscous * v + self.coulomb * np.tanh(v / self.coulomb_velocity)
 
     # ---------------------------------------------------------------- dynamics
-    def acceleration(self, t: float, q: np.ndarray, v: np.ndarray, tau: np.ndarray) -> np.ndarray:
-        """Joint accelerations of the true arm under actuator torque ``tau`` at time ``t``."""
-        total = tau + self.disturbance(t)
+    def acceleration(self, t: float, q: np.ndarray, v: np.ndarray, tau: np.ndarray, d: np.ndarray | None = None) -> np.ndarray:
+        """Joint accelerations of the true arm under actuator torque ``tau`` at time ``t``.
+
+        ``d`` is the disturbance at ``t`` if the caller has it already.
+        """
+        total = tau + (self.disturbance(t) if d is None else d)
         if self._has_friction:
-            total = total - self.friction(v)
+            total -= self.friction(v)
         return pin.aba(self.model, self.data, q, v, total)
+
+    def _integrate(self, q: np.ndarray, dq: np.ndarray) -> np.ndarray:
+        return q + dq if self.flat else pin.integrate(self.model, q, dq)
 
     def step(
         self, t: float, q: np.ndarray, v: np.ndarray, tau: np.ndarray, dt: float, integrator: str = "rk4"
     ) -> tuple[np.ndarray, np.ndarray]:
         """Advance ``(q, v)`` by ``dt`` [s] with the actuator torque ``tau`` held constant."""
-        model = self.model
         if integrator == "rk4":
-            a1 = self.acceleration(t, q, v, tau)
             h = 0.5 * dt
+            d0, dm, d1 = self.disturbance(t), self.disturbance(t + h), self.disturbance(t + dt)
+            a1 = self.acceleration(t, q, v, tau, d0)
             v2 = v + h * a1
-            a2 = self.acceleration(t + h, pin.integrate(model, q, h * v), v2, tau)
+            a2 = self.acceleration(t + h, self._integrate(q, h * v), v2, tau, dm)
             v3 = v + h * a2
-            a3 = self.acceleration(t + h, pin.integrate(model, q, h * v2), v3, tau)
+            a3 = self.acceleration(t + h, self._integrate(q, h * v2), v3, tau, dm)
             v4 = v + dt * a3
-            a4 = self.acceleration(t + dt, pin.integrate(model, q, dt * v3), v4, tau)
-            q_next = pin.integrate(model, q, (dt / 6.0) * (v + 2.0 * v2 + 2.0 * v3 + v4))
-            v_next = v + (dt / 6.0) * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
+            a4 = self.acceleration(t + dt, self._integrate(q, dt * v3), v4, tau, d1)
+            q_next = self._integrate(q, (dt / 6.0) * (v + 2.0 * (v2 + v3) + v4))
+            v_next = v + (dt / 6.0) * (a1 + 2.0 * (a2 + a3) + a4)
             return q_next, v_next
-        if integrator == "euler":  # semi-implicit (symplectic) Euler
+        if integrator == "euler":  # semi-implicit Euler
             v_next = v + dt * self.acceleration(t, q, v, tau)
-            return pin.integrate(model, q, dt * v_next), v_next
+            return self._integrate(q, dt * v_next), v_next
         raise ValueError(f"unknown integrator {integrator!r}; valid: {', '.join(INTEGRATORS)}")
 
     # ---------------------------------------------------------------- energy

@@ -32,8 +32,16 @@ class Reference:
     def offset(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # pragma: no cover
         raise NotImplementedError
 
+    _flat: bool | None = None
+
     def sample(self, t: float) -> RefSample:
         d, dv, da = self.offset(t)
+        if self._flat is None:
+            from .controllers.controller import is_flat
+
+            self._flat = is_flat(self.model)
+        if self._flat:
+            return RefSample(self.home + d, dv, da)
         return RefSample(pin.integrate(self.model, self.home, d), dv, da)
 
     __call__ = sample
@@ -68,13 +76,15 @@ class SinusoidReference(Reference):
         for i, ts in enumerate(self.terms):
             for j, (a, w, p) in enumerate(ts):
                 self._A[i, j], self._w[i, j], self._p[i, j] = a, w, p
+        self._Aw = self._A * self._w
+        self._Aw2 = self._Aw * self._w
 
     def offset(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         ph = self._w * t + self._p
         c, s = np.cos(ph), np.sin(ph)
         d = self.offset_ + (self._A * c).sum(axis=1)
-        dv = -(self._A * self._w * s).sum(axis=1)
-        da = -(self._A * self._w**2 * c).sum(axis=1)
+        dv = -(self._Aw * s).sum(axis=1)
+        da = -(self._Aw2 * c).sum(axis=1)
         return d, dv, da
 
     def max_velocity(self) -> np.ndarray:

@@ -11,13 +11,14 @@ arrays allocated once.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Callable
 
 import numpy as np
 import pinocchio as pin
 
-from .controllers.controller import Controller, State
+from .controllers.controller import Controller, State, is_flat
 from .plant import INTEGRATORS, Plant
 from .reference import Reference
 
@@ -157,7 +158,8 @@ def simulate(
     max_speed = np.broadcast_to(np.asarray(max_speed, dtype=float), (nv,))
 
     K = int(round(horizon / control_dt))
-    h = control_dt / int(substeps)
+    n_sub = int(substeps)
+    h = control_dt / n_sub
     rec = {
         "t": np.empty(K),
         "q": np.empty((K, nq)),
@@ -177,6 +179,7 @@ def simulate(
     qm, vm = meas(0.0, q, v)
     controller.reset(0.0, State(qm, vm), control_dt)
     has_faults = bool(plant.faults)
+    flat = is_flat(model)
 
     bar = None
     callback = progress if callable(progress) else None
@@ -192,16 +195,17 @@ def simulate(
         qm, vm = meas(t, q, v)
         u = controller.compute(t, State(qm, vm), ref)
         tau = plant.actuate(t, u)
+        d_now = plant.disturbance(t)
         rec["t"][k] = t
         rec["q"][k] = q
         rec["v"][k] = v
         rec["q_ref"][k] = ref.q
         rec["v_ref"][k] = ref.v
         rec["a_ref"][k] = ref.a
-        rec["error"][k] = pin.difference(model, ref.q, q)
+        rec["error"][k] = q - ref.q if flat else pin.difference(model, ref.q, q)
         rec["commanded_torque"][k] = u
         rec["applied_torque"][k] = tau
-        rec["disturbance"][k] = plant.disturbance(t)
+        rec["disturbance"][k] = d_now
         if has_faults:
             rec["fault_mode"][k] = plant.faults.mode_codes(t)
         tel = controller.telemetry()
@@ -211,17 +215,18 @@ def simulate(
             for key, val in tel.items():
                 signals[key][k] = val
         k_done = k + 1
-        if not np.all(np.isfinite(u)):
-            j = int(np.flatnonzero(~np.isfinite(u))[0])
+        if not math.isfinite(float(u.sum())):
+            bad_u = np.flatnonzero(~np.isfinite(u))
+            j = int(bad_u[0]) if bad_u.size else int(np.argmax(np.abs(u)))
             divergence = Divergence(t, names[j], "the controller's command is NaN or inf")
             break
-        for s in range(int(substeps)):
+        for s in range(n_sub):
             ts = t + s * h
             if s:
                 tau = plant.actuate(ts, u)
             q, v = plant.step(ts, q, v, tau, h, integrator)
-        bad = ~np.isfinite(v) | (np.abs(v) > max_speed)
-        if np.any(bad) or not np.all(np.isfinite(q)):
+        if not (np.abs(v) <= max_speed).all() or not math.isfinite(float(q.sum())):
+            bad = ~np.isfinite(v) | (np.abs(v) > max_speed)
             j = int(np.flatnonzero(bad)[0]) if np.any(bad) else 0
             reason = (
                 "state became NaN or inf"
