@@ -69,28 +69,45 @@ def plot_tracking(path: Path, result: SimulationResult, model=None) -> None:
 
 
 def plot_errors(path: Path, result: SimulationResult, steady_from: float) -> None:
-    fig, axes = _grid(result.n)
+    """Errors inside their envelopes: the whole run (left) and the steady window zoomed (right)."""
+    n = result.n
+    fig, axes = plt.subplots(n, 2, figsize=(11, max(2.5, 2.0 * n)), sharex="col", squeeze=False, gridspec_kw={"width_ratios": [3, 2]})
     env = result.signals.get("envelope")
-    for i, ax in enumerate(axes):
+    t = result.t
+    late = t >= steady_from - 1e-12
+    for i in range(n):
         e = result.error[:, i]
-        ax.plot(result.t, e, lw=1.2, label="error e")
-        if env is not None:
-            b = np.where(np.isfinite(env[:, i]), env[:, i], np.nan)
-            ax.plot(result.t, b, "r--", lw=1, label="envelope ±tan(ℵ)")
-            ax.plot(result.t, -b, "r--", lw=1)
-        late = result.t >= min(steady_from, result.t[-1])
-        span = np.max(np.abs(e)) if not np.any(late) else max(np.max(np.abs(e[late])) * 4, 1e-4)
-        lim = max(span, np.max(np.abs(e[: max(1, len(e) // 50)])) if len(e) else span)
-        if env is not None and np.any(late):
-            lim = max(lim, float(np.nanmax(np.abs(env[late, i])) * 1.2))
-        ax.set_ylim(-1.05 * lim, 1.05 * lim)
-        _shade_faults(ax, result, i)
-        ax.axvline(steady_from, color="grey", lw=0.8, ls=":")
-        ax.set_ylabel(f"{result.joint_names[i]}\n[rad]")
-        ax.grid(alpha=0.3)
-    axes[0].legend(loc="upper right", fontsize=8)
-    axes[0].set_title(f"{result.controller_name}: tracking error inside its envelope (dotted line: T_d)")
-    axes[-1].set_xlabel("t [s]")
+        b = None if env is None else np.where(np.isfinite(env[:, i]), env[:, i], np.nan)
+        for col, ax in enumerate(axes[i]):
+            mask = slice(None) if col == 0 else late
+            if col == 1 and not np.any(late):
+                ax.set_visible(False)
+                continue
+            ax.plot(t[mask], e[mask], lw=1.2, label="error e")
+            if b is not None:
+                ax.plot(t[mask], b[mask], "r--", lw=1, label="envelope ±tan(ℵ)")
+                ax.plot(t[mask], -b[mask], "r--", lw=1)
+            if col == 0:
+                lim = np.max(np.abs(e)) * 1.1 if len(e) else 1.0
+                if b is not None and np.any(late) and np.any(np.isfinite(b[late])):
+                    lim = max(lim, float(np.nanmax(b[late])) * 1.2)
+                ax.set_ylim(-lim, lim)
+                ax.axvline(steady_from, color="grey", lw=0.8, ls=":")
+                ax.set_ylabel(f"{result.joint_names[i]}\n[rad]")
+            else:
+                span = float(np.max(np.abs(e[late]))) * 1.5 or 1e-6
+                ax.set_ylim(-span, span)
+                if b is not None and np.nanmin(b[late]) > span:
+                    ax.text(0.02, 0.9, f"envelope ±{np.nanmin(b[late]):.3g} rad (off scale)", transform=ax.transAxes, fontsize=8, color="r")
+            _shade_faults(ax, result, i)
+            if col == 1:
+                ax.set_xlim(t[late][0], t[-1])
+            ax.grid(alpha=0.3)
+    axes[0, 0].legend(loc="upper right", fontsize=8)
+    axes[0, 0].set_title(f"{result.controller_name}: tracking error inside its envelope (dotted: T_d)")
+    axes[0, 1].set_title(f"steady window t ≥ {steady_from:g} s (zoomed)")
+    axes[-1, 0].set_xlabel("t [s]")
+    axes[-1, 1].set_xlabel("t [s]")
     _save(fig, path)
 
 
