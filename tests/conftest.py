@@ -20,6 +20,7 @@ from ppgeneric.reference import RefSample
 
 REPO = Path(__file__).resolve().parents[1]
 TWO_LINK_URDF = REPO / "urdf" / "two_link.urdf"
+SCENARIOS = REPO / "scenarios"
 
 #: The paper's Table II [kg, kg m^2, m] and gravity [m/s^2].
 TABLE_II = dict(m1=1.8, m2=1.6, J1=0.6, J2=0.8, L1=1.7, L2=1.5, Lc1=1.2, Lc2=0.8, g=9.8)

@@ -26,7 +26,7 @@ class JointNotFound(PPGenericError, KeyError):
     def __init__(self, name: str, valid: list[str], what: str = "joint") -> None:
         self.name = name
         self.valid = list(valid)
-        super().__init__(f"unknown {what} {name!r}; the robot's joints are: {', '.join(self.valid)}")
+        super().__init__(f"unknown {what} {name!r}; the robot's {what}s are: {', '.join(self.valid)}")
 
     def __str__(self) -> str:  # KeyError quotes its argument; keep the message readable
         return str(self.args[0])

@@ -476,6 +476,11 @@ def build(sc: Scenario, robot: Robot | None = None) -> Setup:
     lim = torque_limit_of(sc, robot)
     try:
         plant = Plant(robot, build_perturbation(sc, robot), build_disturbance(sc, n), build_faults(sc, robot), lim)
+    except ScenarioError:
+        raise  # already names its key
+    except JointNotFound as e:
+        key = f"plant.perturbation.links.{e.name}" if e.name in sc.plant.perturbation.links else "plant"
+        raise ScenarioError(f"{key}: {e}") from None
     except PPGenericError as e:
         raise ScenarioError(f"plant: {e}") from None
     except ValueError as e:
@@ -494,7 +499,7 @@ def build(sc: Scenario, robot: Robot | None = None) -> Setup:
     ctx = {"T_d": sc.simulation.T_d, "torque_limit": lim, "home": reference.home}
     try:
         controller = spec.factory(robot, params, ctx)
-    except (ValueError, PPGenericError) as e:
+    except (ValueError, TypeError, PPGenericError) as e:  # TypeError: e.g. a gain given as a string
         raise ScenarioError(f"controller: {e}") from None
     return Setup(
         scenario=sc,
