@@ -84,6 +84,23 @@ class RLPPFTCParams(_Params):
         unknown = sorted(set(v) - _GAIN_FIELDS)
         if unknown:
             raise ValueError(f"unknown gain(s) {unknown}; valid gains: {', '.join(sorted(_GAIN_FIELDS))}")
+        types = {f.name: f.type for f in fields(RLPPFTCGains)}
+        for name, val in v.items():
+            want = types[name] if isinstance(types[name], str) else types[name].__name__
+            if want == "bool":
+                ok = isinstance(val, bool)
+            elif want == "str":
+                ok = isinstance(val, str)
+            elif want == "int":
+                ok = isinstance(val, int) and not isinstance(val, bool)
+            else:
+                ok = isinstance(val, (int, float)) and not isinstance(val, bool)
+            if not ok:
+                raise ValueError(f"gain {name!r} must be a {want}, got {val!r}")
+        try:
+            RLPPFTCGains(**v)
+        except ValueError as e:
+            raise ValueError(str(e)) from None
         return v
 
 
