@@ -1,0 +1,1008 @@
+"""Robustness campaigns: Monte Carlo sweeps over scenarios, run on Dask distributed.
+
+A sweep file (TOML, validated like a scenario: unknown keys and bad values
+raise :class:`~ppgeneric.errors.ScenarioError`) names a base scenario and the
+axes to vary::
+
+    name = "paper_campaign"
+    base = "paper_2dof_nofault.toml"      # relative to the sweep file
+
+    [override]                            # merged into the base, for every case
+    simulation.horizon = 8.0
+
+    [grid]                                # every combination of the grid axes ...
+    controllers = ["rl_ppftc", {kind = "ctc", omega = 20.0, label = "ctc_fast"}]
+    controller_params = {clamp_fraction = 0.8}   # to every controller that has the parameter
+    T_d = [1.0, 2.0]
+    initial = [{q = [-1.3, 0.7], v = [0.0, 0.0]}, {error = [0.3, -0.3]}]
+
+    [grid.faults]                         # Table I mode x joint x start time
+    modes = "all"                         # "normal" (no fault) counts once
+    joints = "all"
+    starts = [1.0, 5.0]
+
+    [random]                              # ... times `samples` random draws
+    samples = 5
+    seed = 2026
+    perturbation_seed = true
+    perturbation_size = [0.1, 0.3]        # uniform in [lo, hi], or a number
+    disturbance_seed = false              # seeds of the base's noise disturbances
+    intermittent_seed = false             # seeds of the base's intermittent faults
+
+    [success]                             # "error inside the envelope after T_d"
+    aleph_inf = 0.78                      # bound tan(aleph_inf) [rad] on t >= T_d
+
+Axis semantics: a controller entry is a registered name (that controller with
+its registry defaults), ``"base"`` (the base scenario's controller table), or
+a table ``{kind = ..., label = ..., <params>}`` (a gain set); ``"all"`` means
+every registered controller. ``controller_params`` go to every controller
+whose parameter model has them (an entry's own parameters win); the base's
+controller table is not inherited, so each case says exactly what its
+controller was given. ``grid.faults`` replaces the base's
+``[[faults]]``. A ``T_d`` value sets ``simulation.T_d`` and the steady window
+``metrics.steady_from``. An ``initial`` entry replaces the ``[initial]``
+table. Random draws are common random numbers: sample ``k`` gives every grid
+point the same plant, disturbance and intermittent-fault seeds, so that
+controllers are compared on the same plants.
+
+Each case is the fully validated scenario dict; its id is a hash of that dict
+(and of the URDF text), so resuming is by content: a case whose result file
+exists is not run again, whatever order or sweep file produced it.
+
+Output folder ``OUT/``::
+
+    sweep.json            the sweep as expanded: every case id and its axis values
+    cases/<id>.json       one finished case: status, error and traceback, the scenario,
+                          metrics, success, ppgeneric version, wall time (written atomically)
+    cases/<id>.toml       the same scenario as a file: ``ppgeneric run cases/<id>.toml``
+                          reruns that case alone
+    results.csv           one row per case (rebuilt from cases/ after every sweep)
+    report/report.md      summary report with plots and the worst cases
+
+Cases run through ``distributed``: ``run_sweep`` starts a
+``LocalCluster`` sized to the machine when no scheduler address is given, or
+connects to the address given; everything after the ``Client`` is the same code.
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import hashlib
+import json
+import math
+import os
+import socket
+import subprocess
+import tempfile
+import time
+import traceback
+import uuid
+from dataclasses import dataclass, field
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+import tomllib
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+from . import __version__
+from .errors import ScenarioError
+from .faults import MODES, TOTAL_LOSS
+from .io import atomic_write_json, atomic_write_text, to_jsonable
+
+#: statuses of a finished case (not run again on resume); "lost" (the worker died) is retried
+FINISHED = ("ok", "diverged", "failed")
+FAULT_MODES = tuple(m for m in MODES if m != "normal")
+
+#: fault parameters used when a sweep file does not give them: the paper's 70 % effectiveness,
+#: a 2 N m bias, a stuck actuator holding the command it had when the fault started
+DEFAULT_FAULT_PARAMS: dict[str, dict[str, float]] = {
+    "loe": {"effectiveness": 0.7},
+    "bias": {"value": 2.0},
+    "stuck": {},
+    "outage": {},
+}
+
+
+def fault_class(mode: str | None) -> str:
+    """``none``, ``PLOE`` (loe, bias) or ``TLOE`` (stuck, outage), as in :mod:`ppgeneric.faults`."""
+    if mode in (None, "normal", "none"):
+        return "none"
+    if mode == "base":
+        return "base"
+    return "TLOE" if mode in TOTAL_LOSS else "PLOE"
+
+
+# --------------------------------------------------------------------------- sweep file model
+
+
+class _Model(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+class FaultGrid(_Model):
+    """Fault axis: every mode x joint x start time (plus one fault-free case for ``normal``)."""
+
+    modes: list[str] | Literal["all"] = "all"
+    joints: list[str] | Literal["all"] = "all"
+    starts: list[float] = Field(default_factory=lambda: [1.0])
+    duration: float | None = Field(default=None, description="fault length [s]; default permanent")
+    params: dict[str, dict[str, float]] = Field(default_factory=dict)
+
+    @field_validator("modes")
+    @classmethod
+    def _modes(cls, v):
+        if v != "all":
+            bad = [m for m in v if m not in MODES]
+            if bad:
+                raise ValueError(f"unknown fault mode(s) {bad}; valid: {', '.join(MODES)} or \"all\"")
+            if not v:
+                raise ValueError("needs at least one mode")
+        return v
+
+    @field_validator("starts")
+    @classmethod
+    def _starts(cls, v):
+        if not v or any(not (math.isfinite(s) and s >= 0) for s in v):
+            raise ValueError(f"needs one or more fault start times >= 0 s, got {v}")
+        return v
+
+    @field_validator("duration")
+    @classmethod
+    def _dur(cls, v):
+        if v is not None and not v > 0:
+            raise ValueError(f"must be > 0 s, got {v}")
+        return v
+
+    @field_validator("params")
+    @classmethod
+    def _params(cls, v):
+        bad = sorted(set(v) - set(FAULT_MODES))
+        if bad:
+            raise ValueError(f"parameters for unknown mode(s) {bad}; valid: {', '.join(FAULT_MODES)}")
+        allowed = {"effectiveness", "value", "amplitude", "omega"}
+        for mode, p in v.items():
+            extra = sorted(set(p) - allowed)
+            if extra:
+                raise ValueError(f"{mode}: unknown fault parameter(s) {extra}; valid: {', '.join(sorted(allowed))}")
+        return v
+
+    def mode_list(self) -> list[str]:
+        return list(MODES) if self.modes == "all" else list(self.modes)
+
+    def params_of(self, mode: str) -> dict[str, float]:
+        return {**DEFAULT_FAULT_PARAMS.get(mode, {}), **self.params.get(mode, {})}
+
+
+class Grid(_Model):
+    """Grid axes; an absent axis keeps the base scenario's value."""
+
+    controllers: list[str | dict[str, Any]] | Literal["all"] = Field(default_factory=lambda: ["base"])
+    controller_params: dict[str, Any] = Field(
+        default_factory=dict,
+        description="parameters given to every grid controller whose parameter model has them (an entry's own win)",
+    )
+    faults: FaultGrid | None = None
+    T_d: list[float] | None = None
+    initial: list[dict[str, Any]] | None = None
+
+    @field_validator("T_d")
+    @classmethod
+    def _td(cls, v):
+        if v is not None and (not v or any(not (math.isfinite(x) and x > 0) for x in v)):
+            raise ValueError(f"needs one or more T_d values > 0 s, got {v}")
+        return v
+
+    @field_validator("controllers")
+    @classmethod
+    def _ctrl(cls, v):
+        from .controllers.registry import REGISTRY, controller_names
+
+        if v == "all":
+            return v
+        if not v:
+            raise ValueError("needs at least one controller")
+        for k, c in enumerate(v):
+            kind = c if isinstance(c, str) else c.get("kind")
+            if kind == "base":
+                continue
+            if kind not in REGISTRY:
+                raise ValueError(f"entry {k}: unknown controller {kind!r}; valid: {', '.join(controller_names())}, \"base\" or \"all\"")
+            if isinstance(c, dict) and "label" in c and not isinstance(c["label"], str):
+                raise ValueError(f"entry {k}: label must be a string, got {c['label']!r}")
+        return v
+
+    @field_validator("initial")
+    @classmethod
+    def _init(cls, v):
+        if v is not None and not v:
+            raise ValueError("needs at least one initial condition")
+        return v
+
+
+class RandomAxes(_Model):
+    """Random axes: ``samples`` seeded draws, crossed with the grid."""
+
+    samples: int = 1
+    seed: int = 0
+    perturbation_seed: bool = False
+    perturbation_size: float | tuple[float, float] | None = None
+    disturbance_seed: bool = False
+    intermittent_seed: bool = False
+
+    @field_validator("samples")
+    @classmethod
+    def _n(cls, v):
+        if v < 1:
+            raise ValueError(f"must be >= 1, got {v}")
+        return v
+
+    @field_validator("perturbation_size")
+    @classmethod
+    def _size(cls, v):
+        lo, hi = (v, v) if isinstance(v, (int, float)) or v is None else v
+        if v is not None and not (0 <= lo <= hi < 1):
+            raise ValueError(f"relative perturbation size(s) must satisfy 0 <= lo <= hi < 1, got {v}")
+        return v
+
+    @model_validator(mode="after")
+    def _varies(self):
+        varies = self.perturbation_seed or self.disturbance_seed or self.intermittent_seed or isinstance(self.perturbation_size, tuple)
+        if self.samples > 1 and not varies:
+            raise ValueError(
+                f"samples = {self.samples} but no random axis is on: every sample would be the same case; "
+                "set perturbation_seed, disturbance_seed, intermittent_seed = true or perturbation_size = [lo, hi]"
+            )
+        return self
+
+
+class SuccessSection(_Model):
+    """Success = the run completed and every joint's ``|e|`` stayed below the bound on ``t >= T_d``."""
+
+    aleph_inf: float = 0.78
+    bound: float | None = Field(default=None, description="bound [rad]; default tan(aleph_inf)")
+
+    @field_validator("aleph_inf")
+    @classmethod
+    def _al(cls, v):
+        if not 0 < v < math.pi / 2:
+            raise ValueError(f"must be in (0, pi/2) rad, got {v}")
+        return v
+
+    @field_validator("bound")
+    @classmethod
+    def _b(cls, v):
+        if v is not None and not v > 0:
+            raise ValueError(f"must be > 0 rad, got {v}")
+        return v
+
+    def value(self) -> float:
+        return float(self.bound) if self.bound is not None else math.tan(self.aleph_inf)
+
+
+class ReportSection(_Model):
+    worst: int = 10
+
+    @field_validator("worst")
+    @classmethod
+    def _w(cls, v):
+        if v < 0:
+            raise ValueError(f"must be >= 0, got {v}")
+        return v
+
+
+class Sweep(_Model):
+    """A whole sweep file."""
+
+    name: str
+    description: str = ""
+    base: str = Field(description="base scenario TOML, relative to the sweep file")
+    override: dict[str, Any] = Field(default_factory=dict)
+    grid: Grid = Field(default_factory=Grid)
+    random: RandomAxes = Field(default_factory=RandomAxes)
+    success: SuccessSection = Field(default_factory=SuccessSection)
+    report: ReportSection = Field(default_factory=ReportSection)
+
+    #: folder of the sweep file (``base`` is resolved from here)
+    base_dir: str = "."
+
+    @property
+    def base_path(self) -> Path:
+        p = Path(self.base)
+        return p if p.is_absolute() else Path(self.base_dir) / p
+
+
+def _format_validation(err: ValidationError, where: str) -> str:
+    lines = []
+    for e in err.errors():
+        key = ".".join(str(p) for p in e["loc"]) or "(top level)"
+        msg = "unknown key" if e["type"] == "extra_forbidden" else "required key is missing" if e["type"] == "missing" else e["msg"]
+        got = e.get("input")
+        got_s = "" if e["type"] == "missing" or isinstance(got, dict) else f" (got {got!r})"
+        lines.append(f"  {key}: {msg}{got_s}")
+    return f"invalid sweep {where}:\n" + "\n".join(lines)
+
+
+def sweep_from_dict(data: dict, base_dir: str | Path = ".", where: str = "") -> Sweep:
+    """Validate a sweep given as a dict (e.g. from TOML)."""
+    try:
+        return Sweep.model_validate({**data, "base_dir": str(base_dir)})
+    except ValidationError as e:
+        raise ScenarioError(_format_validation(e, where or "(dict)")) from None
+
+
+def load_sweep(path: str | os.PathLike) -> Sweep:
+    """Read and validate a sweep TOML file."""
+    path = Path(path)
+    if not path.is_file():
+        raise ScenarioError(f"sweep file not found: {path}")
+    try:
+        data = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as e:
+        raise ScenarioError(f"{path} is not valid TOML: {e}") from None
+    return sweep_from_dict(data, path.parent.resolve(), str(path))
+
+
+# --------------------------------------------------------------------------- expansion
+
+
+@dataclass
+class Case:
+    """One case of a sweep: a scenario dict, where it came from, and its content id.
+
+    Attributes:
+        id: hash of the scenario dict (and URDF text): the same content, the same id.
+        scenario: the validated scenario dict (defaults filled), or the generated
+            dict when it does not validate (the case then fails with the message).
+        axes: the axis values that produced it (controller label, fault, T_d, ...).
+        base_dir: folder relative robot paths in ``scenario`` are resolved from.
+        urdf_sha256: hash of the URDF text for file robots, else ``None``.
+        invalid: the validation error of an invalid generated scenario.
+
+    """
+
+    id: str
+    scenario: dict
+    axes: dict
+    base_dir: str
+    urdf_sha256: str | None = None
+    invalid: str | None = None
+
+
+@dataclass
+class Expansion:
+    """The expanded sweep: its cases in run order and a count per axis."""
+
+    sweep: Sweep
+    cases: list[Case]
+    axis_sizes: dict[str, int]
+    duplicates: int = 0
+    urdf_texts: dict[str, str] = field(default_factory=dict)
+
+    def describe(self) -> str:
+        parts = " x ".join(f"{n} {k}" for k, n in self.axis_sizes.items())
+        dup = f" ({self.duplicates} duplicate(s) merged)" if self.duplicates else ""
+        return f"sweep {self.sweep.name!r}: {parts} = {len(self.cases)} cases{dup}"
+
+
+def _deep_merge(base: dict, patch: dict) -> dict:
+    out = copy.deepcopy(base)
+    for k, v in patch.items():
+        if isinstance(v, dict) and isinstance(out.get(k), dict):
+            out[k] = _deep_merge(out[k], v)
+        else:
+            out[k] = copy.deepcopy(v)
+    return out
+
+
+def canonical_json(obj: Any) -> str:
+    return json.dumps(to_jsonable(obj), sort_keys=True, separators=(",", ":"), allow_nan=False)
+
+
+def case_id(scenario: dict, urdf_sha256: str | None = None) -> str:
+    """Content id of a case: 16 hex digits of SHA-256 over the canonical JSON of the scenario (and URDF hash)."""
+    payload = canonical_json({"scenario": scenario, "urdf_sha256": urdf_sha256})
+    return hashlib.sha256(payload.encode()).hexdigest()[:16]
+
+
+def _controller_entries(grid: Grid, base_ctrl: dict) -> list[tuple[str, dict]]:
+    from .controllers.registry import REGISTRY, controller_names
+
+    raw = controller_names() if grid.controllers == "all" else grid.controllers
+
+    def with_common(d: dict) -> dict:
+        fields = REGISTRY[d["kind"]].params.model_fields
+        return {"kind": d["kind"], **{k: v for k, v in grid.controller_params.items() if k in fields}, **{k: v for k, v in d.items() if k != "kind"}}
+
+    out: list[tuple[str, dict]] = []
+    for c in raw:
+        if c == "base" or (isinstance(c, dict) and c.get("kind") == "base"):
+            out.append((c.get("label", base_ctrl["kind"]) if isinstance(c, dict) else base_ctrl["kind"], dict(base_ctrl)))
+        elif isinstance(c, str):
+            out.append((c, with_common({"kind": c})))
+        else:
+            d = dict(c)
+            label = d.pop("label", d["kind"])
+            out.append((label, with_common(d)))
+    used = {k for _, d in out if d["kind"] in REGISTRY for k in REGISTRY[d["kind"]].params.model_fields}
+    unused = sorted(set(grid.controller_params) - used)
+    if unused:
+        raise ScenarioError(f"grid.controller_params: {unused} is a parameter of none of the grid's controllers "
+                            f"({', '.join(sorted({d['kind'] for _, d in out}))})")
+    labels = [lab for lab, _ in out]
+    dup = sorted({lab for lab in labels if labels.count(lab) > 1})
+    if dup:
+        raise ScenarioError(f"grid.controllers: label(s) {dup} used more than once; give each gain set its own label = \"...\"")
+    return out
+
+
+def _fault_entries(fg: FaultGrid | None, joint_names: list[str]) -> list[tuple[dict, list[dict]]]:
+    if fg is None:
+        return [({"fault_mode": "base", "fault_joint": None, "fault_start": None}, None)]  # type: ignore[list-item]
+    joints = joint_names if fg.joints == "all" else fg.joints
+    bad = [j for j in joints if j not in joint_names]
+    if bad:
+        raise ScenarioError(f"grid.faults.joints: unknown joint(s) {bad}; the robot's joints are: {', '.join(joint_names)}")
+    out: list[tuple[dict, list[dict]]] = []
+    for mode in fg.mode_list():
+        if mode == "normal":
+            out.append(({"fault_mode": "normal", "fault_joint": None, "fault_start": None}, []))
+            continue
+        for j in joints:
+            for s in fg.starts:
+                f = {"joint": j, "mode": mode, "start": float(s), **fg.params_of(mode)}
+                if fg.duration is not None:
+                    f["end"] = float(s) + fg.duration
+                out.append(({"fault_mode": mode, "fault_joint": j, "fault_start": float(s)}, [f]))
+    return out
+
+
+def _random_draws(r: RandomAxes, k: int) -> dict:
+    """Draw the seeds and size of sample ``k`` (always drawn in the same order, so flags do not shift streams)."""
+    rng = np.random.default_rng([r.seed, k])
+    pseed, dseed, iseed = (int(x) for x in rng.integers(0, 2**31 - 1, size=3))
+    u = float(rng.uniform())
+    size = None
+    if r.perturbation_size is not None:
+        lo, hi = (r.perturbation_size, r.perturbation_size) if isinstance(r.perturbation_size, (int, float)) else r.perturbation_size
+        size = float(lo + (hi - lo) * u) if hi > lo else float(lo)
+    return {"sample": k, "perturbation_seed": pseed if r.perturbation_seed else None, "perturbation_size": size,
+            "disturbance_seed": dseed if r.disturbance_seed else None, "intermittent_seed": iseed if r.intermittent_seed else None}
+
+
+def _apply_random(d: dict, draw: dict) -> None:
+    pert = d.setdefault("plant", {}).setdefault("perturbation", {})
+    if draw["perturbation_seed"] is not None:
+        pert["seed"] = draw["perturbation_seed"]
+    if draw["perturbation_size"] is not None:
+        pert["random_size"] = draw["perturbation_size"]
+    if draw["disturbance_seed"] is not None:
+        for k, dist in enumerate(x for x in d.get("disturbance", []) if x.get("kind") == "noise"):
+            dist["seed"] = draw["disturbance_seed"] + k
+    if draw["intermittent_seed"] is not None:
+        for k, f in enumerate(d.get("intermittent_faults", [])):
+            f["seed"] = draw["intermittent_seed"] + k
+
+
+def _file_source(scenario: dict, base_dir: str) -> Path | None:
+    """Return the URDF file of a scenario dict (as :func:`~ppgeneric.scenario.resolve_robot_source`), or ``None``."""
+    src = str(scenario["robot"]["source"])
+    if src.lower().endswith(".urdf") or "/" in src:
+        p = Path(src)
+        return p if p.is_absolute() else Path(base_dir) / p
+    return None  # an example-robot-data name
+
+
+def _urdf_of(scenario: dict, base_dir: str) -> tuple[Path | None, str | None]:
+    """Return the URDF file of a scenario dict and the SHA-256 of its text (``None`` if unreadable or not a file)."""
+    p = _file_source(scenario, base_dir)
+    if p is None or not p.is_file():
+        return p, None
+    return p, hashlib.sha256(p.read_bytes()).hexdigest()
+
+
+def expand(sweep: Sweep) -> Expansion:
+    """All cases of a sweep, in run order (sample, fault, T_d, initial condition, controller).
+
+    Raises :class:`ScenarioError` for problems of the sweep itself (missing or
+    invalid base scenario, unknown joints, random axes with nothing to seed);
+    a generated scenario that does not validate becomes a case that will fail.
+    """
+    from .scenario import build_robot, scenario_from_dict, scenario_to_dict
+
+    path = sweep.base_path
+    if not path.is_file():
+        raise ScenarioError(f"base scenario not found: {path} (base = {sweep.base!r}, relative to {sweep.base_dir})")
+    try:
+        base_raw = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as e:
+        raise ScenarioError(f"base scenario {path} is not valid TOML: {e}") from None
+    base_dir = str(path.parent.resolve())
+    base = _deep_merge(base_raw, sweep.override)
+    base_sc = scenario_from_dict(base, base_dir, f"{path} with the sweep's [override]")
+    robot = build_robot(base_sc)
+    r = sweep.random
+    if r.disturbance_seed and not any(d.kind == "noise" for d in base_sc.disturbance):
+        raise ScenarioError("random.disturbance_seed: the base scenario has no disturbance of kind = \"noise\" to seed")
+    if r.intermittent_seed and not base_sc.intermittent_faults:
+        raise ScenarioError("random.intermittent_seed: the base scenario has no [[intermittent_faults]] to seed")
+    base = scenario_to_dict(base_sc)  # defaults filled: every case is the complete scenario
+
+    controllers = _controller_entries(sweep.grid, base["controller"])
+    faults = _fault_entries(sweep.grid.faults, robot.joint_names)
+    tds = sweep.grid.T_d or [None]
+    inits = sweep.grid.initial or [None]
+    draws = [_random_draws(r, k) for k in range(r.samples)]
+    urdf_path, urdf_sha = _urdf_of(base, base_dir)
+    texts = {urdf_sha: urdf_path.read_text()} if urdf_path is not None and urdf_sha else {}
+
+    cases: list[Case] = []
+    seen: set[str] = set()
+    duplicates = 0
+    for draw in draws:
+        for fault_axes, fault_list in faults:
+            for td in tds:
+                for ki, init in enumerate(inits):
+                    for label, ctrl in controllers:
+                        d = copy.deepcopy(base)
+                        fault_s = fault_axes["fault_mode"] + (f"@{fault_axes['fault_joint']}:{fault_axes['fault_start']:g}s" if fault_axes["fault_joint"] else "")
+                        d["name"] = f"{sweep.name}:{label}:{fault_s}"
+                        d["description"] = f"case of sweep {sweep.name!r} on {path.name}: controller {label}, fault {fault_s}, sample {draw['sample']}"
+                        d["controller"] = copy.deepcopy(ctrl)
+                        if fault_list is not None:
+                            d["faults"] = copy.deepcopy(fault_list)
+                        if td is not None:
+                            d["simulation"]["T_d"] = float(td)
+                            d["metrics"]["steady_from"] = float(td)
+                            if "T_d" in d["controller"]:
+                                d["controller"]["T_d"] = float(td)
+                        init_label = None
+                        if init is not None:
+                            initial = copy.deepcopy(init)
+                            init_label = str(initial.pop("label", f"ic{ki}"))
+                            d["initial"] = initial
+                        _apply_random(d, draw)
+                        invalid = None
+                        try:
+                            d = scenario_to_dict(scenario_from_dict(d, base_dir, f"case {label}"))
+                        except ScenarioError as e:
+                            invalid = str(e)
+                        cid = case_id(d, urdf_sha)
+                        if cid in seen:
+                            duplicates += 1
+                            continue
+                        seen.add(cid)
+                        axes = {
+                            "controller": label,
+                            "controller_kind": ctrl["kind"],
+                            **fault_axes,
+                            "fault_class": fault_class(fault_axes["fault_mode"]),
+                            "T_d": float(d["simulation"]["T_d"]) if isinstance(d.get("simulation"), dict) else td,
+                            "initial": init_label if init_label is not None else "base",
+                            **draw,
+                        }
+                        cases.append(Case(cid, d, axes, base_dir, urdf_sha, invalid))
+    sizes = {"controllers": len(controllers), "faults": len(faults), "T_d": len(tds), "initial conditions": len(inits), "random samples": len(draws)}
+    return Expansion(sweep, cases, sizes, duplicates, texts)
+
+
+# --------------------------------------------------------------------------- one case (runs on a worker)
+
+_ROBOT_CACHE: dict[tuple, Any] = {}
+
+
+def _cached_robot(sc) -> Any:
+    """Return the nominal robot of a scenario, loaded once per worker process (a copy per case)."""
+    from .scenario import build_robot, resolve_robot_source
+
+    key = (resolve_robot_source(sc), str(sc.robot.locked_joints), tuple(sorted(sc.robot.locked_positions.items())), sc.robot.gravity)
+    if key not in _ROBOT_CACHE:
+        _ROBOT_CACHE[key] = build_robot(sc)
+    return _ROBOT_CACHE[key].copy()
+
+
+def _local_urdf(scenario: dict, base_dir: str, urdf_sha: str | None, texts: dict[str, str] | None) -> tuple[dict, str]:
+    """Point the scenario at a readable copy of its URDF (the case carries the text for remote workers)."""
+    if not urdf_sha:
+        return scenario, base_dir
+    path, sha = _urdf_of(scenario, base_dir)
+    if sha == urdf_sha:
+        return scenario, base_dir
+    if not texts or urdf_sha not in texts:
+        raise ScenarioError(f"robot.source: {path} is not readable here and the case carries no URDF text")
+    folder = Path(tempfile.gettempdir()) / "ppgeneric-urdf" / urdf_sha
+    target = folder / (path.name if path else "robot.urdf")
+    if not target.is_file():
+        atomic_write_text(target, texts[urdf_sha])
+    s = copy.deepcopy(scenario)
+    s["robot"]["source"] = str(target)
+    return s, str(folder)
+
+
+def success_of(t: np.ndarray, error: np.ndarray, T_d: float, bound: float, joints: list[int]) -> dict:
+    """Largest ``|e_i| / bound`` over ``t >= T_d`` and the joints given; success if below 1."""
+    window = np.asarray(t) >= T_d - 1e-12
+    if not joints or not np.any(window):
+        return {"max_error": float("nan"), "ratio": float("nan")}
+    m = float(np.max(np.abs(np.asarray(error)[np.ix_(window, joints)])))
+    return {"max_error": m, "ratio": m / bound}
+
+
+def run_case(payload: dict, urdf_texts: dict[str, str] | None = None) -> dict:
+    """Run one case and return its record; never raises (a failure is a record with the error)."""
+    from .api import run_setup
+    from .results import compute_metrics
+    from .scenario import build, scenario_from_dict
+
+    started = datetime.now(timezone.utc).isoformat()
+    t0 = time.perf_counter()
+    rec: dict[str, Any] = {
+        "id": payload["id"],
+        "status": "failed",
+        "error": None,
+        "traceback": None,
+        "metrics": None,
+        "summary": {},
+        "host": socket.gethostname(),
+        "pid": os.getpid(),
+        "started_at": started,
+    }
+    try:
+        if payload.get("invalid"):
+            raise ScenarioError(payload["invalid"])
+        scenario, base_dir = _local_urdf(payload["scenario"], payload["base_dir"], payload.get("urdf_sha256"), urdf_texts)
+        sc = scenario_from_dict(scenario, base_dir, f"case {payload['id']}")
+        setup = build(sc, robot=_cached_robot(sc))
+        result = run_setup(setup)
+        metrics = compute_metrics(result, setup.steady_from)
+        rec["metrics"] = metrics
+        bound = float(payload["success_bound"])
+        T_d = sc.simulation.T_d
+        lost = {d["joint"] for d in metrics["loss_of_actuation"]}
+        actuated = [i for i, n in enumerate(result.joint_names) if n not in lost]
+        s_all = success_of(result.t, result.error, T_d, bound, list(range(result.n)))
+        s_act = success_of(result.t, result.error, T_d, bound, actuated)
+        ok = result.completed
+        rec["summary"] = summarize(metrics) | {
+            "success_bound": bound,
+            "steady_max_error": s_all["max_error"],
+            "steady_envelope_ratio": s_all["ratio"],
+            "success": bool(ok and s_all["ratio"] < 1.0),
+            "actuated_steady_max_error": s_act["max_error"],
+            "success_actuated": bool(ok and (s_act["ratio"] < 1.0 if actuated else True)),
+        }
+        if result.completed:
+            rec["status"] = "ok"
+        else:
+            rec["status"] = "diverged"
+            rec["error"] = str(result.divergence)
+    except Exception as e:  # noqa: BLE001 - every failure becomes the case's record
+        rec["status"] = "failed"
+        rec["error"] = f"{type(e).__name__}: {e}"
+        rec["traceback"] = traceback.format_exc()
+    rec["wall_time_s"] = time.perf_counter() - t0
+    rec["finished_at"] = datetime.now(timezone.utc).isoformat()
+    rec["ppgeneric_version"] = __version__
+    return rec
+
+
+def summarize(metrics: dict) -> dict:
+    """Flat metrics of the comparative study (Table V, whole and steady, all and actuated joints)."""
+    out: dict[str, Any] = {
+        "completed": metrics["completed"],
+        "simulated_time": metrics["simulated_time"],
+        "divergence_t": metrics["divergence"]["t"] if metrics["divergence"] else None,
+        "divergence_joint": metrics["divergence"]["joint"] if metrics["divergence"] else None,
+        "lost_actuation": ";".join(d["joint"] for d in metrics["loss_of_actuation"]),
+    }
+    for scope, prefix in (("all_joints", ""), ("actuated_joints", "actuated_")):
+        for window in ("steady", "whole"):
+            for stat in ("RMSE", "ME", "SD", "MAE"):
+                out[f"{prefix}{window}_{stat}"] = metrics[scope][window][stat]
+    for name, pj in metrics["all_joints"]["per_joint"].items():
+        out[f"steady_RMSE[{name}]"] = pj["steady"]["RMSE"]
+        out[f"steady_MAE[{name}]"] = pj["steady"]["MAE"]
+    env = metrics.get("envelope")
+    if env:
+        out["own_envelope_samples_outside_steady"] = env["steady"]["samples_outside"]
+    sat = metrics.get("torque_differs_from_command_s") or {}
+    out["torque_saturated_s"] = float(sum(sat.values()))
+    return out
+
+
+# --------------------------------------------------------------------------- output folder
+
+
+def case_dir(out: Path) -> Path:
+    return Path(out) / "cases"
+
+
+def _rel_source(scenario: dict, base_dir: str, to_dir: Path) -> dict:
+    """Return the scenario with a file robot's path made relative to ``to_dir`` (so the TOML runs from where it is)."""
+    path, _ = _urdf_of(scenario, base_dir)
+    if path is None:
+        return scenario
+    s = copy.deepcopy(scenario)
+    a, b = path.resolve(), to_dir.resolve()
+    shared = os.path.commonpath([a, b]) != os.path.sep  # one tree (a repository): a relative path still works when moved
+    s["robot"]["source"] = os.path.relpath(a, b) if shared else str(a)
+    return s
+
+
+def write_case_toml(path: Path, scenario: dict, base_dir: str, header: str = "") -> None:
+    """Write the case's scenario as a TOML file that ``ppgeneric run`` reads."""
+    from .tomlfile import dumps
+
+    atomic_write_text(path, dumps(_rel_source(scenario, base_dir, path.parent), header))
+
+
+def read_case(path: Path) -> dict | None:
+    try:
+        return json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+
+
+def finished_ids(out: Path, retry_failed: bool = False) -> dict[str, str]:
+    """``{id: status}`` of the cases already finished in ``out`` (what a rerun skips)."""
+    keep = ("ok", "diverged") if retry_failed else FINISHED
+    done = {}
+    for p in case_dir(out).glob("*.json"):
+        rec = read_case(p)
+        if rec and rec.get("status") in keep and rec.get("id") == p.stem:
+            done[p.stem] = rec["status"]
+    return done
+
+
+def _source_revision() -> str | None:
+    here = Path(__file__).resolve().parent
+    try:
+        rev = subprocess.run(["git", "-C", str(here), "rev-parse", "--short", "HEAD"], capture_output=True, text=True, timeout=5)
+        if rev.returncode != 0:
+            return None
+        dirty = subprocess.run(["git", "-C", str(here), "status", "--porcelain", "--", "."], capture_output=True, text=True, timeout=5)
+        return rev.stdout.strip() + ("+dirty" if dirty.stdout.strip() else "")
+    except (OSError, subprocess.SubprocessError):
+        return None
+
+
+def _write_sweep_json(out: Path, exp: Expansion, sweep_file: str | None) -> None:
+    sw = exp.sweep
+    atomic_write_json(out / "sweep.json", {
+        "name": sw.name,
+        "description": sw.description,
+        "sweep_file": sweep_file,
+        "sweep": sw.model_dump(mode="json", exclude={"base_dir"}),
+        "base_scenario": str(sw.base_path.resolve()),
+        "count": len(exp.cases),
+        "axis_sizes": exp.axis_sizes,
+        "success_bound": sw.success.value(),
+        "worst": sw.report.worst,
+        "cases": [{"id": c.id, "axes": c.axes} for c in exp.cases],
+    })
+
+
+def _commit_case(out: Path, case: Case, rec: dict, extra: dict) -> None:
+    """Write ``cases/<id>.toml`` then ``cases/<id>.json`` (the JSON marks the case as done)."""
+    cdir = case_dir(out)
+    rec = {**rec, **extra, "axes": case.axes, "scenario": case.scenario, "base_dir": case.base_dir, "urdf_sha256": case.urdf_sha256}
+    try:
+        write_case_toml(cdir / f"{case.id}.toml", case.scenario, case.base_dir,
+                        f"ppgeneric sweep case {case.id} ({extra.get('sweep')}): {json.dumps(to_jsonable(case.axes))}\nrerun alone: ppgeneric run {cdir / case.id}.toml")
+        rec["case_toml"] = f"{case.id}.toml"
+    except Exception as e:  # noqa: BLE001 - the result matters more than its convenience copy
+        rec["case_toml"] = None
+        rec["case_toml_error"] = f"{type(e).__name__}: {e}"
+    atomic_write_json(cdir / f"{case.id}.json", rec)
+
+
+# --------------------------------------------------------------------------- running
+
+
+@dataclass
+class SweepRun:
+    """What one ``run_sweep`` call did."""
+
+    out: Path
+    expansion: Expansion
+    skipped: int
+    ran: dict[str, str]
+    interrupted: bool = False
+    session: str = ""
+    elapsed_s: float = 0.0
+    table: Any = None
+
+    @property
+    def total(self) -> int:
+        return len(self.expansion.cases)
+
+
+def machine_workers() -> int:
+    """CPUs this process may use: the default local cluster size."""
+    if hasattr(os, "sched_getaffinity"):
+        return max(1, len(os.sched_getaffinity(0)))
+    return os.cpu_count() or 1
+
+
+def _start_client(scheduler: str | None, workers: int | None):
+    import logging
+
+    from distributed import Client, LocalCluster
+
+    if scheduler:
+        return Client(scheduler), None
+    n = workers or machine_workers()
+    cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=":0", silence_logs=logging.ERROR)
+    return Client(cluster), cluster
+
+
+def run_sweep(
+    sweep: Sweep | str | os.PathLike,
+    out: str | os.PathLike | None = None,
+    scheduler: str | None = None,
+    workers: int | None = None,
+    max_cases: int | None = None,
+    retry_failed: bool = False,
+    progress: bool = True,
+    report: bool = True,
+    log=print,
+) -> SweepRun:
+    """Run every missing case of a sweep on Dask distributed and rebuild the table and report.
+
+    Args:
+        sweep: a :class:`Sweep` or a sweep TOML path.
+        out: output folder (default ``results/sweeps/<name>``); cases already
+            finished there are skipped.
+        scheduler: address of a running Dask scheduler (``tcp://host:8786``);
+            ``None`` starts a local cluster with ``workers`` processes (default
+            one per available CPU), one thread each.
+        workers: size of the local cluster (ignored with ``scheduler``).
+        max_cases: run at most this many of the missing cases, then stop.
+        retry_failed: run again cases recorded as ``failed``.
+        progress: show a progress bar over the cases.
+        report: write ``results.csv`` and ``report/`` at the end.
+        log: where the case count and status lines go (default ``print``).
+
+    """
+    from distributed import as_completed
+
+    sweep_file = None
+    if not isinstance(sweep, Sweep):
+        sweep_file = str(Path(sweep).resolve())
+        sweep = load_sweep(sweep)
+    exp = expand(sweep)
+    out = Path(out) if out is not None else Path("results") / "sweeps" / sweep.name
+    log(exp.describe())
+    out.mkdir(parents=True, exist_ok=True)
+    _write_sweep_json(out, exp, sweep_file)
+    done = finished_ids(out, retry_failed)
+    todo = [c for c in exp.cases if c.id not in done]
+    skipped = len(exp.cases) - len(todo)
+    if max_cases is not None:
+        todo = todo[: max(0, max_cases)]
+    log(f"{skipped} already done in {out}, {len(todo)} to run" + (f" (limited by max_cases = {max_cases})" if max_cases is not None else ""))
+    session = uuid.uuid4().hex[:12]
+    extra = {"sweep": sweep.name, "session": session, "source_revision": _source_revision()}
+    run = SweepRun(out, exp, skipped, {}, session=session)
+    t0 = time.perf_counter()
+    if todo:
+        client, cluster = _start_client(scheduler, workers)
+        futures: dict = {}
+        try:
+            nworkers = len(client.scheduler_info().get("workers", {}))
+            where = f"scheduler {scheduler}" if scheduler else f"local cluster, {nworkers} worker(s)"
+            log(f"running on {where}; dashboard {client.dashboard_link}")
+            texts = client.scatter([exp.urdf_texts], broadcast=True)[0] if exp.urdf_texts else None
+            by_key = {}
+            for c in todo:
+                payload = {"id": c.id, "scenario": c.scenario, "base_dir": c.base_dir, "urdf_sha256": c.urdf_sha256,
+                           "invalid": c.invalid, "success_bound": sweep.success.value()}
+                f = client.submit(run_case, payload, texts, key=f"ppgeneric-case-{c.id}", pure=False)
+                futures[f.key] = f
+                by_key[f.key] = c
+            bar = None
+            if progress:
+                from tqdm.auto import tqdm
+
+                bar = tqdm(total=len(todo), unit="case", desc=sweep.name, mininterval=0.5)
+            for fut in as_completed(list(futures.values())):
+                case = by_key[fut.key]
+                try:
+                    rec = fut.result()
+                except Exception as e:  # noqa: BLE001 - the worker died or the task was lost: retried on rerun
+                    rec = {"id": case.id, "status": "lost", "error": f"{type(e).__name__}: {e}", "traceback": traceback.format_exc(),
+                           "metrics": None, "summary": {}, "ppgeneric_version": __version__}
+                _commit_case(out, case, rec, extra)
+                run.ran[case.id] = rec["status"]
+                futures.pop(fut.key, None)
+                fut.release()
+                if bar is not None:
+                    bar.update(1)
+                    bad = sum(s != "ok" for s in run.ran.values())
+                    if bad:
+                        bar.set_postfix(not_ok=bad, refresh=False)
+            if bar is not None:
+                bar.close()
+        except KeyboardInterrupt:
+            run.interrupted = True
+            client.cancel(list(futures.values()))
+        finally:
+            client.close()
+            if cluster is not None:
+                cluster.close()
+    run.elapsed_s = time.perf_counter() - t0
+    if report:
+        from .sweep_report import build_table, write_report
+
+        run.table = build_table(out)
+        write_report(out, run.table)
+    return run
+
+
+# --------------------------------------------------------------------------- command line
+
+
+def _print_outcome(run: SweepRun) -> None:
+    counts: dict[str, int] = {}
+    for s in run.ran.values():
+        counts[s] = counts.get(s, 0) + 1
+    ran = ", ".join(f"{n} {s}" for s, n in sorted(counts.items())) or "nothing"
+    rate = f" ({60 * len(run.ran) / run.elapsed_s:.1f} cases/min)" if run.ran and run.elapsed_s > 0 else ""
+    print(f"ran {len(run.ran)} case(s) in {run.elapsed_s:.1f} s{rate}: {ran}; {run.skipped} skipped (already done)")
+    if run.table is not None:
+        print(f"table: {run.out / 'results.csv'} ({len(run.table)} rows)   report: {run.out / 'report' / 'report.md'}")
+    if run.interrupted:
+        print("interrupted: rerun the same command to run the missing cases")
+
+
+def cmd_sweep(args: argparse.Namespace) -> int:
+    import signal
+
+    from .cli import find_scenario
+
+    path = find_scenario(args.sweep)
+    if args.report_only:
+        from .sweep_report import build_table, write_report
+
+        out = Path(args.out) if args.out else Path("results") / "sweeps" / load_sweep(path).name
+        table = build_table(out)
+        write_report(out, table)
+        print(f"table: {out / 'results.csv'} ({len(table)} rows)   report: {out / 'report' / 'report.md'}")
+        return 0
+    if args.dry_run:
+        exp = expand(load_sweep(path))
+        print(exp.describe())
+        return 0
+
+    def _term(signum, frame):  # a kill (SIGTERM) stops like Ctrl-C: cancel, write the table, exit
+        raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGTERM, _term)
+    try:
+        run = run_sweep(path, args.out, args.scheduler, args.workers, args.max_cases, args.retry_failed, progress=not args.no_progress)
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+    _print_outcome(run)
+    return 130 if run.interrupted else 0
+
+
+def add_subparser(subparsers) -> None:
+    s = subparsers.add_parser("sweep", help="run a robustness campaign (Monte Carlo sweep) on Dask, resumable")
+    s.add_argument("sweep", help="sweep TOML (path, or a name in scenarios/)")
+    s.add_argument("--out", help="output folder (default: results/sweeps/<sweep name>); finished cases there are skipped")
+    s.add_argument("--scheduler", metavar="ADDRESS", help="Dask scheduler address (e.g. tcp://10.0.0.5:8786); default: a local cluster")
+    s.add_argument("--workers", type=int, help="local cluster size (default: one worker per CPU)")
+    s.add_argument("--max-cases", type=int, help="run at most N of the missing cases, then stop")
+    s.add_argument("--retry-failed", action="store_true", help="run again the cases recorded as failed")
+    s.add_argument("--dry-run", action="store_true", help="print the case count and exit")
+    s.add_argument("--report-only", action="store_true", help="rebuild results.csv and the report from the case files")
+    s.add_argument("--no-progress", action="store_true", help="no progress bar")
+    s.set_defaults(func=cmd_sweep)
+
+
+__all__ = [
+    "Case", "Expansion", "Sweep", "SweepRun", "case_id", "expand", "finished_ids", "load_sweep", "run_case",
+    "run_sweep", "summarize", "sweep_from_dict",
+]

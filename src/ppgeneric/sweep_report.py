@@ -1,0 +1,255 @@
+"""A sweep's table and summary report, rebuilt from its case files.
+
+``results.csv``: one row per case of the sweep (in run order), with the case's
+axis values, status, error, the flat Table V metrics of
+:func:`ppgeneric.sweep.summarize`, success and wall time
+(``pandas.read_csv(OUT / "results.csv")``).
+
+``report/``: ``report.md`` (counts, success definition, tables of steady RMSE
+and success rate per controller and fault mode), ``rmse_box.png`` (steady
+RMSE per controller, one panel per fault class), ``success_rate.png``
+(controller x fault mode), the worst cases and every failed case with the
+command that reruns it alone (their scenarios copied to ``report/cases/`` so
+that the report stays runnable when ``cases/`` is not kept).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from .io import atomic_path, atomic_write_text
+from .sweep import case_dir, read_case, write_case_toml
+
+AXES = ["controller", "controller_kind", "fault_mode", "fault_class", "fault_joint", "fault_start", "T_d", "initial", "sample",
+        "perturbation_seed", "perturbation_size", "disturbance_seed", "intermittent_seed"]
+FAULT_CLASS_ORDER = ["none", "PLOE", "TLOE", "base"]
+
+
+def _num(x):
+    """JSON's non-finite strings back to floats."""
+    if x == "NaN":
+        return np.nan
+    if x == "Infinity":
+        return np.inf
+    if x == "-Infinity":
+        return -np.inf
+    return x
+
+
+def build_table(out: str | os.PathLike, write: bool = True) -> pd.DataFrame:
+    """One row per case of the sweep in ``out`` (from ``sweep.json`` and ``cases/``); written to ``results.csv``."""
+    out = Path(out)
+    meta = json.loads((out / "sweep.json").read_text())
+    rows = []
+    for order, c in enumerate(meta["cases"]):
+        rec = read_case(case_dir(out) / f"{c['id']}.json")
+        row = {"case_id": c["id"], "order": order, **{k: c["axes"].get(k) for k in AXES}}
+        if rec is None:
+            row["status"] = "missing"
+        else:
+            row["status"] = rec["status"]
+            row["error"] = " ".join(x.strip() for x in rec["error"].splitlines()) if rec.get("error") else None
+            row.update({k: _num(v) for k, v in (rec.get("summary") or {}).items()})
+            row["wall_time_s"] = rec.get("wall_time_s")
+            row["ppgeneric_version"] = rec.get("ppgeneric_version")
+            row["source_revision"] = rec.get("source_revision")
+            row["session"] = rec.get("session")
+            row["finished_at"] = rec.get("finished_at")
+            row["case_file"] = f"cases/{c['id']}.toml" if rec.get("case_toml") else None
+        rows.append(row)
+    table = pd.DataFrame(rows)
+    if write:
+        with atomic_path(out / "results.csv") as tmp:
+            table.to_csv(tmp, index=False)
+    return table
+
+
+# --------------------------------------------------------------------------- report
+
+
+def _fault_label(row) -> str:
+    if row["fault_mode"] in ("normal", "base"):
+        return str(row["fault_mode"])
+    return f"{row['fault_mode']}@{row['fault_joint']}"
+
+
+def _md_table(df: pd.DataFrame, floatfmt: str = "{:.4g}") -> str:
+    cols = [str(c) for c in df.columns]
+    lines = ["| " + " | ".join([df.index.name or ""] + cols) + " |", "|" + "---|" * (len(cols) + 1)]
+    for idx, r in df.iterrows():
+        cells = []
+        for v in r.values:
+            if isinstance(v, (float, np.floating)):
+                cells.append("" if np.isnan(v) else floatfmt.format(v))
+            else:
+                cells.append(str(v))
+        lines.append("| " + " | ".join([str(idx)] + cells) + " |")
+    return "\n".join(lines)
+
+
+def _rel(path: Path) -> str:
+    """``path`` relative to the current folder when it is under it (commands people copy), else absolute."""
+    try:
+        return str(path.resolve().relative_to(Path.cwd().resolve()))
+    except ValueError:
+        return str(path.resolve())
+
+
+def _box_plot(ran: pd.DataFrame, controllers: list[str], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    classes = [c for c in FAULT_CLASS_ORDER if c in set(ran["fault_class"])]
+    fig, axes = plt.subplots(1, len(classes), figsize=(4.2 * len(classes) + 1, 4.2), sharey=True, squeeze=False)
+    for ax, fc in zip(axes[0], classes):
+        sub = ran[ran["fault_class"] == fc]
+        data = [sub.loc[sub["controller"] == c, "steady_RMSE"].dropna().to_numpy() for c in controllers]
+        pos = [i for i, d in enumerate(data) if d.size]
+        if pos:
+            ax.boxplot([data[i] for i in pos], positions=pos, widths=0.6, showfliers=True, flierprops={"markersize": 3})
+            rng = np.random.default_rng(0)
+            for i in pos:
+                ax.plot(i + rng.uniform(-0.18, 0.18, data[i].size), data[i], ".", ms=2.5, alpha=0.5, color="tab:blue")
+        ax.set_xticks(range(len(controllers)), controllers, rotation=45, ha="right")
+        ax.set_xlim(-0.6, len(controllers) - 0.4)
+        ax.set_title(f"fault class: {fc}  ({len(sub)} runs)")
+        ax.set_yscale("log")
+        ax.grid(True, axis="y", which="both", alpha=0.3)
+    axes[0][0].set_ylabel("steady-window RMSE of ||e|| [rad]")
+    fig.tight_layout()
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=110, format="png")
+    plt.close(fig)
+
+
+def _success_plot(rate: pd.DataFrame, path: Path, title: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(1.0 * rate.shape[1] + 3, 0.5 * rate.shape[0] + 1.8))
+    im = ax.imshow(rate.to_numpy(dtype=float), vmin=0, vmax=100, cmap="RdYlGn", aspect="auto")
+    ax.set_xticks(range(rate.shape[1]), rate.columns, rotation=45, ha="right")
+    ax.set_yticks(range(rate.shape[0]), rate.index)
+    for i in range(rate.shape[0]):
+        for j in range(rate.shape[1]):
+            v = rate.iat[i, j]
+            if np.isfinite(v):
+                ax.text(j, i, f"{v:.0f}", ha="center", va="center", fontsize=8)
+    ax.set_title(title, fontsize=10)
+    fig.colorbar(im, ax=ax, label="success rate [%]")
+    fig.tight_layout()
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=110, format="png")
+    plt.close(fig)
+
+
+def _rerun(out: Path, report_dir: Path, case_id: str) -> str:
+    """Copy a case's scenario next to the report and return the command that reruns it."""
+    rec = read_case(case_dir(out) / f"{case_id}.json")
+    if rec is None:
+        return ""
+    target = report_dir / "cases" / f"{case_id}.toml"
+    try:
+        write_case_toml(target, rec["scenario"], rec["base_dir"], f"ppgeneric sweep case {case_id}: {json.dumps(rec.get('axes'))}")
+    except Exception:  # noqa: BLE001 - e.g. a URDF moved away since the sweep: point at the original copy
+        target = case_dir(out) / f"{case_id}.toml"
+    return f"ppgeneric run {_rel(target)}"
+
+
+def write_report(out: str | os.PathLike, table: pd.DataFrame | None = None) -> Path:
+    """Write ``report/report.md`` and its plots for the sweep in ``out``; returns the report path."""
+    out = Path(out)
+    table = build_table(out) if table is None else table
+    meta = json.loads((out / "sweep.json").read_text())
+    rdir = out / "report"
+    rdir.mkdir(parents=True, exist_ok=True)
+    n_worst = int(meta.get("worst", 10))
+    counts = table["status"].value_counts().to_dict()
+    controllers = list(dict.fromkeys(table["controller"]))
+    lines = [f"# Campaign `{meta['name']}`", ""]
+    if meta.get("description"):
+        lines += [meta["description"], ""]
+    sizes = " x ".join(f"{n} {k}" for k, n in meta["axis_sizes"].items())
+    lines += [
+        f"- cases: **{len(table)}** ({sizes}); " + ", ".join(f"{counts.get(s, 0)} {s}" for s in ("ok", "diverged", "failed", "lost", "missing") if counts.get(s)),
+        f"- base scenario: `{_rel(Path(meta['base_scenario']))}`; sweep file: `{_rel(Path(meta['sweep_file']))}`" if meta.get("sweep_file") else f"- base scenario: `{_rel(Path(meta['base_scenario']))}`",
+        f"- success: the run completed and every joint kept `|e_i| < {meta['success_bound']:.4g} rad` on `t >= T_d` "
+        "(the paper's steady envelope tan(aleph_inf)); the same bound for every controller",
+        "- table: `results.csv` (one row per case; `pandas.read_csv`)",
+    ]
+    if "ppgeneric_version" in table and table["ppgeneric_version"].notna().any():
+        vers = sorted(set(table["ppgeneric_version"].dropna()))
+        revs = sorted(set(table["source_revision"].dropna())) if "source_revision" in table else []
+        lines.append(f"- ppgeneric {', '.join(vers)}" + (f" (source {', '.join(revs)})" if revs else ""))
+    if "wall_time_s" in table and table["wall_time_s"].notna().any():
+        lines.append(f"- compute: {table['wall_time_s'].sum() / 60:.1f} worker-minutes, median {table['wall_time_s'].median():.2f} s per case")
+    lines.append("")
+
+    ran = table[table["status"].isin(["ok", "diverged"])].copy()
+    if len(ran):
+        ran["fault"] = ran.apply(_fault_label, axis=1)
+        fault_cols = list(dict.fromkeys(ran["fault"]))
+        if "steady_RMSE" in ran:
+            _box_plot(ran, controllers, rdir / "rmse_box.png")
+            med = ran.pivot_table(index="controller", columns="fault_class", values="steady_RMSE", aggfunc="median").reindex(controllers)
+            med = med[[c for c in FAULT_CLASS_ORDER if c in med.columns]]
+            med.index.name = "controller"
+            lines += ["## Steady-window RMSE", "", "![steady RMSE per controller and fault class](rmse_box.png)", "",
+                      "Median steady-window RMSE of `||e||` [rad] per controller and fault class:", "", _md_table(med), ""]
+        rate = ran.pivot_table(index="controller", columns="fault", values="success", aggfunc=lambda s: 100.0 * np.mean(s.astype(bool)))
+        rate = rate.reindex(index=controllers, columns=fault_cols)
+        rate["all"] = ran.groupby("controller")["success"].apply(lambda s: 100.0 * np.mean(s.astype(bool))).reindex(controllers)
+        rate.index.name = "controller"
+        counts_by = table.groupby("controller")["status"]
+        ran_n = counts_by.apply(lambda s: int(s.isin(["ok", "diverged"]).sum())).reindex(controllers)
+        failed_n = counts_by.apply(lambda s: int(s.isin(["failed", "lost"]).sum())).reindex(controllers)
+        _success_plot(rate, rdir / "success_rate.png", f"success rate [%]: |e_i| < {meta['success_bound']:.3g} rad after T_d (all joints)")
+        lines += ["## Success rate", "", "![success rate per controller and fault mode](success_rate.png)", "",
+                  "Success rate [%] per controller and fault mode (`mode@joint`) over the runs that ran "
+                  "(`runs`; `failed`: cases that raised, not counted):", "",
+                  _md_table(rate.assign(runs=ran_n, failed=failed_n), "{:.0f}"), ""]
+        if "success_actuated" in ran:
+            ract = ran.pivot_table(index="controller", columns="fault", values="success_actuated",
+                                   aggfunc=lambda s: 100.0 * np.mean(s.astype(bool))).reindex(index=controllers, columns=fault_cols)
+            ract.index.name = "controller"
+            lines += ["Counting only the joints that keep actuation (a stuck or dead joint excluded from the check):", "",
+                      _md_table(ract, "{:.0f}"), ""]
+
+        worst = ran.sort_values("steady_RMSE", ascending=False, na_position="first").head(n_worst)
+        if len(worst):
+            lines += [f"## Worst {len(worst)} cases (largest steady-window RMSE; diverged first)", "",
+                      "| case | controller | fault | T_d | initial | sample | steady RMSE [rad] | max steady |e| [rad] | status | rerun alone |",
+                      "|---|---|---|---|---|---|---|---|---|---|"]
+            for _, r in worst.iterrows():
+                lines.append(f"| `{r['case_id']}` | {r['controller']} | {r['fault']}" + (f" from {r['fault_start']:g} s" if pd.notna(r["fault_start"]) else "")
+                             + f" | {r['T_d']:g} | {r['initial']} | {r['sample']} | {r['steady_RMSE']:.4g} | {r.get('steady_max_error', np.nan):.4g}"
+                             + f" | {r['status']} | `{_rerun(out, rdir, r['case_id'])}` |")
+            lines.append("")
+    failed = table[table["status"].isin(["failed", "lost"])]
+    if len(failed):
+        lines += [f"## Failed cases ({len(failed)})", "", "Cases that raised (their error and traceback are in `cases/<id>.json`):", "",
+                  "| case | controller | fault | error | rerun alone |", "|---|---|---|---|---|"]
+        for _, r in failed.head(50).iterrows():
+            err = str(r.get("error") or "").replace("|", "\\|")
+            lines.append(f"| `{r['case_id']}` | {r['controller']} | {_fault_label(r)} | {err[:200]} | `{_rerun(out, rdir, r['case_id'])}` |")
+        if len(failed) > 50:
+            lines.append(f"| ... | {len(failed) - 50} more in results.csv | | | |")
+        lines.append("")
+    missing = counts.get("missing", 0)
+    if missing:
+        lines += [f"**{missing} case(s) not run yet**: rerun the same `ppgeneric sweep` command into this folder to run them.", ""]
+    path = rdir / "report.md"
+    atomic_write_text(path, "\n".join(lines))
+    return path
+
+
+__all__ = ["build_table", "write_report"]
