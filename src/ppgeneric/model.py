@@ -108,7 +108,8 @@ class Robot:
         out = np.ones(self.nv, dtype=bool)
         for j in range(1, self.model.njoints):
             jm = self.model.joints[j]
-            if "Prismatic" in jm.shortname():
+            kind = jm.shortname()  # JointModelPX/PY/PZ, JointModelPrismaticUnaligned
+            if "Prismatic" in kind or kind in ("JointModelPX", "JointModelPY", "JointModelPZ"):
                 out[jm.idx_v : jm.idx_v + jm.nv] = False
         return out
 
