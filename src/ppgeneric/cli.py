@@ -2,7 +2,10 @@
 
 ``ppgeneric run [SCENARIO] [--out DIR]`` runs a scenario (default: the paper's
 main case, ``scenarios/paper_2dof.toml``) with a progress bar and writes a
-results folder.
+results folder. ``ppgeneric run --robot ARM [--controller KIND]`` does the
+same for an arm nobody wrote a scenario for (a URDF path or an
+example-robot-data name): the scenario is derived by :mod:`ppgeneric.defaults`
+and what it assumed is printed and saved as ``assumptions.json``.
 """
 
 from __future__ import annotations
@@ -65,9 +68,38 @@ def _print_summary(metrics: dict, out: Path) -> None:
     print(f"results: {out}")
 
 
+def cmd_run_robot(args: argparse.Namespace) -> int:
+    """``ppgeneric run --robot ARM``: derive a scenario from the model alone, say what it assumed, run it.
+
+    The assumptions are saved as ``assumptions.json`` in the results folder,
+    the derived scenario as ``scenario.json`` (as for every run).
+    """
+    from .api import run
+    from .defaults import derive_scenario
+    from .io import atomic_write_json
+
+    if args.scenario is not None:
+        raise PPGenericError(f"give a scenario ({args.scenario!r}) or --robot ({args.robot!r}), not both")
+    horizon = args.horizon if args.horizon is not None else 10.0
+    derived = derive_scenario(args.robot, controller=args.controller or "rl_ppftc", horizon=horizon, T_d=min(2.0, 0.5 * horizon))
+    out = Path(args.out) if args.out else Path("results") / derived.scenario.name
+    print(derived.summary())
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "metrics.json").unlink(missing_ok=True)  # the folder is incomplete until the run's metrics are written
+    atomic_write_json(out / "assumptions.json", derived.assumptions)
+    r = run(derived.scenario, out=out, progress=not args.no_progress, plots=not args.no_plots)
+    _print_summary(r.metrics, out)
+    print(f"assumed: {out / 'assumptions.json'}; the derived scenario: {out / 'scenario.json'}")
+    return 0 if r.result.completed else 3
+
+
 def cmd_run(args: argparse.Namespace) -> int:
     from .api import run
 
+    if getattr(args, "robot", None):
+        return cmd_run_robot(args)
+    if getattr(args, "controller", None):
+        raise PPGenericError("--controller goes with --robot; a scenario file names its controller in [controller]")
     path = find_scenario(args.scenario)
     out = Path(args.out) if args.out else Path("results") / path.stem
     print(f"scenario: {path}")
@@ -81,6 +113,9 @@ def build_parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command")
     r = sub.add_parser("run", help="run a scenario and write a results folder")
     r.add_argument("scenario", nargs="?", default=None, help=f"scenario TOML (default: scenarios/{PAPER_SCENARIO})")
+    r.add_argument("--robot", metavar="ARM", help="no scenario: a URDF path or example-robot-data name; a scenario is derived "
+                   "from the model (default reference, perturbation, controller), what it assumed is printed and saved")
+    r.add_argument("--controller", metavar="KIND", help="controller of a --robot run (default: rl_ppftc)")
     r.add_argument("--out", help="results folder (default: results/<scenario name>)")
     r.add_argument("--horizon", type=float, help="override the simulated time [s]")
     r.add_argument("--no-progress", action="store_true", help="no progress bar")
