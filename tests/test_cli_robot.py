@@ -24,6 +24,10 @@ def test_run_robot_urdf_prints_and_saves_its_assumptions(tmp_path, capsys):
     assert metrics["simulated_time"] == pytest.approx(1.0)
     scenario = json.loads((out / "scenario.json").read_text())
     assert scenario["reference"]["home"] == assumptions["home"]
+    # the derived scenario as a file to edit: it runs again and gives the same result
+    again = tmp_path / "again"
+    assert main(["run", str(out / "scenario.toml"), "--out", str(again), "--no-progress", "--no-plots"]) == 0
+    assert json.loads((again / "metrics.json").read_text())["all_joints"] == metrics["all_joints"]
 
 
 def test_run_robot_by_name_with_another_controller(tmp_path, capsys):

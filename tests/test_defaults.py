@@ -339,3 +339,17 @@ def test_derived_two_link_runs_inside_its_envelope(tmp_path, controller):
 def test_unknown_controller_lists_the_valid_ones(tmp_path):
     with pytest.raises(Exception, match="valid"):
         D.derive_scenario(write_chain(tmp_path, two_link()), controller="lqr")
+
+
+def test_derived_scenario_as_toml_round_trips(tmp_path):
+    """The TOML a user starts a hand-written scenario from validates back to the same scenario."""
+    import tomllib
+
+    from ppgeneric.scenario import scenario_from_dict, scenario_to_dict
+
+    joints = [dict(name="shoulder", lower=-2, upper=2, effort=0, velocity=3), dict(name="elbow", lower=-2, upper=2, effort=50, velocity=3)]
+    d = D.derive_scenario(write_chain(tmp_path, joints), horizon=2.0)
+    text = d.toml()
+    assert text.startswith("# Scenario derived by ppgeneric.defaults") and "# " + d.summary().splitlines()[1] in text
+    again = scenario_from_dict(tomllib.loads(text))
+    assert scenario_to_dict(again) == scenario_to_dict(d.scenario)

@@ -72,11 +72,12 @@ def cmd_run_robot(args: argparse.Namespace) -> int:
     """``ppgeneric run --robot ARM``: derive a scenario from the model alone, say what it assumed, run it.
 
     The assumptions are saved as ``assumptions.json`` in the results folder,
-    the derived scenario as ``scenario.json`` (as for every run).
+    the derived scenario as ``scenario.json`` (as for every run) and as
+    ``scenario.toml``, a scenario file to edit and run again.
     """
     from .api import run
     from .defaults import derive_scenario
-    from .io import atomic_write_json
+    from .io import atomic_write_json, atomic_write_text
 
     if args.scenario is not None:
         raise PPGenericError(f"give a scenario ({args.scenario!r}) or --robot ({args.robot!r}), not both")
@@ -87,9 +88,10 @@ def cmd_run_robot(args: argparse.Namespace) -> int:
     out.mkdir(parents=True, exist_ok=True)
     (out / "metrics.json").unlink(missing_ok=True)  # the folder is incomplete until the run's metrics are written
     atomic_write_json(out / "assumptions.json", derived.assumptions)
+    atomic_write_text(out / "scenario.toml", derived.toml())
     r = run(derived.scenario, out=out, progress=not args.no_progress, plots=not args.no_plots)
     _print_summary(r.metrics, out)
-    print(f"assumed: {out / 'assumptions.json'}; the derived scenario: {out / 'scenario.json'}")
+    print(f"assumed: {out / 'assumptions.json'}; the derived scenario, to edit and run again: {out / 'scenario.toml'}")
     return 0 if r.result.completed else 3
 
 

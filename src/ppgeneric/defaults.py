@@ -433,6 +433,20 @@ class DerivedScenario:
         return "\n".join(out)
 
 
+    def toml(self) -> str:
+        """Return the derived scenario as a TOML scenario file, its assumptions as a comment header.
+
+        A starting point for a hand-written scenario: edit it and run it with
+        ``ppgeneric run FILE.toml``.
+        """
+        from .scenario import scenario_to_dict
+        from .tomlfile import dumps
+
+        header = "Scenario derived by ppgeneric.defaults (ppgeneric run --robot); edit it and run it with\n"
+        header += "`ppgeneric run THIS_FILE.toml`. How to choose the numbers: docs/arms.md.\n\n" + self.summary()
+        return dumps(scenario_to_dict(self.scenario), header=header)
+
+
 def _fmt(x) -> str:
     return "[" + ", ".join("-" if v is None else f"{v:.3g}" for v in x) + "]"
 
