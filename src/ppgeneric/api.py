@@ -48,15 +48,23 @@ def run(
     progress: bool = False,
     horizon: float | None = None,
     plots: bool = True,
+    html: bool = True,
+    robot=None,
 ) -> Run:
-    """Run a scenario (object or TOML path); write a results folder if ``out`` is given."""
+    """Run a scenario (object or TOML path); write a results folder if ``out`` is given.
+
+    ``html``: also write ``animation.html`` (a static meshcat animation) there.
+    ``robot``: the scenario's robot if already loaded (else it is loaded).
+    """
     sc = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
     if horizon is not None:
         sc = sc.model_copy(update={"simulation": sc.simulation.model_copy(update={"horizon": float(horizon)})})
-    setup = build(sc)
+    setup = build(sc, robot)
     result = run_setup(setup, progress=progress)
     if out is not None:
-        metrics = save_results(out, result, setup.steady_from, scenario_to_dict(sc), setup.plant.urdf_xml, plots=plots, model=setup.robot.model)
+        recorded = {**scenario_to_dict(sc), "base_dir": str(Path(sc.base_dir).resolve())}  # relative robot paths resolve from any cwd
+        metrics = save_results(out, result, setup.steady_from, recorded, setup.plant.urdf_xml, plots=plots, model=setup.robot.model,
+                               robot=setup.robot if html else None)
         return Run(setup, result, metrics, Path(out))
     return Run(setup, result, compute_metrics(result, setup.steady_from))
 

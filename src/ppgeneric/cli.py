@@ -21,7 +21,7 @@ PAPER_SCENARIO = "paper_2dof.toml"
 
 #: Modules that each add one subcommand through ``add_subparser(subparsers)``
 #: (a subcommand's ``func(args) -> int`` is set with ``set_defaults``).
-SUBCOMMAND_MODULES: tuple[str, ...] = ("sweep",)
+SUBCOMMAND_MODULES: tuple[str, ...] = ("sweep", "replay_cli")
 
 
 def _repo_scenarios() -> list[Path]:
@@ -68,6 +68,14 @@ def _print_summary(metrics: dict, out: Path) -> None:
     print(f"results: {out}")
 
 
+def run_and_view(scenario, args: argparse.Namespace, report, **run_kwargs):
+    """``api.run`` with ``run``'s --no-html and --viz (a viewer opened before simulating, the run replayed in it after ``report(run)``)."""
+    from .replay_cli import run_and_view as run_viewed
+
+    return run_viewed(scenario, getattr(args, "viz", False), getattr(args, "viz_port", None), report,
+                      html=not getattr(args, "no_html", False), **run_kwargs)
+
+
 def cmd_run_robot(args: argparse.Namespace) -> int:
     """``ppgeneric run --robot ARM``: derive a scenario from the model alone, say what it assumed, run it.
 
@@ -75,7 +83,6 @@ def cmd_run_robot(args: argparse.Namespace) -> int:
     the derived scenario as ``scenario.json`` (as for every run) and as
     ``scenario.toml``, a scenario file to edit and run again.
     """
-    from .api import run
     from .defaults import derive_scenario
     from .io import atomic_write_json, atomic_write_text
 
@@ -89,15 +96,12 @@ def cmd_run_robot(args: argparse.Namespace) -> int:
     (out / "metrics.json").unlink(missing_ok=True)  # the folder is incomplete until the run's metrics are written
     atomic_write_json(out / "assumptions.json", derived.assumptions)
     atomic_write_text(out / "scenario.toml", derived.toml())
-    r = run(derived.scenario, out=out, progress=not args.no_progress, plots=not args.no_plots)
-    _print_summary(r.metrics, out)
+    r = run_and_view(derived.scenario, args, lambda r: _print_summary(r.metrics, out), out=out, progress=not args.no_progress, plots=not args.no_plots)
     print(f"assumed: {out / 'assumptions.json'}; the derived scenario, to edit and run again: {out / 'scenario.toml'}")
     return 0 if r.result.completed else 3
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    from .api import run
-
     if getattr(args, "robot", None):
         return cmd_run_robot(args)
     if getattr(args, "controller", None):
@@ -105,8 +109,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     path = find_scenario(args.scenario)
     out = Path(args.out) if args.out else Path("results") / path.stem
     print(f"scenario: {path}")
-    r = run(path, out=out, progress=not args.no_progress, horizon=args.horizon, plots=not args.no_plots)
-    _print_summary(r.metrics, out)
+    r = run_and_view(path, args, lambda r: _print_summary(r.metrics, out), out=out, progress=not args.no_progress, horizon=args.horizon, plots=not args.no_plots)
     return 0 if r.result.completed else 3
 
 
@@ -122,6 +125,11 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--horizon", type=float, help="override the simulated time [s]")
     r.add_argument("--no-progress", action="store_true", help="no progress bar")
     r.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
+    r.add_argument("--no-html", action="store_true", help="skip animation.html (the run as a static meshcat animation)")
+    r.add_argument("--viz", action="store_true",
+                   help="show the run in the browser (meshcat: the robot, a transparent ghost at the reference, "
+                        "faulty links red) as it is replayed at real time right after simulating; prints the URL to open")
+    r.add_argument("--viz-port", type=int, metavar="N", help="web port of the --viz viewer (default: the first free one from 7000)")
     r.set_defaults(func=cmd_run)
     for module in SUBCOMMAND_MODULES:
         importlib.import_module(f"ppgeneric.{module}").add_subparser(sub)

@@ -9,6 +9,8 @@ Layout of ``OUT/``::
     timeseries.npz      the same plus every controller signal (numpy.load)
     scenario.json       the scenario exactly as run (validated, defaults filled)
     plant.urdf          the perturbed true plant (with friction as <dynamics>)
+    animation.html      the run as a self-contained meshcat animation (opens
+                        offline; reference ghost, faulty links in red)
     tracking.png, errors.png, torques.png, weights.png, performance_index.png
 
 Every file is written atomically; ``metrics.json`` is written last, so a
@@ -108,8 +110,14 @@ def save_results(
     plant_urdf: str | None = None,
     plots: bool = True,
     model=None,
+    robot=None,
 ) -> dict:
-    """Write a results folder (atomically, ``metrics.json`` last) and return the metrics."""
+    """Write a results folder (atomically, ``metrics.json`` last) and return the metrics.
+
+    ``robot``: the :class:`~ppgeneric.model.Robot` that ran; with it,
+    ``animation.html`` is written (:func:`ppgeneric.viz.export_static_html`),
+    without it a stale ``animation.html`` of an earlier run is removed.
+    """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     stale = out / "metrics.json"
@@ -126,8 +134,27 @@ def save_results(
         from .plots import plot_all
 
         plot_all(out, result, steady_from, model)
+    write_animation(out / "animation.html", result, robot)
     atomic_write_json(out / "metrics.json", metrics)
     return metrics
+
+
+def write_animation(path: Path, result: SimulationResult, robot=None) -> Path | None:
+    """``animation.html`` of a run (``robot`` given, with visual geometry), or remove a stale one; a failed export only warns."""
+    if robot is None or robot.visual_model.ngeoms == 0:  # no geometry: an empty page shows nothing
+        path.unlink(missing_ok=True)
+        return None
+    from .errors import PPGenericError
+    from .viz import export_static_html
+
+    try:
+        return export_static_html(robot, result.t, result.q, path, q_ref=result.q_ref, fault_mode=result.fault_mode)
+    except (PPGenericError, ValueError, OSError) as e:  # the run's data matter more than its animation
+        import warnings
+
+        path.unlink(missing_ok=True)
+        warnings.warn(f"{path.name} not written: {e}", stacklevel=2)
+        return None
 
 
 def load_timeseries(out_dir: str | os.PathLike) -> dict[str, np.ndarray]:
