@@ -22,16 +22,17 @@ from ppgeneric.scenario import build
 
 
 def chain_urdf(joints: list[dict], name: str = "chain") -> str:
-    """URDF text of a serial chain; each joint dict: name, type, lower, upper, effort, velocity, mass, length, axis."""
+    """Return the URDF text of a serial chain; each joint dict: name, type, lower, upper, effort, velocity, mass, length, axis, point_mass."""
     links = ['<link name="base"/>']
     js = []
     parent = "base"
     for k, j in enumerate(joints):
         child = f"link{k + 1}"
         L, m = j.get("length", 0.5), j.get("mass", 1.0)
+        ixx, iyy = (0.0, 0.0) if j.get("point_mass") else (0.001, m * L * L / 12 + 1e-3)
         inertial = "" if m == 0 else (
             f'<inertial><origin xyz="{L / 2} 0 0"/><mass value="{m}"/>'
-            f'<inertia ixx="0.001" ixy="0" ixz="0" iyy="{m * L * L / 12 + 1e-3}" iyz="0" izz="{m * L * L / 12 + 1e-3}"/></inertial>'
+            f'<inertia ixx="{ixx}" ixy="0" ixz="0" iyy="{iyy}" iyz="0" izz="{iyy}"/></inertial>'
         )
         links.append(f'<link name="{child}">{inertial}</link>')
         attrs = " ".join(f'{a}="{j[a]}"' for a in ("lower", "upper", "effort", "velocity") if a in j)
@@ -226,7 +227,8 @@ def test_rule6_missing_effort_replaced_from_inverse_dynamics(tmp_path):
     tau = D.reference_torques(robot, home, np.array(d.assumptions["reference"]["amplitude"]),
                               np.array(d.assumptions["reference"]["omega"]), 5.0)
     Mii = D._mass(robot.model, pin.integrate(robot.model, pin.neutral(robot.model), home))[0, 0]
-    expected = 2 * np.abs(tau[:, 0]).max() + Mii * D.EFFORT_ACCEL_MARGIN
+    carried = 2.0  # kg: the shoulder carries both 1 kg links
+    expected = 2 * np.abs(tau[:, 0]).max() + Mii * D.EFFORT_ACCEL_MARGIN + carried * 9.81 * D.COM_UNCERTAINTY
     assert eff["replaced"]["shoulder"] == pytest.approx(expected)
     assert d.scenario.plant.torque_limit == pytest.approx([expected, 50.0])
     assert "missing effort limits replaced" in d.summary()
@@ -239,6 +241,16 @@ def test_rule6_infinite_effort_is_missing_too(ur5):
     out, info = D.replace_missing_efforts(robot, tau, np.zeros(6))
     assert list(info["replaced"]) == ["shoulder_pan_joint"] and np.isfinite(out).all()
     np.testing.assert_allclose(out[1:], ur5.effort_limit[1:])
+
+
+def test_point_mass_link_leaves_the_plant_unperturbed_and_says_so(tmp_path):
+    """The plant refuses to perturb a URDF with a zero rotational inertia (a point mass): nominal plant, warning."""
+    joints = two_link()
+    joints[1]["point_mass"] = True
+    d = D.derive_scenario(write_chain(tmp_path, joints), horizon=0.5, T_d=0.25)
+    assert d.scenario.plant.perturbation.random_size == 0.0
+    assert any("plant not perturbed" in w and "link2" in w for w in d.assumptions["warnings"])
+    assert run(d.scenario).metrics["completed"]
 
 
 # ---------------------------------------------------------------------------

@@ -60,6 +60,8 @@ INITIAL_ERROR = 0.03
 NO_INERTIA = 1e-10
 #: Acceleration margin of a replaced effort limit [rad/s^2] (rule 6).
 EFFORT_ACCEL_MARGIN = 20.0
+#: Centre-of-mass uncertainty a replaced effort limit can hold against gravity [m] (rule 6).
+COM_UNCERTAINTY = 0.05
 
 
 # --------------------------------------------------------------------------- rule 7: locked joints
@@ -344,21 +346,33 @@ def replace_missing_efforts(
 ) -> tuple[np.ndarray, dict]:
     """Effort limits with the missing ones replaced (rule 6).
 
-    A missing limit (0, inf) becomes ``2 max_t |tau_ref,i| + M_ii(home) a``:
-    twice what the reference needs plus room to accelerate the joint's own
-    inertia by ``a = accel_margin`` [rad/s^2] to correct errors. Known limits
-    far above that need (x100) are kept but flagged as likely placeholders.
+    A missing limit (0, inf) becomes ``2 max_t |tau_ref,i| + M_ii(home) a +
+    m_i g c``: twice what the reference needs on the nominal model, room to
+    accelerate the joint's own inertia by ``a = accel_margin`` [rad/s^2], and
+    enough to hold the weight ``m_i g`` of everything the joint carries with
+    its centre of mass ``c = COM_UNCERTAINTY`` off where the model says (a
+    light wrist whose nominal gravity load is nearly 0 otherwise gets a limit
+    the true, perturbed arm exceeds). Known limits far above that need (x100)
+    are kept but flagged as likely placeholders.
     """
     eff = known_efforts(robot)
-    q = pin.integrate(robot.model, pin.neutral(robot.model), np.asarray(home, dtype=float))
-    Mii = np.diag(_mass(robot.model, q))
-    need = 2.0 * np.abs(tau_ref).max(axis=0) + Mii * accel_margin
+    model = robot.model
+    data = model.createData()
+    q = pin.integrate(model, pin.neutral(model), np.asarray(home, dtype=float))
+    Mii = np.diag(_mass(model, q, data))
+    pin.computeSubtreeMasses(model, data)
+    carried = np.zeros(model.nv)
+    for j in range(1, model.njoints):
+        jm = model.joints[j]
+        carried[jm.idx_v:jm.idx_v + jm.nv] = data.mass[j]
+    g = float(np.linalg.norm(model.gravity.linear))
+    need = 2.0 * np.abs(tau_ref).max(axis=0) + Mii * accel_margin + carried * g * COM_UNCERTAINTY
     out = np.where(np.isfinite(eff), eff, need)
     names = robot.joint_names
     replaced = {names[i]: float(need[i]) for i in np.flatnonzero(~np.isfinite(eff))}
     placeholder = {names[i]: float(eff[i]) for i in np.flatnonzero(np.isfinite(eff) & (eff > 100.0 * need))}
     info = {
-        "rule": f"missing (0 or inf) -> 2 max|tau_ref| + M_ii x {accel_margin:g} rad/s^2",
+        "rule": f"missing (0 or inf) -> 2 max|tau_ref| + M_ii x {accel_margin:g} rad/s^2 + carried mass x g x {COM_UNCERTAINTY:g} m",
         "replaced": replaced,
         "likely_placeholders_kept": placeholder,
         "peak_reference_torque": dict(zip(names, np.abs(tau_ref).max(axis=0).tolist())),
@@ -478,6 +492,27 @@ def _lock(full: Robot, names: Sequence[str], positions: dict[str, float] | None 
     return Robot(model, visual, full.urdf_path, full.urdf_xml, list(full.package_dirs), locked, full.source)
 
 
+def _usable_perturbation(robot: Robot, size: float, seed: int, warnings: list[str]) -> tuple[float, str]:
+    """Return the perturbation size the plant accepts, and what the plant is.
+
+    The plant refuses to perturb a URDF with a physically invalid link inertia
+    (e.g. a point mass with zero rotational inertia, common on sensor links);
+    then the plant is the nominal model and a warning says why.
+    """
+    from .errors import InvalidInertia
+    from .plant import Perturbation, perturb_document
+
+    rest = "no friction, no disturbance, no fault"
+    if size > 0:
+        try:
+            perturb_document(str(robot.urdf_path), Perturbation(random_size=size, seed=seed))
+        except InvalidInertia as e:
+            warnings.append(f"plant not perturbed (true plant = nominal model): {e}")
+            return 0.0, f"the nominal model (no perturbation: {e}); {rest}"
+        return size, f"seeded random perturbation of every link's mass, inertia and centre of mass by {100 * size:g} % (seed {seed}); {rest}"
+    return 0.0, f"the nominal model (no perturbation); {rest}"
+
+
 def derive_scenario(
     source: str | os.PathLike,
     controller: str = "rl_ppftc",
@@ -548,6 +583,7 @@ def derive_scenario(
     over = [names[i] for i in np.flatnonzero(np.abs(tau_ref).max(axis=0) > limits)]
     if over:
         warnings.append(f"the reference needs more torque than the limits of {over} allow")
+    perturbation, plant_note = _usable_perturbation(robot, perturbation, seed, warnings)
     missing_v = [names[i] for i in np.flatnonzero(~(np.isfinite(v_max) & (v_max > 0)))]
     revolute = robot.is_revolute()
     if revolute.all():
@@ -599,7 +635,7 @@ def derive_scenario(
         "initial": {"error": e0.tolist(), "v": "reference"},
         "effort_limits": eff_info,
         "torque_limit": limits.tolist(),
-        "plant": f"seeded random perturbation of every link's mass, inertia and centre of mass by {100 * perturbation:g} % (seed {seed}); no friction, no disturbance, no fault",
+        "plant": plant_note,
         "controller": ctrl | {"note": "gains not rescaled per arm: RL-PPFTC and CTC multiply by M0, PD+G by diag M0 (docs/arms.md)"},
         "simulation": {"horizon": horizon, "T_d": T_d, "gravity": gravity},
         "units": units,
