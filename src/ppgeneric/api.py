@@ -28,6 +28,8 @@ class Run:
 
 def run_setup(setup: Setup, progress: bool = False, horizon: float | None = None) -> SimulationResult:
     """Simulate a built setup (optionally over a shorter horizon)."""
+    if setup.sensor is not None:
+        setup.sensor.reset()
     return simulate(
         setup.plant,
         setup.controller,
@@ -38,6 +40,7 @@ def run_setup(setup: Setup, progress: bool = False, horizon: float | None = None
         setup.control_dt,
         setup.substeps,
         setup.integrator,
+        sensor=setup.sensor,
         progress=progress,
     )
 

@@ -33,6 +33,7 @@ from .faults import MODES, Fault, FaultSchedule, intermittent_faults
 from .model import Robot, load_robot
 from .plant import LinkPerturbation, Perturbation, Plant
 from .reference import CombinedReference, QuinticReference, Reference, SinusoidReference, paper_reference
+from .sensors import Sensor
 
 FloatOrList = float | list[float]
 
@@ -263,6 +264,36 @@ class SimulationSection(_Model):
         return v
 
 
+class SensorsSection(_Model):
+    """What the controller measures (:class:`~ppgeneric.sensors.Sensor`); absent: the exact state."""
+
+    encoder_counts: int | None = Field(default=None, description="encoder counts per revolution (positions quantised); none: exact")
+    velocity_noise: FloatOrList = Field(default=0.0, description="white noise std on measured velocity [rad/s]")
+    delay_steps: int = Field(default=0, description="measurement delay [control periods]")
+    seed: int = 0
+
+    @field_validator("encoder_counts")
+    @classmethod
+    def _counts(cls, v):
+        if v is not None and v <= 0:
+            raise ValueError(f"must be > 0 counts per revolution, got {v}")
+        return v
+
+    @field_validator("velocity_noise")
+    @classmethod
+    def _noise(cls, v):
+        if np.any(np.asarray(v, dtype=float) < 0):
+            raise ValueError(f"a noise standard deviation must be >= 0 rad/s, got {v}")
+        return v
+
+    @field_validator("delay_steps")
+    @classmethod
+    def _delay(cls, v: int) -> int:
+        if v < 0:
+            raise ValueError(f"must be >= 0 control periods, got {v}")
+        return v
+
+
 class MetricsSection(_Model):
     steady_from: float | None = Field(default=None, description="start of the steady window [s]; default T_d")
 
@@ -282,6 +313,7 @@ class Scenario(_Model):
     controller: ControllerSection
     simulation: SimulationSection = Field(default_factory=SimulationSection)
     metrics: MetricsSection = Field(default_factory=MetricsSection)
+    sensors: SensorsSection | None = None
 
     #: folder of the scenario file: relative URDF paths are resolved from here
     base_dir: str = "."
@@ -356,6 +388,7 @@ class Setup:
     substeps: int
     integrator: str
     steady_from: float
+    sensor: Sensor | None = None
 
 
 def _vec(x, n: int, key: str) -> np.ndarray:
@@ -497,6 +530,11 @@ def build(sc: Scenario, robot: Robot | None = None) -> Setup:
     spec = REGISTRY[sc.controller.kind]
     params = spec.params.model_validate(sc.controller.params())
     ctx = {"T_d": sc.simulation.T_d, "torque_limit": lim, "home": reference.home}
+    sensor = None
+    if sc.sensors is not None:
+        s_ = sc.sensors
+        sensor = Sensor(robot, s_.encoder_counts, _vec(s_.velocity_noise, n, "sensors.velocity_noise"), s_.delay_steps, s_.seed)
+        ctx["measurement_delay_steps"] = s_.delay_steps
     try:
         controller = spec.factory(robot, params, ctx)
     except (ValueError, TypeError, PPGenericError) as e:  # TypeError: e.g. a gain given as a string
@@ -514,6 +552,7 @@ def build(sc: Scenario, robot: Robot | None = None) -> Setup:
         substeps=sc.simulation.substeps,
         integrator=sc.simulation.integrator,
         steady_from=sc.steady_from,
+        sensor=sensor,
     )
 
 
