@@ -8,6 +8,8 @@ import numpy as np
 
 from ..model import Robot
 from ..performance import ExponentialFunnel
+from ..reference import RefSample
+from .controller import State
 from .rl_ppftc import RLPPFTC, RLPPFTCGains
 
 #: The paper's PPFTC gains (k1, k2, mu); mu has no effect without the actor-critic.
@@ -22,7 +24,7 @@ class PPFTC(RLPPFTC):
     (the same steady bound as RL-PPFTC, for a fair comparison); identifiers and
     the robust fault term of RL-PPFTC, no actor-critic. Unlike the
     predefined-time design it needs ``|e(0)| < rho0``: it refuses to start
-    otherwise (``ValueError`` at the first step). A stand-in for the cited
+    otherwise (``ValueError`` naming the joint, at the first step). A stand-in for the cited
     design, not a copy of it.
     """
 
@@ -41,3 +43,21 @@ class PPFTC(RLPPFTC):
         g = replace(gains or RLPPFTCGains(**PPFTC_GAINS), actor_critic=False, robust=True)
         funnel = ExponentialFunnel(robot.nv, rho0, np.tan(np.asarray(aleph_inf, dtype=float)), rate, clamp_fraction)
         super().__init__(robot, transformation=funnel, gains=g, **kw)
+        self._started = False
+
+    def reset(self, t0: float, state: State, dt: float) -> None:
+        super().reset(t0, state, dt)
+        self._started = False
+
+    def compute(self, t: float, state: State, ref: RefSample) -> np.ndarray:
+        if not self._started:
+            self._started = True
+            e0 = self.dyn.error(state.q, ref.q)
+            rho0 = self.transformation.rho0
+            bad = np.flatnonzero(np.abs(e0) >= rho0)
+            if bad.size:
+                names = self.robot.joint_names
+                what = ", ".join(f"joint {names[i]!r}: |e(0)| = {abs(e0[i]):.3g} rad >= rho0 = {rho0[i]:.3g} rad" for i in bad)
+                raise ValueError(f"PPFTC refuses to start: the initial error is outside its funnel ({what}); "
+                                 "the classic funnel needs |e(0)| < rho0 (the predefined-time envelope of RL-PPFTC has no such limit)")
+        return super().compute(t, state, ref)
