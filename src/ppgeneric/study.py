@@ -1,0 +1,852 @@
+"""Comparative studies: a study file expands one base scenario into many runs and one report.
+
+A study file (TOML) names a base scenario and the case groups of the paper's
+Section IV (spec section 9), each run for a list of controllers::
+
+    name = "paper_study"
+    base = "paper_2dof.toml"              # relative to the study file
+    horizon = 20.0                        # optional; else the base scenario's
+    controllers = ["rl_ppftc", "ppftc", "ppc", "ftc", "rl_nn", "ctc", "pdg"]
+
+    [controller_params.ftc]               # per-controller overrides (validated)
+    lam = 20.0
+
+    [[fault_cases]]                       # named fault sets (Table IV)
+    name = "main"
+    faults = [ { joint = "joint1", mode = "loe", start = 1.0, effectiveness = 0.7 } ]
+
+    [comparison]                          # Table V, Figs. 11-12
+    q = [-1.3, 0.7]
+    fault_case = "main"
+
+    [faults]                              # Figs. 7-8: every controller under every case
+    cases = ["no_fault", "fault0", "fault1", "fault2"]
+
+    [initial_conditions]                  # Figs. 3-4
+    q = [[-1.6, 0.8], [-1.4, 0.6], [-1.8, 1.0]]
+
+    [T_d_sweep]                           # Fig. 5
+    values = [2.0, 3.0, 4.0, 5.0, 6.0]
+    controllers = ["rl_ppftc", "ppc"]
+
+**The fair harness.** Every run is the base scenario with only the varied
+fields replaced: the controller section, the faults, the initial position and
+(in the T_d sweep) ``simulation.T_d`` with the steady window ``t >= T_d``.
+Plant perturbation, disturbance, seeds, reference, rates, integrator, horizon
+and metric windows are the base scenario's in every run;
+:func:`varied_fields` checks this and the report prints the settings. Each
+controller's section is built from the base scenario's controller parameters
+that its own parameter model accepts (e.g. ``aleph_inf``, ``clamp_fraction``
+for the envelope family) plus the study's ``[controller_params.<name>]``.
+
+Runs that are identical (e.g. the comparison case and the ``T_d = 2`` case of
+the sweep) are simulated once. Runs execute in parallel
+(:class:`concurrent.futures.ProcessPoolExecutor`) with a progress bar over
+runs; a run that raises or diverges is recorded, never fatal. The report
+(:mod:`ppgeneric.study_report`) is written file by file, atomically,
+``report.md`` last.
+"""
+
+from __future__ import annotations
+
+import copy
+import hashlib
+import json
+import math
+import os
+import re
+import time
+import traceback
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Annotated, Any
+
+import numpy as np
+import tomllib
+from pydantic import (
+    AfterValidator,
+    BaseModel,
+    ConfigDict,
+    Field,
+    ValidationError,
+    field_validator,
+    model_validator,
+)
+
+from .controllers.registry import REGISTRY, controller_names
+from .errors import ScenarioError
+from .scenario import FaultSection, Scenario, build_robot, load_scenario, scenario_from_dict, scenario_to_dict
+
+#: Fields a study may vary between runs (dotted paths into the scenario dict).
+VARIED_FIELDS = ("name", "controller", "faults", "initial.q", "simulation.T_d", "metrics.steady_from")
+
+#: Samples kept per second for plots (the metrics use every sample).
+PLOT_RATE = 100.0
+
+
+class _Model(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+def _check_controllers(v: list[str]) -> list[str]:
+    if not v:
+        raise ValueError("needs at least one controller")
+    for c in v:
+        if c not in REGISTRY:
+            raise ValueError(f"unknown controller {c!r}; valid: {', '.join(controller_names())}")
+    if len(set(v)) != len(v):
+        raise ValueError(f"controllers listed twice: {sorted({c for c in v if v.count(c) > 1})}")
+    return v
+
+
+#: A list of registered controller names, each once.
+ControllerList = Annotated[list[str], AfterValidator(_check_controllers)]
+
+_NAME = re.compile(r"^[A-Za-z0-9_\-]+$")
+
+
+class FaultCase(_Model):
+    """A named set of faults (one row of the paper's Table IV)."""
+
+    name: str
+    label: str = ""
+    faults: list[FaultSection] = Field(default_factory=list)
+
+    @field_validator("name")
+    @classmethod
+    def _name(cls, v: str) -> str:
+        if not _NAME.match(v):
+            raise ValueError(f"fault case names are letters, digits, '_' and '-' (used in file names), got {v!r}")
+        return v
+
+
+class ComparisonGroup(_Model):
+    """Every controller from one initial position under one fault case: Table V, Figs. 11-12."""
+
+    q: list[float] | None = Field(default=None, description="initial joint positions [rad]; default the base scenario's")
+    fault_case: str = "base"
+    controllers: ControllerList | None = None
+
+
+class FaultsGroup(_Model):
+    """Every controller under each fault case, from the comparison's initial position: Figs. 7-8."""
+
+    cases: list[str]
+    q: list[float] | None = None
+    controllers: ControllerList | None = None
+
+    @field_validator("cases")
+    @classmethod
+    def _cases(cls, v: list[str]) -> list[str]:
+        if not v:
+            raise ValueError("needs at least one fault case")
+        return v
+
+
+class InitialConditionsGroup(_Model):
+    """Several initial positions under one fault case: Figs. 3-4."""
+
+    q: list[list[float]]
+    fault_case: str = "base"
+    controllers: ControllerList | None = None
+
+    @field_validator("q")
+    @classmethod
+    def _q(cls, v: list[list[float]]) -> list[list[float]]:
+        if not v:
+            raise ValueError("needs at least one initial position")
+        return v
+
+
+class TdSweepGroup(_Model):
+    """Several prescribed times ``T_d`` [s] (steady window ``t >= T_d``): Fig. 5."""
+
+    values: list[float]
+    fault_case: str = "base"
+    q: list[float] | None = None
+    controllers: ControllerList | None = None
+
+    @field_validator("values")
+    @classmethod
+    def _values(cls, v: list[float]) -> list[float]:
+        if not v:
+            raise ValueError("needs at least one T_d")
+        bad = [x for x in v if not (math.isfinite(x) and x > 0)]
+        if bad:
+            raise ValueError(f"every T_d must be > 0 s, got {bad}")
+        return v
+
+
+class StudyFile(_Model):
+    """A whole study file."""
+
+    name: str = "study"
+    description: str = ""
+    base: str = Field(description="base scenario (TOML), relative to the study file")
+    horizon: float | None = Field(default=None, description="simulated time of every run [s]; default the base scenario's")
+    workers: int = 2
+    controllers: ControllerList
+    controller_params: dict[str, dict[str, Any]] = Field(default_factory=dict)
+    inherit_controller_params: bool = Field(default=True, description="give each controller the base controller's parameters it accepts")
+    settling_tolerance: float = Field(default=0.05, description="|e_i| below which a joint counts as settled [rad]")
+    fault_cases: list[FaultCase] = Field(default_factory=list)
+    comparison: ComparisonGroup | None = None
+    faults: FaultsGroup | None = None
+    initial_conditions: InitialConditionsGroup | None = None
+    T_d_sweep: TdSweepGroup | None = None
+
+    @field_validator("horizon", "settling_tolerance")
+    @classmethod
+    def _pos(cls, v: float | None) -> float | None:
+        if v is not None and not (math.isfinite(v) and v > 0):
+            raise ValueError(f"must be > 0, got {v}")
+        return v
+
+    @field_validator("workers")
+    @classmethod
+    def _workers(cls, v: int) -> int:
+        if v < 1:
+            raise ValueError(f"must be >= 1, got {v}")
+        return v
+
+    @field_validator("controller_params")
+    @classmethod
+    def _params(cls, v: dict[str, dict[str, Any]]) -> dict[str, dict[str, Any]]:
+        for name in v:
+            if name not in REGISTRY:
+                raise ValueError(f"unknown controller {name!r}; valid: {', '.join(controller_names())}")
+        return v
+
+    @model_validator(mode="after")
+    def _refs(self):
+        names = [fc.name for fc in self.fault_cases]
+        dup = sorted({n for n in names if names.count(n) > 1})
+        if dup:
+            raise ValueError(f"fault case names must be unique, repeated: {dup}")
+        if "base" in names:
+            raise ValueError("'base' is reserved (the base scenario's own faults); rename that fault case")
+        if not any((self.comparison, self.faults, self.initial_conditions, self.T_d_sweep)):
+            raise ValueError("a study needs at least one group: comparison, faults, initial_conditions or T_d_sweep")
+        return self
+
+    def fault_case_names(self) -> list[str]:
+        return ["base"] + [fc.name for fc in self.fault_cases]
+
+
+# --------------------------------------------------------------------------- parsing
+
+
+def _format(err: ValidationError, where: str) -> str:
+    lines = []
+    for e in err.errors():
+        key = ".".join(str(p) for p in e["loc"] if not str(p).startswith("function-")) or "(top level)"
+        msg = e["msg"]
+        if e["type"] == "extra_forbidden":
+            msg = "unknown key"
+        elif e["type"] == "missing":
+            msg = "required key is missing"
+        got = e.get("input")
+        got_s = "" if e["type"] == "missing" or isinstance(got, dict) else f" (got {got!r})"
+        lines.append(f"  {key}: {msg}{got_s}")
+    return f"invalid study file {where}:\n" + "\n".join(lines)
+
+
+@dataclass
+class Study:
+    """A validated study: the file, its base scenario and where it lives."""
+
+    spec: StudyFile
+    path: Path
+    base_path: Path
+    base_data: dict
+    base: Scenario
+
+    @property
+    def name(self) -> str:
+        return self.spec.name
+
+
+def study_from_dict(data: dict, base_dir: str | Path = ".", where: str = "(dict)") -> Study:
+    """Validate a study given as a dict (e.g. from TOML); ``base`` is resolved from ``base_dir``."""
+    try:
+        spec = StudyFile.model_validate(data)
+    except ValidationError as e:
+        raise ScenarioError(_format(e, where)) from None
+    base_path = Path(spec.base)
+    if not base_path.is_absolute():
+        base_path = Path(base_dir) / base_path
+    if not base_path.is_file():
+        raise ScenarioError(f"invalid study file {where}:\n  base: scenario file not found: {base_path}")
+    try:
+        base = load_scenario(base_path)
+    except ScenarioError as e:
+        raise ScenarioError(f"invalid study file {where}:\n  base: {e}") from None
+    base_data = tomllib.loads(base_path.read_text())
+    study = Study(spec, Path(where), base_path.resolve(), base_data, base)
+    _check_references(study, where)
+    return study
+
+
+def load_study(path: str | os.PathLike) -> Study:
+    """Read and validate a study file (TOML)."""
+    path = Path(path)
+    if not path.is_file():
+        raise ScenarioError(f"study file not found: {path}")
+    try:
+        data = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as e:
+        raise ScenarioError(f"{path} is not valid TOML: {e}") from None
+    study = study_from_dict(data, path.parent.resolve(), str(path))
+    study.path = path
+    return study
+
+
+def _check_references(study: Study, where: str) -> None:
+    """Fault-case names, joint names, vector lengths and merged controller parameters."""
+    s = study.spec
+    problems: list[str] = []
+    valid_cases = s.fault_case_names()
+    refs: list[tuple[str, str]] = []
+    for key in ("comparison", "initial_conditions", "T_d_sweep"):
+        g = getattr(s, key)
+        if g is not None:
+            refs.append((f"{key}.fault_case", g.fault_case))
+    if s.faults is not None:
+        refs += [(f"faults.cases[{k}]", c) for k, c in enumerate(s.faults.cases)]
+    for key, name in refs:
+        if name not in valid_cases:
+            problems.append(f"{key}: unknown fault case {name!r}; valid: {', '.join(valid_cases)}")
+    robot = build_robot(study.base)
+    n, joints = robot.nv, robot.joint_names
+    for k, fc in enumerate(s.fault_cases):
+        for j, f in enumerate(fc.faults):
+            if f.joint not in joints:
+                problems.append(f"fault_cases[{k}].faults[{j}].joint: unknown joint {f.joint!r}; the robot's joints are: {', '.join(joints)}")
+    vectors: list[tuple[str, list[float] | None]] = []
+    for key in ("comparison", "faults", "T_d_sweep"):
+        g = getattr(s, key)
+        if g is not None:
+            vectors.append((f"{key}.q", g.q))
+    if s.initial_conditions is not None:
+        vectors += [(f"initial_conditions.q[{k}]", q) for k, q in enumerate(s.initial_conditions.q)]
+    for key, q in vectors:
+        if q is not None and len(q) != n:
+            problems.append(f"{key}: expected {n} values (one per joint: {', '.join(joints)}), got {len(q)}")
+    for name in _all_controllers(s):
+        params = controller_params(study, name)
+        try:
+            REGISTRY[name].params.model_validate(params)
+        except ValidationError as e:
+            for line in _format(e, "").splitlines()[1:]:
+                problems.append(f"controller_params.{name}.{line.strip()}")
+    if problems:
+        raise ScenarioError(f"invalid study file {where}:\n" + "\n".join(f"  {p}" for p in problems))
+
+
+def _all_controllers(s: StudyFile) -> list[str]:
+    out = list(s.controllers)
+    for g in (s.comparison, s.faults, s.initial_conditions, s.T_d_sweep):
+        if g is not None and g.controllers:
+            out += [c for c in g.controllers if c not in out]
+    return out
+
+
+def controller_params(study: Study, name: str) -> dict[str, Any]:
+    """Return the parameters controller ``name`` runs with: the base controller's it accepts, then the study's overrides."""
+    s = study.spec
+    base = {k: v for k, v in study.base_data.get("controller", {}).items() if k != "kind"}
+    fields = set(REGISTRY[name].params.model_fields)
+    inherited = {k: v for k, v in base.items() if k in fields} if s.inherit_controller_params else {}
+    return {**copy.deepcopy(inherited), **copy.deepcopy(s.controller_params.get(name, {}))}
+
+
+# --------------------------------------------------------------------------- expansion
+
+
+@dataclass
+class Case:
+    """One run of the study as the report sees it: group, case, controller and the run it uses."""
+
+    group: str  # "comparison" | "faults" | "initial_conditions" | "T_d_sweep"
+    case: str  # e.g. "main", "ic1", "T_d=3"
+    label: str
+    controller: str
+    fault_case: str
+    run_key: str
+    q0: list[float]
+    T_d: float
+    steady_from: float
+
+
+@dataclass
+class RunSpec:
+    """What a worker needs: the scenario as a plain dict and the analysis settings."""
+
+    key: str
+    data: dict
+    base_dir: str
+    settling_tolerance: float
+    windows: list[float]
+    envelope: dict  # T_d, aleph_inf, kappa of the reference predefined-time envelope
+    first_fault: float = math.inf  # [s]: the transient is measured before it
+
+
+@dataclass
+class Plan:
+    """A study expanded: its cases and the distinct runs behind them."""
+
+    study: Study
+    horizon: float
+    cases: list[Case]
+    runs: dict[str, RunSpec]
+    notes: list[str] = field(default_factory=list)
+
+    def cases_of(self, group: str) -> list[Case]:
+        return [c for c in self.cases if c.group == group]
+
+
+def _faults_of(study: Study, name: str) -> list[dict]:
+    if name == "base":
+        return copy.deepcopy(study.base_data.get("faults", []))
+    fc = next(f for f in study.spec.fault_cases if f.name == name)
+    return [f.model_dump(exclude_none=True) for f in fc.faults]
+
+
+def fault_case_label(study: Study, name: str) -> str:
+    if name == "base":
+        return "the base scenario's faults"
+    fc = next(f for f in study.spec.fault_cases if f.name == name)
+    return fc.label or name
+
+
+def _run_key(data: dict) -> str:
+    """Identical scenarios (names aside) share one run."""
+    d = {k: v for k, v in data.items() if k != "name"}
+    return hashlib.sha1(json.dumps(d, sort_keys=True, default=str).encode()).hexdigest()[:12]
+
+
+def expand(study: Study, horizon: float | None = None, quick: bool = False) -> Plan:
+    """Expand a study into cases and distinct scenario runs (each validated as a scenario).
+
+    Args:
+        study: the validated study.
+        horizon: override the study's horizon [s].
+        quick: a smoke run: horizon at most 3 s (unless ``horizon`` is given)
+            and at most two entries per group.
+
+    """
+    s = study.spec
+    base = study.base
+    H = float(horizon if horizon is not None else (s.horizon if s.horizon is not None else base.simulation.horizon))
+    notes: list[str] = []
+    if quick and horizon is None and H > 3.0:
+        H = 3.0
+    if quick:
+        notes.append("quick run (--quick): horizon at most 3 s, at most two entries per group")
+    base_q = list(base.initial.q) if base.initial.q is not None else None
+    cmp_q = s.comparison.q if (s.comparison and s.comparison.q is not None) else base_q
+    aleph_inf = controller_params(study, "rl_ppftc").get("aleph_inf", 0.78)
+    kappa = controller_params(study, "rl_ppftc").get("kappa", 2.0)
+    runs: dict[str, RunSpec] = {}
+    cases: list[Case] = []
+    windows: set[float] = set()
+
+    def add(group: str, case: str, label: str, fault_case: str, q0: list[float] | None, T_d: float | None, controllers: list[str]) -> None:
+        for ctrl in controllers:
+            data = copy.deepcopy(study.base_data)
+            data["name"] = f"{s.name}:{group}:{case}:{ctrl}"
+            data["controller"] = {"kind": ctrl, **controller_params(study, ctrl)}
+            data["faults"] = _faults_of(study, fault_case)
+            sim = dict(data.get("simulation", {}))
+            sim["horizon"] = H
+            if T_d is not None:
+                sim["T_d"] = float(T_d)
+                data["metrics"] = {**data.get("metrics", {}), "steady_from": float(T_d)}
+            data["simulation"] = sim
+            if q0 is not None:
+                data["initial"] = {**data.get("initial", {}), "q": list(map(float, q0))}
+                data["initial"].pop("error", None)
+            sc = scenario_from_dict(data, study.base_path.parent, f"{study.path} ({group} {case} {ctrl})")
+            key = _run_key(scenario_to_dict(sc))
+            T = sc.simulation.T_d
+            windows.add(sc.steady_from)
+            if key not in runs:
+                starts = [f.start for f in sc.faults] + [f.start_after for f in sc.intermittent_faults]
+                runs[key] = RunSpec(key, data, str(study.base_path.parent), s.settling_tolerance, [],
+                                    {"T_d": T, "aleph_inf": aleph_inf, "kappa": kappa}, min(starts, default=math.inf))
+            q_used = list(sc.initial.q) if sc.initial.q is not None else []
+            cases.append(Case(group, case, label, ctrl, fault_case, key, q_used, T, sc.steady_from))
+
+    def take(xs: list) -> list:
+        return xs[:2] if quick else xs
+
+    if s.comparison is not None:
+        g = s.comparison
+        add("comparison", g.fault_case, fault_case_label(study, g.fault_case), g.fault_case, cmp_q, None, g.controllers or s.controllers)
+    if s.faults is not None:
+        g = s.faults
+        q = g.q if g.q is not None else cmp_q
+        for name in take(g.cases):
+            add("faults", name, fault_case_label(study, name), name, q, None, g.controllers or s.controllers)
+    if s.initial_conditions is not None:
+        g = s.initial_conditions
+        for k, q in enumerate(take(g.q)):
+            add("initial_conditions", f"ic{k + 1}", f"q(0) = {_vec(q)}", g.fault_case, q, None, g.controllers or s.controllers)
+    if s.T_d_sweep is not None:
+        g = s.T_d_sweep
+        values = take(g.values)
+        kept = [v for v in values if v < H]
+        if len(kept) < len(values):
+            notes.append(f"T_d sweep: T_d = {[v for v in values if v >= H]} s skipped (not shorter than the {H:g} s horizon: no steady window)")
+        q = g.q if g.q is not None else cmp_q
+        for v in kept:
+            add("T_d_sweep", f"T_d={v:g}", f"T_d = {v:g} s", g.fault_case, q, v, g.controllers or s.controllers)
+    if s.T_d_sweep is not None:
+        kept = [c.T_d for c in cases if c.group == "T_d_sweep"]
+        if kept:
+            windows.add(max(kept))
+    for r in runs.values():
+        r.windows = sorted(windows)
+    plan = Plan(study, H, cases, runs, notes)
+    varied_fields(plan)  # the fair harness: raises if anything else differs
+    return plan
+
+
+def _vec(q) -> str:
+    return "[" + ", ".join(f"{x:g}" for x in q) + "]"
+
+
+def _flatten(d: Any, prefix: str = "") -> dict[str, Any]:
+    if isinstance(d, dict):
+        out: dict[str, Any] = {}
+        for k, v in d.items():
+            out.update(_flatten(v, f"{prefix}{k}."))
+        return out
+    return {prefix[:-1]: d}
+
+
+def varied_fields(plan: Plan) -> list[str]:
+    """Return the scenario fields that differ between runs; raise if one is not in :data:`VARIED_FIELDS`."""
+    dicts = []
+    for r in plan.runs.values():
+        d = scenario_to_dict(scenario_from_dict(r.data, r.base_dir))
+        dicts.append(_flatten({k: v for k, v in d.items() if k not in ("controller", "faults")}))
+    keys = set().union(*dicts) if dicts else set()
+    differ = sorted(k for k in keys if len({json.dumps(d.get(k), sort_keys=True) for d in dicts}) > 1)
+    bad = [k for k in differ if not any(k == f or k.startswith(f + ".") for f in VARIED_FIELDS)]
+    if bad:
+        raise ScenarioError(f"study {plan.study.name}: runs differ in {bad}, outside the varied fields {VARIED_FIELDS}")
+    n_ctrl = len({r.data["controller"]["kind"] for r in plan.runs.values()})
+    n_faults = len({json.dumps(r.data.get("faults", []), sort_keys=True) for r in plan.runs.values()})
+    return (["controller"] if n_ctrl > 1 else []) + (["faults"] if n_faults > 1 else []) + [k for k in differ if k != "name"]
+
+
+# --------------------------------------------------------------------------- running (in a worker)
+
+
+@dataclass
+class RunOutcome:
+    """What one run returns to the parent: metrics and analyses at full rate, time series downsampled."""
+
+    key: str
+    ok: bool
+    error: str | None = None
+    wall_s: float = 0.0
+    cpu_s: float = 0.0
+    metrics: dict | None = None
+    windows: dict = field(default_factory=dict)
+    transient: dict = field(default_factory=dict)
+    tloe: list = field(default_factory=list)
+    outside_reference_envelope: dict = field(default_factory=dict)
+    series: dict = field(default_factory=dict)
+    joint_names: list = field(default_factory=list)
+    peak_command: dict = field(default_factory=dict)
+
+
+def _window_stats(result, t_from: float, actuated: list[int]) -> dict:
+    from .metrics import tracking_metrics
+
+    names = result.joint_names
+    return {"all": tracking_metrics(result.t, result.error, t_from, names)["steady"],
+            "actuated": tracking_metrics(result.t, result.error, t_from, names, actuated)["steady"]}
+
+
+def _transient(result, tol: float, first_fault: float = math.inf) -> dict:
+    """Per joint: reach time (first |e| < tol), settling time (|e| < tol from then on), overshoot past zero.
+
+    ``overshoot_pre_fault`` and ``reach_time`` look only at ``t < first_fault``
+    (the initial transient, before a fault adds its own error).
+    """
+    out = {}
+    t, e = result.t, result.error
+    pre = t < first_fault
+    for i, name in enumerate(result.joint_names):
+        a = np.abs(e[:, i])
+        above = np.flatnonzero(a >= tol)
+        if above.size == 0:
+            settle = 0.0
+        elif above[-1] == len(a) - 1:
+            settle = None  # never settled
+        else:
+            settle = float(t[above[-1] + 1])
+        below = np.flatnonzero((a < tol) & pre)
+        reach = float(t[below[0]]) if below.size else None
+        s0 = np.sign(e[0, i]) if e[0, i] != 0 else 1.0
+        over = -s0 * e[:, i]
+        out[name] = {"settling_time": settle, "reach_time": reach,
+                     "overshoot": float(max(0.0, np.max(over))) if len(a) else 0.0,
+                     "overshoot_pre_fault": float(max(0.0, np.max(over[pre]))) if np.any(pre) else 0.0,
+                     "initial_error": float(e[0, i]), "final_error": float(e[-1, i])}
+    return out
+
+
+def _gravity_balance(plant, q_mean: np.ndarray, joint: int, torque: float) -> dict:
+    """Angles of ``joint`` where the true plant's gravity balances ``torque``, others at ``q_mean``."""
+    import pinocchio as pin
+
+    model = plant.model
+    data = model.createData()
+    neutral = pin.neutral(model)
+    grid = np.linspace(-np.pi, np.pi, 1441)
+    G = np.empty_like(grid)
+    for k, x in enumerate(grid):
+        dq = np.array(q_mean, dtype=float)
+        dq[joint] = x
+        G[k] = pin.computeGeneralizedGravity(model, data, pin.integrate(model, neutral, dq))[joint]
+    f = G - torque
+    roots = []
+    for k in np.flatnonzero(np.sign(f[:-1]) * np.sign(f[1:]) <= 0):
+        x = grid[k] - f[k] * (grid[k + 1] - grid[k]) / (f[k + 1] - f[k]) if f[k + 1] != f[k] else grid[k]
+        slope = (G[k + 1] - G[k]) / (grid[k + 1] - grid[k])
+        roots.append({"angle": float(x), "stable": bool(slope > 0)})  # M dd(dq) = -dG/dq dq
+    return {"max_gravity_torque": float(np.max(np.abs(G))), "roots": roots}
+
+
+def _wrap_near(x: float, ref: float) -> float:
+    return x + 2 * np.pi * round((ref - x) / (2 * np.pi))
+
+
+def _tloe_analysis(result, plant, model, lost: list[dict]) -> list[dict]:
+    """For each joint that lost actuation: what it did (from the time series and the true plant's gravity)."""
+    from .plots import joint_positions
+
+    if not lost:
+        return []
+    q_t, _ = joint_positions(result, model)
+    t = result.t
+    out = []
+    for d in lost:
+        i = result.joint_names.index(d["joint"])
+        after = t >= d["from"] - 1e-12
+        if not np.any(after):
+            continue
+        t_end = float(t[-1])
+        span = t_end - d["from"]
+        last = t >= t_end - min(5.0, 0.5 * span)
+        qi = q_t[:, i]
+        q_start = float(qi[after][0])
+        tau = float(np.mean(result.applied_torque[after, i]))
+        dist = float(np.mean(result.disturbance[last, i]))
+        q_mean_all = q_t[last].mean(axis=0)
+        bal = _gravity_balance(plant, q_mean_all, i, tau + dist)
+        mean_last = float(np.mean(qi[last]))
+        lo, hi = float(np.min(qi[last])), float(np.max(qi[last]))
+        rev_total = float((qi[-1] - q_start) / (2 * np.pi))
+        rev_last = float((qi[last][-1] - qi[last][0]) / (2 * np.pi))
+        centre = 0.5 * (lo + hi)
+        spins = abs(rev_total) >= 1.0 or abs(rev_last) >= 1.0 or (hi - lo) >= 2 * np.pi
+        stable = [r["angle"] for r in bal["roots"] if r["stable"]]
+        nearest = min((_wrap_near(a, centre) for a in stable), key=lambda a: abs(a - centre), default=None)
+        if spins:
+            why = (f"the applied {tau + dist:.3g} N m (stuck torque + disturbance) exceeds the largest gravity torque "
+                   f"{bal['max_gravity_torque']:.3g} N m" if not bal["roots"] else
+                   f"gravity alone could hold it near {stable[0] if stable else float('nan'):.3f} rad, but the motion of the rest of the arm throws it over the top")
+            behaviour = f"spins: {abs(rev_total):.1f} revolutions after the fault ({'+' if rev_total > 0 else '-'} direction); {why}"
+            kind = "spins"
+        else:
+            near = nearest is not None and abs(nearest - centre) < 0.1 + 0.25 * (hi - lo)
+            where = (f"near {nearest:.3f} rad, where the true plant's gravity balances the applied {tau + dist:.3g} N m"
+                     if near else (f"away from the gravity-balance angle {nearest:.3f} rad" if nearest is not None else "with no gravity-balance angle"))
+            direction = "falls" if abs(mean_last - q_start) > 0.1 else "stays"
+            behaviour = (f"{direction} from {q_start:.3f} rad and swings between {lo:.3f} and {hi:.3f} rad (centre {centre:.3f}, "
+                         f"mean {mean_last:.3f} rad over the last {t_end - float(t[last][0]):.1f} s), {where}")
+            kind = "swings" if hi - lo > 0.05 else "hangs"
+        out.append({
+            "joint": d["joint"], "modes": d["modes"], "from": d["from"], "until": d["until"],
+            "applied_torque": tau, "disturbance_last": dist, "angle_at_fault": q_start,
+            "final_angle": float(qi[-1]), "mean_angle_last": mean_last, "centre_angle_last": centre, "min_angle_last": lo, "max_angle_last": hi,
+            "revolutions": rev_total, "revolutions_last_window": rev_last,
+            "mean_abs_velocity_last": float(np.mean(np.abs(result.v[last, i]))),
+            "gravity_balance": bal, "balance_angle_nearest": nearest,
+            "kind": kind, "behaviour": behaviour,
+            "final_error": float(result.error[-1, i]),
+        })
+    return out
+
+
+def _reference_envelope(t: np.ndarray, env: dict) -> np.ndarray:
+    from .performance import PredefinedTimeAngle
+
+    ang = PredefinedTimeAngle(env["T_d"], np.asarray(env["aleph_inf"], dtype=float), env["kappa"])
+    with np.errstate(over="ignore"):
+        return np.array([np.where(a >= np.pi / 2 - 1e-15, np.inf, np.tan(a)) for a in (np.atleast_1d(ang.value(x)) for x in t)])
+
+
+def execute_run(spec: RunSpec) -> RunOutcome:
+    """Simulate one run and analyse it (called in a worker process; never raises)."""
+    t0, c0 = time.perf_counter(), time.process_time()
+    try:
+        from .api import run_setup
+        from .plots import joint_positions
+        from .results import compute_metrics
+        from .scenario import build
+
+        sc = scenario_from_dict(spec.data, spec.base_dir)
+        setup = build(sc)
+        result = run_setup(setup)
+        metrics = compute_metrics(result, setup.steady_from)
+        lost = {d["joint"] for d in metrics["loss_of_actuation"]}
+        actuated = [i for i, n in enumerate(result.joint_names) if n not in lost]
+        windows = {f"{w:g}": _window_stats(result, w, actuated) for w in spec.windows}
+        env = _reference_envelope(result.t, spec.envelope)
+        if env.ndim == 1:
+            env = np.broadcast_to(env[:, None], result.error.shape)
+        outside = np.abs(result.error) >= env
+        ratio = np.abs(result.error) / env
+        outside_ref = {n: {"samples": int(outside[:, i].sum()), "seconds": float(outside[:, i].sum() * result.dt),
+                           "first_time": float(result.t[np.flatnonzero(outside[:, i])[0]]) if outside[:, i].any() else None,
+                           "max_ratio": float(np.max(ratio[:, i])) if len(ratio) else 0.0}
+                       for i, n in enumerate(result.joint_names)}
+        stride = max(1, int(round(1.0 / (PLOT_RATE * result.dt))))
+        q_t, q_ref_t = joint_positions(result, setup.robot.model)
+        series = {
+            "t": result.t[::stride].copy(),
+            "error": result.error[::stride].copy(),
+            "q": q_t[::stride].copy(),
+            "q_ref": q_ref_t[::stride].copy(),
+            "commanded_torque": result.commanded_torque[::stride].copy(),
+            "applied_torque": result.applied_torque[::stride].copy(),
+        }
+        if "envelope" in result.signals:
+            series["envelope"] = result.signals["envelope"][::stride].copy()
+        return RunOutcome(
+            key=spec.key, ok=True, wall_s=time.perf_counter() - t0, cpu_s=time.process_time() - c0, metrics=metrics, windows=windows,
+            transient=_transient(result, spec.settling_tolerance, spec.first_fault),
+            tloe=_tloe_analysis(result, setup.plant, setup.robot.model, metrics["loss_of_actuation"]),
+            outside_reference_envelope=outside_ref, series=series, joint_names=list(result.joint_names),
+            peak_command=dict(zip(result.joint_names, np.max(np.abs(result.commanded_torque), axis=0).tolist())),
+        )
+    except Exception as e:  # noqa: BLE001 - a failed run is recorded, never fatal
+        tb = traceback.format_exc(limit=3)
+        return RunOutcome(key=spec.key, ok=False, error=f"{type(e).__name__}: {e}\n{tb}", wall_s=time.perf_counter() - t0,
+                          cpu_s=time.process_time() - c0)
+
+
+def run_plan(plan: Plan, workers: int | None = None, progress: bool = True) -> dict[str, RunOutcome]:
+    """Execute every distinct run, in parallel (at most ``workers`` processes, capped by the CPU count)."""
+    specs = list(plan.runs.values())
+    n = workers if workers is not None else plan.study.spec.workers
+    n = max(1, min(int(n), os.cpu_count() or 1, len(specs) or 1))
+    out: dict[str, RunOutcome] = {}
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=len(specs), unit="run", desc=f"study {plan.study.name}")
+
+    def done(o: RunOutcome, label: str) -> None:
+        out[o.key] = o
+        if bar is not None:
+            bar.set_postfix_str(label[-40:], refresh=False)
+            bar.update(1)
+
+    if n == 1:
+        for s in specs:
+            done(execute_run(s), s.data["name"])
+    else:
+        from concurrent.futures.process import BrokenProcessPool
+
+        try:
+            with ProcessPoolExecutor(max_workers=n) as pool:
+                futures = {pool.submit(execute_run, s): s for s in specs}
+                for fut in as_completed(futures):
+                    s = futures[fut]
+                    try:
+                        o = fut.result()
+                    except BrokenProcessPool as e:  # a worker died (e.g. killed): record, go on
+                        o = RunOutcome(key=s.key, ok=False, error=f"worker process died: {e}")
+                    done(o, s.data["name"])
+        except BrokenProcessPool:
+            for s in specs:
+                if s.key not in out:
+                    done(RunOutcome(key=s.key, ok=False, error="worker pool broke before this run finished"), s.data["name"])
+    if bar is not None:
+        bar.close()
+    return out
+
+
+# --------------------------------------------------------------------------- top level
+
+
+def run_study(
+    study: Study | str | os.PathLike,
+    out: str | os.PathLike | None = None,
+    horizon: float | None = None,
+    workers: int | None = None,
+    quick: bool = False,
+    progress: bool = True,
+    command: str | None = None,
+) -> Path:
+    """Expand, run and report a study; returns the report folder (``report.md`` inside)."""
+    from .study_report import write_report
+
+    st = study if isinstance(study, Study) else load_study(study)
+    plan = expand(st, horizon=horizon, quick=quick)
+    out_dir = Path(out) if out is not None else Path("results") / st.name
+    stale = out_dir / "report.md"
+    if stale.exists():
+        stale.unlink()  # the folder is incomplete until the new report is written
+    t0 = time.perf_counter()
+    outcomes = run_plan(plan, workers=workers, progress=progress)
+    wall = time.perf_counter() - t0
+    n_workers = max(1, min(int(workers or st.spec.workers), os.cpu_count() or 1))
+    write_report(out_dir, plan, outcomes, wall_s=wall, workers=n_workers, command=command)
+    return out_dir
+
+
+def _find_study(name: str) -> Path:
+    from .cli import find_scenario
+
+    return find_scenario(name)
+
+
+def cmd_study(args) -> int:
+    path = _find_study(args.studyfile)
+    study = load_study(path)
+    out = Path(args.out) if args.out else Path("results") / study.name
+    cmd = "ppgeneric study " + " ".join(
+        [args.studyfile] + (["--out", args.out] if args.out else []) + (["--horizon", f"{args.horizon:g}"] if args.horizon else [])
+        + (["--workers", str(args.workers)] if args.workers else []) + (["--quick"] if args.quick else []))
+    print(f"study: {path}")
+    folder = run_study(study, out=out, horizon=args.horizon, workers=args.workers, quick=args.quick, progress=not args.no_progress, command=cmd)
+    summary = json.loads((folder / "study.json").read_text())
+    print(f"runs: {summary['runs']} ({summary['failed']} failed, {summary['diverged']} diverged), wall time {summary['wall_s']:.0f} s")
+    print(f"report: {folder / 'report.md'}")
+    return 3 if summary["failed"] else 0
+
+
+def add_subparser(subparsers) -> None:
+    """Add ``ppgeneric study STUDYFILE [--out DIR] [--horizon H] [--workers N] [--quick]``."""
+    p = subparsers.add_parser("study", help="run a comparative study (study file) and write a report folder")
+    p.add_argument("studyfile", help="study TOML (as given, or looked up in scenarios/)")
+    p.add_argument("--out", help="report folder (default: results/<study name>)")
+    p.add_argument("--horizon", type=float, help="override the simulated time of every run [s]")
+    p.add_argument("--workers", type=int, help="parallel processes (default: the study file's, capped by the CPU count)")
+    p.add_argument("--quick", action="store_true", help="smoke run: horizon at most 3 s, at most two entries per group")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_study)
+
+
+__all__ = ["Case", "Plan", "RunOutcome", "RunSpec", "Study", "StudyFile", "add_subparser", "controller_params", "execute_run",
+           "expand", "load_study", "run_plan", "run_study", "study_from_dict", "varied_fields"]
