@@ -67,9 +67,9 @@ def run(
     if out is not None:
         recorded = {**scenario_to_dict(sc), "base_dir": str(Path(sc.base_dir).resolve())}  # relative robot paths resolve from any cwd
         metrics = save_results(out, result, setup.steady_from, recorded, setup.plant.urdf_xml, plots=plots, model=setup.robot.model,
-                               robot=setup.robot if html else None)
+                               robot=setup.robot if html else None, faults=setup.plant.faults)
         return Run(setup, result, metrics, Path(out))
-    return Run(setup, result, compute_metrics(result, setup.steady_from))
+    return Run(setup, result, compute_metrics(result, setup.steady_from, setup.plant.faults))
 
 
 __all__ = ["Run", "build", "load_scenario", "run", "run_setup", "scenario_from_dict", "scenario_to_dict"]

@@ -12,6 +12,8 @@ Layout of ``OUT/``::
     animation.html      the run as a self-contained meshcat animation (opens
                         offline; reference ghost, faulty links in red)
     tracking.png, errors.png, torques.png, weights.png, performance_index.png
+    diagnosis.png       (runs with a fault diagnoser) estimates beside the plant's
+                        truth, also in metrics.json ("diagnosis") and the time series
 
 Every file is written atomically; ``metrics.json`` is written last, so a
 folder with a ``metrics.json`` is complete.
@@ -27,6 +29,7 @@ import numpy as np
 
 from . import __version__
 from .faults import MODES
+from .fdi_evaluation import diagnosis_metrics, has_diagnosis, true_fault_signals
 from .io import atomic_path, atomic_savez, atomic_write_json, atomic_write_text
 from .metrics import envelope_report, tracking_metrics
 from .simulate import SimulationResult
@@ -46,8 +49,13 @@ def loss_of_actuation(result: SimulationResult) -> list[dict]:
     return out
 
 
-def compute_metrics(result: SimulationResult, steady_from: float) -> dict:
-    """Everything ``metrics.json`` holds, from a result."""
+def compute_metrics(result: SimulationResult, steady_from: float, faults=None) -> dict:
+    """Everything ``metrics.json`` holds, from a result.
+
+    ``faults``: the plant's :class:`~ppgeneric.faults.FaultSchedule`; with it, a
+    run that recorded a fault diagnoser gets its estimates scored against the
+    truth (``diagnosis``).
+    """
     lost = loss_of_actuation(result)
     lost_names = {d["joint"] for d in lost}
     actuated = [i for i, n in enumerate(result.joint_names) if n not in lost_names]
@@ -71,10 +79,12 @@ def compute_metrics(result: SimulationResult, steady_from: float) -> dict:
         }
     sat_cmd = np.abs(result.commanded_torque - result.applied_torque) > 1e-9
     m["torque_differs_from_command_s"] = dict(zip(result.joint_names, (sat_cmd.sum(axis=0) * result.dt).tolist()))
+    if faults is not None and has_diagnosis(result):
+        m["diagnosis"] = diagnosis_metrics(result, faults)
     return m
 
 
-def write_timeseries_csv(path: Path, result: SimulationResult) -> None:
+def write_timeseries_csv(path: Path, result: SimulationResult, truth: dict[str, np.ndarray] | None = None) -> None:
     cols = [result.t[:, None]]
     names = ["t"]
     nq = result.q.shape[1]
@@ -92,10 +102,13 @@ def write_timeseries_csv(path: Path, result: SimulationResult) -> None:
     ):
         cols.append(arr)
         names += [f"{key}.{j}" for j in result.joint_names]
-    for key in ("envelope", "z1", "z2", "alpha", "robust_gain"):
+    for key in ("envelope", "z1", "z2", "alpha", "robust_gain", "fdi_residual", "fdi_xi_hat", "fdi_offset", "fdi_dead"):
         if key in result.signals:
             cols.append(result.signals[key])
             names += [f"{key}.{j}" for j in result.joint_names]
+    for key, arr in (truth or {}).items():  # the plant's truth beside the diagnoser's estimates
+        cols.append(arr)
+        names += [f"true_{key}.{j}" for j in result.joint_names]
     data = np.hstack([np.asarray(c, dtype=float) for c in cols])
     buf = io.StringIO()
     np.savetxt(buf, data, delimiter=",", header=",".join(names), comments="", fmt="%.9g")
@@ -111,6 +124,7 @@ def save_results(
     plots: bool = True,
     model=None,
     robot=None,
+    faults=None,
 ) -> dict:
     """Write a results folder (atomically, ``metrics.json`` last) and return the metrics.
 
@@ -127,13 +141,20 @@ def save_results(
         atomic_write_json(out / "scenario.json", scenario)
     if plant_urdf is not None:
         atomic_write_text(out / "plant.urdf", plant_urdf)
-    atomic_savez(out / "timeseries.npz", joint_names=np.array(result.joint_names), dt=np.array(result.dt), **result.arrays())
-    write_timeseries_csv(out / "timeseries.csv", result)
-    metrics = compute_metrics(result, steady_from)
+    truth = true_fault_signals(result, faults) if (faults is not None and has_diagnosis(result)) else None
+    true_arrays = {f"true.{k}": v for k, v in (truth or {}).items()}
+    atomic_savez(out / "timeseries.npz", joint_names=np.array(result.joint_names), dt=np.array(result.dt), **result.arrays(), **true_arrays)
+    write_timeseries_csv(out / "timeseries.csv", result, truth)
+    metrics = compute_metrics(result, steady_from, faults)
     if plots:
         from .plots import plot_all
 
         plot_all(out, result, steady_from, model)
+        if has_diagnosis(result):
+            from .plots_diagnosis import plot_diagnosis
+
+            threshold = result.controller_report.get("diagnosis", {}).get("gains", {}).get("dead_threshold")
+            plot_diagnosis(out / "diagnosis.png", result, faults, threshold)
     write_animation(out / "animation.html", result, robot)
     atomic_write_json(out / "metrics.json", metrics)
     return metrics

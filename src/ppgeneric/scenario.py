@@ -25,6 +25,7 @@ import numpy as np
 import pinocchio as pin
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
+from .controllers.accommodated import DiagnosisParams, attach_diagnosis  # registers the *_fdi and oracle kinds
 from .controllers.controller import Controller
 from .controllers.registry import REGISTRY, controller_names
 from .disturbances import BandLimitedNoise, ConstantDisturbance, Disturbance, PaperDisturbance, SinusoidDisturbance, SumDisturbance, ZeroDisturbance
@@ -314,6 +315,7 @@ class Scenario(_Model):
     simulation: SimulationSection = Field(default_factory=SimulationSection)
     metrics: MetricsSection = Field(default_factory=MetricsSection)
     sensors: SensorsSection | None = None
+    diagnosis: DiagnosisParams | None = Field(default=None, description="monitor any controller with a fault diagnoser")
 
     #: folder of the scenario file: relative URDF paths are resolved from here
     base_dir: str = "."
@@ -535,10 +537,17 @@ def build(sc: Scenario, robot: Robot | None = None) -> Setup:
         s_ = sc.sensors
         sensor = Sensor(robot, s_.encoder_counts, _vec(s_.velocity_noise, n, "sensors.velocity_noise"), s_.delay_steps, s_.seed)
         ctx["measurement_delay_steps"] = s_.delay_steps
+    ctx["diagnosis"] = sc.diagnosis
+    if getattr(params, "faults", None) == "scenario":  # only the labelled oracle asks: a copy, as plain data
+        names = robot.joint_names
+        told = [{"joint": names[f.joint], "mode": f.mode, "start": f.start, "end": f.end, "effectiveness": f.effectiveness,
+                 "value": f.value, "amplitude": f.amplitude, "omega": f.omega} for f in plant.faults.faults]
+        params = params.model_copy(update={"faults": spec.params.model_validate({**params.model_dump(), "faults": told}).faults})
     try:
         controller = spec.factory(robot, params, ctx)
     except (ValueError, TypeError, PPGenericError) as e:  # TypeError: e.g. a gain given as a string
         raise ScenarioError(f"controller: {e}") from None
+    controller = attach_diagnosis(controller, robot, sc.diagnosis, ctx)
     return Setup(
         scenario=sc,
         robot=robot,

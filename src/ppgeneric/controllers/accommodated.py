@@ -1,0 +1,335 @@
+"""Fault accommodation: any controller, wrapped with a fault diagnoser (spec section 10).
+
+:class:`Accommodated` runs a :class:`~ppgeneric.diagnosis.Diagnoser` on the
+measured state and its own previous command, then
+
+1. tells the inner controller the estimated effectiveness ``xi_hat``
+   (:meth:`Controller.set_effectiveness`; RL-PPFTC divides its whole desired
+   torque by it, spec section 7); a controller that ignores the belief (e.g.
+   computed torque) has its torque divided by ``xi_hat`` here instead;
+2. once a joint is declared dead, swaps the inner controller's nominal
+   dynamics for :class:`PartitionedDynamics`: every model-based controller
+   here computes its torque as ``self.dyn.inverse_dynamics(q, v, w)`` with
+   ``w`` its desired acceleration, and the partitioned version returns the
+   torques that give the *actuated* joints their desired accelerations with
+   the dead joints passive (their torque is what the diagnoser says they still
+   apply), instead of demanding torque from a dead joint and passing that
+   demand on to the healthy ones through ``M0``;
+3. sends 0 to a dead joint's drive (its command is not used).
+
+With ``accommodate=False`` the wrapper only monitors: the diagnoser runs and
+is recorded, the inner controller's command passes unchanged.
+
+Controllers never see the fault schedule; :data:`ORACLE_LABEL` marks the one
+variant that is told it (through its scenario parameters, as plain data), as a
+labelled upper bound for comparison.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Literal
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+from ..diagnosis import Diagnoser, DiagnoserGains, OracleDiagnoser
+from ..model import Robot
+from ..reference import RefSample
+from .computed_torque import ComputedTorque
+from .controller import Controller, NominalDynamics, State
+
+ORACLE_LABEL = "ORACLE (told the fault schedule; an upper bound for comparison, not a controller one could build)"
+
+
+class PartitionedDynamics(NominalDynamics):
+    """Nominal inverse dynamics with some joints passive (dead), spec section 10.
+
+    With actuated joints ``A``, passive joints ``P``, ``h = C0 v + G0`` and the
+    passive joints' known torque ``tau_P``, for desired accelerations ``a_A*``::
+
+        a_P = M_PP^-1 (tau_P - h_P - M_PA a_A*)
+        tau_A = M_AA a_A* + M_AP a_P + h_A
+
+    :meth:`inverse_dynamics` returns ``tau_A`` at the actuated joints and 0 at
+    the passive ones (their command is not used). On the nominal model,
+    applying ``tau_A`` with ``tau_P`` at the passive joints gives the actuated
+    joints exactly ``a_A*``.
+
+    Args:
+        robot: the nominal robot.
+        passive: boolean mask (nv,) of the passive joints.
+        passive_torque: ``tau_P`` (one value per passive joint, or (nv,)) [N m].
+
+    """
+
+    def __init__(self, robot: Robot, passive: np.ndarray, passive_torque: np.ndarray | float = 0.0) -> None:
+        super().__init__(robot)
+        self.passive = np.asarray(passive, dtype=bool).reshape(self.model.nv).copy()
+        self.actuated = ~self.passive
+        self._P = np.flatnonzero(self.passive)
+        self._A = np.flatnonzero(self.actuated)
+        self.passive_torque = np.zeros(len(self._P))
+        self.set_passive_torque(passive_torque)
+        self.passive_acceleration = np.zeros(len(self._P))
+
+    def set_passive_torque(self, tau: np.ndarray | float) -> None:
+        """``tau_P`` [N m]: one value per passive joint, or a (nv,) vector to take them from."""
+        tau = np.asarray(tau, dtype=float)
+        if tau.ndim == 1 and tau.size == self.model.nv and tau.size != len(self._P):
+            tau = tau[self._P]
+        self.passive_torque = np.broadcast_to(tau, (len(self._P),)).copy()
+
+    def inverse_dynamics(self, q: np.ndarray, v: np.ndarray, a: np.ndarray) -> np.ndarray:
+        P, A = self._P, self._A
+        if P.size == 0:
+            return super().inverse_dynamics(q, v, a)
+        M = self.mass(q)
+        h = self.nonlinear(q, v)
+        a_A = np.asarray(a, dtype=float)[A]
+        a_P = np.linalg.solve(M[np.ix_(P, P)], self.passive_torque - h[P] - M[np.ix_(P, A)] @ a_A)
+        self.passive_acceleration = a_P
+        tau = np.zeros(self.model.nv)
+        tau[A] = M[np.ix_(A, A)] @ a_A + M[np.ix_(A, P)] @ a_P + h[A]
+        return tau
+
+
+def _handles_effectiveness(controller: Controller) -> bool:
+    return type(controller).set_effectiveness is not Controller.set_effectiveness
+
+
+class Accommodated(Controller):
+    """A controller wrapped with a fault diagnoser and (optionally) accommodation.
+
+    Args:
+        inner: the controller to wrap (it keeps its own gains and state).
+        diagnoser: a :class:`~ppgeneric.diagnosis.Diagnoser` (or the labelled oracle).
+        accommodate: use the diagnosis (effectiveness, partitioned dynamics); ``False``: monitor only.
+        xi_min: lower clip of the effectiveness the torque is divided by.
+        offset_compensation: also subtract the estimated offset ``b_hat`` of the
+            actuated joints from their command (a disturbance observer; off by default).
+        name: the controller's name in reports (default ``inner.name + "_fdi"``).
+
+    """
+
+    def __init__(
+        self,
+        inner: Controller,
+        diagnoser: Diagnoser,
+        accommodate: bool = True,
+        xi_min: float = 0.05,
+        offset_compensation: bool = False,
+        name: str | None = None,
+    ) -> None:
+        super().__init__(inner.robot, inner.torque_limit)
+        if not 0 < xi_min <= 1:
+            raise ValueError(f"xi_min must be in (0, 1], got {xi_min}")
+        self.inner = inner
+        self.diagnoser = diagnoser
+        self.accommodate = bool(accommodate)
+        self.xi_min = float(xi_min)
+        self.offset_compensation = bool(offset_compensation)
+        self.name = name or (f"{inner.name}_fdi" if accommodate else f"{inner.name}+diagnosis")
+        self._inner_divides = _handles_effectiveness(inner)
+        self._nominal_dyn = inner.dyn
+        self._u_prev = np.zeros(self.n)
+        self._dead = np.zeros(self.n, dtype=bool)
+        self._tel: dict[str, np.ndarray] = {}
+        self._swaps: list[dict] = []
+
+    @property
+    def oracle(self) -> bool:
+        return bool(getattr(self.diagnoser, "oracle", False))
+
+    def reset(self, t0: float, state: State, dt: float) -> None:
+        super().reset(t0, state, dt)
+        self.inner.dyn = self._nominal_dyn
+        self.inner.reset(t0, state, dt)
+        self.diagnoser.reset(t0, state, dt)
+        self._u_prev = np.zeros(self.n)
+        self._dead = np.zeros(self.n, dtype=bool)
+        self._swaps = []
+        self._started = False
+
+    def _repartition(self, t: float, dead: np.ndarray) -> None:
+        self._dead = dead.copy()
+        if np.any(dead):
+            self.inner.dyn = PartitionedDynamics(self.robot, dead)
+        else:
+            self.inner.dyn = self._nominal_dyn
+        self._swaps.append({"t": float(t), "dead": [self.robot.joint_names[i] for i in np.flatnonzero(dead)]})
+
+    def compute(self, t: float, state: State, ref: RefSample) -> np.ndarray:
+        if self._started:
+            est = self.diagnoser.update(t, state, self._u_prev)
+        else:  # the first sample: nothing applied yet
+            est = self.diagnoser.estimate()
+            self._started = True
+        dead = est.dead
+        xi = np.where(dead, 1.0, np.clip(est.xi_hat, self.xi_min, 1.0))
+        if self.accommodate:
+            if not np.array_equal(dead, self._dead):
+                self._repartition(t, dead)
+            if np.any(dead):
+                self.inner.dyn.set_passive_torque(self.diagnoser.passive_torque())
+            self.inner.set_effectiveness(xi)
+        u = np.array(self.inner.compute(t, state, ref), dtype=float)
+        if self.accommodate:
+            if self.offset_compensation:
+                u = u - np.where(dead, 0.0, est.offset) / (1.0 if not self._inner_divides else xi)
+            if not self._inner_divides:
+                u = u / xi
+            u[dead] = 0.0
+        self.diagnoser.command_issued(t, u)
+        self._u_prev = u
+        tel = dict(self.inner.telemetry())
+        tel.update(self.diagnoser.telemetry())
+        self._tel = tel
+        return u
+
+    def telemetry(self) -> dict[str, np.ndarray]:
+        return self._tel
+
+    def report(self) -> dict:
+        out = dict(self.inner.report())
+        out["diagnosis"] = self.diagnoser.report()
+        out["accommodation"] = {
+            "accommodate": self.accommodate,
+            "inner": self.inner.name,
+            "effectiveness_division": "inner controller" if self._inner_divides else "wrapper",
+            "offset_compensation": self.offset_compensation,
+            "repartitions": self._swaps,
+        }
+        if self.oracle:
+            out["oracle"] = ORACLE_LABEL
+        return out
+
+
+# ---------------------------------------------------------------------------
+# Scenario parameters and registration
+# ---------------------------------------------------------------------------
+
+
+class DiagnosisParams(BaseModel):
+    """The diagnoser's parameters in a scenario (``[diagnosis]`` or ``[controller.diagnosis]``).
+
+    Every field of :class:`~ppgeneric.diagnosis.DiagnoserGains`; ``delay_steps``
+    defaults to the scenario's sensor delay (the latency of one's own sensing
+    chain is something a real controller knows).
+    """
+
+    model_config = ConfigDict(extra="forbid")
+    observer_gain: float = DiagnoserGains.observer_gain
+    gamma_xi: float = DiagnoserGains.gamma_xi
+    gamma_b: float = DiagnoserGains.gamma_b
+    calibration: float = DiagnoserGains.calibration
+    gamma_calibration: float = DiagnoserGains.gamma_calibration
+    excitation: float = DiagnoserGains.excitation
+    xi_leak: float = DiagnoserGains.xi_leak
+    dead_threshold: float = DiagnoserGains.dead_threshold
+    dwell: float = DiagnoserGains.dwell
+    delay_steps: int | Literal["sensor"] = "sensor"
+
+    def gains(self, ctx: dict) -> DiagnoserGains:
+        d = self.model_dump()
+        if d["delay_steps"] == "sensor":
+            d["delay_steps"] = int(ctx.get("measurement_delay_steps", 0))
+        return DiagnoserGains(**d)
+
+
+class AccommodationParams(BaseModel):
+    """How the diagnosis is used: ``xi_min`` and the optional offset compensation."""
+
+    model_config = ConfigDict(extra="forbid")
+    xi_min: float = 0.05
+    offset_compensation: bool = False
+
+
+class OracleFault(BaseModel):
+    """One fault the oracle is told (the fields of a scenario's ``[[faults]]``)."""
+
+    model_config = ConfigDict(extra="forbid")
+    joint: str
+    mode: str
+    start: float
+    end: float | None = None
+    effectiveness: float = 1.0
+    value: float | None = None
+    amplitude: float = 0.0
+    omega: float = 0.0
+
+
+def _diagnosis_params(p: Any, ctx: dict) -> DiagnosisParams:
+    """The controller's own ``diagnosis`` table, else the scenario's ``[diagnosis]``, else defaults."""
+    if p.diagnosis is not None:
+        return p.diagnosis
+    return ctx.get("diagnosis") or DiagnosisParams()
+
+
+def _make_diagnoser(robot: Robot, p: Any, ctx: dict, inner: Controller) -> Diagnoser:
+    return Diagnoser(robot, _diagnosis_params(p, ctx).gains(ctx), torque_limit=inner.torque_limit)
+
+
+def attach_diagnosis(controller: Controller, robot: Robot, params: DiagnosisParams | None, ctx: dict) -> Controller:
+    """Wrap ``controller`` with a monitoring-only diagnoser if the scenario asks for one.
+
+    An already accommodated controller is returned unchanged (it runs its own diagnoser).
+    """
+    if params is None or isinstance(controller, Accommodated):
+        return controller
+    diag = Diagnoser(robot, params.gains(ctx), torque_limit=controller.torque_limit)
+    return Accommodated(controller, diag, accommodate=False)
+
+
+def _register() -> None:
+    from . import registry as reg
+
+    class RLPPFTCFDIParams(reg.RLPPFTCParams):
+        """RL-PPFTC parameters plus ``diagnosis`` and ``accommodation`` tables."""
+
+        diagnosis: DiagnosisParams | None = None
+        accommodation: AccommodationParams = Field(default_factory=AccommodationParams)
+
+    class RLPPFTCOracleParams(RLPPFTCFDIParams):
+        """RL-PPFTC + accommodation, told the faults (``"scenario"``: copied from the scenario's ``[[faults]]``)."""
+
+        faults: list[OracleFault] | Literal["scenario"] = "scenario"
+
+    class CTCFDIParams(reg.CTCParams):
+        """Computed-torque parameters plus ``diagnosis`` and ``accommodation`` tables."""
+
+        diagnosis: DiagnosisParams | None = None
+        accommodation: AccommodationParams = Field(default_factory=AccommodationParams)
+
+    def rl_ppftc_inner(robot: Robot, p: Any, ctx: dict) -> Controller:
+        return reg._rl_ppftc(robot, reg.RLPPFTCParams(**p.model_dump(include=set(reg.RLPPFTCParams.model_fields))), ctx)
+
+    def rl_ppftc_fdi(robot: Robot, p: RLPPFTCFDIParams, ctx: dict) -> Controller:
+        inner = rl_ppftc_inner(robot, p, ctx)
+        return Accommodated(inner, _make_diagnoser(robot, p, ctx, inner), xi_min=p.accommodation.xi_min,
+                            offset_compensation=p.accommodation.offset_compensation, name="rl_ppftc_fdi")
+
+    def rl_ppftc_oracle(robot: Robot, p: RLPPFTCOracleParams, ctx: dict) -> Controller:
+        if p.faults == "scenario":
+            raise ValueError("rl_ppftc_oracle: faults = 'scenario' but the scenario builder did not copy the scenario's faults")
+        inner = rl_ppftc_inner(robot, p, ctx)
+        diag = OracleDiagnoser(robot, [f.model_dump() for f in p.faults], _diagnosis_params(p, ctx).gains(ctx),
+                               torque_limit=inner.torque_limit)
+        return Accommodated(inner, diag, xi_min=p.accommodation.xi_min,
+                            offset_compensation=p.accommodation.offset_compensation, name="rl_ppftc_oracle")
+
+    def ctc_fdi(robot: Robot, p: CTCFDIParams, ctx: dict) -> Controller:
+        inner = ComputedTorque(robot, reg._arr(p.omega), torque_limit=ctx.get("torque_limit"))
+        return Accommodated(inner, _make_diagnoser(robot, p, ctx, inner), xi_min=p.accommodation.xi_min,
+                            offset_compensation=p.accommodation.offset_compensation, name="ctc_fdi")
+
+    reg.register("rl_ppftc_fdi", RLPPFTCFDIParams, rl_ppftc_fdi,
+                 "RL-PPFTC + fault diagnosis (momentum residual, effectiveness, dead joints) + accommodation (spec section 10)")
+    reg.register("rl_ppftc_oracle", RLPPFTCOracleParams, rl_ppftc_oracle,
+                 f"RL-PPFTC + accommodation, {ORACLE_LABEL}")
+    reg.register("ctc_fdi", CTCFDIParams, ctc_fdi,
+                 "computed torque + fault diagnosis + accommodation (torque divided by xi_hat, partitioned dynamics)")
+
+
+_register()
+
+__all__ = ["ORACLE_LABEL", "Accommodated", "AccommodationParams", "DiagnosisParams", "PartitionedDynamics", "attach_diagnosis"]

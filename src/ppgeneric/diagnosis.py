@@ -1,0 +1,409 @@
+"""Actuator fault diagnosis from measurements: momentum residual, effectiveness, dead joints.
+
+Spec section 10 (``shared/spec/rl_ppftc.md``). The diagnoser knows what a
+real drive controller knows: the *nominal* model, the measured state and the
+torque it commanded itself (saturated to the limits it was told, as a drive
+would report it). It never sees the plant or the fault schedule.
+
+**Residual** (De Luca and Mattone's generalised-momentum observer). With
+``p = M0(q) v`` and ``M0' = C0 + C0^T``::
+
+    r(t) = K_O ( p(t) - p(0) - int_0^t ( u + C0^T v - G0 + r ) ds )
+
+so that ``r' = K_O (tau_unexplained - r)``: ``r`` is a first-order low-pass,
+time constant ``1/K_O``, of the torque the nominal model cannot explain,
+``(xi - 1) u + gamma + d`` plus model error. Discretised at the control rate
+with the command held over each period (exact for the zero-order hold), the
+trapezoidal rule for ``C0^T v - G0`` and an implicit step for ``r`` (stable for
+any ``K_O dt``).
+
+**Effectiveness and offset.** Per joint, the residual is fitted online as
+``r_i = (xi_i - 1) u_f,i + b_i``, where ``u_f`` is the command through the
+same low-pass as ``r`` (so the fit is exact for constant ``xi, b``). A
+normalised gradient moves the fit error ``eps = r - (xi_hat - 1) u_f - b_hat``
+into both estimates::
+
+    xi_hat' = gamma_xi u_f eps / (u_f^2 + u_e^2)     (only while |u_f| >= u_e)
+    b_hat'  = gamma_b eps
+
+with ``xi_hat`` projected onto [0, 1]. The normalisation makes the rate of
+``xi_hat`` independent of the torque's size, and ``u_e`` (the excitation
+level) freezes ``xi_hat`` when the command is too small to say anything about
+the actuator's gain: it cannot wind up. When the command hardly varies (the
+paper's reference moves slowly, so ``u`` is mostly gravity), ``xi`` and ``b``
+cannot be told apart from the data; the split of a sudden change of the
+residual between them is set by ``gamma_xi / (gamma_xi + gamma_b)``: faults are
+abrupt, model error is not, so most of a step goes to ``xi_hat``. Once the
+command moves (the accommodated controller changes ``u`` by ``1/xi_hat``, a
+controller fighting a dead joint changes it a lot), the data separates them.
+
+At the start of a run the arm's initial transient (a large error, large
+accelerations) fills the residual with model error that is neither a gain nor
+an offset. The diagnoser starts *calibrating*: it holds ``xi_hat = 1`` and
+lets ``b_hat`` follow the residual fast; it arms (switches to the fit above)
+once at least ``calibration`` seconds have passed and the residual has been
+explained (``|eps|`` low-passed over 20 ms below ``quiet_band + quiet_fraction
+|u_f|``) on every joint for ``quiet_time``, and at ``calibration_max`` at the
+latest. Arming at a fixed time instead, while the transient still rang,
+drove ``xi_hat`` of healthy joints to 0 for tens of milliseconds in about half
+of 20 perturbed plants. A fault that is already present while the diagnoser
+calibrates is absorbed into ``b_hat`` as if it were model error (nothing in a
+steady residual tells a fault present from the start from a wrong model).
+
+**Dead joints.** A joint is declared dead (a stuck or lost actuator: applied
+torque independent of the command) once ``xi_hat`` has stayed below
+``dead_threshold`` for ``dwell`` seconds. Then ``xi_hat = 0`` is latched for
+the rest of the run (with its drive disabled there is no excitation to show
+that it recovered), ``b_hat`` restarts from what the residual shows with the
+command taken out (``r + u_f``) and follows the residual at
+``gamma_calibration``: it is the torque the dead joint still applies, in the
+nominal model's terms (the stuck torque plus the disturbance and what the
+model misses at that joint), and what accommodation uses as its passive torque.
+
+:class:`OracleDiagnoser` is the labelled upper bound: it is *told* the fault
+schedule (as plain parameters from the scenario) and reports the truth.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+from typing import NamedTuple, Sequence
+
+import numpy as np
+
+from .controllers.controller import NominalDynamics, State
+from .model import Robot
+
+
+@dataclass(frozen=True)
+class DiagnoserGains:
+    """Parameters of :class:`Diagnoser` (all per joint where it makes sense).
+
+    Attributes:
+        observer_gain: ``K_O`` [1/s]: bandwidth of the momentum residual.
+        gamma_xi: rate [1/s] at which the fit error moves into ``xi_hat``.
+        gamma_b: rate [1/s] at which the fit error moves into ``b_hat``.
+        calibration: shortest time [s] from the start during which
+            ``xi_hat = 1`` is held and ``b_hat`` follows the residual at
+            ``gamma_calibration``; the estimator arms only once the residual
+            has then been quiet (below) for ``quiet_time``, and at
+            ``calibration_max`` at the latest.
+        calibration_max: longest calibration [s].
+        gamma_calibration: offset rate [1/s] during calibration (and of a dead joint's offset).
+        quiet_time: how long [s] the residual must be explained before arming.
+        quiet_band: ``|eps|`` (low-passed over 20 ms) counts as explained below
+            ``quiet_band + quiet_fraction |u_f|`` [N m].
+        quiet_fraction: relative part of the quiet band [-].
+        excitation: ``u_e`` [N m]: below ``|u_f| < u_e`` the gain estimate is frozen.
+        xi_leak: pull of ``xi_hat`` towards 1 [1/s] (0: none); trades a slow
+            forgetting of a real loss for robustness to a slowly drifting model error.
+        dead_threshold: ``xi_hat`` below which a joint counts as dead [-].
+        dwell: time [s] ``xi_hat`` must stay below the threshold before the declaration.
+        delay_steps: known measurement delay [control periods]: the measured
+            state is paired with the command that was applied when it was sampled.
+
+    """
+
+    observer_gain: float = 30.0
+    gamma_xi: float = 30.0
+    gamma_b: float = 1.0
+    calibration: float = 0.5
+    calibration_max: float = 3.0
+    gamma_calibration: float = 20.0
+    quiet_time: float = 0.2
+    quiet_band: float = 1.0
+    quiet_fraction: float = 0.05
+    excitation: float = 1.0
+    xi_leak: float = 0.0
+    dead_threshold: float = 0.1
+    dwell: float = 0.05
+    delay_steps: int = 0
+
+    def __post_init__(self) -> None:
+        for name in ("observer_gain", "gamma_xi", "gamma_calibration", "excitation"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"diagnoser {name} must be > 0, got {getattr(self, name)}")
+        for name in ("gamma_b", "calibration", "calibration_max", "xi_leak", "dwell", "quiet_time", "quiet_band", "quiet_fraction"):
+            if not getattr(self, name) >= 0:
+                raise ValueError(f"diagnoser {name} must be >= 0, got {getattr(self, name)}")
+        if not 0 < self.dead_threshold < 1:
+            raise ValueError(f"diagnoser dead_threshold must be in (0, 1), got {self.dead_threshold}")
+        if int(self.delay_steps) != self.delay_steps or self.delay_steps < 0:
+            raise ValueError(f"diagnoser delay_steps must be a whole number >= 0, got {self.delay_steps}")
+
+
+class Estimate(NamedTuple):
+    """The diagnoser's output at one control sample (every field (nv,)).
+
+    Attributes:
+        residual: momentum residual ``r`` [N m].
+        xi_hat: estimated actuator effectiveness in [0, 1] [-].
+        offset: estimated additive torque ``b_hat`` [N m] (what the actuator
+            applies on top of ``xi_hat u``, plus what the nominal model misses).
+        dead: joints declared dead (latched).
+
+    """
+
+    residual: np.ndarray
+    xi_hat: np.ndarray
+    offset: np.ndarray
+    dead: np.ndarray
+
+
+class Diagnoser:
+    """Momentum residual, per-joint effectiveness and offset, dead-joint declaration.
+
+    Args:
+        robot: the nominal robot.
+        gains: :class:`DiagnoserGains`.
+        torque_limit: the limits the controller was told [N m]; the command is
+            clipped to them before use (the plant saturates it the same way).
+
+    Call :meth:`reset` at the start of a run, then :meth:`update` once per
+    control sample with the measured state and the command of the previous
+    sample.
+
+    """
+
+    name = "momentum_observer"
+    oracle = False
+
+    def __init__(self, robot: Robot, gains: DiagnoserGains | None = None, torque_limit: np.ndarray | float | None = None) -> None:
+        self.robot = robot
+        self.n = robot.nv
+        self.gains = gains or DiagnoserGains()
+        self.dyn = NominalDynamics(robot)
+        if torque_limit is None:
+            lim = robot.effort_limit.copy()
+            lim[(lim <= 0) | ~np.isfinite(lim)] = np.inf
+        else:
+            lim = np.broadcast_to(np.asarray(torque_limit, dtype=float), (self.n,)).copy()
+        self.torque_limit = lim
+        self.reset(0.0, State(self.dyn.neutral, np.zeros(self.n)), 1e-3)
+
+    # ------------------------------------------------------------------ run
+    def reset(self, t0: float, state: State, dt: float) -> None:
+        n = self.n
+        self.dt = float(dt)
+        self.t0 = float(t0)
+        self.residual = np.zeros(n)
+        self.u_filtered = np.zeros(n)
+        self.xi_hat = np.ones(n)
+        self.offset = np.zeros(n)
+        self.dead = np.zeros(n, dtype=bool)
+        self.excited = np.zeros(n, dtype=bool)
+        self.declared_at = np.full(n, np.nan)
+        self._below = np.zeros(n)
+        self.armed = False
+        self.armed_at: float | None = None
+        self._quiet = 0.0
+        self._eps_lp = np.zeros(n)
+        self._p0 = self.dyn.mass(state.q) @ state.v
+        self._integral = np.zeros(n)
+        self._beta_prev = self._beta(state)
+        self._commands: list[np.ndarray] = []
+        self._steps = 0
+        self._declarations: list[dict] = []
+
+    def _beta(self, state: State) -> np.ndarray:
+        """``C0(q, v)^T v - G0(q)`` [N m]."""
+        return self.dyn.coriolis(state.q, state.v).T @ state.v - self.dyn.gravity(state.q)
+
+    def update(self, t: float, state: State, u_prev: np.ndarray) -> Estimate:
+        """Advance by one control period to the measured ``state`` at ``t``.
+
+        Args:
+            t: time of the measurement [s].
+            state: measured state at ``t``.
+            u_prev: the command issued at the previous sample (held until ``t``) [N m].
+
+        """
+        g, dt = self.gains, self.dt
+        self._commands.append(np.clip(np.asarray(u_prev, dtype=float), -self.torque_limit, self.torque_limit))
+        if len(self._commands) <= g.delay_steps:
+            return self.estimate()  # the measurement still shows the initial state
+        u = self._commands.pop(0)  # the command applied while the measured state evolved
+        # ---- generalised-momentum residual (implicit in r, trapezoidal in beta)
+        beta = self._beta(state)
+        p = self.dyn.mass(state.q) @ state.v
+        K = g.observer_gain
+        base = self._integral + dt * (u + 0.5 * (beta + self._beta_prev))
+        self.residual = K * (p - self._p0 - base) / (1.0 + K * dt)
+        self._integral = base + dt * self.residual
+        self._beta_prev = beta
+        # the command through the same low-pass: r = (xi - 1) u_f + b exactly for constant xi, b
+        self.u_filtered = (self.u_filtered + K * dt * u) / (1.0 + K * dt)
+        self._estimate_step(t)
+        self._steps += 1
+        return self.estimate()
+
+    def _estimate_step(self, t: float) -> None:
+        self._fit(t)
+        self._declare(t)
+
+    def _fit(self, t: float) -> None:
+        g, dt = self.gains, self.dt
+        uf = self.u_filtered
+        theta = self.xi_hat - 1.0
+        eps = self.residual - (theta * uf + self.offset)
+        if not self.armed:
+            self.excited[:] = False
+            self.offset = self.offset + dt * g.gamma_calibration * eps
+            a = dt / (0.02 + dt)
+            self._eps_lp = self._eps_lp + a * (eps - self._eps_lp)
+            quiet = np.all(np.abs(self._eps_lp) <= g.quiet_band + g.quiet_fraction * np.abs(uf))
+            self._quiet = self._quiet + dt if quiet else 0.0
+            elapsed = t - self.t0
+            if (elapsed >= g.calibration and self._quiet >= g.quiet_time - 1e-12) or elapsed >= g.calibration_max:
+                self.armed, self.armed_at = True, float(t)
+            return
+        live = ~self.dead
+        self.excited = (np.abs(uf) >= g.excitation) & live
+        ue2 = g.excitation**2
+        d_theta = np.where(self.excited, dt * g.gamma_xi * uf * eps / (uf * uf + ue2), 0.0)
+        theta = np.where(live, theta + d_theta - dt * g.xi_leak * theta, -1.0)
+        # a dead joint's offset is all there is to estimate: it follows the residual fast
+        self.offset = self.offset + dt * np.where(live, g.gamma_b, g.gamma_calibration) * eps
+        self.xi_hat = np.clip(1.0 + theta, 0.0, 1.0)
+
+    def _declare(self, t: float) -> None:
+        g = self.gains
+        below = (self.xi_hat < g.dead_threshold) & ~self.dead
+        self._below = np.where(below, self._below + self.dt, 0.0)
+        new = below & (self._below >= g.dwell - 1e-12)
+        for i in np.flatnonzero(new):
+            self._record_declaration(i, t)
+
+    def _record_declaration(self, i: int, t: float) -> None:
+        # dead: the applied torque does not depend on the command (xi = 0), and what it
+        # applies is what the residual shows with the command taken out
+        self.offset[i] = self.residual[i] + self.u_filtered[i]
+        self.xi_hat[i] = 0.0
+        self.dead[i] = True
+        self.declared_at[i] = t
+        self._declarations.append(
+            {"joint": self.robot.joint_names[i], "t": float(t), "xi_hat": float(self.xi_hat[i]), "offset": float(self.offset[i])}
+        )
+
+    def command_issued(self, t: float, u: np.ndarray) -> None:
+        """The command the controller issued at ``t`` (the oracle uses it; the estimator does not)."""
+
+    # ------------------------------------------------------------------ outputs
+    def estimate(self) -> Estimate:
+        return Estimate(self.residual.copy(), self.xi_hat.copy(), self.offset.copy(), self.dead.copy())
+
+    def passive_torque(self) -> np.ndarray:
+        """The torque each joint applies with its command at 0, as far as the nominal model sees it [N m]."""
+        return self.offset.copy()
+
+    def telemetry(self) -> dict[str, np.ndarray]:
+        return {
+            "fdi_residual": self.residual.copy(),
+            "fdi_xi_hat": self.xi_hat.copy(),
+            "fdi_offset": self.offset.copy(),
+            "fdi_dead": self.dead.astype(np.int8),
+            "fdi_excited": self.excited.astype(np.int8),
+            "fdi_armed": np.int8(self.armed),
+        }
+
+    def report(self) -> dict:
+        names = self.robot.joint_names
+        return {
+            "diagnoser": self.name,
+            "oracle": self.oracle,
+            "armed_at": self.armed_at,
+            "gains": asdict(self.gains),
+            "declarations": list(self._declarations),
+            "final_xi_hat": dict(zip(names, self.xi_hat.tolist())),
+            "final_offset": dict(zip(names, self.offset.tolist())),
+        }
+
+
+# ---------------------------------------------------------------------------
+# The labelled oracle
+# ---------------------------------------------------------------------------
+
+TOTAL_LOSS_MODES = ("stuck", "outage")
+
+
+class OracleDiagnoser(Diagnoser):
+    """ORACLE, an upper bound for comparison only: told the fault schedule, reports the truth.
+
+    It gets the faults as plain parameters (copied from the scenario's fault
+    list by the scenario builder; it imports nothing of the plant), declares a
+    stuck or out joint dead at the fault's start, reports the told
+    effectiveness of a loss of effectiveness and the told torque of a stuck
+    actuator or a bias, and no disturbance or model error (which it is not
+    told). It still runs the momentum residual, for the record.
+
+    Args:
+        robot: the nominal robot.
+        faults: dicts with ``joint`` (name), ``mode``, ``start``, ``end``,
+            ``effectiveness``, ``value``, ``amplitude``, ``omega`` (as in a
+            scenario's ``[[faults]]``).
+
+    """
+
+    name = "oracle"
+    oracle = True
+
+    def __init__(self, robot: Robot, faults: Sequence[dict], gains: DiagnoserGains | None = None, torque_limit=None) -> None:
+        names = robot.joint_names
+        self.faults = []
+        for k, f in enumerate(faults):
+            if f["joint"] not in names:
+                raise ValueError(f"oracle fault {k}: unknown joint {f['joint']!r}; the robot's joints are: {', '.join(names)}")
+            self.faults.append({**f, "index": names.index(f["joint"])})
+        self.faults.sort(key=lambda f: f["start"])
+        super().__init__(robot, gains, torque_limit)
+
+    def reset(self, t0: float, state: State, dt: float) -> None:
+        super().reset(t0, state, dt)
+        self._latched: dict[int, float] = {}
+
+    def _active(self, i: int, t: float) -> tuple[int, dict] | None:
+        current = None
+        for k, f in enumerate(self.faults):
+            if f["index"] == i and f["start"] <= t and (f.get("end") is None or t < f["end"]):
+                current = (k, f)
+        return current
+
+    def _truth(self, t: float) -> None:
+        xi = np.ones(self.n)
+        b = np.zeros(self.n)
+        dead = np.zeros(self.n, dtype=bool)
+        for i in range(self.n):
+            act = self._active(i, t)
+            if act is None:
+                continue
+            k, f = act
+            mode = f["mode"]
+            if mode == "loe":
+                xi[i] = f["effectiveness"]
+            elif mode == "bias":
+                b[i] = (f.get("value") or 0.0) + f.get("amplitude", 0.0) * np.sin(f.get("omega", 0.0) * t)
+            elif mode in TOTAL_LOSS_MODES:
+                xi[i], dead[i] = 0.0, True
+                if mode == "stuck":
+                    b[i] = f["value"] if f.get("value") is not None else self._latched.get(k, 0.0)
+        for i in np.flatnonzero(dead & ~self.dead):
+            self.offset[i] = b[i]
+            self.xi_hat[i] = 0.0
+            self._record_declaration(i, t)
+        self.dead = dead  # told when a fault ends, too
+        self.xi_hat, self.offset = xi, b
+
+    def update(self, t: float, state: State, u_prev: np.ndarray) -> Estimate:
+        super().update(t, state, u_prev)
+        self._truth(t)  # also while the residual still waits for a delayed measurement
+        return self.estimate()
+
+    def _estimate_step(self, t: float) -> None:
+        pass  # told, not estimated
+
+    def command_issued(self, t: float, u: np.ndarray) -> None:
+        """Latch the own command at a stuck fault's first sample (a stuck fault with no given value holds it)."""
+        for k, f in enumerate(self.faults):
+            if f["mode"] == "stuck" and f.get("value") is None and k not in self._latched and f["start"] <= t:
+                if f.get("end") is None or t < f["end"]:
+                    self._latched[k] = float(np.clip(u[f["index"]], -self.torque_limit[f["index"]], self.torque_limit[f["index"]]))
