@@ -365,3 +365,10 @@ def test_derived_scenario_as_toml_round_trips(tmp_path):
     assert text.startswith("# Scenario derived by ppgeneric.defaults") and "# " + d.summary().splitlines()[1] in text
     again = scenario_from_dict(tomllib.loads(text))
     assert scenario_to_dict(again) == scenario_to_dict(d.scenario)
+
+
+def test_a_loader_that_gives_another_robot_is_flagged():
+    """example-robot-data 5.0.0: load("ur3") returns the UR5 (ur5_robot.urdf); the defaults say so."""
+    d = D.derive_scenario("ur3", horizon=1.0)
+    assert any("ur5_robot.urdf" in w for w in d.assumptions["warnings"])
+    assert "WARNING" in d.summary() and "ur5_robot.urdf" in d.summary()

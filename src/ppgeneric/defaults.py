@@ -405,7 +405,7 @@ class DerivedScenario:
         a = self.assumptions
         names = a["joints"]
         out = [f"no scenario for {a['source']!r}: derived one from the model (shared/spec/any_arm_defaults.md); assumed:"]
-        out.append(f"  model: nq = {a['nq']}, nv = {a['nv']} ({len(names)} actuated joints: {', '.join(names)})")
+        out.append(f"  model: {Path(a['urdf_path']).name}, nq = {a['nq']}, nv = {a['nv']} ({len(names)} actuated joints: {', '.join(names)})")
         lk = a["locked_joints"]
         out.append(f"  locked joints: {lk['locked'] or 'none'} ({lk['note']})")
         if lk.get("massless"):
@@ -545,6 +545,11 @@ def derive_scenario(
     is_file = _is_file(source)
     full = _load_full(source)
     locked, lock_note = joints_to_lock(full.model)
+    if not is_file:
+        token = str(source).split("_")[0].lower()
+        if token not in full.urdf_path.name.lower():
+            warnings.append(f"example-robot-data's loader for {str(source)!r} gave {full.urdf_path.name}: check it is the robot you meant "
+                            "(in example-robot-data 5.0.0 'ur3' loads the UR5)")
     robot = _lock(full, locked)
     robot.set_gravity(gravity)
     # rule 2: bounds and home
