@@ -21,7 +21,7 @@ PAPER_SCENARIO = "paper_2dof.toml"
 
 #: Modules that each add one subcommand through ``add_subparser(subparsers)``
 #: (a subcommand's ``func(args) -> int`` is set with ``set_defaults``).
-SUBCOMMAND_MODULES: tuple[str, ...] = ("sweep", "replay_cli", "study")
+SUBCOMMAND_MODULES: tuple[str, ...] = ("sweep", "bench", "study", "replay_cli")
 
 
 def _repo_scenarios() -> list[Path]:
