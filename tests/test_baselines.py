@@ -26,7 +26,7 @@ TRACKING_BOUND = 2e-3  # rad, max TE in the steady window t >= 2 s
 
 
 def nominal(kind: str, horizon: float = 3.0, q0=(-1.3, 0.7), **params):
-    """The paper's arm with the nominal plant: no perturbation, disturbance, fault or torque limit."""
+    """Return the paper's arm with the nominal plant: no perturbation, disturbance, fault or torque limit."""
     return scenario_from_dict({
         "robot": {"source": str(TWO_LINK_URDF), "locked_joints": [], "gravity": 9.8},
         "plant": {"torque_limit": "none"},
