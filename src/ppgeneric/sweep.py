@@ -812,6 +812,8 @@ class SweepRun:
     interrupted: bool = False
     session: str = ""
     elapsed_s: float = 0.0
+    startup_s: float = 0.0
+    workers: int = 0
     table: Any = None
 
     @property
@@ -892,7 +894,9 @@ def run_sweep(
         futures: dict = {}
         try:
             nworkers = len(client.scheduler_info().get("workers", {}))
-            where = f"scheduler {scheduler}" if scheduler else f"local cluster, {nworkers} worker(s)"
+            run.workers = nworkers
+            run.startup_s = time.perf_counter() - t0
+            where = f"scheduler {scheduler} ({nworkers} worker(s) now)" if scheduler else f"local cluster, {nworkers} worker(s)"
             log(f"running on {where}; dashboard {client.dashboard_link}")
             texts = client.scatter([exp.urdf_texts], broadcast=True)[0] if exp.urdf_texts else None
             by_key = {}
@@ -902,7 +906,7 @@ def run_sweep(
                 f = client.submit(run_case, payload, texts, key=f"ppgeneric-case-{c.id}", pure=False)
                 futures[f.key] = f
                 by_key[f.key] = c
-            bar = None
+            bar, not_ok = None, 0
             if progress:
                 from tqdm.auto import tqdm
 
@@ -918,11 +922,12 @@ def run_sweep(
                 run.ran[case.id] = rec["status"]
                 futures.pop(fut.key, None)
                 fut.release()
+                not_ok += rec["status"] != "ok"
                 if bar is not None:
                     bar.update(1)
-                    bad = sum(s != "ok" for s in run.ran.values())
-                    if bad:
-                        bar.set_postfix(not_ok=bad, refresh=False)
+                    if not_ok:
+                        bar.set_postfix(not_ok=not_ok, refresh=False)
+            run.elapsed_s = time.perf_counter() - t0  # up to the last result: cluster shutdown not counted
             if bar is not None:
                 bar.close()
         except KeyboardInterrupt:
@@ -932,7 +937,7 @@ def run_sweep(
             client.close()
             if cluster is not None:
                 cluster.close()
-    run.elapsed_s = time.perf_counter() - t0
+    run.elapsed_s = run.elapsed_s or time.perf_counter() - t0
     if report:
         from .sweep_report import build_table, write_report
 
@@ -949,7 +954,10 @@ def _print_outcome(run: SweepRun) -> None:
     for s in run.ran.values():
         counts[s] = counts.get(s, 0) + 1
     ran = ", ".join(f"{n} {s}" for s, n in sorted(counts.items())) or "nothing"
-    rate = f" ({60 * len(run.ran) / run.elapsed_s:.1f} cases/min)" if run.ran and run.elapsed_s > 0 else ""
+    rate = ""
+    if run.ran and run.elapsed_s > run.startup_s:
+        rate = (f" ({60 * len(run.ran) / run.elapsed_s:.1f} cases/min; {60 * len(run.ran) / (run.elapsed_s - run.startup_s):.1f} "
+                f"cases/min on {run.workers} worker(s) once the cluster was up after {run.startup_s:.1f} s)")
     print(f"ran {len(run.ran)} case(s) in {run.elapsed_s:.1f} s{rate}: {ran}; {run.skipped} skipped (already done)")
     if run.table is not None:
         print(f"table: {run.out / 'results.csv'} ({len(run.table)} rows)   report: {run.out / 'report' / 'report.md'}")

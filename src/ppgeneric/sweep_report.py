@@ -129,26 +129,29 @@ def _box_plot(ran: pd.DataFrame, controllers: list[str], path: Path) -> None:
     plt.close(fig)
 
 
-def _success_plot(rate: pd.DataFrame, path: Path, title: str) -> None:
+def _success_plot(panels: list[tuple[pd.DataFrame, str]], path: Path) -> None:
+    """Heat maps of success rates [%] (controller x fault), one panel per ``(rate, title)``."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(1.0 * rate.shape[1] + 3, 0.5 * rate.shape[0] + 1.8))
-    im = ax.imshow(rate.to_numpy(dtype=float), vmin=0, vmax=100, cmap="RdYlGn", aspect="auto")
-    ax.set_xticks(range(rate.shape[1]), rate.columns, rotation=45, ha="right")
-    ax.set_yticks(range(rate.shape[0]), rate.index)
-    for i in range(rate.shape[0]):
-        for j in range(rate.shape[1]):
-            v = rate.iat[i, j]
-            if np.isfinite(v):
-                ax.text(j, i, f"{v:.0f}", ha="center", va="center", fontsize=8)
-    ax.set_title(title, fontsize=10)
-    fig.colorbar(im, ax=ax, label="success rate [%]")
-    fig.tight_layout()
+    rows, cols = panels[0][0].shape
+    fig, axes = plt.subplots(1, len(panels), figsize=(len(panels) * (0.75 * cols + 2.5) + 1, 0.42 * rows + 2.2), squeeze=False)
+    im = None
+    for k, (ax, (rate, title)) in enumerate(zip(axes[0], panels)):
+        im = ax.imshow(rate.to_numpy(dtype=float), vmin=0, vmax=100, cmap="RdYlGn", aspect="auto")
+        ax.set_xticks(range(rate.shape[1]), rate.columns, rotation=45, ha="right")
+        ax.set_yticks(range(rate.shape[0]), rate.index if k == 0 else [""] * rate.shape[0])
+        for i in range(rate.shape[0]):
+            for j in range(rate.shape[1]):
+                v = rate.iat[i, j]
+                if np.isfinite(v):
+                    ax.text(j, i, f"{v:.0f}", ha="center", va="center", fontsize=7)
+        ax.set_title(title, fontsize=9)
+    fig.colorbar(im, ax=list(axes[0]), label="success rate [%]", shrink=0.8)
     with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=110, format="png")
+        fig.savefig(tmp, dpi=110, format="png", bbox_inches="tight")
     plt.close(fig)
 
 
@@ -212,27 +215,43 @@ def write_report(out: str | os.PathLike, table: pd.DataFrame | None = None) -> P
         counts_by = table.groupby("controller")["status"]
         ran_n = counts_by.apply(lambda s: int(s.isin(["ok", "diverged"]).sum())).reindex(controllers)
         failed_n = counts_by.apply(lambda s: int(s.isin(["failed", "lost"]).sum())).reindex(controllers)
-        _success_plot(rate, rdir / "success_rate.png", f"success rate [%]: |e_i| < {meta['success_bound']:.3g} rad after T_d (all joints)")
         lines += ["## Success rate", "", "![success rate per controller and fault mode](success_rate.png)", "",
                   "Success rate [%] per controller and fault mode (`mode@joint`) over the runs that ran "
                   "(`runs`; `failed`: cases that raised, not counted):", "",
                   _md_table(rate.assign(runs=ran_n, failed=failed_n), "{:.0f}"), ""]
+        bound = meta["success_bound"]
+        panels = [(rate, f"all joints: |e_i| < {bound:.3g} rad on t >= T_d")]
         if "success_actuated" in ran:
             ract = ran.pivot_table(index="controller", columns="fault", values="success_actuated",
                                    aggfunc=lambda s: 100.0 * np.mean(s.astype(bool))).reindex(index=controllers, columns=fault_cols)
+            ract["all"] = ran.groupby("controller")["success_actuated"].apply(lambda s: 100.0 * np.mean(s.astype(bool))).reindex(controllers)
             ract.index.name = "controller"
-            lines += ["Counting only the joints that keep actuation (a stuck or dead joint excluded from the check):", "",
-                      _md_table(ract, "{:.0f}"), ""]
+            panels.append((ract, "joints that keep actuation only"))
+            lines += ["Counting only the joints that keep actuation (a stuck or dead joint excluded from the check; "
+                      "right panel of the figure):", "", _md_table(ract, "{:.0f}"), ""]
+        _success_plot(panels, rdir / "success_rate.png")
 
-        worst = ran.sort_values("steady_RMSE", ascending=False, na_position="first").head(n_worst)
+        def fault_text(r) -> str:
+            return r["fault"] + (f" from {r['fault_start']:g} s" if pd.notna(r["fault_start"]) else "")
+
+        completed = ran[ran["status"] == "ok"]
+        worst = completed.sort_values("steady_RMSE", ascending=False, na_position="first").head(n_worst)
         if len(worst):
-            lines += [f"## Worst {len(worst)} cases (largest steady-window RMSE; diverged first)", "",
-                      "| case | controller | fault | T_d | initial | sample | steady RMSE [rad] | max steady |e| [rad] | status | rerun alone |",
-                      "|---|---|---|---|---|---|---|---|---|---|"]
+            lines += [f"## Worst {len(worst)} completed cases (largest steady-window RMSE)", "",
+                      "| case | controller | fault | T_d | initial | sample | steady RMSE [rad] | max steady \\|e_i\\| [rad] | rerun alone |",
+                      "|---|---|---|---|---|---|---|---|---|"]
             for _, r in worst.iterrows():
-                lines.append(f"| `{r['case_id']}` | {r['controller']} | {r['fault']}" + (f" from {r['fault_start']:g} s" if pd.notna(r["fault_start"]) else "")
-                             + f" | {r['T_d']:g} | {r['initial']} | {r['sample']} | {r['steady_RMSE']:.4g} | {r.get('steady_max_error', np.nan):.4g}"
-                             + f" | {r['status']} | `{_rerun(out, rdir, r['case_id'])}` |")
+                lines.append(f"| `{r['case_id']}` | {r['controller']} | {fault_text(r)} | {r['T_d']:g} | {r['initial']} | {r['sample']} "
+                             f"| {r['steady_RMSE']:.4g} | {r.get('steady_max_error', np.nan):.4g} | `{_rerun(out, rdir, r['case_id'])}` |")
+            lines.append("")
+        diverged = ran[ran["status"] == "diverged"]
+        if len(diverged):
+            lines += [f"## Diverged cases ({len(diverged)})", "", "Runs stopped early (state NaN or runaway velocity); they count as unsuccessful:", "",
+                      "| case | controller | fault | sample | why | rerun alone |", "|---|---|---|---|---|---|"]
+            for _, r in diverged.head(50).iterrows():
+                lines.append(f"| `{r['case_id']}` | {r['controller']} | {fault_text(r)} | {r['sample']} | {r['error']} | `{_rerun(out, rdir, r['case_id'])}` |")
+            if len(diverged) > 50:
+                lines.append(f"| ... | {len(diverged) - 50} more in results.csv | | | | |")
             lines.append("")
     failed = table[table["status"].isin(["failed", "lost"])]
     if len(failed):
