@@ -893,11 +893,13 @@ def run_sweep(
         client, cluster = _start_client(scheduler, workers)
         futures: dict = {}
         try:
-            nworkers = len(client.scheduler_info().get("workers", {}))
+            info = client.scheduler_info()
+            nworkers = len(info.get("workers", {}))
             run.workers = nworkers
             run.startup_s = time.perf_counter() - t0
             where = f"scheduler {scheduler} ({nworkers} worker(s) now)" if scheduler else f"local cluster, {nworkers} worker(s)"
-            log(f"running on {where}; dashboard {client.dashboard_link}")
+            dashboard = f"; dashboard {client.dashboard_link}" if "dashboard" in info.get("services", {}) else ""
+            log(f"running on {where}{dashboard}")
             texts = client.scatter([exp.urdf_texts], broadcast=True)[0] if exp.urdf_texts else None
             by_key = {}
             for c in todo:

@@ -168,6 +168,13 @@ def _rerun(out: Path, report_dir: Path, case_id: str) -> str:
     return f"ppgeneric run {_rel(target)}"
 
 
+def _bound_origin(meta: dict) -> str:
+    success = (meta.get("sweep") or {}).get("success") or {}
+    if success.get("bound") is not None:
+        return "the sweep's [success] bound"
+    return f"tan(aleph_inf) with the sweep's [success] aleph_inf = {success.get('aleph_inf', 0.78):g} rad"
+
+
 def write_report(out: str | os.PathLike, table: pd.DataFrame | None = None) -> Path:
     """Write ``report/report.md`` and its plots for the sweep in ``out``; returns the report path."""
     out = Path(out)
@@ -186,7 +193,7 @@ def write_report(out: str | os.PathLike, table: pd.DataFrame | None = None) -> P
         f"- cases: **{len(table)}** ({sizes}); " + ", ".join(f"{counts.get(s, 0)} {s}" for s in ("ok", "diverged", "failed", "lost", "missing") if counts.get(s)),
         f"- base scenario: `{_rel(Path(meta['base_scenario']))}`; sweep file: `{_rel(Path(meta['sweep_file']))}`" if meta.get("sweep_file") else f"- base scenario: `{_rel(Path(meta['base_scenario']))}`",
         f"- success: the run completed and every joint kept `|e_i| < {meta['success_bound']:.4g} rad` on `t >= T_d` "
-        "(the paper's steady envelope tan(aleph_inf)); the same bound for every controller",
+        f"({_bound_origin(meta)}); the same bound for every controller",
         "- table: `results.csv` (one row per case; `pandas.read_csv`)",
     ]
     if "ppgeneric_version" in table and table["ppgeneric_version"].notna().any():
