@@ -97,7 +97,7 @@ def bench_robot(name: str, robot: Robot, repeat: int) -> dict:
         res = simulate(plant, c, ref, ref.sample(0.0).q, ref.sample(0.0).v, steps * 1e-3)
         runs.append((time.perf_counter() - t0) / steps * 1e6)
         if res.divergence is not None:
-            out["note"] = f"closed loop diverged: {res.divergence}"
+            out["note"] = f"the closed-loop run diverged ({res.divergence}); its step time covers {len(res.t)} of {steps} steps"
     q1, med, q3 = np.percentile(runs, [25, 50, 75])
     out["closed_loop_rl_rk4"] = (float(med), float(q3 - q1))
     return out
@@ -141,12 +141,19 @@ def scaling(ns: list[int], repeat: int) -> list[tuple[int, float, float]]:
     return rows
 
 
-def load_urdf_quiet(path: Path) -> Robot:
+def load_urdf_quiet(path: Path, armature: float = 0.05) -> Robot:
+    """A synthetic chain, with a rotor inertia (armature) [kg m^2] per joint as real drives have.
+
+    Without it the light distal links (inertia ~1e-4 kg m^2) make the 20-joint
+    chain stiff enough for RL-PPFTC's closed loop to run away at 1 kHz.
+    """
     import warnings
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        return load_robot(path)
+        robot = load_robot(path)
+    robot.model.armature = np.full(robot.nv, armature)
+    return robot
 
 
 def machine() -> str:
@@ -191,6 +198,9 @@ def run_benchmarks(quick: bool = False) -> tuple[str, list[tuple[int, float, flo
             f"{r['rl_ppftc_step'][0] / r['bare_mcg'][0]:.1f}x | {_fmt(r['ctc_step'])} | {_fmt(r['plant_rk4'])} | "
             f"{r['plant_rk4'][0] / (4 * r['bare_aba'][0]):.1f}x | {_fmt(r['plant_euler'])} | {_fmt(r['closed_loop_rl_rk4'])} |"
         )
+    notes = [f"- {r['robot']}: {r['note']}" for r in rows if "note" in r]
+    if notes:
+        lines += ["", "Notes (a diverged closed-loop run stops early, so its per-step figure is not comparable):"] + notes
     rt_paper, h1 = realtime_factor(REPO / "scenarios" / "paper_2dof.toml", 4.0 if quick else None)
     lines += ["", f"- Paper scenario (two-link, RL-PPFTC, RK4, 1 kHz), {h1:g} s simulated: **{rt_paper:.1f}x real time**."]
     panda = sorted((REPO / "scenarios").glob("panda_nofault*.toml")) or sorted((REPO / "scenarios").glob("panda*.toml"))

@@ -78,13 +78,15 @@ class SinusoidReference(Reference):
                 self._A[i, j], self._w[i, j], self._p[i, j] = a, w, p
         self._Aw = self._A * self._w
         self._Aw2 = self._Aw * self._w
+        self._ones = np.ones(k)
 
     def offset(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         ph = self._w * t + self._p
         c, s = np.cos(ph), np.sin(ph)
-        d = self.offset_ + (self._A * c).sum(axis=1)
-        dv = -(self._Aw * s).sum(axis=1)
-        da = -(self._Aw2 * c).sum(axis=1)
+        one = self._ones  # a product with ones is cheaper than .sum(axis=1) on tiny arrays
+        d = self.offset_ + (self._A * c) @ one
+        dv = -((self._Aw * s) @ one)
+        da = -((self._Aw2 * c) @ one)
         return d, dv, da
 
     def max_velocity(self) -> np.ndarray:
