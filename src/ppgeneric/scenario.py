@@ -359,16 +359,24 @@ def scenario_from_dict(data: dict, base_dir: str | Path = ".", where: str = "") 
     return sc
 
 
+def read_toml(path: str | Path, what: str = "scenario") -> dict:
+    """The TOML file ``path`` as a dict; :class:`ScenarioError` if it is missing or not TOML.
+
+    ``what`` names the kind of file in the message ("scenario", "study", "sweep").
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise ScenarioError(f"{what} file not found: {path}")
+    try:
+        return tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as e:
+        raise ScenarioError(f"{path} is not valid TOML: {e}") from None
+
+
 def load_scenario(path: str | Path) -> Scenario:
     """Read and validate a TOML scenario file."""
     path = Path(path)
-    if not path.is_file():
-        raise ScenarioError(f"scenario file not found: {path}")
-    try:
-        data = tomllib.loads(path.read_text())
-    except tomllib.TOMLDecodeError as e:
-        raise ScenarioError(f"{path} is not valid TOML: {e}") from None
-    return scenario_from_dict(data, path.parent.resolve(), str(path))
+    return scenario_from_dict(read_toml(path), path.parent.resolve(), str(path))
 
 
 # --------------------------------------------------------------------------- building

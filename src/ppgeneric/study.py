@@ -76,7 +76,7 @@ from pydantic import (
 
 from .controllers.registry import REGISTRY, controller_names
 from .errors import ScenarioError
-from .scenario import FaultSection, Scenario, build_robot, load_scenario, scenario_from_dict, scenario_to_dict
+from .scenario import FaultSection, Scenario, build_robot, load_scenario, read_toml, scenario_from_dict, scenario_to_dict
 
 #: Fields a study may vary between runs (dotted paths into the scenario dict).
 VARIED_FIELDS = ("name", "controller", "faults", "initial.q", "simulation.T_d", "metrics.steady_from")
@@ -291,13 +291,7 @@ def study_from_dict(data: dict, base_dir: str | Path = ".", where: str = "(dict)
 def load_study(path: str | os.PathLike) -> Study:
     """Read and validate a study file (TOML)."""
     path = Path(path)
-    if not path.is_file():
-        raise ScenarioError(f"study file not found: {path}")
-    try:
-        data = tomllib.loads(path.read_text())
-    except tomllib.TOMLDecodeError as e:
-        raise ScenarioError(f"{path} is not valid TOML: {e}") from None
-    study = study_from_dict(data, path.parent.resolve(), str(path))
+    study = study_from_dict(read_toml(path, "study"), path.parent.resolve(), str(path))
     study.path = path
     return study
 

@@ -335,14 +335,10 @@ def sweep_from_dict(data: dict, base_dir: str | Path = ".", where: str = "") -> 
 
 def load_sweep(path: str | os.PathLike) -> Sweep:
     """Read and validate a sweep TOML file."""
+    from .scenario import read_toml
+
     path = Path(path)
-    if not path.is_file():
-        raise ScenarioError(f"sweep file not found: {path}")
-    try:
-        data = tomllib.loads(path.read_text())
-    except tomllib.TOMLDecodeError as e:
-        raise ScenarioError(f"{path} is not valid TOML: {e}") from None
-    return sweep_from_dict(data, path.parent.resolve(), str(path))
+    return sweep_from_dict(read_toml(path, "sweep"), path.parent.resolve(), str(path))
 
 
 # --------------------------------------------------------------------------- expansion
