@@ -7,7 +7,7 @@ Usage::
 Two sets of cases, each run with RL-PPFTC and with computed torque (CTC,
 omega = 10 rad/s) on the same plant, reference and initial state:
 
-- ``derived``: the scenario ``ppgeneric run --robot`` derives (ppgeneric.defaults)
+- ``derived``: the scenario ``ppgeneric run --robot`` derives (ppgeneric.scenario.derive)
   for the two-link arm (urdf/two_link.urdf), UR5 and Panda: the same rules on
   every arm, so the rows compare like with like;
 - ``file``: the hand-written scenarios ``paper_2dof_nofault``, ``ur5_nofault``
@@ -57,8 +57,8 @@ def commit() -> str:
 
 def cases(horizon: float) -> list[tuple[str, str, str, object]]:
     """(set, arm label, controller, scenario) for every row."""
-    from ppgeneric.defaults import derive_scenario
-    from ppgeneric.scenario import load_scenario, scenario_from_dict, scenario_to_dict
+    from ppgeneric.scenario.derive import derive_scenario
+    from ppgeneric.scenario.schema import load_scenario, scenario_from_dict, scenario_to_dict
 
     out = []
     for label, source in (("two-link", str(REPO / "urdf" / "two_link.urdf")), ("UR5", "ur5"), ("Panda", "panda")):
@@ -76,8 +76,8 @@ def cases(horizon: float) -> list[tuple[str, str, str, object]]:
 
 def measure(sc, repeat: int) -> dict:
     from ppgeneric.api import run_setup
-    from ppgeneric.results import compute_metrics
-    from ppgeneric.scenario import build
+    from ppgeneric.report.results import compute_metrics
+    from ppgeneric.scenario.schema import build
 
     run_setup(build(sc), horizon=0.05)  # warm-up: compiled (numba) kernels, caches
     best = None
@@ -125,7 +125,7 @@ def main() -> None:
         print(f"| {r['set']} ({r['scenario']}) | {r['arm']} | {r['n']} | {r['controller']} | {r['steady_rmse']:.3g}{done} "
               f"| {r['wall_per_sim_s']:.3f} | {r['cpu_per_sim_s']:.3f} |")
     if args.json:
-        from ppgeneric.io import atomic_write_json
+        from ppgeneric.storage import atomic_write_json
 
         atomic_write_json(args.json, {**info, "rows": rows})
 

@@ -26,9 +26,9 @@ import numpy as np
 import umsgpack
 from PIL import Image
 
-from ppgeneric.cli import main as ppgeneric
-from ppgeneric.replay_cli import load_run
-from ppgeneric.viz import export_static_html
+from ppgeneric.cli.main import main as ppgeneric
+from ppgeneric.cli.replay import load_run
+from ppgeneric.viz.scene import export_static_html
 
 REPO = Path(__file__).resolve().parents[1]
 FLAGS = [

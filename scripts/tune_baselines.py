@@ -31,7 +31,7 @@ from pathlib import Path
 import tomllib
 
 from ppgeneric.api import run
-from ppgeneric.scenario import scenario_from_dict
+from ppgeneric.scenario.schema import scenario_from_dict
 
 REPO = Path(__file__).resolve().parents[1]
 SCALES = (0.25, 0.5, 1.0, 2.0, 4.0)

@@ -17,9 +17,9 @@ from ppgeneric.controllers.computed_torque import ComputedTorque
 from ppgeneric.controllers.controller import NominalDynamics, State
 from ppgeneric.controllers.registry import REGISTRY
 from ppgeneric.controllers.rl_ppftc import RLPPFTC
-from ppgeneric.diagnosis import Diagnoser
+from ppgeneric.diagnosis.residual import Diagnoser
 from ppgeneric.reference import RefSample
-from ppgeneric.scenario import build, load_scenario, scenario_from_dict, scenario_to_dict
+from ppgeneric.scenario.schema import build, load_scenario, scenario_from_dict, scenario_to_dict
 
 CONTROLLERS = Path(__file__).resolve().parents[1] / "src" / "ppgeneric" / "controllers"
 
@@ -167,7 +167,7 @@ def test_monitor_only_passes_the_command_unchanged(two_link):
 # ---------------------------------------------------------------------------
 
 FORBIDDEN = ("ppgeneric.plant", "ppgeneric.faults", "ppgeneric.perturb", "ppgeneric.sensors", "ppgeneric.fdi_evaluation",
-             "ppgeneric.plots_diagnosis", "ppgeneric.simulate")
+             "ppgeneric.report.diagnosis_plots", "ppgeneric.simulate")
 
 
 def _imports(path: Path, package: str) -> set[str]:
@@ -217,7 +217,7 @@ def test_controllers_never_import_the_plant_or_its_faults():
                 f = _module_file(mod)
                 if f is not None:
                     todo.append((mod, f))
-    assert "ppgeneric.diagnosis" in seen  # the diagnoser is checked too
+    assert "ppgeneric.diagnosis.residual" in seen  # the diagnoser is checked too
 
 
 def test_only_the_labelled_oracle_is_told_the_faults():

@@ -19,7 +19,7 @@ from ppgeneric.api import build, run, run_setup
 from ppgeneric.controllers import FTC, PPC, PPFTC, RLNN, ComputedTorque, PDGravity, State
 from ppgeneric.model import load_robot
 from ppgeneric.reference import paper_reference
-from ppgeneric.scenario import scenario_from_dict
+from ppgeneric.scenario.schema import scenario_from_dict
 
 BASELINES = ["ppftc", "ppc", "ftc", "rl_nn", "ctc", "pdg"]
 TRACKING_BOUND = 2e-3  # rad, max TE in the steady window t >= 2 s

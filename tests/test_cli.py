@@ -10,8 +10,8 @@ import pinocchio as pin
 import pytest
 from conftest import REPO, SCENARIOS
 
-import ppgeneric.plots
-from ppgeneric.cli import main
+import ppgeneric.report.plots
+from ppgeneric.cli.main import main
 
 PAPER = SCENARIOS / "paper_2dof.toml"
 HORIZON = 0.5
@@ -157,13 +157,13 @@ def test_plotting_failure_leaves_no_metrics_json(tmp_path, monkeypatch):
     out = tmp_path / "out"
     out.mkdir()
     (out / "metrics.json").write_text('{"stale": true}\n')  # a previous, complete run's metrics
-    real_tracking = ppgeneric.plots.plot_tracking
+    real_tracking = ppgeneric.report.plots.plot_tracking
 
     def plot_all_then_fail(out_dir, result, steady_from, model=None):
         real_tracking(Path(out_dir) / "tracking.png", result, model)  # one plot written, then a crash midway
         raise RuntimeError("plotting crashed")
 
-    monkeypatch.setattr(ppgeneric.plots, "plot_all", plot_all_then_fail)
+    monkeypatch.setattr(ppgeneric.report.plots, "plot_all", plot_all_then_fail)
     with pytest.raises(RuntimeError, match="plotting crashed"):
         main(["run", str(path), "--out", str(out), "--horizon", "0.2", "--no-progress"])
     assert not (out / "metrics.json").exists(), "an incomplete results folder must not have a metrics.json"

@@ -7,7 +7,7 @@ import json
 import pytest
 
 from conftest import TWO_LINK_URDF
-from ppgeneric.cli import main
+from ppgeneric.cli.main import main
 
 
 def test_run_robot_urdf_prints_and_saves_its_assumptions(tmp_path, capsys):

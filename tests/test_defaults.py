@@ -10,11 +10,11 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from ppgeneric import defaults as D
+from ppgeneric.scenario import derive as D
 from ppgeneric.api import run
-from ppgeneric.io import atomic_write_json
+from ppgeneric.storage import atomic_write_json
 from ppgeneric.model import load_urdf
-from ppgeneric.scenario import build
+from ppgeneric.scenario.schema import build
 
 # ---------------------------------------------------------------------------
 # Synthetic arms: a serial chain along +x, joints about -y (a positive angle lifts)
@@ -357,12 +357,12 @@ def test_derived_scenario_as_toml_round_trips(tmp_path):
     """The TOML a user starts a hand-written scenario from validates back to the same scenario."""
     import tomllib
 
-    from ppgeneric.scenario import scenario_from_dict, scenario_to_dict
+    from ppgeneric.scenario.schema import scenario_from_dict, scenario_to_dict
 
     joints = [dict(name="shoulder", lower=-2, upper=2, effort=0, velocity=3), dict(name="elbow", lower=-2, upper=2, effort=50, velocity=3)]
     d = D.derive_scenario(write_chain(tmp_path, joints), horizon=2.0)
     text = d.toml()
-    assert text.startswith("# Scenario derived by ppgeneric.defaults") and "# " + d.summary().splitlines()[1] in text
+    assert text.startswith("# Scenario derived by ppgeneric.scenario.derive") and "# " + d.summary().splitlines()[1] in text
     again = scenario_from_dict(tomllib.loads(text))
     assert scenario_to_dict(again) == scenario_to_dict(d.scenario)
 

@@ -17,11 +17,11 @@ from ppgeneric.api import run_setup
 from ppgeneric.controllers.accommodated import Accommodated
 from ppgeneric.controllers.computed_torque import ComputedTorque
 from ppgeneric.controllers.controller import State
-from ppgeneric.diagnosis import Diagnoser, DiagnoserGains, OracleDiagnoser
+from ppgeneric.diagnosis.residual import Diagnoser, DiagnoserGains, OracleDiagnoser
 from ppgeneric.faults import Fault, FaultSchedule
 from ppgeneric.plant import Plant
 from ppgeneric.reference import SinusoidReference, paper_reference
-from ppgeneric.scenario import build, load_scenario, scenario_from_dict
+from ppgeneric.scenario.schema import build, load_scenario, scenario_from_dict
 from ppgeneric.sensors import Sensor
 from ppgeneric.simulate import simulate
 

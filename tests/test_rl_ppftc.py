@@ -20,7 +20,7 @@ from ppgeneric.controllers.controller import State
 from ppgeneric.controllers.rl_ppftc import RLPPFTC, RLPPFTCGains
 from ppgeneric.plant import Perturbation, Plant
 from ppgeneric.reference import SinusoidReference, paper_reference
-from ppgeneric.scenario import PerturbationSection, load_scenario
+from ppgeneric.scenario.schema import PerturbationSection, load_scenario
 from ppgeneric.simulate import simulate
 
 HALF_PI = np.pi / 2

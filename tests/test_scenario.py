@@ -11,7 +11,7 @@ import pytest
 from conftest import REPO, SCENARIOS
 
 from ppgeneric.errors import PPGenericError, ScenarioError
-from ppgeneric.scenario import build, load_scenario, scenario_from_dict, scenario_to_dict
+from ppgeneric.scenario.schema import build, load_scenario, scenario_from_dict, scenario_to_dict
 
 PAPER = SCENARIOS / "paper_2dof.toml"
 

@@ -11,7 +11,7 @@ import pytest
 from conftest import FunctionController
 from ppgeneric.api import run_setup
 from ppgeneric.errors import ScenarioError
-from ppgeneric.scenario import build, scenario_from_dict
+from ppgeneric.scenario.schema import build, scenario_from_dict
 from ppgeneric.sensors import Sensor
 
 SCENARIO = {

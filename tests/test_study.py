@@ -10,9 +10,9 @@ from pathlib import Path
 import pytest
 from conftest import REPO
 
-from ppgeneric.cli import build_parser, main
+from ppgeneric.cli.main import build_parser, main
 from ppgeneric.errors import ScenarioError
-from ppgeneric.study import VARIED_FIELDS, controller_params, expand, load_study, run_plan, study_from_dict, varied_fields
+from ppgeneric.campaigns.study import VARIED_FIELDS, controller_params, expand, load_study, run_plan, study_from_dict, varied_fields
 
 SCENARIOS = REPO / "scenarios"
 QUICK = SCENARIOS / "paper_study_quick.toml"

@@ -1,4 +1,4 @@
-"""Robustness campaigns (``ppgeneric.sweep``): sweep files, case ids, Dask runs, resume, failures, report.
+"""Robustness campaigns (``ppgeneric.campaigns.sweep``): sweep files, case ids, Dask runs, resume, failures, report.
 
 The sweeps here are tiny (the paper's two-link arm over 0.3-1 s), so that the
 whole file runs in well under a minute with one shared two-worker
@@ -22,11 +22,11 @@ import pytest
 import tomllib
 
 from ppgeneric.api import run
-from ppgeneric.cli import main
+from ppgeneric.cli.main import main
 from ppgeneric.errors import ScenarioError
-from ppgeneric.io import to_jsonable
-from ppgeneric.scenario import load_scenario, scenario_from_dict, scenario_to_dict
-from ppgeneric.sweep import (
+from ppgeneric.storage import to_jsonable
+from ppgeneric.scenario.schema import load_scenario, scenario_from_dict, scenario_to_dict
+from ppgeneric.campaigns.sweep import (
     case_id,
     expand,
     finished_ids,
@@ -36,7 +36,7 @@ from ppgeneric.sweep import (
     summarize,
     sweep_from_dict,
 )
-from ppgeneric.tomlfile import dumps
+from ppgeneric.scenario.toml import dumps
 
 REPO = Path(__file__).resolve().parents[1]
 BASE = REPO / "scenarios" / "paper_2dof_nofault.toml"
@@ -302,7 +302,7 @@ def test_killed_campaign_resumes_and_ends_with_every_case_done_once(tmp_path, sc
     """SIGKILL to the whole campaign (client, nannies, workers) part way, then the same command again."""
     path = write_sweep(tmp_path, TINY.format(horizon=1.0))
     out = tmp_path / "out"
-    cmd = [sys.executable, "-m", "ppgeneric.cli", "sweep", str(path), "--out", str(out), "--workers", "1", "--no-progress"]
+    cmd = [sys.executable, "-m", "ppgeneric.cli.main", "sweep", str(path), "--out", str(out), "--workers", "1", "--no-progress"]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
     try:
         deadline = time.monotonic() + 60

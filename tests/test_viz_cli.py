@@ -20,10 +20,10 @@ import numpy as np
 import psutil
 import pytest
 
-import ppgeneric.replay_cli
+import ppgeneric.cli.replay
 from conftest import SCENARIOS
-from ppgeneric.cli import main
-from ppgeneric.viz import _node_names
+from ppgeneric.cli.main import main
+from ppgeneric.viz.scene import _node_names
 from test_viz import (
     check_keys_cover_run,
     check_pose,
@@ -76,14 +76,14 @@ def paper_run(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def robot(paper_run):
-    robot, _ = ppgeneric.replay_cli.load_run(paper_run)
+    robot, _ = ppgeneric.cli.replay.load_run(paper_run)
     return robot
 
 
 @pytest.fixture
 def batch(monkeypatch):
     """Not a terminal: play once, never ask."""
-    monkeypatch.setattr(ppgeneric.replay_cli, "_is_interactive", lambda: False)
+    monkeypatch.setattr(ppgeneric.cli.replay, "_is_interactive", lambda: False)
 
 
 # --------------------------------------------------------------------------- run writes animation.html
@@ -227,7 +227,7 @@ def test_run_viz_replays_live_and_stops_its_server(tmp_path, capsys, batch):
 
 
 def test_replay_in_a_terminal_plays_until_q(paper_run, monkeypatch, capsys):
-    monkeypatch.setattr(ppgeneric.replay_cli, "_is_interactive", lambda: True)
+    monkeypatch.setattr(ppgeneric.cli.replay, "_is_interactive", lambda: True)
     answers = iter(["", "", "q"])  # play, play again, quit
     monkeypatch.setattr("builtins.input", lambda prompt="": next(answers))
     assert main(["replay", str(paper_run), "--speed", "3"]) == 0

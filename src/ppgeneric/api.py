@@ -11,8 +11,8 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 
-from .results import compute_metrics, save_results
-from .scenario import Scenario, Setup, build, load_scenario, scenario_from_dict, scenario_to_dict
+from .report.results import compute_metrics, save_results
+from .scenario.schema import Scenario, Setup, build, load_scenario, scenario_from_dict, scenario_to_dict
 from .simulate import SimulationResult, simulate
 
 

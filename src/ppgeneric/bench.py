@@ -36,11 +36,11 @@ import pinocchio as pin
 
 from .controllers import RLPPFTC, ComputedTorque
 from .controllers.controller import State
-from .io import atomic_path, atomic_write_text
 from .model import Robot, load_robot
 from .plant import Perturbation, Plant
 from .reference import SinusoidReference
 from .simulate import simulate
+from .storage import atomic_path, atomic_write_text
 from .synthetic import write_chain_urdf
 
 REPO = Path(__file__).resolve().parents[2]
@@ -106,7 +106,7 @@ def bench_robot(name: str, robot: Robot, repeat: int) -> dict:
 def realtime_factor(scenario: str, horizon: float | None = None) -> tuple[float, float]:
     """(simulated seconds per wall second, simulated seconds) of a scenario file."""
     from .api import run_setup
-    from .scenario import build, load_scenario
+    from .scenario.schema import build, load_scenario
 
     sc = load_scenario(scenario)
     setup = build(sc)
@@ -119,7 +119,7 @@ def realtime_factor(scenario: str, horizon: float | None = None) -> tuple[float,
 def peak_memory(horizon: float = 20.0) -> dict:
     """Peak traced memory [MB] of a 20 s, 1 kHz two-link run with full recording, vs the bytes stored."""
     from .api import run_setup
-    from .scenario import build, load_scenario
+    from .scenario.schema import build, load_scenario
 
     setup = build(load_scenario(REPO / "scenarios" / "paper_2dof.toml"))
     tracemalloc.start()

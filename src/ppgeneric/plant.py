@@ -247,7 +247,7 @@ class Plant:
         self.coulomb = np.broadcast_to(np.asarray(self.perturbation.coulomb, float), (n,)).copy()
         self.coulomb_velocity = float(self.perturbation.coulomb_velocity)
         self._has_friction = bool(np.any(self.viscous) or np.any(self.coulomb))
-        from .controllers.controller import is_flat  # structural helper only, no controller state
+        from .dynamics import is_flat
 
         #: revolute/prismatic joints only: ``pin.integrate(q, d) == q + d`` exactly
         self.flat = is_flat(self.model)
@@ -319,6 +319,6 @@ class Plant:
 
     def write_urdf(self, path) -> None:
         """Write the true plant as a URDF document (atomically)."""
-        from .io import atomic_write_text
+        from .storage import atomic_write_text
 
         atomic_write_text(path, self.urdf_xml)

@@ -37,7 +37,7 @@ class Reference:
     def sample(self, t: float) -> RefSample:
         d, dv, da = self.offset(t)
         if self._flat is None:
-            from .controllers.controller import is_flat
+            from .dynamics import is_flat
 
             self._flat = is_flat(self.model)
         if self._flat:

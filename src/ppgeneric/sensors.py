@@ -29,7 +29,7 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 
-from .controllers.controller import is_flat
+from .dynamics import is_flat
 from .model import Robot
 
 

@@ -13,14 +13,17 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Callable
+from typing import TYPE_CHECKING, Callable
 
 import numpy as np
 import pinocchio as pin
 
-from .controllers.controller import Controller, State, is_flat
+from .dynamics import State, is_flat
 from .plant import INTEGRATORS, Plant
 from .reference import Reference
+
+if TYPE_CHECKING:  # the loop duck-types its controller; the type is for readers
+    from .controllers.controller import Controller
 
 
 @dataclass

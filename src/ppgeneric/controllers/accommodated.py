@@ -32,7 +32,7 @@ from typing import Any, Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
-from ..diagnosis import Diagnoser, DiagnoserGains, OracleDiagnoser
+from ..diagnosis.residual import Diagnoser, DiagnoserGains, OracleDiagnoser
 from ..model import Robot
 from ..reference import RefSample
 from .computed_torque import ComputedTorque

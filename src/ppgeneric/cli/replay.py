@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import PPGenericError, ScenarioError
+from ..errors import PPGenericError, ScenarioError
 
 
 def _is_interactive() -> bool:
@@ -44,7 +44,7 @@ def _is_interactive() -> bool:
 
 
 def _robot_search_dirs(results_dir: Path, base_dir: str | None) -> list[Path]:
-    from .cli import _repo_scenarios
+    from ..scenario.locate import _repo_scenarios
 
     dirs = [Path(base_dir)] if base_dir else []
     return dirs + [results_dir.resolve(), *(d.resolve() for d in _repo_scenarios())]
@@ -52,7 +52,7 @@ def _robot_search_dirs(results_dir: Path, base_dir: str | None) -> list[Path]:
 
 def scenario_of(results_dir: str | Path):
     """Return the :class:`~ppgeneric.scenario.Scenario` of a results folder, its robot source resolved."""
-    from .scenario import resolve_robot_source, scenario_from_dict
+    from ..scenario.schema import resolve_robot_source, scenario_from_dict
 
     d = Path(results_dir)
     path = d / "scenario.json"
@@ -79,8 +79,8 @@ def scenario_of(results_dir: str | Path):
 
 def load_run(results_dir: str | Path):
     """Return ``(robot, arrays)`` of a results folder: the robot rebuilt from its scenario, and ``timeseries.npz``."""
-    from .results import load_timeseries
-    from .scenario import build_robot
+    from ..report.results import load_timeseries
+    from ..scenario.schema import build_robot
 
     d = Path(results_dir)
     if not d.is_dir():
@@ -111,7 +111,7 @@ def load_run(results_dir: str | Path):
 
 def start_viewer(robot, port: int | None = None):
     """Start a :class:`~ppgeneric.viz.ViewerSession` for ``robot`` and print the URL to open."""
-    from .viz import live_viewer
+    from ..viz.scene import live_viewer
 
     session = live_viewer(robot, port=port)
     print(f"meshcat viewer: {session.url}  (open it in a browser)", flush=True)
@@ -120,7 +120,7 @@ def start_viewer(robot, port: int | None = None):
 
 def open_viewer(scenario, port: int | None = None):
     """Return ``(scenario, session)`` for ``run --viz``: the scenario's (object or TOML path) robot in a new viewer."""
-    from .scenario import Scenario, build_robot, load_scenario
+    from ..scenario.schema import Scenario, build_robot, load_scenario
 
     sc = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
     return sc, start_viewer(build_robot(sc), port)
@@ -133,7 +133,7 @@ def run_and_view(scenario, viz: bool = False, port: int | None = None, report=No
     URL can be opened during the run); the recorded run is replayed in it at
     real time right after ``report``, then the viewer's server is stopped.
     """
-    from .api import run
+    from ..api import run
 
     if not viz:
         r = run(scenario, **run_kwargs)
@@ -159,7 +159,7 @@ def play_interactively(
     ``ask_first``: in a terminal, wait for Enter before the first play (time to
     open the URL). Ctrl-C stops playing; the caller closes the session.
     """
-    from .viz import replay
+    from ..viz.scene import replay
 
     interactive = _is_interactive()
     span = float(np.asarray(t)[-1] - np.asarray(t)[0]) if len(t) else 0.0
@@ -194,7 +194,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
     robot, a = load_run(args.results_dir)
     run = (a["t"], a["q"], a.get("q_ref"), a.get("fault_mode"))
     if args.html:
-        from .viz import export_static_html
+        from ..viz.scene import export_static_html
 
         try:
             out = export_static_html(robot, *run[:2], args.html, q_ref=run[2], fault_mode=run[3], fps=args.fps)

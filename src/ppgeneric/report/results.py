@@ -27,12 +27,12 @@ from pathlib import Path
 
 import numpy as np
 
-from . import __version__
-from .faults import MODES
-from .fdi_evaluation import diagnosis_metrics, has_diagnosis, true_fault_signals
-from .io import atomic_path, atomic_savez, atomic_write_json, atomic_write_text
-from .metrics import envelope_report, tracking_metrics
-from .simulate import SimulationResult
+from .. import __version__
+from ..faults import MODES
+from ..fdi_evaluation import diagnosis_metrics, has_diagnosis, true_fault_signals
+from ..metrics import envelope_report, tracking_metrics
+from ..simulate import SimulationResult
+from ..storage import atomic_path, atomic_savez, atomic_write_json, atomic_write_text
 
 
 def loss_of_actuation(result: SimulationResult) -> list[dict]:
@@ -151,7 +151,7 @@ def save_results(
 
         plot_all(out, result, steady_from, model)
         if has_diagnosis(result):
-            from .plots_diagnosis import plot_diagnosis
+            from .diagnosis_plots import plot_diagnosis
 
             threshold = result.controller_report.get("diagnosis", {}).get("gains", {}).get("dead_threshold")
             plot_diagnosis(out / "diagnosis.png", result, faults, threshold)
@@ -165,8 +165,8 @@ def write_animation(path: Path, result: SimulationResult, robot=None) -> Path | 
     if robot is None or robot.visual_model.ngeoms == 0:  # no geometry: an empty page shows nothing
         path.unlink(missing_ok=True)
         return None
-    from .errors import PPGenericError
-    from .viz import export_static_html
+    from ..errors import PPGenericError
+    from ..viz.scene import export_static_html
 
     try:
         return export_static_html(robot, result.t, result.q, path, q_ref=result.q_ref, fault_mode=result.fault_mode)

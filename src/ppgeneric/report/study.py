@@ -33,10 +33,10 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.ticker import LogLocator, NullLocator  # noqa: E402
 
-from . import __version__  # noqa: E402
-from .controllers.registry import REGISTRY  # noqa: E402
-from .io import atomic_path, atomic_write_json, atomic_write_text, to_jsonable  # noqa: E402
-from .study import Case, Plan, RunOutcome, controller_params, fault_case_label, varied_fields  # noqa: E402
+from .. import __version__  # noqa: E402
+from ..campaigns.study import Case, Plan, RunOutcome, controller_params, fault_case_label, varied_fields  # noqa: E402
+from ..controllers.registry import REGISTRY  # noqa: E402
+from ..storage import atomic_path, atomic_write_json, atomic_write_text, to_jsonable  # noqa: E402
 
 #: The paper's Table V (main fault, q(0) = [-1.3, 0.7]); window not stated (steady assumed by the spec).
 #: These are the paper's claims, reported beside our numbers, not targets.
@@ -397,7 +397,7 @@ def table_v_markdown(v: _View, cases: list[Case], window: str, paper: bool) -> s
 
 
 def _settings_section(v: _View, wall_s: float, workers: int) -> list[str]:
-    from .scenario import build
+    from ..scenario.schema import build
 
     plan, st = v.plan, v.study
     base = st.base

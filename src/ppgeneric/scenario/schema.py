@@ -16,25 +16,36 @@ angles, also for continuous joints.
 
 from __future__ import annotations
 
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
 import pinocchio as pin
+import tomllib
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
-from .controllers.accommodated import DiagnosisParams, attach_diagnosis  # registers the *_fdi and oracle kinds
-from .controllers.controller import Controller
-from .controllers.registry import REGISTRY, controller_names
-from .disturbances import BandLimitedNoise, ConstantDisturbance, Disturbance, PaperDisturbance, SinusoidDisturbance, SumDisturbance, ZeroDisturbance
-from .errors import JointNotFound, PPGenericError, ScenarioError
-from .faults import MODES, Fault, FaultSchedule, intermittent_faults
-from .model import Robot, load_robot
-from .plant import LinkPerturbation, Perturbation, Plant
-from .reference import CombinedReference, QuinticReference, Reference, SinusoidReference, paper_reference
-from .sensors import Sensor
+from ..controllers.accommodated import (  # registers the *_fdi and oracle kinds
+    DiagnosisParams,
+    attach_diagnosis,
+)
+from ..controllers.controller import Controller
+from ..controllers.registry import REGISTRY, controller_names
+from ..disturbances import (
+    BandLimitedNoise,
+    ConstantDisturbance,
+    Disturbance,
+    PaperDisturbance,
+    SinusoidDisturbance,
+    SumDisturbance,
+    ZeroDisturbance,
+)
+from ..errors import JointNotFound, PPGenericError, ScenarioError
+from ..faults import MODES, Fault, FaultSchedule, intermittent_faults
+from ..model import Robot, load_robot
+from ..plant import LinkPerturbation, Perturbation, Plant
+from ..reference import CombinedReference, QuinticReference, Reference, SinusoidReference, paper_reference
+from ..sensors import Sensor
 
 FloatOrList = float | list[float]
 

@@ -66,7 +66,6 @@ connects to the address given; everything after the ``Client`` is the same code.
 
 from __future__ import annotations
 
-import argparse
 import copy
 import hashlib
 import json
@@ -87,10 +86,10 @@ import numpy as np
 import tomllib
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
-from . import __version__
-from .errors import ScenarioError
-from .faults import MODES, TOTAL_LOSS
-from .io import atomic_write_json, atomic_write_text, to_jsonable
+from .. import __version__
+from ..errors import ScenarioError
+from ..faults import MODES, TOTAL_LOSS
+from ..storage import atomic_write_json, atomic_write_text, to_jsonable
 
 #: statuses of a finished case (not run again on resume); "lost" (the worker died) is retried
 FINISHED = ("ok", "diverged", "failed")
@@ -198,7 +197,7 @@ class Grid(_Model):
     @field_validator("controllers")
     @classmethod
     def _ctrl(cls, v):
-        from .controllers.registry import REGISTRY, controller_names
+        from ..controllers.registry import REGISTRY, controller_names
 
         if v == "all":
             return v
@@ -335,7 +334,7 @@ def sweep_from_dict(data: dict, base_dir: str | Path = ".", where: str = "") -> 
 
 def load_sweep(path: str | os.PathLike) -> Sweep:
     """Read and validate a sweep TOML file."""
-    from .scenario import read_toml
+    from ..scenario.schema import read_toml
 
     path = Path(path)
     return sweep_from_dict(read_toml(path, "sweep"), path.parent.resolve(), str(path))
@@ -404,7 +403,7 @@ def case_id(scenario: dict, urdf_sha256: str | None = None) -> str:
 
 
 def _controller_entries(grid: Grid, base_ctrl: dict) -> list[tuple[str, dict]]:
-    from .controllers.registry import REGISTRY, controller_names
+    from ..controllers.registry import REGISTRY, controller_names
 
     raw = controller_names() if grid.controllers == "all" else grid.controllers
 
@@ -506,7 +505,7 @@ def expand(sweep: Sweep) -> Expansion:
     invalid base scenario, unknown joints, random axes with nothing to seed);
     a generated scenario that does not validate becomes a case that will fail.
     """
-    from .scenario import build_robot, scenario_from_dict, scenario_to_dict
+    from ..scenario.schema import build_robot, scenario_from_dict, scenario_to_dict
 
     path = sweep.base_path
     if not path.is_file():
@@ -591,7 +590,7 @@ _ROBOT_CACHE: dict[tuple, Any] = {}
 
 def _cached_robot(sc) -> Any:
     """Return the nominal robot of a scenario, loaded once per worker process (a copy per case)."""
-    from .scenario import build_robot, resolve_robot_source
+    from ..scenario.schema import build_robot, resolve_robot_source
 
     key = (resolve_robot_source(sc), str(sc.robot.locked_joints), tuple(sorted(sc.robot.locked_positions.items())), sc.robot.gravity)
     if key not in _ROBOT_CACHE:
@@ -628,9 +627,9 @@ def success_of(t: np.ndarray, error: np.ndarray, T_d: float, bound: float, joint
 
 def run_case(payload: dict, urdf_texts: dict[str, str] | None = None) -> dict:
     """Run one case and return its record; never raises (a failure is a record with the error)."""
-    from .api import run_setup
-    from .results import compute_metrics
-    from .scenario import build, scenario_from_dict
+    from ..api import run_setup
+    from ..report.results import compute_metrics
+    from ..scenario.schema import build, scenario_from_dict
 
     started = datetime.now(timezone.utc).isoformat()
     t0 = time.perf_counter()
@@ -729,7 +728,7 @@ def _rel_source(scenario: dict, base_dir: str, to_dir: Path) -> dict:
 
 def write_case_toml(path: Path, scenario: dict, base_dir: str, header: str = "") -> None:
     """Write the case's scenario as a TOML file that ``ppgeneric run`` reads."""
-    from .tomlfile import dumps
+    from ..scenario.toml import dumps
 
     atomic_write_text(path, dumps(_rel_source(scenario, base_dir, path.parent), header))
 
@@ -937,75 +936,11 @@ def run_sweep(
                 cluster.close()
     run.elapsed_s = run.elapsed_s or time.perf_counter() - t0
     if report:
-        from .sweep_report import build_table, write_report
+        from ..report.sweep import build_table, write_report
 
         run.table = build_table(out)
         write_report(out, run.table)
     return run
-
-
-# --------------------------------------------------------------------------- command line
-
-
-def _print_outcome(run: SweepRun) -> None:
-    counts: dict[str, int] = {}
-    for s in run.ran.values():
-        counts[s] = counts.get(s, 0) + 1
-    ran = ", ".join(f"{n} {s}" for s, n in sorted(counts.items())) or "nothing"
-    rate = ""
-    if run.ran and run.elapsed_s > run.startup_s:
-        rate = (f" ({60 * len(run.ran) / run.elapsed_s:.1f} cases/min; {60 * len(run.ran) / (run.elapsed_s - run.startup_s):.1f} "
-                f"cases/min on {run.workers} worker(s) once the cluster was up after {run.startup_s:.1f} s)")
-    print(f"ran {len(run.ran)} case(s) in {run.elapsed_s:.1f} s{rate}: {ran}; {run.skipped} skipped (already done)")
-    if run.table is not None:
-        print(f"table: {run.out / 'results.csv'} ({len(run.table)} rows)   report: {run.out / 'report' / 'report.md'}")
-    if run.interrupted:
-        print("interrupted: rerun the same command to run the missing cases")
-
-
-def cmd_sweep(args: argparse.Namespace) -> int:
-    import signal
-
-    from .cli import find_scenario
-
-    path = find_scenario(args.sweep)
-    if args.report_only:
-        from .sweep_report import build_table, write_report
-
-        out = Path(args.out) if args.out else Path("results") / "sweeps" / load_sweep(path).name
-        table = build_table(out)
-        write_report(out, table)
-        print(f"table: {out / 'results.csv'} ({len(table)} rows)   report: {out / 'report' / 'report.md'}")
-        return 0
-    if args.dry_run:
-        exp = expand(load_sweep(path))
-        print(exp.describe())
-        return 0
-
-    def _term(signum, frame):  # a kill (SIGTERM) stops like Ctrl-C: cancel, write the table, exit
-        raise KeyboardInterrupt
-
-    previous = signal.signal(signal.SIGTERM, _term)
-    try:
-        run = run_sweep(path, args.out, args.scheduler, args.workers, args.max_cases, args.retry_failed, progress=not args.no_progress)
-    finally:
-        signal.signal(signal.SIGTERM, previous)
-    _print_outcome(run)
-    return 130 if run.interrupted else 0
-
-
-def add_subparser(subparsers) -> None:
-    s = subparsers.add_parser("sweep", help="run a robustness campaign (Monte Carlo sweep) on Dask, resumable")
-    s.add_argument("sweep", help="sweep TOML (path, or a name in scenarios/)")
-    s.add_argument("--out", help="output folder (default: results/sweeps/<sweep name>); finished cases there are skipped")
-    s.add_argument("--scheduler", metavar="ADDRESS", help="Dask scheduler address (e.g. tcp://10.0.0.5:8786); default: a local cluster")
-    s.add_argument("--workers", type=int, help="local cluster size (default: one worker per CPU)")
-    s.add_argument("--max-cases", type=int, help="run at most N of the missing cases, then stop")
-    s.add_argument("--retry-failed", action="store_true", help="run again the cases recorded as failed")
-    s.add_argument("--dry-run", action="store_true", help="print the case count and exit")
-    s.add_argument("--report-only", action="store_true", help="rebuild results.csv and the report from the case files")
-    s.add_argument("--no-progress", action="store_true", help="no progress bar")
-    s.set_defaults(func=cmd_sweep)
 
 
 __all__ = [

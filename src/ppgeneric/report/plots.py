@@ -10,9 +10,9 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from .faults import MODES  # noqa: E402
-from .io import atomic_path  # noqa: E402
-from .simulate import SimulationResult  # noqa: E402
+from ..faults import MODES  # noqa: E402
+from ..simulate import SimulationResult  # noqa: E402
+from ..storage import atomic_path  # noqa: E402
 
 FAULT_COLOURS = {"bias": "#f5c542", "stuck": "#e05050", "outage": "#808080", "loe": "#f08a3c"}
 

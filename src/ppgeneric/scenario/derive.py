@@ -42,9 +42,9 @@ from typing import Any, Sequence
 import numpy as np
 import pinocchio as pin
 
-from .errors import PPGenericError
-from .model import GRIPPER_WORDS, Robot, load_example_robot, load_urdf, lock_joints
-from .scenario import Scenario, scenario_from_dict
+from ..errors import PPGenericError
+from ..model import GRIPPER_WORDS, Robot, load_example_robot, load_urdf, lock_joints
+from .schema import Scenario, scenario_from_dict
 
 #: Largest default reference amplitude [rad] (rule 5).
 MAX_AMPLITUDE = 0.3
@@ -453,10 +453,10 @@ class DerivedScenario:
         A starting point for a hand-written scenario: edit it and run it with
         ``ppgeneric run FILE.toml``.
         """
-        from .scenario import scenario_to_dict
-        from .tomlfile import dumps
+        from .schema import scenario_to_dict
+        from .toml import dumps
 
-        header = "Scenario derived by ppgeneric.defaults (ppgeneric run --robot); edit it and run it with\n"
+        header = "Scenario derived by ppgeneric.scenario.derive (ppgeneric run --robot); edit it and run it with\n"
         header += "`ppgeneric run THIS_FILE.toml`. How to choose the numbers: docs/arms.md.\n\n" + self.summary()
         return dumps(scenario_to_dict(self.scenario), header=header)
 
@@ -499,8 +499,8 @@ def _usable_perturbation(robot: Robot, size: float, seed: int, warnings: list[st
     (e.g. a point mass with zero rotational inertia, common on sensor links);
     then the plant is the nominal model and a warning says why.
     """
-    from .errors import InvalidInertia
-    from .plant import Perturbation, perturb_document
+    from ..errors import InvalidInertia
+    from ..plant import Perturbation, perturb_document
 
     rest = "no friction, no disturbance, no fault"
     if size > 0:
@@ -536,7 +536,7 @@ def derive_scenario(
         seed: seed of the perturbation and of the searches.
 
     """
-    from .controllers.registry import REGISTRY, controller_names
+    from ..controllers.registry import REGISTRY, controller_names
 
     if controller not in REGISTRY:
         raise PPGenericError(f"unknown controller {controller!r}; valid: {', '.join(controller_names())}")

@@ -17,10 +17,10 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from .faults import FaultSchedule  # noqa: E402
-from .fdi_evaluation import has_diagnosis, true_fault_signals  # noqa: E402
+from ..faults import FaultSchedule  # noqa: E402
+from ..fdi_evaluation import has_diagnosis, true_fault_signals  # noqa: E402
+from ..simulate import SimulationResult  # noqa: E402
 from .plots import _save, _shade_faults  # noqa: E402
-from .simulate import SimulationResult  # noqa: E402
 
 
 def _robust_limits(*series: np.ndarray, pad: float = 0.15) -> tuple[float, float]:

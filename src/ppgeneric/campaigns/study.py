@@ -74,9 +74,17 @@ from pydantic import (
     model_validator,
 )
 
-from .controllers.registry import REGISTRY, controller_names
-from .errors import ScenarioError
-from .scenario import FaultSection, Scenario, build_robot, load_scenario, read_toml, scenario_from_dict, scenario_to_dict
+from ..controllers.registry import REGISTRY, controller_names
+from ..errors import ScenarioError
+from ..scenario.schema import (
+    FaultSection,
+    Scenario,
+    build_robot,
+    load_scenario,
+    read_toml,
+    scenario_from_dict,
+    scenario_to_dict,
+)
 
 #: Fields a study may vary between runs (dotted paths into the scenario dict).
 VARIED_FIELDS = ("name", "controller", "faults", "initial.q", "simulation.T_d", "metrics.steady_from")
@@ -559,7 +567,7 @@ class RunOutcome:
 
 
 def _window_stats(result, t_from: float, actuated: list[int]) -> dict:
-    from .metrics import tracking_metrics
+    from ..metrics import tracking_metrics
 
     names = result.joint_names
     return {"all": tracking_metrics(result.t, result.error, t_from, names)["steady"],
@@ -623,7 +631,7 @@ def _wrap_near(x: float, ref: float) -> float:
 
 def _tloe_analysis(result, plant, model, lost: list[dict]) -> list[dict]:
     """For each joint that lost actuation: what it did (from the time series and the true plant's gravity)."""
-    from .plots import joint_positions
+    from ..report.plots import joint_positions
 
     if not lost:
         return []
@@ -680,7 +688,7 @@ def _tloe_analysis(result, plant, model, lost: list[dict]) -> list[dict]:
 
 
 def _reference_envelope(t: np.ndarray, env: dict) -> np.ndarray:
-    from .performance import PredefinedTimeAngle
+    from ..performance import PredefinedTimeAngle
 
     ang = PredefinedTimeAngle(env["T_d"], np.asarray(env["aleph_inf"], dtype=float), env["kappa"])
     with np.errstate(over="ignore"):
@@ -691,10 +699,10 @@ def execute_run(spec: RunSpec) -> RunOutcome:
     """Simulate one run and analyse it (called in a worker process; never raises)."""
     t0, c0 = time.perf_counter(), time.process_time()
     try:
-        from .api import run_setup
-        from .plots import joint_positions
-        from .results import compute_metrics
-        from .scenario import build
+        from ..api import run_setup
+        from ..report.plots import joint_positions
+        from ..report.results import compute_metrics
+        from ..scenario.schema import build
 
         sc = scenario_from_dict(spec.data, spec.base_dir)
         setup = build(sc)
@@ -793,7 +801,7 @@ def run_study(
     command: str | None = None,
 ) -> Path:
     """Expand, run and report a study; returns the report folder (``report.md`` inside)."""
-    from .study_report import write_report
+    from ..report.study import write_report
 
     st = study if isinstance(study, Study) else load_study(study)
     plan = expand(st, horizon=horizon, quick=quick)
@@ -809,38 +817,5 @@ def run_study(
     return out_dir
 
 
-def _find_study(name: str) -> Path:
-    from .cli import find_scenario
-
-    return find_scenario(name)
-
-
-def cmd_study(args) -> int:
-    path = _find_study(args.studyfile)
-    study = load_study(path)
-    out = Path(args.out) if args.out else Path("results") / study.name
-    cmd = "ppgeneric study " + " ".join(
-        [args.studyfile] + (["--out", args.out] if args.out else []) + (["--horizon", f"{args.horizon:g}"] if args.horizon else [])
-        + (["--workers", str(args.workers)] if args.workers else []) + (["--quick"] if args.quick else []))
-    print(f"study: {path}")
-    folder = run_study(study, out=out, horizon=args.horizon, workers=args.workers, quick=args.quick, progress=not args.no_progress, command=cmd)
-    summary = json.loads((folder / "study.json").read_text())
-    print(f"runs: {summary['runs']} ({summary['failed']} failed, {summary['diverged']} diverged), wall time {summary['wall_s']:.0f} s")
-    print(f"report: {folder / 'report.md'}")
-    return 3 if summary["failed"] else 0
-
-
-def add_subparser(subparsers) -> None:
-    """Add ``ppgeneric study STUDYFILE [--out DIR] [--horizon H] [--workers N] [--quick]``."""
-    p = subparsers.add_parser("study", help="run a comparative study (study file) and write a report folder")
-    p.add_argument("studyfile", help="study TOML (as given, or looked up in scenarios/)")
-    p.add_argument("--out", help="report folder (default: results/<study name>)")
-    p.add_argument("--horizon", type=float, help="override the simulated time of every run [s]")
-    p.add_argument("--workers", type=int, help="parallel processes (default: the study file's, capped by the CPU count)")
-    p.add_argument("--quick", action="store_true", help="smoke run: horizon at most 3 s, at most two entries per group")
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
-    p.set_defaults(func=cmd_study)
-
-
-__all__ = ["Case", "Plan", "RunOutcome", "RunSpec", "Study", "StudyFile", "add_subparser", "controller_params", "execute_run",
+__all__ = ["Case", "Plan", "RunOutcome", "RunSpec", "Study", "StudyFile", "controller_params", "execute_run",
            "expand", "load_study", "run_plan", "run_study", "study_from_dict", "varied_fields"]

@@ -71,8 +71,8 @@ from typing import NamedTuple, Sequence
 
 import numpy as np
 
-from .controllers.controller import NominalDynamics, State
-from .model import Robot
+from ..dynamics import NominalDynamics, State
+from ..model import Robot
 
 
 @dataclass(frozen=True)

@@ -4,7 +4,7 @@
 main case, ``scenarios/paper_2dof.toml``) with a progress bar and writes a
 results folder. ``ppgeneric run --robot ARM [--controller KIND]`` does the
 same for an arm nobody wrote a scenario for (a URDF path or an
-example-robot-data name): the scenario is derived by :mod:`ppgeneric.defaults`
+example-robot-data name): the scenario is derived by :mod:`ppgeneric.scenario.derive`
 and what it assumed is printed and saved as ``assumptions.json``.
 """
 
@@ -15,32 +15,12 @@ import importlib
 import sys
 from pathlib import Path
 
-from .errors import PPGenericError
-
-PAPER_SCENARIO = "paper_2dof.toml"
+from ..errors import PPGenericError
+from ..scenario.locate import PAPER_SCENARIO, _repo_scenarios, find_scenario  # noqa: F401
 
 #: Modules that each add one subcommand through ``add_subparser(subparsers)``
 #: (a subcommand's ``func(args) -> int`` is set with ``set_defaults``).
-SUBCOMMAND_MODULES: tuple[str, ...] = ("sweep", "bench", "study", "replay_cli")
-
-
-def _repo_scenarios() -> list[Path]:
-    here = Path(__file__).resolve()
-    return [Path.cwd() / "scenarios", here.parents[2] / "scenarios"]
-
-
-def find_scenario(name: str | None) -> Path:
-    """A scenario path: as given, or looked up in ``scenarios/`` (cwd, then the source tree)."""
-    if name is None:
-        name = PAPER_SCENARIO
-    p = Path(name)
-    if p.is_file():
-        return p
-    for d in _repo_scenarios():
-        for cand in (d / name, d / f"{name}.toml"):
-            if cand.is_file():
-                return cand
-    raise PPGenericError(f"scenario {name!r} not found (looked in the current folder and in {', '.join(str(d) for d in _repo_scenarios())})")
+SUBCOMMAND_MODULES: tuple[str, ...] = ("sweep", "bench", "study", "replay")
 
 
 def _print_summary(metrics: dict, out: Path) -> None:
@@ -70,7 +50,7 @@ def _print_summary(metrics: dict, out: Path) -> None:
 
 def run_and_view(scenario, args: argparse.Namespace, report, **run_kwargs):
     """``api.run`` with ``run``'s --no-html and --viz (a viewer opened before simulating, the run replayed in it after ``report(run)``)."""
-    from .replay_cli import run_and_view as run_viewed
+    from .replay import run_and_view as run_viewed
 
     return run_viewed(scenario, getattr(args, "viz", False), getattr(args, "viz_port", None), report,
                       html=not getattr(args, "no_html", False), **run_kwargs)
@@ -83,8 +63,8 @@ def cmd_run_robot(args: argparse.Namespace) -> int:
     the derived scenario as ``scenario.json`` (as for every run) and as
     ``scenario.toml``, a scenario file to edit and run again.
     """
-    from .defaults import derive_scenario
-    from .io import atomic_write_json, atomic_write_text
+    from ..scenario.derive import derive_scenario
+    from ..storage import atomic_write_json, atomic_write_text
 
     if args.scenario is not None:
         raise PPGenericError(f"give a scenario ({args.scenario!r}) or --robot ({args.robot!r}), not both")
@@ -132,7 +112,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--viz-port", type=int, metavar="N", help="web port of the --viz viewer (default: the first free one from 7000)")
     r.set_defaults(func=cmd_run)
     for module in SUBCOMMAND_MODULES:
-        importlib.import_module(f"ppgeneric.{module}").add_subparser(sub)
+        importlib.import_module(f"ppgeneric.cli.{module}").add_subparser(sub)
     return p
 
 

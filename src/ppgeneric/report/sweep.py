@@ -22,8 +22,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from .io import atomic_path, atomic_write_text
-from .sweep import case_dir, read_case, write_case_toml
+from ..campaigns.sweep import case_dir, read_case, write_case_toml
+from ..storage import atomic_path, atomic_write_text
 
 AXES = ["controller", "controller_kind", "fault_mode", "fault_class", "fault_joint", "fault_start", "T_d", "initial", "sample",
         "perturbation_seed", "perturbation_size", "disturbance_seed", "intermittent_seed"]

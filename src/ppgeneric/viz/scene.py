@@ -47,8 +47,8 @@ from typing import Iterable, Sequence
 import numpy as np
 import pinocchio as pin
 
-from .errors import VisualizerError
-from .io import atomic_path
+from ..errors import VisualizerError
+from ..storage import atomic_path
 
 log = logging.getLogger(__name__)
 

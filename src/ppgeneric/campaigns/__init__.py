@@ -1,0 +1,1 @@
+"""Campaigns: many runs of one scenario family (study files and sweep files)."""

@@ -1,0 +1,68 @@
+"""``ppgeneric sweep SWEEP``: a robustness campaign on Dask, resumable."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from ..campaigns.sweep import SweepRun, expand, load_sweep, run_sweep
+from ..scenario.locate import find_scenario
+
+
+def _print_outcome(run: SweepRun) -> None:
+    counts: dict[str, int] = {}
+    for s in run.ran.values():
+        counts[s] = counts.get(s, 0) + 1
+    ran = ", ".join(f"{n} {s}" for s, n in sorted(counts.items())) or "nothing"
+    rate = ""
+    if run.ran and run.elapsed_s > run.startup_s:
+        rate = (f" ({60 * len(run.ran) / run.elapsed_s:.1f} cases/min; {60 * len(run.ran) / (run.elapsed_s - run.startup_s):.1f} "
+                f"cases/min on {run.workers} worker(s) once the cluster was up after {run.startup_s:.1f} s)")
+    print(f"ran {len(run.ran)} case(s) in {run.elapsed_s:.1f} s{rate}: {ran}; {run.skipped} skipped (already done)")
+    if run.table is not None:
+        print(f"table: {run.out / 'results.csv'} ({len(run.table)} rows)   report: {run.out / 'report' / 'report.md'}")
+    if run.interrupted:
+        print("interrupted: rerun the same command to run the missing cases")
+
+
+def cmd_sweep(args: argparse.Namespace) -> int:
+    import signal
+
+    path = find_scenario(args.sweep)
+    if args.report_only:
+        from ..report.sweep import build_table, write_report
+
+        out = Path(args.out) if args.out else Path("results") / "sweeps" / load_sweep(path).name
+        table = build_table(out)
+        write_report(out, table)
+        print(f"table: {out / 'results.csv'} ({len(table)} rows)   report: {out / 'report' / 'report.md'}")
+        return 0
+    if args.dry_run:
+        exp = expand(load_sweep(path))
+        print(exp.describe())
+        return 0
+
+    def _term(signum, frame):  # a kill (SIGTERM) stops like Ctrl-C: cancel, write the table, exit
+        raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGTERM, _term)
+    try:
+        run = run_sweep(path, args.out, args.scheduler, args.workers, args.max_cases, args.retry_failed, progress=not args.no_progress)
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+    _print_outcome(run)
+    return 130 if run.interrupted else 0
+
+
+def add_subparser(subparsers) -> None:
+    s = subparsers.add_parser("sweep", help="run a robustness campaign (Monte Carlo sweep) on Dask, resumable")
+    s.add_argument("sweep", help="sweep TOML (path, or a name in scenarios/)")
+    s.add_argument("--out", help="output folder (default: results/sweeps/<sweep name>); finished cases there are skipped")
+    s.add_argument("--scheduler", metavar="ADDRESS", help="Dask scheduler address (e.g. tcp://10.0.0.5:8786); default: a local cluster")
+    s.add_argument("--workers", type=int, help="local cluster size (default: one worker per CPU)")
+    s.add_argument("--max-cases", type=int, help="run at most N of the missing cases, then stop")
+    s.add_argument("--retry-failed", action="store_true", help="run again the cases recorded as failed")
+    s.add_argument("--dry-run", action="store_true", help="print the case count and exit")
+    s.add_argument("--report-only", action="store_true", help="rebuild results.csv and the report from the case files")
+    s.add_argument("--no-progress", action="store_true", help="no progress bar")
+    s.set_defaults(func=cmd_sweep)

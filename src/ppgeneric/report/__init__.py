@@ -1,0 +1,1 @@
+"""Reports: run plots and results folders, the study report, the sweep report."""
