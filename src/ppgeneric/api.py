@@ -12,8 +12,16 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from .report.results import compute_metrics, save_results
-from .scenario.schema import Scenario, Setup, build, load_scenario, scenario_from_dict, scenario_to_dict
-from .simulate import SimulationResult, simulate
+from .scenario.schema import (
+    Scenario,
+    Setup,
+    build,
+    load_scenario,
+    run_setup,
+    scenario_from_dict,
+    scenario_to_dict,
+)
+from .simulate import SimulationResult
 
 
 @dataclass
@@ -26,23 +34,22 @@ class Run:
     out: Path | None = None
 
 
-def run_setup(setup: Setup, progress: bool = False, horizon: float | None = None) -> SimulationResult:
-    """Simulate a built setup (optionally over a shorter horizon)."""
-    if setup.sensor is not None:
-        setup.sensor.reset()
-    return simulate(
-        setup.plant,
-        setup.controller,
-        setup.reference,
-        setup.q0,
-        setup.v0,
-        horizon if horizon is not None else setup.horizon,
-        setup.control_dt,
-        setup.substeps,
-        setup.integrator,
-        sensor=setup.sensor,
-        progress=progress,
-    )
+def write_animation(path: Path, result: SimulationResult, robot=None) -> Path | None:
+    """``animation.html`` of a run (``robot`` given, with visual geometry), or remove a stale one; a failed export only warns."""
+    if robot is None or robot.visual_model.ngeoms == 0:  # no geometry: an empty page shows nothing
+        path.unlink(missing_ok=True)
+        return None
+    from .errors import PPGenericError
+    from .viz import export_static_html
+
+    try:
+        return export_static_html(robot, result.t, result.q, path, q_ref=result.q_ref, fault_mode=result.fault_mode)
+    except (PPGenericError, ValueError, OSError) as e:  # the run's data matter more than its animation
+        import warnings
+
+        path.unlink(missing_ok=True)
+        warnings.warn(f"{path.name} not written: {e}", stacklevel=2)
+        return None
 
 
 def run(
@@ -66,10 +73,11 @@ def run(
     result = run_setup(setup, progress=progress)
     if out is not None:
         recorded = {**scenario_to_dict(sc), "base_dir": str(Path(sc.base_dir).resolve())}  # relative robot paths resolve from any cwd
+        animation = (lambda path: write_animation(path, result, setup.robot)) if html else None
         metrics = save_results(out, result, setup.steady_from, recorded, setup.plant.urdf_xml, plots=plots, model=setup.robot.model,
-                               robot=setup.robot if html else None, faults=setup.plant.faults)
+                               animation=animation, faults=setup.plant.faults)
         return Run(setup, result, metrics, Path(out))
     return Run(setup, result, compute_metrics(result, setup.steady_from, setup.plant.faults))
 
 
-__all__ = ["Run", "build", "load_scenario", "run", "run_setup", "scenario_from_dict", "scenario_to_dict"]
+__all__ = ["Run", "build", "load_scenario", "run", "run_setup", "scenario_from_dict", "scenario_to_dict", "write_animation"]

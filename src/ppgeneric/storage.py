@@ -69,3 +69,9 @@ def atomic_savez(path: str | os.PathLike, **arrays: np.ndarray) -> None:
     with atomic_path(path) as tmp:
         with open(tmp, "wb") as f:
             np.savez_compressed(f, **arrays)
+
+
+def load_timeseries(out_dir: str | os.PathLike) -> dict[str, np.ndarray]:
+    """The arrays of ``timeseries.npz`` in a results folder."""
+    with np.load(Path(out_dir) / "timeseries.npz") as z:
+        return {k: z[k] for k in z.files}

@@ -24,6 +24,7 @@ from __future__ import annotations
 import io
 import os
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 
@@ -32,7 +33,7 @@ from ..faults import MODES
 from ..fdi_evaluation import diagnosis_metrics, has_diagnosis, true_fault_signals
 from ..metrics import envelope_report, tracking_metrics
 from ..simulate import SimulationResult
-from ..storage import atomic_path, atomic_savez, atomic_write_json, atomic_write_text
+from ..storage import atomic_path, atomic_savez, atomic_write_json, atomic_write_text, load_timeseries  # noqa: F401 (re-exported)
 
 
 def loss_of_actuation(result: SimulationResult) -> list[dict]:
@@ -123,14 +124,14 @@ def save_results(
     plant_urdf: str | None = None,
     plots: bool = True,
     model=None,
-    robot=None,
+    animation: Callable[[Path], object] | None = None,
     faults=None,
 ) -> dict:
     """Write a results folder (atomically, ``metrics.json`` last) and return the metrics.
 
-    ``robot``: the :class:`~ppgeneric.model.Robot` that ran; with it,
-    ``animation.html`` is written (:func:`ppgeneric.viz.export_static_html`),
-    without it a stale ``animation.html`` of an earlier run is removed.
+    ``animation``: writes ``animation.html`` given its path (the caller's choice of
+    viewer: :func:`ppgeneric.api.run` passes the meshcat export); without it a stale
+    ``animation.html`` of an earlier run is removed.
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -155,33 +156,11 @@ def save_results(
 
             threshold = result.controller_report.get("diagnosis", {}).get("gains", {}).get("dead_threshold")
             plot_diagnosis(out / "diagnosis.png", result, faults, threshold)
-    write_animation(out / "animation.html", result, robot)
+    (out / "animation.html").unlink(missing_ok=True)
+    if animation is not None:
+        animation(out / "animation.html")
     atomic_write_json(out / "metrics.json", metrics)
     return metrics
-
-
-def write_animation(path: Path, result: SimulationResult, robot=None) -> Path | None:
-    """``animation.html`` of a run (``robot`` given, with visual geometry), or remove a stale one; a failed export only warns."""
-    if robot is None or robot.visual_model.ngeoms == 0:  # no geometry: an empty page shows nothing
-        path.unlink(missing_ok=True)
-        return None
-    from ..errors import PPGenericError
-    from ..viz.scene import export_static_html
-
-    try:
-        return export_static_html(robot, result.t, result.q, path, q_ref=result.q_ref, fault_mode=result.fault_mode)
-    except (PPGenericError, ValueError, OSError) as e:  # the run's data matter more than its animation
-        import warnings
-
-        path.unlink(missing_ok=True)
-        warnings.warn(f"{path.name} not written: {e}", stacklevel=2)
-        return None
-
-
-def load_timeseries(out_dir: str | os.PathLike) -> dict[str, np.ndarray]:
-    """The arrays of ``timeseries.npz`` in a results folder."""
-    with np.load(Path(out_dir) / "timeseries.npz") as z:
-        return {k: z[k] for k in z.files}
 
 
 __all__ = ["atomic_path", "compute_metrics", "load_timeseries", "loss_of_actuation", "save_results"]

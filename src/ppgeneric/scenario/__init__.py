@@ -62,5 +62,6 @@ __all__ = [
     "build_perturbation",
     "torque_limit_of",
     "build",
+    "run_setup",
     "scenario_to_dict",
 ]

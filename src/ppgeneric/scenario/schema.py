@@ -25,7 +25,7 @@ import pinocchio as pin
 import tomllib
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
-from ..controllers.accommodated import (  # registers the *_fdi and oracle kinds
+from ..controllers.accommodated import (
     DiagnosisParams,
     attach_diagnosis,
 )
@@ -46,6 +46,7 @@ from ..model import Robot, load_robot
 from ..plant import LinkPerturbation, Perturbation, Plant
 from ..reference import CombinedReference, QuinticReference, Reference, SinusoidReference, paper_reference
 from ..sensors import Sensor
+from ..simulate import SimulationResult, simulate
 
 FloatOrList = float | list[float]
 
@@ -581,6 +582,25 @@ def build(sc: Scenario, robot: Robot | None = None) -> Setup:
         integrator=sc.simulation.integrator,
         steady_from=sc.steady_from,
         sensor=sensor,
+    )
+
+
+def run_setup(setup: Setup, progress: bool = False, horizon: float | None = None) -> SimulationResult:
+    """Simulate a built setup (optionally over a shorter horizon)."""
+    if setup.sensor is not None:
+        setup.sensor.reset()
+    return simulate(
+        setup.plant,
+        setup.controller,
+        setup.reference,
+        setup.q0,
+        setup.v0,
+        horizon if horizon is not None else setup.horizon,
+        setup.control_dt,
+        setup.substeps,
+        setup.integrator,
+        sensor=setup.sensor,
+        progress=progress,
     )
 
 
