@@ -282,8 +282,10 @@ def attach_diagnosis(controller: Controller, robot: Robot, params: DiagnosisPara
 
 def _register() -> None:
     from . import registry as reg
+    from .computed_torque import CTCParams
+    from .rl_ppftc import RLPPFTCParams, _rl_ppftc
 
-    class RLPPFTCFDIParams(reg.RLPPFTCParams):
+    class RLPPFTCFDIParams(RLPPFTCParams):
         """RL-PPFTC parameters plus ``diagnosis`` and ``accommodation`` tables."""
 
         diagnosis: DiagnosisParams | None = None
@@ -294,14 +296,14 @@ def _register() -> None:
 
         faults: list[OracleFault] | Literal["scenario"] = "scenario"
 
-    class CTCFDIParams(reg.CTCParams):
+    class CTCFDIParams(CTCParams):
         """Computed-torque parameters plus ``diagnosis`` and ``accommodation`` tables."""
 
         diagnosis: DiagnosisParams | None = None
         accommodation: AccommodationParams = Field(default_factory=AccommodationParams)
 
     def rl_ppftc_inner(robot: Robot, p: Any, ctx: dict) -> Controller:
-        return reg._rl_ppftc(robot, reg.RLPPFTCParams(**p.model_dump(include=set(reg.RLPPFTCParams.model_fields))), ctx)
+        return _rl_ppftc(robot, RLPPFTCParams(**p.model_dump(include=set(RLPPFTCParams.model_fields))), ctx)
 
     def rl_ppftc_fdi(robot: Robot, p: RLPPFTCFDIParams, ctx: dict) -> Controller:
         inner = rl_ppftc_inner(robot, p, ctx)
@@ -323,11 +325,13 @@ def _register() -> None:
                             offset_compensation=p.accommodation.offset_compensation, name="ctc_fdi")
 
     reg.register("rl_ppftc_fdi", RLPPFTCFDIParams, rl_ppftc_fdi,
-                 "RL-PPFTC + fault diagnosis (momentum residual, effectiveness, dead joints) + accommodation (spec section 10)")
+                 "RL-PPFTC + fault diagnosis (momentum residual, effectiveness, dead joints) + accommodation (spec section 10)",
+                 display="RL-PPFTC+FDI")
     reg.register("rl_ppftc_oracle", RLPPFTCOracleParams, rl_ppftc_oracle,
-                 f"RL-PPFTC + accommodation, {ORACLE_LABEL}")
+                 f"RL-PPFTC + accommodation, {ORACLE_LABEL}", display="RL-PPFTC+oracle")
     reg.register("ctc_fdi", CTCFDIParams, ctc_fdi,
-                 "computed torque + fault diagnosis + accommodation (torque divided by xi_hat, partitioned dynamics)")
+                 "computed torque + fault diagnosis + accommodation (torque divided by xi_hat, partitioned dynamics)",
+                 display="CTC+FDI")
 
 
 _register()

@@ -7,6 +7,7 @@ import numpy as np
 from ..model import Robot
 from ..reference import RefSample
 from .controller import Controller, State
+from .registry import FloatOrList, Params, _arr, register
 
 
 class ComputedTorque(Controller):
@@ -36,3 +37,16 @@ class ComputedTorque(Controller):
         de = state.v - ref.v
         a_star = ref.a - self.kd * de - self.kp * e
         return self.dyn.inverse_dynamics(state.q, state.v, a_star)
+
+
+# --------------------------------------------------------------------------- registration
+
+
+class CTCParams(Params):
+    """Computed torque: ``omega`` [rad/s] (scalar or per joint)."""
+
+    omega: FloatOrList = 10.0
+
+
+register("ctc", CTCParams, lambda r, p, ctx: ComputedTorque(r, _arr(p.omega), torque_limit=ctx.get("torque_limit")),
+         "computed torque with the nominal model", display="CTC", robot_defaults={"omega": 10.0})

@@ -7,6 +7,7 @@ import numpy as np
 from ..model import Robot
 from ..reference import RefSample
 from .controller import Controller, State
+from .registry import Params, register
 
 
 def sig(x: np.ndarray, a: float) -> np.ndarray:
@@ -70,3 +71,23 @@ class FTC(Controller):
 
     def telemetry(self) -> dict[str, np.ndarray]:
         return self._tel
+
+
+# --------------------------------------------------------------------------- registration
+
+
+class FTCParams(Params):
+    """Fixed-time sliding mode: surface slope, reaching gains and exponents, adaptive gain."""
+
+    lam: float = 10.0
+    c1: float = 5.0
+    c2: float = 5.0
+    p: float = 0.5
+    q: float = 1.5
+    gamma: float = 5.0
+    sigma: float = 0.1
+    epsilon: float = 0.05
+
+
+register("ftc", FTCParams, lambda r, p, ctx: FTC(r, **p.model_dump(), torque_limit=ctx.get("torque_limit")),
+         "FTC: adaptive fixed-time sliding-mode fault-tolerant control, no envelope", display="FTC")

@@ -8,6 +8,7 @@ import pinocchio as pin
 from ..model import Robot
 from ..reference import RefSample
 from .controller import Controller, State
+from .registry import FloatOrList, Params, _arr, register
 
 
 class PDGravity(Controller):
@@ -39,3 +40,16 @@ class PDGravity(Controller):
         e = self.dyn.error(state.q, ref.q)
         de = state.v - ref.v
         return -self.kp * e - self.kd * de + self.dyn.gravity(state.q)
+
+
+# --------------------------------------------------------------------------- registration
+
+
+class PDGParams(Params):
+    """PD + gravity: ``omega`` [rad/s] (scalar or per joint); D from ``M0`` at the reference home."""
+
+    omega: FloatOrList = 10.0
+
+
+register("pdg", PDGParams, lambda r, p, ctx: PDGravity(r, _arr(p.omega), home=ctx.get("home"), torque_limit=ctx.get("torque_limit")),
+         "PD with nominal gravity compensation", display="PD+G", robot_defaults={"omega": 10.0})

@@ -10,7 +10,8 @@ from ..model import Robot
 from ..performance import ExponentialFunnel
 from ..reference import RefSample
 from .controller import State
-from .rl_ppftc import RLPPFTC, RLPPFTCGains
+from .registry import FloatOrList, _arr, register
+from .rl_ppftc import RLPPFTC, RLPPFTCGains, RLPPFTCParams, _family_kwargs, rl_ppftc_gains
 
 #: The paper's PPFTC gains (k1, k2, mu); mu has no effect without the actor-critic.
 PPFTC_GAINS = dict(k1=70.0, k2=40.0, mu=7.1)
@@ -61,3 +62,22 @@ class PPFTC(RLPPFTC):
                 raise ValueError(f"PPFTC refuses to start: the initial error is outside its funnel ({what}); "
                                  "the classic funnel needs |e(0)| < rho0 (the predefined-time envelope of RL-PPFTC has no such limit)")
         return super().compute(t, state, ref)
+
+
+# --------------------------------------------------------------------------- registration
+
+
+class PPFTCParams(RLPPFTCParams):
+    """PPFTC: the RL-PPFTC parameters plus the funnel's ``rho0`` and ``rate``."""
+
+    rho0: FloatOrList = 2.1
+    rate: float = 3.9
+
+
+def _ppftc(robot: Robot, p: PPFTCParams, ctx: dict) -> PPFTC:
+    return PPFTC(robot, gains=rl_ppftc_gains(p, **PPFTC_GAINS), rho0=_arr(p.rho0), rate=p.rate, aleph_inf=_arr(p.aleph_inf),
+                 clamp_fraction=p.clamp_fraction, **_family_kwargs(p, ctx))
+
+
+register("ppftc", PPFTCParams, _ppftc, "PPFTC: classic exponential funnel + identifiers + robust fault term, no actor-critic",
+         display="PPFTC")

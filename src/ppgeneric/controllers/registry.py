@@ -1,185 +1,211 @@
-"""Controllers by name, for scenario files: each with a validated parameter model.
+"""Controllers by name, for scenario files, studies, sweeps and ``--controller``.
 
-A controller author adds a module to ``controllers/`` and one :func:`register`
-call here; the scenario format, the CLI and the study pick it up.
+Each controller's own module holds its parameter model (a pydantic model with
+``extra="forbid"``), its factory, its display name and its ``run --robot``
+defaults, and calls :func:`register` at import. Controllers from other
+packages register through the entry-point group ``ppgeneric.controllers``
+(see :func:`load_plugins`); nothing here changes when one is added.
+
+:data:`REGISTRY` fills itself on first use: the built-in controllers, then the
+installed plug-ins, in every process that asks (so Dask workers and process
+pools find the same controllers as the client, provided the plug-in is
+installed there too).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields
-from typing import Any, Callable
+import importlib
+import inspect
+from dataclasses import dataclass, field
+from importlib.metadata import entry_points
+from typing import Any, Callable, Iterator
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, field_validator
+from pydantic import BaseModel, ConfigDict
 
+from ..errors import PPGenericError
 from ..model import Robot
-from .computed_torque import ComputedTorque
 from .controller import Controller
-from .ftc import FTC
-from .pd_gravity import PDGravity
-from .ppc import PPC
-from .ppftc import PPFTC, PPFTC_GAINS
-from .rl_nn import RLNN
-from .rl_ppftc import PAPER_SWITCHES, RLPPFTC, RLPPFTCGains
 
-
-class _Params(BaseModel):
-    model_config = ConfigDict(extra="forbid")
-
+#: The entry-point group an outside package registers its controllers under.
+ENTRY_POINT_GROUP = "ppgeneric.controllers"
 
 FloatOrList = float | list[float]
 
 
-class CTCParams(_Params):
-    """Computed torque: ``omega`` [rad/s] (scalar or per joint)."""
+class Params(BaseModel):
+    """Base of every controller's parameter model: unknown keys are refused."""
 
-    omega: FloatOrList = 10.0
-
-
-class PDGParams(_Params):
-    """PD + gravity: ``omega`` [rad/s] (scalar or per joint); D from ``M0`` at the reference home."""
-
-    omega: FloatOrList = 10.0
+    model_config = ConfigDict(extra="forbid")
 
 
-_GAIN_FIELDS = {f.name for f in fields(RLPPFTCGains)}
+_Params = Params  # the name the built-in modules used
 
 
-class FTCParams(_Params):
-    """Fixed-time sliding mode: surface slope, reaching gains and exponents, adaptive gain."""
-
-    lam: float = 10.0
-    c1: float = 5.0
-    c2: float = 5.0
-    p: float = 0.5
-    q: float = 1.5
-    gamma: float = 5.0
-    sigma: float = 0.1
-    epsilon: float = 0.05
-
-
-class RLPPFTCParams(_Params):
-    """RL-PPFTC: envelope, presets, gains (any field of :class:`RLPPFTCGains`)."""
-
-    preset: str = "spec"
-    T_d: float | None = Field(default=None, description="prescribed time [s]; default the scenario's T_d")
-    aleph_inf: FloatOrList = 0.78
-    kappa: float = 2.0
-    clamp_fraction: float = 0.9
-    effectiveness_belief: FloatOrList | None = None
-    xi_min: float = 0.05
-    velocity_limit: FloatOrList | None = None
-    gains: dict[str, Any] = Field(default_factory=dict)
-
-    @field_validator("preset")
-    @classmethod
-    def _preset(cls, v: str) -> str:
-        if v not in ("spec", "paper"):
-            raise ValueError(f"preset must be 'spec' or 'paper', got {v!r}")
-        return v
-
-    @field_validator("gains")
-    @classmethod
-    def _gains(cls, v: dict) -> dict:
-        unknown = sorted(set(v) - _GAIN_FIELDS)
-        if unknown:
-            raise ValueError(f"unknown gain(s) {unknown}; valid gains: {', '.join(sorted(_GAIN_FIELDS))}")
-        types = {f.name: f.type for f in fields(RLPPFTCGains)}
-        for name, val in v.items():
-            want = types[name] if isinstance(types[name], str) else types[name].__name__
-            if want == "bool":
-                ok = isinstance(val, bool)
-            elif want == "str":
-                ok = isinstance(val, str)
-            elif want == "int":
-                ok = isinstance(val, int) and not isinstance(val, bool)
-            else:
-                ok = isinstance(val, (int, float)) and not isinstance(val, bool)
-            if not ok:
-                raise ValueError(f"gain {name!r} must be a {want}, got {val!r}")
-        try:
-            RLPPFTCGains(**v)
-        except ValueError as e:
-            raise ValueError(str(e)) from None
-        return v
+#: ``factory(robot, params, ctx) -> Controller``; ``ctx`` holds what the scenario
+#: knows beyond the controller table: ``torque_limit`` [N m] (or None), ``T_d`` [s],
+#: ``home`` (the reference's home configuration), ``faults`` (ORACLE kinds only).
+Factory = Callable[[Robot, Any, dict], Controller]
 
 
 @dataclass
 class ControllerSpec:
-    """A registered controller: its parameter model and a factory."""
+    """A registered controller.
+
+    Attributes:
+        name: the ``kind`` in scenario files and ``--controller``.
+        params: its parameter model (a :class:`Params` subclass).
+        factory: builds the controller from the nominal robot, validated parameters and the context.
+        description: one line for reports and ``--help``.
+        display: the name in tables and plots (default: ``name``).
+        robot_defaults: the controller table ``run --robot`` starts from (beside ``kind``).
+    """
 
     name: str
-    params: type[_Params]
-    factory: Callable[[Robot, Any, dict], Controller]
+    params: type[BaseModel]
+    factory: Factory
     description: str
+    display: str = ""
+    robot_defaults: dict = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        self.display = self.display or self.name
 
 
-REGISTRY: dict[str, ControllerSpec] = {}
+class PluginError(PPGenericError, ValueError):
+    """A plug-in controller that cannot be registered (names the entry point and why)."""
 
 
-def register(name: str, params: type[_Params], factory: Callable[[Robot, Any, dict], Controller], description: str) -> None:
-    REGISTRY[name] = ControllerSpec(name, params, factory, description)
+class _Registry(dict):
+    """A dict of :class:`ControllerSpec` that loads the built-ins and plug-ins on first use."""
+
+    _loaded = False
+    _loading = False
+
+    def _load(self) -> None:
+        if self._loaded or self._loading:
+            return
+        self._loading = True
+        try:
+            importlib.import_module("ppgeneric.controllers")  # the built-ins register at import
+            load_plugins()
+            self._loaded = True
+        finally:
+            self._loading = False
+
+    def __getitem__(self, name: str) -> ControllerSpec:
+        self._load()
+        try:
+            return dict.__getitem__(self, name)
+        except KeyError:
+            raise KeyError(f"unknown controller {name!r}; valid: {', '.join(sorted(dict.keys(self)))}") from None
+
+    def __contains__(self, name: object) -> bool:
+        self._load()
+        return dict.__contains__(self, name)
+
+    def __iter__(self) -> Iterator[str]:
+        self._load()
+        return dict.__iter__(self)
+
+    def __len__(self) -> int:
+        self._load()
+        return dict.__len__(self)
+
+    def get(self, name: str, default: Any = None) -> Any:
+        self._load()
+        return dict.get(self, name, default)
+
+    def keys(self):  # type: ignore[override]
+        self._load()
+        return dict.keys(self)
+
+    def values(self):  # type: ignore[override]
+        self._load()
+        return dict.values(self)
+
+    def items(self):  # type: ignore[override]
+        self._load()
+        return dict.items(self)
+
+
+REGISTRY: dict[str, ControllerSpec] = _Registry()
+
+
+def register(
+    name: str,
+    params: type[BaseModel],
+    factory: Factory,
+    description: str,
+    display: str | None = None,
+    robot_defaults: dict | None = None,
+) -> ControllerSpec:
+    """Register a controller under ``name`` (a name registered twice is an error naming both)."""
+    if dict.__contains__(REGISTRY, name):
+        old = dict.__getitem__(REGISTRY, name)
+        raise PluginError(f"controller {name!r} is registered twice ({old.factory.__module__} and {factory.__module__})")
+    spec = ControllerSpec(name, params, factory, description, display or name, dict(robot_defaults or {}))
+    dict.__setitem__(REGISTRY, name, spec)
+    return spec
+
+
+def _spec_from_class(name: str, cls: type[Controller]) -> ControllerSpec:
+    """A Controller subclass as a plug-in: ``Params`` (optional), ``from_params`` (optional)."""
+    params = getattr(cls, "Params", None) or Params
+    if not (inspect.isclass(params) and issubclass(params, BaseModel)):
+        raise PluginError(f"plug-in {name!r}: {cls.__name__}.Params must be a pydantic model, got {params!r}")
+    if hasattr(cls, "from_params"):
+        factory: Factory = cls.from_params  # type: ignore[attr-defined]
+    else:
+        def factory(robot: Robot, p: BaseModel, ctx: dict) -> Controller:
+            return cls(robot, torque_limit=ctx.get("torque_limit"), **p.model_dump())
+    doc = (inspect.getdoc(cls) or cls.__name__).splitlines()[0]
+    return ControllerSpec(name, params, factory, getattr(cls, "description", doc), getattr(cls, "display", name),
+                          dict(getattr(cls, "robot_defaults", {})))
+
+
+def load_plugins() -> list[str]:
+    """Register the controllers of installed packages (entry-point group ``ppgeneric.controllers``).
+
+    An entry point ``name = "module:object"`` names either a :class:`ControllerSpec`
+    or a :class:`Controller` subclass (its parameter model in a nested ``Params``
+    class, built with ``from_params(robot, params, ctx)`` if it has one, else
+    ``cls(robot, torque_limit=..., **params)``). Returns the names registered.
+    """
+    names = []
+    for ep in entry_points(group=ENTRY_POINT_GROUP):
+        if dict.__contains__(REGISTRY, ep.name):
+            continue  # already registered in this process
+        try:
+            obj = ep.load()
+        except Exception as e:  # a broken plug-in must not break the built-ins
+            raise PluginError(f"plug-in controller {ep.name!r} ({ep.value}) failed to load: {type(e).__name__}: {e}") from e
+        if isinstance(obj, ControllerSpec):
+            spec = obj if obj.name == ep.name else ControllerSpec(ep.name, obj.params, obj.factory, obj.description, obj.display,
+                                                                  obj.robot_defaults)
+        elif inspect.isclass(obj) and issubclass(obj, Controller):
+            spec = _spec_from_class(ep.name, obj)
+        else:
+            raise PluginError(f"plug-in controller {ep.name!r} ({ep.value}) is neither a ControllerSpec nor a Controller subclass")
+        dict.__setitem__(REGISTRY, ep.name, spec)
+        names.append(ep.name)
+    return names
+
+
+def controller_names() -> list[str]:
+    """Every registered controller's name, sorted."""
+    return sorted(REGISTRY)
+
+
+def display_name(kind: str) -> str:
+    """The display name of a controller kind (the kind itself if unknown)."""
+    spec = REGISTRY.get(kind)
+    return spec.display if spec is not None else kind
 
 
 def _arr(x):
     return None if x is None else np.asarray(x, dtype=float)
 
 
-def rl_ppftc_gains(p: RLPPFTCParams, **overrides: Any) -> RLPPFTCGains:
-    base = dict(PAPER_SWITCHES) if p.preset == "paper" else {}
-    base.update(overrides)
-    base.update(p.gains)
-    return RLPPFTCGains(**base)
-
-
-class PPFTCParams(RLPPFTCParams):
-    """PPFTC: the RL-PPFTC parameters plus the funnel's ``rho0`` and ``rate``."""
-
-    rho0: FloatOrList = 2.1
-    rate: float = 3.9
-
-
-def _family_kwargs(p: RLPPFTCParams, ctx: dict) -> dict:
-    return dict(
-        effectiveness_belief=_arr(p.effectiveness_belief),
-        xi_min=p.xi_min,
-        velocity_limit=_arr(p.velocity_limit),
-        torque_limit=ctx.get("torque_limit"),
-    )
-
-
-def _envelope_kwargs(p: RLPPFTCParams, ctx: dict) -> dict:
-    return dict(T_d=p.T_d if p.T_d is not None else ctx["T_d"], aleph_inf=_arr(p.aleph_inf), kappa=p.kappa, clamp_fraction=p.clamp_fraction)
-
-
-def _rl_ppftc(robot: Robot, p: RLPPFTCParams, ctx: dict) -> Controller:
-    return RLPPFTC(robot, gains=rl_ppftc_gains(p), **_envelope_kwargs(p, ctx), **_family_kwargs(p, ctx))
-
-
-def _ppc(robot: Robot, p: RLPPFTCParams, ctx: dict) -> Controller:
-    return PPC(robot, gains=rl_ppftc_gains(p), **_envelope_kwargs(p, ctx), **_family_kwargs(p, ctx))
-
-
-def _ppftc(robot: Robot, p: PPFTCParams, ctx: dict) -> Controller:
-    return PPFTC(robot, gains=rl_ppftc_gains(p, **PPFTC_GAINS), rho0=_arr(p.rho0), rate=p.rate, aleph_inf=_arr(p.aleph_inf),
-                 clamp_fraction=p.clamp_fraction, **_family_kwargs(p, ctx))
-
-
-def _rl_nn(robot: Robot, p: RLPPFTCParams, ctx: dict) -> Controller:
-    return RLNN(robot, gains=rl_ppftc_gains(p), **_family_kwargs(p, ctx))
-
-
-register("rl_ppftc", RLPPFTCParams, _rl_ppftc, "RL-PPFTC (spec sections 3-7): predefined-time envelope, identifier-critic-actor, robust fault term")
-register("ppc", RLPPFTCParams, _ppc, "PPC: predefined-time envelope + identifiers, no actor-critic, no robust fault term")
-register("ppftc", PPFTCParams, _ppftc, "PPFTC: classic exponential funnel + identifiers + robust fault term, no actor-critic")
-register("rl_nn", RLPPFTCParams, _rl_nn, "RL-NN: identifier-critic-actor backstepping on the raw error, no envelope, no robust term")
-register("ftc", FTCParams, lambda r, p, ctx: FTC(r, **p.model_dump(), torque_limit=ctx.get("torque_limit")),
-         "FTC: adaptive fixed-time sliding-mode fault-tolerant control, no envelope")
-register("ctc", CTCParams, lambda r, p, ctx: ComputedTorque(r, _arr(p.omega), torque_limit=ctx.get("torque_limit")),
-         "computed torque with the nominal model")
-register("pdg", PDGParams, lambda r, p, ctx: PDGravity(r, _arr(p.omega), home=ctx.get("home"), torque_limit=ctx.get("torque_limit")),
-         "PD with nominal gravity compensation")
-
-
-def controller_names() -> list[str]:
-    return sorted(REGISTRY)
+__all__ = ["ENTRY_POINT_GROUP", "REGISTRY", "ControllerSpec", "FloatOrList", "Params", "PluginError", "controller_names",
+           "display_name", "load_plugins", "register"]

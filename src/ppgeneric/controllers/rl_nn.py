@@ -6,7 +6,8 @@ from dataclasses import replace
 
 from ..model import Robot
 from ..performance import Identity
-from .rl_ppftc import RLPPFTC, RLPPFTCGains
+from .registry import register
+from .rl_ppftc import RLPPFTC, RLPPFTCGains, RLPPFTCParams, _family_kwargs, rl_ppftc_gains
 
 
 class RLNN(RLPPFTC):
@@ -25,3 +26,14 @@ class RLNN(RLPPFTC):
             kw.pop(k, None)
         g = replace(gains or RLPPFTCGains(), robust=False)
         super().__init__(robot, transformation=Identity(robot.nv), gains=g, **kw)
+
+
+# --------------------------------------------------------------------------- registration
+
+
+def _rl_nn(robot: Robot, p: RLPPFTCParams, ctx: dict) -> RLNN:
+    return RLNN(robot, gains=rl_ppftc_gains(p), **_family_kwargs(p, ctx))
+
+
+register("rl_nn", RLPPFTCParams, _rl_nn, "RL-NN: identifier-critic-actor backstepping on the raw error, no envelope, no robust term",
+         display="RL-NN")

@@ -36,15 +36,18 @@ saturated to the joint velocity limits and anti-windup on the adaptive laws
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass, fields, replace
+from typing import Any
 
 import numpy as np
+from pydantic import Field, field_validator
 
 from ..model import Robot
 from ..performance import PredefinedTimeTan, Transformation
 from ..rbf import RBFFeatures, column_dot, gram_apply, halton_centres
 from ..reference import RefSample
 from .controller import Controller, State
+from .registry import FloatOrList, Params, _arr, register
 
 try:  # the compiled kernels are optional: the numpy path is the reference
     from . import _rl_kernels as _K
@@ -512,3 +515,88 @@ class RLPPFTC(Controller):
             "backend": self.backend,
             "final_robust_gain": self.phi.tolist(),
         }
+
+
+# --------------------------------------------------------------------------- registration
+
+
+_GAIN_FIELDS = {f.name for f in fields(RLPPFTCGains)}
+
+
+class RLPPFTCParams(Params):
+    """RL-PPFTC: envelope, presets, gains (any field of :class:`RLPPFTCGains`)."""
+
+    preset: str = "spec"
+    T_d: float | None = Field(default=None, description="prescribed time [s]; default the scenario's T_d")
+    aleph_inf: FloatOrList = 0.78
+    kappa: float = 2.0
+    clamp_fraction: float = 0.9
+    effectiveness_belief: FloatOrList | None = None
+    xi_min: float = 0.05
+    velocity_limit: FloatOrList | None = None
+    gains: dict[str, Any] = Field(default_factory=dict)
+
+    @field_validator("preset")
+    @classmethod
+    def _preset(cls, v: str) -> str:
+        if v not in ("spec", "paper"):
+            raise ValueError(f"preset must be 'spec' or 'paper', got {v!r}")
+        return v
+
+    @field_validator("gains")
+    @classmethod
+    def _gains(cls, v: dict) -> dict:
+        unknown = sorted(set(v) - _GAIN_FIELDS)
+        if unknown:
+            raise ValueError(f"unknown gain(s) {unknown}; valid gains: {', '.join(sorted(_GAIN_FIELDS))}")
+        types = {f.name: f.type for f in fields(RLPPFTCGains)}
+        for name, val in v.items():
+            want = types[name] if isinstance(types[name], str) else types[name].__name__
+            if want == "bool":
+                ok = isinstance(val, bool)
+            elif want == "str":
+                ok = isinstance(val, str)
+            elif want == "int":
+                ok = isinstance(val, int) and not isinstance(val, bool)
+            else:
+                ok = isinstance(val, (int, float)) and not isinstance(val, bool)
+            if not ok:
+                raise ValueError(f"gain {name!r} must be a {want}, got {val!r}")
+        try:
+            RLPPFTCGains(**v)
+        except ValueError as e:
+            raise ValueError(str(e)) from None
+        return v
+
+
+def rl_ppftc_gains(p: RLPPFTCParams, **overrides: Any) -> RLPPFTCGains:
+    base = dict(PAPER_SWITCHES) if p.preset == "paper" else {}
+    base.update(overrides)
+    base.update(p.gains)
+    return RLPPFTCGains(**base)
+
+
+def _family_kwargs(p: RLPPFTCParams, ctx: dict) -> dict:
+    return dict(
+        effectiveness_belief=_arr(p.effectiveness_belief),
+        xi_min=p.xi_min,
+        velocity_limit=_arr(p.velocity_limit),
+        torque_limit=ctx.get("torque_limit"),
+    )
+
+
+def _envelope_kwargs(p: RLPPFTCParams, ctx: dict) -> dict:
+    return dict(T_d=p.T_d if p.T_d is not None else ctx["T_d"], aleph_inf=_arr(p.aleph_inf), kappa=p.kappa, clamp_fraction=p.clamp_fraction)
+
+
+def _rl_ppftc(robot: Robot, p: RLPPFTCParams, ctx: dict) -> Controller:
+    return RLPPFTC(robot, gains=rl_ppftc_gains(p), **_envelope_kwargs(p, ctx), **_family_kwargs(p, ctx))
+
+
+#: ``run --robot`` defaults: a steady envelope of tan(0.2) = 0.2 rad, clamping at 70 % of it, and the
+#: desired acceleration scaled as a whole where it exceeds the torque limits (as in the arm scenarios).
+ROBOT_DEFAULTS = {"aleph_inf": 0.2, "kappa": 2.0, "clamp_fraction": 0.7, "gains": {"torque_scaling": True}}
+
+register("rl_ppftc", RLPPFTCParams, _rl_ppftc,
+         "RL-PPFTC (spec sections 3-7): predefined-time envelope, identifier-critic-actor, robust fault term",
+         display="RL-PPFTC", robot_defaults=ROBOT_DEFAULTS)

@@ -35,7 +35,7 @@ from matplotlib.ticker import LogLocator, NullLocator  # noqa: E402
 
 from .. import __version__  # noqa: E402
 from ..campaigns.study import Case, Plan, RunOutcome, controller_params, fault_case_label, varied_fields  # noqa: E402
-from ..controllers.registry import REGISTRY  # noqa: E402
+from ..controllers.registry import REGISTRY, display_name  # noqa: E402
 from ..storage import atomic_path, atomic_write_json, atomic_write_text, to_jsonable  # noqa: E402
 
 #: The paper's Table V (main fault, q(0) = [-1.3, 0.7]); window not stated (steady assumed by the spec).
@@ -49,15 +49,13 @@ PAPER_TABLE_V = {
 #: The paper's claimed improvement of RL-PPFTC over PPFTC, PPC and FTC [%] (Section IV-B).
 PAPER_REDUCTIONS = {"RMSE": (81, 85), "ME": (50, 68), "MAE": (85, 88), "SD": (97, 100)}
 
-DISPLAY = {"rl_ppftc": "RL-PPFTC", "ppftc": "PPFTC", "ppc": "PPC", "ftc": "FTC", "rl_nn": "RL-NN", "ctc": "CTC", "pdg": "PD+G",
-           "rl_ppftc_fdi": "RL-PPFTC+FDI", "rl_ppftc_oracle": "RL-PPFTC+oracle", "ctc_fdi": "CTC+FDI"}
 METRICS = ("RMSE", "ME", "SD", "MAE")
 DPI = 80
 _COLOURS = plt.get_cmap("tab10").colors
 
 
 def name_of(ctrl: str) -> str:
-    return DISPLAY.get(ctrl, ctrl)
+    return display_name(ctrl)
 
 
 def fmt(x: Any, digits: int = 4) -> str:

@@ -466,16 +466,6 @@ def _fmt(x) -> str:
 
 
 #: Default controller parameters per kind for a derived scenario (see docs/arms.md).
-#: RL-PPFTC / PPC: a steady envelope of tan(0.2) = 0.2 rad, clamping at 70 % of it, and the
-#: desired acceleration scaled as a whole where it exceeds the torque limits (as in the arm scenarios).
-CONTROLLER_DEFAULTS: dict[str, dict] = {
-    "rl_ppftc": {"aleph_inf": 0.2, "kappa": 2.0, "clamp_fraction": 0.7, "gains": {"torque_scaling": True}},
-    "ppc": {"aleph_inf": 0.2, "kappa": 2.0, "clamp_fraction": 0.7, "gains": {"torque_scaling": True}},
-    "ctc": {"omega": 10.0},
-    "pdg": {"omega": 10.0},
-}
-
-
 def _is_file(source: str | os.PathLike) -> bool:
     s = str(source)
     return s.lower().endswith(".urdf") or os.path.sep in s or Path(s).is_file()
@@ -596,7 +586,7 @@ def derive_scenario(
     else:
         units = (f"MIXED: revolute joints in rad, prismatic joints {[names[i] for i in np.flatnonzero(~revolute)]} in m; "
                  "the total TE mixes them, read the per-joint rows")
-    ctrl = {"kind": controller, **copy.deepcopy(CONTROLLER_DEFAULTS.get(controller, {}))}
+    ctrl = {"kind": controller, **copy.deepcopy(REGISTRY[controller].robot_defaults)}
     src = str(Path(source).resolve()) if is_file else str(source)
     data = {
         "name": f"{Path(src).stem if is_file else src}_defaults",
