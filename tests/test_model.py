@@ -8,7 +8,8 @@ import pytest
 from conftest import PANDA_FINGERS, TABLE_II, TWO_LINK_URDF, random_configuration, symmetric_mass
 
 from ppgeneric.errors import FloatingBaseError, JointNotFound, URDFError
-from ppgeneric.model import PAPER_GRAVITY, default_locked_joints, load_robot, lock_joints, tangent_error
+from ppgeneric.dynamics import tangent_error
+from ppgeneric.model import PAPER_GRAVITY, default_locked_joints, load_robot, lock_joints
 
 # ---------------------------------------------------------------------------
 # The paper's two-link arm against its textbook closed form

@@ -38,6 +38,15 @@ def is_flat(model: pin.Model) -> bool:
     return bool(np.all(pin.neutral(model) == 0.0))
 
 
+def tangent_error(model: pin.Model, q: np.ndarray, q_ref: np.ndarray) -> np.ndarray:
+    """Position error ``q - q_ref`` in the tangent space (nv,) [rad or m], via ``pin.difference``.
+
+    The one definition of the error everything reports and every controller
+    tracks (:meth:`NominalDynamics.error` is its fast path for flat models).
+    """
+    return pin.difference(model, q_ref, q)
+
+
 class NominalDynamics:
     """``M0, C0, G0`` of the nominal model through Pinocchio, with its data reused.
 
@@ -84,7 +93,7 @@ class NominalDynamics:
         """Tangent position error ``q - q_ref`` (``pin.difference``)."""
         if self.flat:
             return q - q_ref
-        return pin.difference(self.model, q_ref, q)
+        return tangent_error(self.model, q, q_ref)
 
     def tangent(self, q: np.ndarray) -> np.ndarray:
         """Tangent coordinates of ``q`` about the neutral configuration (joint angles)."""

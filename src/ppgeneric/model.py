@@ -377,11 +377,6 @@ def load_robot(
     return load_example_robot(s, locked_joints, locked_positions, gravity=gravity)
 
 
-def tangent_error(model: pin.Model, q: np.ndarray, q_ref: np.ndarray) -> np.ndarray:
-    """Position error ``q - q_ref`` in the tangent space [rad or m], via ``pin.difference``."""
-    return pin.difference(model, q_ref, q)
-
-
 __all__ = [
     "PAPER_GRAVITY",
     "Robot",
@@ -393,6 +388,5 @@ __all__ = [
     "lock_joints",
     "model_from_urdf_xml",
     "read_urdf_document",
-    "tangent_error",
 ]
 
