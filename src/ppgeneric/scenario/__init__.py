@@ -1,38 +1,13 @@
 """Scenario files: the validated schema, building a run from it, deriving one for any arm, TOML.
 
-``ppgeneric.scenario`` re-exports the schema's public names (the import path the docs use).
+``ppgeneric.scenario`` re-exports the schema's public names (the import path the docs
+use), lazily: ``ppgeneric.scenario.locate`` (finding a file) does not pay for
+importing every controller.
 """
 
-from .schema import (  # noqa: F401
-    ControllerSection,
-    DisturbanceSection,
-    FaultSection,
-    InitialSection,
-    IntermittentSection,
-    LinkPerturbationSection,
-    MetricsSection,
-    PerturbationSection,
-    PlantSection,
-    ReferenceSection,
-    RobotSection,
-    Scenario,
-    SensorsSection,
-    Setup,
-    SimulationSection,
-    TermSection,
-    build,
-    build_disturbance,
-    build_faults,
-    build_perturbation,
-    build_reference,
-    build_robot,
-    load_scenario,
-    read_toml,
-    resolve_robot_source,
-    scenario_from_dict,
-    scenario_to_dict,
-    torque_limit_of,
-)
+from __future__ import annotations
+
+from typing import Any
 
 __all__ = [
     "RobotSection",
@@ -65,3 +40,11 @@ __all__ = [
     "run_setup",
     "scenario_to_dict",
 ]
+
+
+def __getattr__(name: str) -> Any:
+    if name in __all__:
+        from . import schema
+
+        return getattr(schema, name)
+    raise AttributeError(f"module 'ppgeneric.scenario' has no attribute {name!r}")
