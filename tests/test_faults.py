@@ -166,7 +166,7 @@ def test_no_faults_is_identity():
     faults = FaultSchedule(3)
     assert not faults
     np.testing.assert_array_equal(faults.apply(1.0, U), U)
-    assert set(MODES) == {"normal", "bias", "stuck", "outage", "loe"}
+    assert set(MODES) == {"normal", "bias", "stuck", "outage", "loe", "jammed"}
 
 
 # ---------------------------------------------------------------------------

@@ -74,7 +74,7 @@ def test_rk4_global_error_is_fourth_order(two_link):
 def test_energy_includes_rotor_armature(two_link):
     """ABA uses the armature; the plant's energy must count it too, or it drifts."""
     two_link.model.armature = np.array([0.3, 0.2])
-    plant = Plant(two_link)
+    plant = Plant(two_link, hard_stops=False)  # smooth dynamics: this trajectory reaches a stop (stops: test_stops.py)
     np.testing.assert_array_equal(plant.model.armature, [0.3, 0.2])
     q, v = np.array([0.3, -0.2]), np.array([1.0, -0.5])
     M = symmetric_mass(plant.model, plant.model.createData(), q)
@@ -92,7 +92,7 @@ def test_rk4_conserves_energy_bigger_arms(arm, request, rng):
     light Kinova wrist spins up to ~15 rad/s from rest-like starts.
     """
     robot = request.getfixturevalue(arm)
-    plant = Plant(robot)
+    plant = Plant(robot, hard_stops=False)  # smooth dynamics: this trajectory reaches a stop (stops: test_stops.py)
     q0 = random_configuration(robot.model, rng, spread=1.0)
     v0 = rng.normal(scale=0.5, size=robot.nv)
     q, v, energy = simulate_free(plant, q0, v0, 5e-4, 1.0)
@@ -109,7 +109,7 @@ def test_rk4_conserves_energy_bigger_arms(arm, request, rng):
 
 def test_rk4_fourth_order_on_kinova_manifold(kinova, rng):
     """nq != nv: the state error against a fine reference still falls as dt^4."""
-    plant = Plant(kinova)
+    plant = Plant(kinova, hard_stops=False)  # smooth dynamics: this trajectory reaches a stop (stops: test_stops.py)
     q0 = random_configuration(kinova.model, rng, spread=1.0)
     v0 = rng.normal(scale=0.5, size=kinova.nv)
     T = 0.5
@@ -150,7 +150,7 @@ def test_acceleration_is_forward_dynamics_of_true_model(two_link, rng):
 @pytest.mark.parametrize("friction", [dict(viscous=[0.5, 0.3]), dict(coulomb=0.4, viscous=0.1)])
 def test_friction_dissipates_energy_monotonically(two_link, friction):
     two_link.set_gravity(0.0)
-    plant = Plant(two_link, Perturbation(**friction))
+    plant = Plant(two_link, Perturbation(**friction), hard_stops=False)  # smooth dynamics: this trajectory reaches a stop (stops: test_stops.py)
     q, v = np.array([0.2, 0.5]), np.array([2.0, -3.0])
     dt, steps = 1e-3, 3000
     energy, power = [plant.energy(q, v)], [v @ plant.friction(v)]

@@ -188,6 +188,7 @@ def test_nan_command_stops_run_naming_time_and_joint(two_link):
     assert result.divergence.t == pytest.approx(0.05)
     assert result.divergence.joint == "joint2"
     assert "NaN" in result.divergence.reason and "joint2" in str(result.divergence)
+    assert result.divergence.cause == "non-finite" and "non-finite" in str(result.divergence)
     assert len(result.t) == 51 and result.t[-1] == pytest.approx(0.05)
     for name, arr in result.arrays().items():
         assert arr.shape[0] == 51, name
@@ -205,6 +206,7 @@ def test_huge_torque_runaway_stops_run(two_link):
     assert result.divergence.joint == "joint2"
     assert result.divergence.t == pytest.approx(0.201)
     assert "runaway" in result.divergence.reason
+    assert result.divergence.cause == "controller"  # stops and friction: only the commands drive a runaway
     assert len(result.t) == 201 and np.all(np.isfinite(result.v))
     # with the default limit (20 x the URDF's 10 rad/s) the run also stops, at once
     result = simulate(plant, FunctionController(two_link, kick), paper_reference(two_link.model),
@@ -227,7 +229,7 @@ def test_nan_state_stops_run(two_link):
     # RK4's last stage of the step from 0.299 s evaluates d(0.3 s): the state at 0.3 s is NaN
     assert result.divergence.t == pytest.approx(0.3)
     assert result.divergence.joint in result.joint_names  # ABA couples the NaN into both joints
-    assert "NaN" in result.divergence.reason
+    assert "NaN" in result.divergence.reason and result.divergence.cause == "non-finite"
     assert len(result.t) == 300 and result.t[-1] == pytest.approx(0.299) and np.all(np.isfinite(result.q))
 
 

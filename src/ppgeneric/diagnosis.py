@@ -323,7 +323,7 @@ class Diagnoser:
 # The labelled oracle
 # ---------------------------------------------------------------------------
 
-TOTAL_LOSS_MODES = ("stuck", "outage")
+TOTAL_LOSS_MODES = ("stuck", "outage", "jammed")
 
 
 class OracleDiagnoser(Diagnoser):

@@ -11,10 +11,19 @@ bias      1                   1           ``value + amplitude sin(omega t)``
 stuck     --                  0           ``value``, or ``u_i`` at the fault's start
 outage    --                  0           0
 loe       ``effectiveness``   1           0
+jammed    --                  --          -- (the joint is locked, see below)
 ========  ==================  ==========  ==========================================
 
-PLOE (partial loss) = ``loe`` or ``bias``; TLOE (total loss) = ``stuck`` or
-``outage``. A fault holds on ``start <= t < end`` (``end=None``: forever);
+``jammed`` is not in the paper's Table I, which covers torques only: the joint
+itself locks at the position it has when the fault starts (a seized gearbox,
+an engaged brake) and is released at the fault's end. It is a constraint, not
+a torque: the plant (:class:`ppgeneric.plant.Plant`) stops the joint with an
+inelastic, coupled velocity jump and then integrates the partitioned dynamics
+of the free joints with the jammed joint's ``v = a = 0``; the actuator's
+torque goes into the brake. See docs/physics.md.
+
+PLOE (partial loss) = ``loe`` or ``bias``; TLOE (total loss) = ``stuck``,
+``outage`` or ``jammed``. A fault holds on ``start <= t < end`` (``end=None``: forever);
 several faults may act on one joint at different times. Where two overlap,
 the later-starting one wins.
 
@@ -28,8 +37,10 @@ from typing import Iterable, Sequence
 
 import numpy as np
 
-MODES = ("normal", "bias", "stuck", "outage", "loe")
-TOTAL_LOSS = ("stuck", "outage")
+MODES = ("normal", "bias", "stuck", "outage", "loe", "jammed")
+TOTAL_LOSS = ("stuck", "outage", "jammed")
+#: modes that lock the joint itself (a constraint in the plant), not its torque
+LOCKING = ("jammed",)
 MODE_CODE = {m: i for i, m in enumerate(MODES)}
 
 
@@ -99,6 +110,9 @@ class FaultSchedule:
         self._cache_key = -1
         self._cache: list[tuple[int, Fault]] = []
         self._codes = np.zeros(self.n, dtype=np.int8)
+        self._locked = np.zeros(0, dtype=int)
+        #: any fault that locks a joint (the plant checks this before asking :meth:`locked_joints`)
+        self.has_locking = any(f.mode in LOCKING for f in self.faults)
 
     def _active(self, t: float) -> list[tuple[int, "Fault"]]:
         """(joint, fault) pairs active at ``t``, cached between fault edges."""
@@ -108,6 +122,7 @@ class FaultSchedule:
             self._codes = np.zeros(self.n, dtype=np.int8)
             for i, f in self._cache:
                 self._codes[i] = MODE_CODE[f.mode]
+            self._locked = np.array([i for i, f in self._cache if f.mode in LOCKING], dtype=int)
             self._cache_key = key
         return self._cache
 
@@ -140,6 +155,7 @@ class FaultSchedule:
                 tau[i] = u[i] + (f.value or 0.0) + f.amplitude * np.sin(f.omega * t)
             elif f.mode == "outage":
                 tau[i] = 0.0
+            # "jammed": the command still reaches the motor; the plant's lock absorbs it
             elif f.mode == "stuck":
                 if f.value is not None:
                     tau[i] = f.value
@@ -148,6 +164,19 @@ class FaultSchedule:
                         self._latched[key] = float(u[i])
                     tau[i] = self._latched[key]
         return tau
+
+    def locked_joints(self, t: float) -> np.ndarray:
+        """Tangent indices of the joints locked (``jammed``) at ``t``, ascending (cached between edges)."""
+        if not self.has_locking:
+            return self._locked
+        self._active(t)
+        return self._locked
+
+    def stuck_torque(self, f: Fault) -> float | None:
+        """The torque a ``stuck`` fault holds [N m]: its value, or the latched command (``None`` before it latched)."""
+        if f.value is not None:
+            return float(f.value)
+        return self._latched.get(id(f))
 
     def mode_codes(self, t: float) -> np.ndarray:
         """Per joint, the index in :data:`MODES` of the active mode at ``t``."""

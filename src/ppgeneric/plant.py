@@ -13,6 +13,24 @@ Actuation chain, per control sample held over the control period (ZOH)::
 
 Forward dynamics is Pinocchio's ABA; integration is fixed-step RK4 or
 semi-implicit Euler on the configuration manifold (``pin.integrate``).
+
+Hard stops and jammed joints (docs/physics.md): every revolute or prismatic
+joint with finite URDF position limits has a rigid, unilateral stop there
+(continuous joints stay free); a ``jammed`` fault locks its joint. Both are
+constraints of the same kind, a set ``S`` of joints held at ``v_S = 0``:
+
+- impact: a joint reaching its stop (located inside the step) or a joint that
+  jams gets the inelastic coupled velocity jump ``dv = M^-1 E_S lambda`` with
+  ``v_S^+ = -e v_S^-`` (``e`` = restitution, default 0), which never adds
+  kinetic energy: ``dT = -(1 - e^2)/2 v_i^2 / (M^-1)_ii`` for one joint;
+- contact: while held, the free joints follow the partitioned dynamics with
+  ``a_S = 0``, ``a = a_free + M^-1 E_S lambda``, ``lambda = -(M^-1)_SS^-1 a_free,S``;
+  a stop is released when its ``lambda`` would pull (a unilateral constraint
+  solved as a small active-set LCP), a jam only at its fault's end.
+
+``M^-1`` is Pinocchio's ``computeMinverse`` (armature included). None of this
+runs while no joint touches a stop and none is jammed: then a step is the
+plain ABA step, bitwise.
 """
 
 from __future__ import annotations
@@ -201,6 +219,33 @@ def _write_friction(doc: yourdfpy.URDF, robot: Robot, p: Perturbation) -> None:
 
 INTEGRATORS = ("rk4", "euler")
 
+#: a URDF limit at or beyond this size [rad or m] is a placeholder for "no limit"
+UNLIMITED = 1e10
+#: at most this many stop impacts are located inside one plant step
+MAX_EVENTS_PER_STEP = 8
+_NO_JOINTS = np.zeros(0, dtype=int)
+
+
+def stop_joints(model: pin.Model) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Joints that get hard stops: ``(idx_v, idx_q, lower, upper)``.
+
+    Every 1-dof joint with ``nq == nv == 1`` (revolute or prismatic, not
+    continuous) whose URDF limits are finite, below :data:`UNLIMITED` in size
+    and ordered ``lower < upper``.
+    """
+    iv, iq, lo, hi = [], [], [], []
+    for j in range(1, model.njoints):
+        jm = model.joints[j]
+        if not jm.nq == jm.nv == 1:
+            continue
+        low, up = float(model.lowerPositionLimit[jm.idx_q]), float(model.upperPositionLimit[jm.idx_q])
+        if np.isfinite(low) and np.isfinite(up) and max(abs(low), abs(up)) < UNLIMITED and low < up:
+            iv.append(jm.idx_v)
+            iq.append(jm.idx_q)
+            lo.append(low)
+            hi.append(up)
+    return np.array(iv, dtype=int), np.array(iq, dtype=int), np.array(lo, dtype=float), np.array(hi, dtype=float)
+
 
 class Plant:
     """True dynamics of the arm: saturation, faults, disturbance, friction, ABA.
@@ -213,6 +258,12 @@ class Plant:
         torque_limit: saturation of the command per joint [N m]; ``None`` uses
             the URDF's effort limits (missing ones, 0 or inf, do not saturate);
             ``np.inf`` disables saturation.
+        hard_stops: rigid unilateral stops at the URDF position limits of
+            revolute and prismatic joints (see :func:`stop_joints`); ``False``
+            for the old stop-less plant.
+        restitution: coefficient ``e`` in [0, 1) of a stop impact (0: inelastic).
+        bounce_velocity: impacts slower than this [rad/s or m/s] are inelastic
+            whatever ``e`` (ends the infinite sequence of ever smaller bounces).
     """
 
     def __init__(
@@ -222,6 +273,9 @@ class Plant:
         disturbance: Disturbance | None = None,
         faults: FaultSchedule | None = None,
         torque_limit: np.ndarray | float | None = None,
+        hard_stops: bool = True,
+        restitution: float = 0.0,
+        bounce_velocity: float = 1e-2,
     ) -> None:
         self.robot = robot
         self.perturbation = perturbation or Perturbation()
@@ -251,10 +305,25 @@ class Plant:
 
         #: revolute/prismatic joints only: ``pin.integrate(q, d) == q + d`` exactly
         self.flat = is_flat(self.model)
+        if not 0.0 <= restitution < 1.0:
+            raise ValueError(f"restitution must be in [0, 1), got {restitution}")
+        self.restitution = float(restitution)
+        self.bounce_velocity = float(bounce_velocity)
+        self.hard_stops = bool(hard_stops)
+        if hard_stops:
+            self.stop_v, self._stop_q, self.stop_lower, self.stop_upper = stop_joints(self.model)
+        else:
+            self.stop_v, self._stop_q = _NO_JOINTS, _NO_JOINTS
+            self.stop_lower, self.stop_upper = np.zeros(0), np.zeros(0)
+        self._has_stops = bool(self.stop_v.size)
+        self._lower_triangle = np.tril_indices(n, -1)
+        #: number of stop impacts and jam engagements so far (diagnostics)
+        self.impacts = 0
 
     # ---------------------------------------------------------------- actuation
     def reset(self) -> None:
         self.faults.reset()
+        self.impacts = 0
 
     def saturate(self, u: np.ndarray) -> np.ndarray:
         if self._unlimited:
@@ -285,24 +354,220 @@ class Plant:
     def step(
         self, t: float, q: np.ndarray, v: np.ndarray, tau: np.ndarray, dt: float, integrator: str = "rk4"
     ) -> tuple[np.ndarray, np.ndarray]:
-        """Advance ``(q, v)`` by ``dt`` [s] with the actuator torque ``tau`` held constant."""
+        """Advance ``(q, v)`` by ``dt`` [s] with the actuator torque ``tau`` held constant.
+
+        Hard stops and jammed joints are handled here (see the module
+        docstring); while no joint touches a stop and none is jammed this is
+        one plain RK4 or Euler step.
+        """
+        locked = self.faults.locked_joints(t) if self.faults.has_locking else _NO_JOINTS
+        if locked.size or (self._has_stops and self._touching(q)):
+            return self._constrained_step(t, q, v, tau, dt, integrator, locked)
+        q_next, v_next = self._step(t, q, v, tau, dt, integrator, None)
+        if self._has_stops and self._beyond(q_next):
+            return self._constrained_step(t, q, v, tau, dt, integrator, locked)
+        return q_next, v_next
+
+    def _step(
+        self, t: float, q: np.ndarray, v: np.ndarray, tau: np.ndarray, dt: float, integrator: str, locked: np.ndarray | None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """One RK4 or semi-implicit Euler step; joints in ``locked`` held at ``v = a = 0``."""
+        acc = self.acceleration if locked is None else (lambda t_, q_, v_, tau_, d_=None: self._held_acceleration(t_, q_, v_, tau_, d_, locked))
         if integrator == "rk4":
             h = 0.5 * dt
             d0, dm, d1 = self.disturbance(t), self.disturbance(t + h), self.disturbance(t + dt)
-            a1 = self.acceleration(t, q, v, tau, d0)
+            a1 = acc(t, q, v, tau, d0)
             v2 = v + h * a1
-            a2 = self.acceleration(t + h, self._integrate(q, h * v), v2, tau, dm)
+            a2 = acc(t + h, self._integrate(q, h * v), v2, tau, dm)
             v3 = v + h * a2
-            a3 = self.acceleration(t + h, self._integrate(q, h * v2), v3, tau, dm)
+            a3 = acc(t + h, self._integrate(q, h * v2), v3, tau, dm)
             v4 = v + dt * a3
-            a4 = self.acceleration(t + dt, self._integrate(q, dt * v3), v4, tau, d1)
+            a4 = acc(t + dt, self._integrate(q, dt * v3), v4, tau, d1)
             q_next = self._integrate(q, (dt / 6.0) * (v + 2.0 * (v2 + v3) + v4))
             v_next = v + (dt / 6.0) * (a1 + 2.0 * (a2 + a3) + a4)
             return q_next, v_next
         if integrator == "euler":  # semi-implicit Euler
-            v_next = v + dt * self.acceleration(t, q, v, tau)
+            v_next = v + dt * acc(t, q, v, tau)
             return self._integrate(q, dt * v_next), v_next
         raise ValueError(f"unknown integrator {integrator!r}; valid: {', '.join(INTEGRATORS)}")
+
+    # ---------------------------------------------------------------- stops and locks
+    def inverse_mass(self, q: np.ndarray) -> np.ndarray:
+        """``M(q)^-1`` of the true arm (nv, nv), armature included (Pinocchio ``computeMinverse``)."""
+        W = np.array(pin.computeMinverse(self.model, self.data, q))
+        W[self._lower_triangle] = W.T[self._lower_triangle]  # older Pinocchio fills the upper triangle only
+        return W
+
+    def _held_acceleration(self, t, q, v, tau, d, locked: np.ndarray) -> np.ndarray:
+        """Accelerations with the joints ``locked`` held: ``a = a_free + M^-1 E lambda``, ``a_locked = 0``."""
+        a = self.acceleration(t, q, v, tau, d)
+        W = self.inverse_mass(q)
+        if locked.size == 1:
+            i = locked[0]
+            a -= W[:, i] * (a[i] / W[i, i])
+        else:
+            WS = W[:, locked]
+            a -= WS @ np.linalg.solve(WS[locked], a[locked])
+        a[locked] = 0.0
+        return a
+
+    def constraint_torque(self, t: float, q: np.ndarray, v: np.ndarray, tau: np.ndarray, locked: Sequence[int]) -> np.ndarray:
+        """Generalised force ``lambda`` [N m] the locks/stops on ``locked`` exert to hold ``a_locked = 0``."""
+        locked = np.asarray(locked, dtype=int)
+        a = self.acceleration(t, q, v, tau)
+        W = self.inverse_mass(q)
+        return np.linalg.solve(W[np.ix_(locked, locked)], -a[locked])
+
+    def _touching(self, q: np.ndarray) -> bool:
+        qs = q[self._stop_q]
+        return bool(np.any(qs >= self.stop_upper) or np.any(qs <= self.stop_lower))
+
+    def _beyond(self, q: np.ndarray) -> bool:
+        qs = q[self._stop_q]
+        return bool(np.any(qs > self.stop_upper) or np.any(qs < self.stop_lower))
+
+    def _contacts(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Masks over the stop joints: at (or beyond) the upper stop, at the lower stop."""
+        qs = q[self._stop_q]
+        return qs >= self.stop_upper, qs <= self.stop_lower
+
+    def _impact(self, q: np.ndarray, v: np.ndarray, locked: np.ndarray) -> np.ndarray:
+        """Velocity after the impulses of this instant: jammed joints stop, joints hitting a stop rebound.
+
+        ``dv = M^-1 E_S Lambda`` with ``v_S^+`` prescribed (0 for a lock, ``-e v`` for an
+        impact, 0 for a joint resting at a stop that the impulse would push into it).
+        """
+        S: list[int] = [int(i) for i in locked if v[i] != 0.0]
+        target: list[float] = [0.0] * len(S)
+        if self._has_stops:
+            upper, lower = self._contacts(q)
+            vs = v[self.stop_v]
+            into = (upper & (vs > 0)) | (lower & (vs < 0))
+            for k in np.flatnonzero(into):
+                i = int(self.stop_v[k])
+                if i in locked:
+                    continue
+                S.append(i)
+                target.append(-self.restitution * v[i] if abs(v[i]) > self.bounce_velocity else 0.0)
+        if not S:
+            return v
+        W = self.inverse_mass(q)
+        for _ in range(self.stop_v.size + 1):
+            idx = np.array(S, dtype=int)
+            lam = np.linalg.solve(W[np.ix_(idx, idx)], np.array(target) - v[idx])
+            v_new = v + W[:, idx] @ lam
+            v_new[idx] = target
+            if not self._has_stops:
+                break
+            vs = v_new[self.stop_v]
+            pushed = ((upper & (vs > 0)) | (lower & (vs < 0))) & ~np.isin(self.stop_v, idx)
+            if not pushed.any():
+                break
+            for k in np.flatnonzero(pushed):  # held at rest by the stop it would be pushed into
+                S.append(int(self.stop_v[k]))
+                target.append(0.0)
+        self.impacts += 1
+        v_new[locked] = 0.0
+        return v_new
+
+    def _held_set(self, t: float, q: np.ndarray, v: np.ndarray, tau: np.ndarray, locked: np.ndarray) -> np.ndarray | None:
+        """Joints held over the next step: the locked ones and every stop that pushes (active-set LCP)."""
+        cand: list[int] = []
+        sign: dict[int, float] = {}
+        if self._has_stops:
+            upper, lower = self._contacts(q)
+            vs = v[self.stop_v]
+            for k in np.flatnonzero((upper & (vs >= 0)) | (lower & (vs <= 0))):
+                i = int(self.stop_v[k])
+                if i not in locked:
+                    cand.append(i)
+                    sign[i] = 1.0 if upper[k] else -1.0  # a stop at the upper limit may only push down
+        if not cand:
+            return locked if locked.size else None
+        a = self.acceleration(t, q, v, tau)
+        W = self.inverse_mass(q)
+        while cand:
+            idx = np.array(list(locked) + cand, dtype=int)
+            lam = np.linalg.solve(W[np.ix_(idx, idx)], -a[idx])
+            pull = {i: sign[i] * lam[len(locked) + k] for k, i in enumerate(cand)}
+            worst = max(pull, key=pull.get)
+            if pull[worst] <= 0.0:
+                return idx
+            cand.remove(worst)  # that stop would have to pull: the joint leaves it
+        return locked if locked.size else None
+
+    def _gap(self, q: np.ndarray) -> np.ndarray:
+        """Per stop joint, how far beyond its nearer stop it is [rad or m] (> 0: beyond)."""
+        qs = q[self._stop_q]
+        return np.maximum(qs - self.stop_upper, self.stop_lower - qs)
+
+    def _constrained_step(self, t, q, v, tau, dt, integrator, locked) -> tuple[np.ndarray, np.ndarray]:
+        """A step with stops and locks: impulses, held joints, impacts located inside the step."""
+        q, v = np.array(q, dtype=float), np.array(v, dtype=float)
+        t0, remaining = float(t), float(dt)
+        for _ in range(MAX_EVENTS_PER_STEP):
+            self._project(q)
+            v = self._impact(q, v, locked)
+            held = self._held_set(t0, q, v, tau, locked)
+            q1, v1 = self._step(t0, q, v, tau, remaining, integrator, held)
+            if not (self._has_stops and self._beyond(q1)):
+                return q1, v1
+            s, k, q, v = self._locate(t0, q, v, tau, remaining, integrator, held, q1)
+            iq = self._stop_q[k]  # on the stop to within 1e-12: put it there
+            q[iq] = self.stop_upper[k] if q[iq] - self.stop_upper[k] > self.stop_lower[k] - q[iq] else self.stop_lower[k]
+            t0 += s * remaining
+            remaining -= s * remaining
+            if remaining <= 1e-9 * dt:
+                break
+        self._project(q)
+        return q, self._impact(q, v, locked)
+
+    def _project(self, q: np.ndarray) -> None:
+        if self._has_stops:
+            q[self._stop_q] = np.clip(q[self._stop_q], self.stop_lower, self.stop_upper)
+
+    def _locate(self, t, q, v, tau, dt, integrator, held, q1) -> tuple[float, int, np.ndarray, np.ndarray]:
+        """Earliest fraction ``s`` of the step at which a free joint reaches its stop, and the state there.
+
+        Illinois (modified regula falsi) on the stop gap of the joint that
+        crosses first, each evaluation a partial step of ``s dt``; the gap at
+        the returned state is below 1e-12 [rad or m] (or 60 iterations).
+        """
+        g0_all, g1_all = self._gap(q), self._gap(q1)
+        crossing = np.flatnonzero(g1_all > 0)
+        frac = -g0_all[crossing] / np.maximum(g1_all[crossing] - g0_all[crossing], 1e-300)
+        k = int(crossing[np.argmin(frac)])
+        a, ga = 0.0, min(float(g0_all[k]), -1e-300)
+        b, gb = 1.0, float(g1_all[k])
+        qs, vs, s = q1, None, 1.0
+        side = 0
+        for _ in range(60):
+            s = b - gb * (b - a) / (gb - ga)
+            s = min(max(s, a + 1e-12 * (b - a)), b)
+            qs, vs = self._step(t, q, v, tau, s * dt, integrator, held)
+            gaps = self._gap(qs)
+            other = gaps > 1e-12
+            other[k] = False
+            if other.any():  # another joint crossed earlier: locate that one inside [a, s]
+                k = int(np.flatnonzero(other)[np.argmax(gaps[other])])
+                b, gb = s, float(gaps[k])
+                ga = min(float(g0_all[k]), -1e-300)
+                a, side = 0.0, 0
+                continue
+            gs = float(gaps[k])
+            if abs(gs) <= 1e-12:
+                break
+            if gs > 0:
+                b, gb = s, gs
+                if side == -1:
+                    ga *= 0.5
+                side = -1
+            else:
+                a, ga = s, gs
+                if side == 1:
+                    gb *= 0.5
+                side = 1
+        return s, k, np.array(qs, dtype=float), np.array(vs, dtype=float)
 
     # ---------------------------------------------------------------- energy
     def energy(self, q: np.ndarray, v: np.ndarray) -> float:

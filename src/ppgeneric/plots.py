@@ -14,7 +14,7 @@ from .faults import MODES  # noqa: E402
 from .io import atomic_path  # noqa: E402
 from .simulate import SimulationResult  # noqa: E402
 
-FAULT_COLOURS = {"bias": "#f5c542", "stuck": "#e05050", "outage": "#808080", "loe": "#f08a3c"}
+FAULT_COLOURS = {"bias": "#f5c542", "stuck": "#e05050", "outage": "#808080", "loe": "#f08a3c", "jammed": "#7a3cc0"}
 
 
 def _save(fig, path: Path) -> None:

@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from . import __version__
-from .faults import MODES
+from .faults import MODES, TOTAL_LOSS
 from .fdi_evaluation import diagnosis_metrics, has_diagnosis, true_fault_signals
 from .io import atomic_path, atomic_savez, atomic_write_json, atomic_write_text
 from .metrics import envelope_report, tracking_metrics
@@ -36,10 +36,10 @@ from .simulate import SimulationResult
 
 
 def loss_of_actuation(result: SimulationResult) -> list[dict]:
-    """Joints whose actuator was stuck or out, from when to when (from the recorded fault modes)."""
+    """Joints whose actuator was stuck, out or jammed, from when to when (from the recorded fault modes)."""
     out = []
     fm = result.fault_mode
-    total = np.isin(fm, [MODES.index("stuck"), MODES.index("outage")])
+    total = np.isin(fm, [MODES.index(m) for m in TOTAL_LOSS])
     for i, name in enumerate(result.joint_names):
         idx = np.flatnonzero(total[:, i])
         if idx.size:
@@ -63,7 +63,8 @@ def compute_metrics(result: SimulationResult, steady_from: float, faults=None) -
         "ppgeneric_version": __version__,
         "controller": result.controller_name,
         "completed": result.completed,
-        "divergence": None if result.divergence is None else {"t": result.divergence.t, "joint": result.divergence.joint, "reason": result.divergence.reason},
+        "divergence": None if result.divergence is None else {"t": result.divergence.t, "joint": result.divergence.joint, "reason": result.divergence.reason,
+                                                              "cause": result.divergence.cause},
         "simulated_time": float(result.t[-1] + result.dt) if len(result.t) else 0.0,
         "units": "rad (revolute joints), m (prismatic joints); TE = ||q - q_d|| over the joints listed",
         "all_joints": tracking_metrics(result.t, result.error, steady_from, result.joint_names),

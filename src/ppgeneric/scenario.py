@@ -106,6 +106,8 @@ class PerturbationSection(_Model):
 class PlantSection(_Model):
     torque_limit: Literal["urdf", "none"] | FloatOrList = "urdf"
     perturbation: PerturbationSection = Field(default_factory=PerturbationSection)
+    hard_stops: bool = Field(default=True, description="rigid stops at the URDF position limits (docs/physics.md)")
+    restitution: float = Field(default=0.0, ge=0.0, lt=1.0, description="coefficient of restitution of a stop impact")
 
     @field_validator("torque_limit")
     @classmethod
@@ -518,7 +520,8 @@ def build(sc: Scenario, robot: Robot | None = None) -> Setup:
     reference = build_reference(sc, robot)
     lim = torque_limit_of(sc, robot)
     try:
-        plant = Plant(robot, build_perturbation(sc, robot), build_disturbance(sc, n), build_faults(sc, robot), lim)
+        plant = Plant(robot, build_perturbation(sc, robot), build_disturbance(sc, n), build_faults(sc, robot), lim,
+                      hard_stops=sc.plant.hard_stops, restitution=sc.plant.restitution)
     except ScenarioError:
         raise  # already names its key
     except JointNotFound as e:

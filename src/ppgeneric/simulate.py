@@ -23,16 +23,32 @@ from .plant import INTEGRATORS, Plant
 from .reference import Reference
 
 
+#: causes of a divergence: the plant has hard stops and friction, so a finite
+#: runaway of a joint is driven by the controller's torques ("controller"); a
+#: NaN or inf in the command or the state is "non-finite"
+DIVERGENCE_CAUSES = ("controller", "non-finite")
+
+
 @dataclass
 class Divergence:
-    """Where and why a run stopped early."""
+    """Where and why a run stopped early.
+
+    Attributes:
+        t: time of the divergence [s].
+        joint: the joint that diverged.
+        reason: what was seen (runaway velocity, NaN or inf).
+        cause: ``"controller"`` (a runaway: with hard stops and friction no dead
+            joint runs away by itself, so the commanded torques drove it) or
+            ``"non-finite"`` (NaN or inf in the command or the state).
+    """
 
     t: float
     joint: str
     reason: str
+    cause: str = "controller"
 
     def __str__(self) -> str:
-        return f"simulation diverged at t = {self.t:.4f} s in joint {self.joint!r}: {self.reason}"
+        return f"simulation diverged at t = {self.t:.4f} s in joint {self.joint!r} (cause: {self.cause}): {self.reason}"
 
 
 @dataclass
@@ -218,7 +234,7 @@ def simulate(
         if not math.isfinite(float(u.sum())):
             bad_u = np.flatnonzero(~np.isfinite(u))
             j = int(bad_u[0]) if bad_u.size else int(np.argmax(np.abs(u)))
-            divergence = Divergence(t, names[j], "the controller's command is NaN or inf")
+            divergence = Divergence(t, names[j], "the controller's command is NaN or inf", "non-finite")
             break
         for s in range(n_sub):
             ts = t + s * h
@@ -228,12 +244,9 @@ def simulate(
         if not (np.abs(v) <= max_speed).all() or not math.isfinite(float(q.sum())):
             bad = ~np.isfinite(v) | (np.abs(v) > max_speed)
             j = int(np.flatnonzero(bad)[0]) if np.any(bad) else 0
-            reason = (
-                "state became NaN or inf"
-                if not np.isfinite(v[j]) or not np.all(np.isfinite(q))
-                else f"runaway velocity {v[j]:.3g} rad/s (limit {max_speed[j]:.3g})"
-            )
-            divergence = Divergence(t + control_dt, names[j], reason)
+            finite = bool(np.isfinite(v[j]) and np.all(np.isfinite(q)))
+            reason = f"runaway velocity {v[j]:.3g} rad/s (limit {max_speed[j]:.3g})" if finite else "state became NaN or inf"
+            divergence = Divergence(t + control_dt, names[j], reason, "controller" if finite else "non-finite")
             break
         if bar is not None and k % 200 == 0:
             bar.update(200 if k else 1)

@@ -103,11 +103,12 @@ DEFAULT_FAULT_PARAMS: dict[str, dict[str, float]] = {
     "bias": {"value": 2.0},
     "stuck": {},
     "outage": {},
+    "jammed": {},
 }
 
 
 def fault_class(mode: str | None) -> str:
-    """``none``, ``PLOE`` (loe, bias) or ``TLOE`` (stuck, outage), as in :mod:`ppgeneric.faults`."""
+    """``none``, ``PLOE`` (loe, bias) or ``TLOE`` (stuck, outage, jammed), as in :mod:`ppgeneric.faults`."""
     if mode in (None, "normal", "none"):
         return "none"
     if mode == "base":
