@@ -1,0 +1,577 @@
+"""Feasibility oracle: is a scenario's task physically possible on the TRUE plant with its faults?
+
+This module knows the true plant and the fault schedule, so it is not a
+controller module (``controllers/`` must not see either). It provides
+
+- :class:`OracleComputedTorque`, a labelled ORACLE controller: exact
+  partitioned computed torque on the true model (perturbed inertials,
+  friction, disturbance, faults), torque limits respected;
+- :func:`torque_requirement`, the static check along the reference: the
+  actuator command the healthy joints need to follow the reference exactly,
+  with the dead joints passive (stuck, outage) or locked (jammed), against
+  what their actuators can still give;
+- :func:`assess`, which combines both into a :class:`Feasibility` verdict,
+  and :func:`assess_setup` for a built scenario.
+
+Partitioned dynamics (docs/physics.md). At time ``t`` the joints split into
+healthy ``H`` (actuated, maybe with a loss of effectiveness or a bias), passive
+``P`` (a ``stuck`` actuator holding its torque, or an ``outage``: zero torque),
+and held ``S`` (``jammed`` joints, and passive joints resting on a stop that
+pushes): ``a_S = 0``. With ``M`` from ``crba`` and the generalised force
+``f = d(t) - friction(v) - nle(q, v)`` of the true plant, and the healthy
+accelerations ``a_H`` prescribed,
+
+    M_PP a_P = tau_P + f_P - M_PH a_H            (passive joints follow)
+    tau_H    = M_HH a_H + M_HP a_P - f_H          (torque the healthy joints must apply)
+
+and the healthy actuator ``tau = xi u + b`` needs the command
+``u_H = (tau_H - b_H) / xi_H`` inside ``|u| <= L`` (the plant's torque
+limits). Per joint and time the *margin* is ``1 - |tau_H - b_H| / (xi_H L_H)``
+= (available - needed) / available with available ``xi L`` and needed
+``|tau - b|``: the exact condition for an actuator that applies
+``[-xi L + b, xi L + b]``; the symmetric ``xi L - |b|`` of the issue is its
+sign-independent lower bound. Joints without a limit have margin 1.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Sequence
+
+import numpy as np
+import pinocchio as pin
+
+from .controllers.controller import Controller, State
+from .faults import MODES, Fault, FaultSchedule
+from .plant import Plant
+from .reference import RefSample, Reference
+
+#: fault modes after which a joint is dead (no usable actuation)
+PASSIVE_MODES = ("stuck", "outage")
+LOCKED_MODES = ("jammed",)
+
+
+# ---------------------------------------------------------------------------
+# Fault state at a time
+# ---------------------------------------------------------------------------
+
+
+@dataclass
+class FaultState:
+    """What the faults do at one time, per joint (tangent indices).
+
+    Attributes:
+        xi: effectiveness of the healthy actuators (1, or a ``loe``'s value) [-].
+        bias: additive torque of a ``bias`` [N m].
+        passive: stuck or out joints (actuator gives ``passive_torque``).
+        locked: jammed joints (``v = a = 0``).
+        passive_torque: torque a passive joint's actuator applies [N m] (``nan``:
+            a stuck torque not latched yet).
+        active: the fault acting on each joint, or ``None``.
+    """
+
+    xi: np.ndarray
+    bias: np.ndarray
+    passive: np.ndarray
+    locked: np.ndarray
+    passive_torque: np.ndarray
+    active: list[Fault | None]
+
+    @property
+    def dead(self) -> np.ndarray:
+        return self.passive | self.locked
+
+
+def fault_state(faults: FaultSchedule, t: float) -> FaultState:
+    """The faults of ``faults`` at ``t`` (the latched torque of a stuck fault where it has latched)."""
+    n = faults.n
+    xi, bias = np.ones(n), np.zeros(n)
+    passive, locked = np.zeros(n, dtype=bool), np.zeros(n, dtype=bool)
+    ptau = np.zeros(n)
+    active: list[Fault | None] = [None] * n
+    for i in range(n):
+        f = faults.active_fault(i, t)
+        active[i] = f
+        if f is None:
+            continue
+        if f.mode == "loe":
+            xi[i] = f.effectiveness
+        elif f.mode == "bias":
+            bias[i] = (f.value or 0.0) + f.amplitude * math.sin(f.omega * t)
+        elif f.mode in PASSIVE_MODES:
+            passive[i] = True
+            if f.mode == "stuck":
+                held = faults.stuck_torque(f)
+                ptau[i] = np.nan if held is None else held
+        elif f.mode in LOCKED_MODES:
+            locked[i] = True
+    return FaultState(xi, bias, passive, locked, ptau, active)
+
+
+# ---------------------------------------------------------------------------
+# Partitioned inverse dynamics
+# ---------------------------------------------------------------------------
+
+
+class _Partitioned:
+    """``M``, ``nle`` of the true plant and the partitioned solve, with its own Pinocchio data."""
+
+    def __init__(self, plant: Plant) -> None:
+        self.plant = plant
+        self.model = plant.model
+        self.data = self.model.createData()
+        self.n = self.model.nv
+        self._lower = np.tril_indices(self.n, -1)
+
+    def solve(
+        self,
+        t: float,
+        q: np.ndarray,
+        v: np.ndarray,
+        a_H: np.ndarray,
+        passive: np.ndarray,
+        held: np.ndarray,
+        tau_P: np.ndarray,
+        d: np.ndarray | None = None,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(tau, a, held)``: joint torques the healthy joints must apply and all accelerations.
+
+        ``a_H`` (nv,) is read on the healthy joints (neither passive nor held);
+        ``tau_P`` (nv,) on the passive ones. A passive joint resting on a stop
+        whose free acceleration points into it is added to ``held``.
+        """
+        plant = self.plant
+        M = np.array(pin.crba(self.model, self.data, q))
+        M[self._lower] = M.T[self._lower]
+        h = pin.nonLinearEffects(self.model, self.data, q, v)
+        f = (plant.disturbance(t) if d is None else d) - h
+        if plant._has_friction:
+            f = f - plant.friction(v)
+        held = held.copy()
+        for _ in range(self.n + 1):
+            P = np.flatnonzero(passive & ~held)
+            H = np.flatnonzero(~passive & ~held)
+            a = np.zeros(self.n)
+            a[H] = a_H[H]
+            if P.size:
+                rhs = tau_P[P] + f[P] - M[np.ix_(P, H)] @ a_H[H]
+                a[P] = np.linalg.solve(M[np.ix_(P, P)], rhs)
+                pushed = self._pushed_into_stop(q, v, a, P)
+                if pushed.size:
+                    held[pushed] = True
+                    continue
+            tau = M @ a - f
+            return tau, a, held
+        raise RuntimeError("partitioned solve did not settle")  # pragma: no cover
+
+    def _pushed_into_stop(self, q: np.ndarray, v: np.ndarray, a: np.ndarray, P: np.ndarray) -> np.ndarray:
+        plant = self.plant
+        if not plant._has_stops:
+            return np.zeros(0, dtype=int)
+        out = []
+        for k, i in enumerate(plant.stop_v):
+            if i not in P:
+                continue
+            qi = q[plant._stop_q[k]]
+            if (qi >= plant.stop_upper[k] and v[i] >= 0 and a[i] > 0) or (qi <= plant.stop_lower[k] and v[i] <= 0 and a[i] < 0):
+                out.append(int(i))
+        return np.array(out, dtype=int)
+
+
+# ---------------------------------------------------------------------------
+# The ORACLE controller
+# ---------------------------------------------------------------------------
+
+
+class OracleComputedTorque(Controller):
+    """ORACLE partitioned CTC (knows true plant and faults): an upper bound, for comparison only.
+
+    Exact computed torque on the TRUE plant: its perturbed model, friction,
+    disturbance and fault schedule (it reads ``plant.faults``). Healthy
+    joints get ``a_H = a_d - Kd e' - Kp e`` (``Kp = omega^2``, ``Kd = 2 omega``)
+    through the partitioned dynamics of the module docstring, with a loss of
+    effectiveness divided out and a bias subtracted; dead joints are passive
+    (stuck, outage) or locked (jammed), and their reference is ignored. The
+    command is clipped to the plant's torque limits. A stuck actuator latches
+    the command of the step its fault starts in: the oracle sends it the
+    previous command (continuity) and knows the latched value afterwards.
+
+    Args:
+        plant: the true plant (model, friction, disturbance, faults, limits).
+        omega: error-dynamics natural frequency [rad/s].
+    """
+
+    name = "oracle_ctc"
+    label = "ORACLE partitioned CTC (knows true plant and faults)"
+    oracle = True
+
+    def __init__(self, plant: Plant, omega: float = 20.0) -> None:
+        super().__init__(plant.robot, torque_limit=plant.torque_limit)
+        if not omega > 0:
+            raise ValueError(f"oracle: omega must be > 0 rad/s, got {omega}")
+        self.plant = plant
+        self.kp, self.kd = omega**2, 2.0 * omega
+        self._pd = _Partitioned(plant)
+        self._u = np.zeros(self.n)
+        self._model = plant.model
+        from .controllers.controller import is_flat
+
+        self._flat = is_flat(plant.model)
+
+    def reset(self, t0: float, state: State, dt: float) -> None:
+        super().reset(t0, state, dt)
+        self._u = np.zeros(self.n)
+
+    def compute(self, t: float, state: State, ref: RefSample) -> np.ndarray:
+        faults = self.plant.faults
+        q, v = state.q, state.v
+        e = q - ref.q if self._flat else pin.difference(self._model, ref.q, q)
+        a_star = ref.a - self.kd * (v - ref.v) - self.kp * e
+        if not faults:
+            fs = None
+            passive = held = np.zeros(self.n, dtype=bool)
+            tau_P = np.zeros(self.n)
+        else:
+            fs = fault_state(faults, t)
+            passive, held, tau_P = fs.passive, fs.locked, fs.passive_torque.copy()
+            unlatched = np.isnan(tau_P)
+            tau_P[unlatched] = self._u[unlatched]  # latches this step's command: keep the previous one
+        tau, _, held = self._pd.solve(t, q, v, a_star, passive, held, tau_P)
+        u = tau.copy()
+        if fs is not None:
+            healthy = ~passive & ~held
+            u[healthy] = (tau[healthy] - fs.bias[healthy]) / fs.xi[healthy]
+            u[passive] = tau_P[passive]
+            u[held & ~passive] = 0.0
+        u = np.minimum(np.maximum(u, -self.torque_limit), self.torque_limit)
+        self._u = u
+        return u
+
+
+# ---------------------------------------------------------------------------
+# Static check along the reference
+# ---------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class TorqueRequirement:
+    """The healthy joints' needs along the reference (see the module docstring).
+
+    Shapes: ``K`` samples, ``nv`` joints.
+
+    Attributes:
+        t: (K,) sample times [s].
+        needed: (K, nv) ``|tau - b|`` the healthy joints need [N m] (``nan`` on dead joints).
+        available: (K, nv) ``xi L`` [N m] (``inf`` without a limit, ``nan`` on dead joints).
+        margin: (K, nv) ``1 - needed / available`` (``nan`` on dead joints).
+        out_of_range: (K, nv) the reference is outside the joint's stops (healthy joints).
+        dead: (K, nv) the joint is stuck, out or jammed.
+    """
+
+    t: np.ndarray
+    needed: np.ndarray
+    available: np.ndarray
+    margin: np.ndarray
+    out_of_range: np.ndarray
+    dead: np.ndarray
+
+
+def torque_requirement(
+    plant: Plant,
+    reference: Reference,
+    horizon: float,
+    dt: float = 1e-3,
+    faults: FaultSchedule | None = None,
+) -> TorqueRequirement:
+    """Torque the healthy joints need to follow ``reference`` exactly on the true plant.
+
+    The healthy joints move on the reference; a joint that dies (stuck,
+    outage) starts its passive motion from the reference at its fault's
+    start and is integrated (semi-implicit Euler at ``dt``, with the plant's
+    stops: inelastic, held while pushed); a jammed joint is held where the
+    reference was at its start. A stuck actuator without a given value holds
+    the torque the joint needed at the previous sample.
+
+    Args:
+        plant: the true plant (model, friction, disturbance, torque limits).
+        reference: the task ``q_d, v_d, a_d``.
+        horizon: time span [s].
+        dt: sample period [s].
+        faults: schedule to assess (default ``plant.faults``); not modified.
+    """
+    faults = plant.faults if faults is None else faults
+    schedule = FaultSchedule(faults.n, faults.faults)  # own latch state
+    model = plant.model
+    data = model.createData()
+    n = model.nv
+    pd = _Partitioned(plant)
+    K = int(round(horizon / dt))
+    lim = plant.torque_limit
+    times = np.arange(K) * dt
+    TAU = np.zeros((K, n))
+    XI = np.ones((K, n))
+    BIAS = np.zeros((K, n))
+    dead_rec = np.zeros((K, n), dtype=bool)
+    out_rng = np.zeros((K, n), dtype=bool)
+    q_dead = None  # configuration carrying the dead joints' own state
+    v_dead = np.zeros(n)
+    was_dead = np.zeros(n, dtype=bool)
+    last_tau = np.zeros(n)
+    stuck_latch: dict[int, float] = {}
+    idx_q = {model.joints[j].idx_v: (model.joints[j].idx_q, model.joints[j].nq) for j in range(1, model.njoints)}
+    edges = np.array(sorted({f.start for f in schedule.faults} | {f.end for f in schedule.faults if f.end is not None}))
+    sinusoidal = any(f.mode == "bias" and f.amplitude != 0.0 for f in schedule.faults)
+    interval, fs = -1, None
+    for k, t in enumerate(times):
+        t = float(t)
+        ref = reference.sample(t)
+        key = int(np.searchsorted(edges, t, side="right"))
+        if key != interval or sinusoidal:
+            fs, interval = fault_state(schedule, t), key
+            dead = fs.dead
+            any_passive, any_locked = bool(fs.passive.any()), bool(fs.locked.any())
+            for i in np.flatnonzero(dead & ~was_dead):  # starts dying now: from the reference, at rest if jammed
+                if q_dead is None:
+                    q_dead = ref.q.copy()
+                iq, nq = idx_q[i]
+                q_dead[iq : iq + nq] = ref.q[iq : iq + nq]
+                v_dead[i] = 0.0 if fs.locked[i] else ref.v[i]
+                f = fs.active[i]
+                if f is not None and f.mode == "stuck":
+                    stuck_latch[i] = f.value if f.value is not None else float(last_tau[i])
+            was_dead = dead.copy()
+            dead_idx = np.flatnonzero(dead)
+            tau_P = np.zeros(n)
+            for i, val in stuck_latch.items():
+                if fs.passive[i]:
+                    tau_P[i] = val
+        XI[k], BIAS[k], dead_rec[k] = fs.xi, fs.bias, dead
+        if not dead_idx.size:  # all healthy: plain inverse dynamics of the true plant
+            d = plant.disturbance(t)
+            tau = pin.rnea(model, data, ref.q, ref.v, ref.a) - d
+            if plant._has_friction:
+                tau += plant.friction(ref.v)
+        elif not any_passive:  # jammed joints only: held, the others on the reference
+            q, v, a = ref.q.copy(), ref.v.copy(), ref.a.copy()
+            for i in dead_idx:
+                iq, nq = idx_q[i]
+                q[iq : iq + nq] = q_dead[iq : iq + nq]
+            v[dead_idx] = 0.0
+            a[dead_idx] = 0.0
+            tau = pin.rnea(model, data, q, v, a) - plant.disturbance(t)
+            if plant._has_friction:
+                tau += plant.friction(v)
+        else:
+            q, v = ref.q.copy(), ref.v.copy()
+            for i in dead_idx:
+                iq, nq = idx_q[i]
+                q[iq : iq + nq] = q_dead[iq : iq + nq]
+                v[i] = v_dead[i]
+            tau, a, held = pd.solve(t, q, v, ref.a, fs.passive, fs.locked, tau_P)
+            # passive joints move on (semi-implicit Euler); held ones stay
+            P = np.flatnonzero(fs.passive & ~held)
+            if P.size:
+                v_dead[P] += dt * a[P]
+                dq = np.zeros(n)
+                dq[P] = dt * v_dead[P]
+                q_new = pin.integrate(model, q, dq)
+                for i in P:
+                    iq, nq = idx_q[i]
+                    q_dead[iq : iq + nq] = q_new[iq : iq + nq]
+                if plant._has_stops:  # inelastic stop (the passive joint alone: healthy joints are prescribed)
+                    for j, i in enumerate(plant.stop_v):
+                        if i in P:
+                            iq = plant._stop_q[j]
+                            if q_dead[iq] >= plant.stop_upper[j] or q_dead[iq] <= plant.stop_lower[j]:
+                                q_dead[iq] = min(max(q_dead[iq], plant.stop_lower[j]), plant.stop_upper[j])
+                                v_dead[i] = 0.0
+            v_dead[held] = 0.0
+        TAU[k] = tau
+        if any_passive or not dead_idx.size:
+            last_tau = np.where(dead, last_tau, tau)
+        if plant._has_stops:
+            qs = ref.q[plant._stop_q]
+            bad = (qs > plant.stop_upper + 1e-9) | (qs < plant.stop_lower - 1e-9)
+            if bad.any():
+                out_rng[k, plant.stop_v[bad]] = True
+    healthy = ~dead_rec
+    out_rng &= healthy
+    needed = np.where(healthy, np.abs(TAU - BIAS), np.nan)
+    available = np.where(healthy, XI * lim, np.nan)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        margin = np.where(np.isfinite(available), 1.0 - needed / available, 1.0)
+    margin = np.where(healthy, margin, np.nan)
+    out = {"needed": needed, "available": available, "margin": margin}
+    return TorqueRequirement(times, out["needed"], out["available"], out["margin"], out_rng, dead_rec)
+
+
+# ---------------------------------------------------------------------------
+# The verdict
+# ---------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Feasibility:
+    """Is the task physically possible on the true plant with its faults?
+
+    Attributes:
+        feasible: the static check holds (margin >= 0, reference inside the
+            stops) and, if run, the ORACLE tracked the healthy joints inside the
+            envelope.
+        margin: min over time and healthy joints of (available - needed) /
+            available from the static check [-]; negative: infeasible; 1 if no
+            joint has a torque limit. A reference outside a joint's stops
+            caps it at ``-(overshoot / range)``.
+        reason: one sentence saying why (or ``"feasible"``).
+        dead_joints: joints stuck, out or jammed at some time.
+        limiting_joint: joint of the smallest margin (or of the failure).
+        limiting_time: time of it [s].
+        oracle_tracked: the ORACLE's healthy joints stayed inside the envelope
+            (``None``: closed loop not run).
+        oracle_ratio: largest ``|e| / envelope`` of the ORACLE on the counted
+            samples (``nan`` if none or not run).
+        wall_time: seconds the assessment took (static, closed loop).
+    """
+
+    feasible: bool
+    margin: float
+    reason: str
+    dead_joints: tuple[str, ...] = ()
+    limiting_joint: str | None = None
+    limiting_time: float | None = None
+    oracle_tracked: bool | None = None
+    oracle_ratio: float = float("nan")
+    wall_time: tuple[float, float] = (0.0, 0.0)
+    details: dict = field(default_factory=dict, compare=False)
+
+    def as_record(self) -> dict:
+        """Flat fields for a results row (``feasible``, ``feasibility_margin``, ...)."""
+        return {
+            "feasible": self.feasible,
+            "feasibility_margin": self.margin,
+            "feasibility_reason": self.reason,
+            "dead_joints": ";".join(self.dead_joints),
+            "limiting_joint": self.limiting_joint,
+            "limiting_time": self.limiting_time,
+            "oracle_tracked": self.oracle_tracked,
+            "oracle_ratio": self.oracle_ratio,
+        }
+
+
+def counted_samples(t: np.ndarray, faults: FaultSchedule, T_d: float, dead: np.ndarray) -> np.ndarray:
+    """(K, nv) mask: healthy joint, ``t >= T_d``, and outside ``[t_e, t_e + T_d)`` of every fault start or end ``t_e``."""
+    ok = np.broadcast_to((t >= T_d)[:, None], dead.shape) & ~dead
+    for f in faults.faults:
+        for edge in (f.start, f.end):
+            if edge is not None:
+                ok = ok & ~((t >= edge) & (t < edge + T_d))[:, None]
+    return ok
+
+
+def assess(
+    plant: Plant,
+    reference: Reference,
+    horizon: float,
+    envelope: float | Sequence[float],
+    T_d: float,
+    q0: np.ndarray | None = None,
+    v0: np.ndarray | None = None,
+    control_dt: float = 1e-3,
+    substeps: int = 1,
+    integrator: str = "rk4",
+    closed_loop: bool = True,
+    static_dt: float | None = None,
+    omega: float = 20.0,
+) -> Feasibility:
+    """Feasibility of tracking ``reference`` on ``plant`` (with ``plant.faults``).
+
+    Args:
+        plant: the true plant, with its fault schedule and torque limits.
+        reference: the task.
+        horizon: duration [s].
+        envelope: error bound per joint (or one for all) [rad or m] that the
+            healthy joints must stay inside on the counted samples: ``t >= T_d``,
+            outside ``[t_e, t_e + T_d)`` after each fault start or end ``t_e``.
+        T_d: settling time [s].
+        q0, v0: initial state of the closed loop (default: on the reference).
+        control_dt, substeps, integrator: the closed loop's (as the scenario's).
+        closed_loop: also run the ORACLE (else the static check alone); it is
+            skipped when the static check already says infeasible.
+        static_dt: sample period of the static check [s] (default ``control_dt``).
+        omega: the ORACLE's error-dynamics frequency [rad/s].
+
+    The plant's fault latch is reset by the closed loop (as by any run).
+    """
+    import time
+
+    from .simulate import simulate
+
+    names = plant.robot.joint_names
+    n = plant.n
+    env = np.broadcast_to(np.asarray(envelope, dtype=float), (n,))
+    t0 = time.perf_counter()
+    req = torque_requirement(plant, reference, horizon, static_dt or control_dt)
+    t_static = time.perf_counter() - t0
+    dead_any = req.dead.any(axis=0)
+    dead_names = tuple(names[i] for i in np.flatnonzero(dead_any))
+    m = np.where(np.isnan(req.margin), np.inf, req.margin)
+    k, i = np.unravel_index(int(np.argmin(m)), m.shape)
+    margin = float(m[k, i]) if np.isfinite(m[k, i]) else 1.0
+    lim_joint, lim_time = names[i], float(req.t[k])
+    reason = "feasible"
+    feasible = margin >= 0.0
+    if not feasible:
+        reason = (f"joint {names[i]!r} needs {req.needed[k, i]:.4g} N m at t = {req.t[k]:.3f} s "
+                  f"but its actuator can give {req.available[k, i]:.4g} N m")
+    if req.out_of_range.any():
+        kk, ii = np.argwhere(req.out_of_range)[0]
+        lo, hi = plant.stop_lower, plant.stop_upper
+        j = int(np.flatnonzero(plant.stop_v == ii)[0])
+        qref = reference.sample(float(req.t[kk])).q[plant._stop_q[j]]
+        over = max(qref - hi[j], lo[j] - qref) / (hi[j] - lo[j])
+        margin = min(margin, -float(over))
+        feasible = False
+        lim_joint, lim_time = names[ii], float(req.t[kk])
+        reason = f"the reference leaves joint {names[ii]!r}'s range [{lo[j]:.4g}, {hi[j]:.4g}] at t = {req.t[kk]:.3f} s"
+    tracked, ratio, t_loop = None, float("nan"), 0.0
+    details: dict = {"static_margin_per_joint": np.nanmin(np.where(np.isnan(req.margin), np.inf, req.margin), axis=0).tolist()}
+    if closed_loop and feasible:
+        t1 = time.perf_counter()
+        s0 = reference.sample(0.0)
+        q_init = s0.q.copy() if q0 is None else np.asarray(q0, dtype=float)
+        v_init = s0.v.copy() if v0 is None else np.asarray(v0, dtype=float)
+        res = simulate(plant, OracleComputedTorque(plant, omega), reference, q_init, v_init, horizon,
+                       control_dt, substeps, integrator)
+        t_loop = time.perf_counter() - t1
+        dead = np.isin(res.fault_mode, [MODES.index(m) for m in PASSIVE_MODES + LOCKED_MODES])
+        counted = counted_samples(res.t, plant.faults, T_d, dead)
+        ratios = np.abs(res.error) / env
+        ratio = float(ratios[counted].max()) if counted.any() else float("nan")
+        tracked = bool(res.completed and not (ratio >= 1.0))
+        details["oracle_completed"] = res.completed
+        if not tracked and feasible:
+            feasible = False
+            if not res.completed:
+                reason = f"the ORACLE diverged: {res.divergence}"
+                lim_joint, lim_time = res.divergence.joint, res.divergence.t
+            else:
+                kk, ii = np.unravel_index(int(np.argmax(np.where(counted, ratios, -np.inf))), ratios.shape)
+                reason = (f"the ORACLE leaves the envelope on joint {names[ii]!r} at t = {res.t[kk]:.3f} s "
+                          f"(|e| = {ratios[kk, ii]:.3g} x envelope)")
+                lim_joint, lim_time = names[ii], float(res.t[kk])
+    return Feasibility(feasible, margin, reason, dead_names, lim_joint, lim_time, tracked, ratio, (t_static, t_loop), details)
+
+
+def assess_setup(setup, envelope: float | Sequence[float] | None = None, closed_loop: bool = True, **kw) -> Feasibility:
+    """:func:`assess` on a built scenario (:class:`ppgeneric.scenario.Setup`).
+
+    ``envelope`` defaults to ``tan(aleph_inf)`` of the scenario's controller
+    table (0.78, the registry default, if it has none); ``T_d`` is the
+    scenario's; the closed loop starts from the scenario's initial state.
+    """
+    sc = setup.scenario
+    if envelope is None:
+        envelope = np.tan(np.asarray(sc.controller.params().get("aleph_inf", 0.78), dtype=float))
+    return assess(setup.plant, setup.reference, setup.horizon, envelope, sc.simulation.T_d, setup.q0, setup.v0,
+                  setup.control_dt, setup.substeps, setup.integrator, closed_loop=closed_loop, **kw)

@@ -1,0 +1,145 @@
+"""The feasibility oracle: ORACLE partitioned CTC, static torque check, verdicts."""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+import pytest
+from test_model import closed_form_C, closed_form_G, closed_form_M
+
+from ppgeneric.faults import Fault, FaultSchedule
+from ppgeneric.feasibility import Feasibility, OracleComputedTorque, assess, assess_setup, torque_requirement
+from ppgeneric.plant import Perturbation, Plant
+from ppgeneric.reference import paper_reference
+from ppgeneric.simulate import simulate
+
+ENV, T_D = 0.05, 2.0
+
+
+def _plant(robot, faults=(), perturbed=True, **kw):
+    """The perturbed plant: +-20 % inertials, friction and the paper's disturbance (which the oracle is told)."""
+    from ppgeneric.disturbances import PaperDisturbance
+
+    if perturbed:
+        pert, dist = Perturbation(random_size=0.2, seed=1, viscous=0.1, coulomb=0.05), PaperDisturbance()
+    else:
+        pert, dist = Perturbation(), None
+    return Plant(robot, pert, dist, faults=FaultSchedule(robot.nv, list(faults)), **kw)
+
+
+@pytest.mark.parametrize("perturbed", [False, True])
+def test_oracle_tracks_two_link_to_1e6(two_link, perturbed):
+    plant = _plant(two_link, perturbed=perturbed)
+    ref = paper_reference(two_link.model)
+    s0 = ref.sample(0.0)
+    oracle = OracleComputedTorque(plant)
+    res = simulate(plant, oracle, ref, s0.q, s0.v, 5.0)
+    assert res.completed and np.abs(res.error).max() < 1e-6
+    assert np.abs(res.commanded_torque).max() > 10.0  # it does work against gravity
+    assert "ORACLE" in oracle.label
+
+
+def test_needed_torque_matches_closed_form(two_link):
+    """Fault-free, nominal, no friction: needed = |M a + C v + G| of the textbook two-link arm."""
+    plant = Plant(two_link)
+    ref = paper_reference(two_link.model)
+    req = torque_requirement(plant, ref, 2.0, dt=0.01)
+    for k in range(0, len(req.t), 17):
+        s = ref.sample(req.t[k])
+        tau = closed_form_M(s.q) @ s.a + closed_form_C(s.q, s.v) @ s.v + closed_form_G(s.q)
+        np.testing.assert_allclose(req.needed[k], np.abs(tau), rtol=1e-9)
+        np.testing.assert_allclose(req.margin[k], 1 - np.abs(tau) / 200.0, rtol=1e-9)
+
+
+def test_feasible_loe(two_link):
+    plant = _plant(two_link, [Fault(0, "loe", 1.0, effectiveness=0.7)])
+    f = assess(plant, paper_reference(two_link.model), 5.0, ENV, T_D)
+    assert isinstance(f, Feasibility)
+    assert f.feasible and 0 < f.margin < 1 and f.reason == "feasible"
+    assert f.oracle_tracked and f.oracle_ratio < 1e-3
+    assert f.dead_joints == ()
+
+
+def test_loe_005_on_gravity_loaded_joint_is_infeasible(two_link):
+    """Joint 1 holds ~50 N m against gravity; 5 % of 200 N m is 10 N m."""
+    plant = _plant(two_link, [Fault(0, "loe", 1.0, effectiveness=0.05)], perturbed=False)
+    ref = paper_reference(two_link.model)
+    f = assess(plant, ref, 5.0, ENV, T_D)
+    assert not f.feasible and f.margin < 0
+    assert f.limiting_joint == "joint1" and "joint1" in f.reason and f.limiting_time >= 1.0
+    # the margin from the closed form: 1 - max |tau_1| / (0.05 x 200) over t >= 1 s
+    ts = np.arange(1000, 5000) * 1e-3
+    tau1 = []
+    for t in ts:
+        s = ref.sample(t)
+        tau1.append((closed_form_M(s.q) @ s.a + closed_form_C(s.q, s.v) @ s.v + closed_form_G(s.q))[0])
+    assert f.margin == pytest.approx(1 - np.max(np.abs(tau1)) / 10.0, rel=1e-9)
+    assert f.oracle_tracked is None  # statically infeasible: the closed loop is not run
+
+
+def test_oracle_respects_torque_limits_when_infeasible(two_link):
+    plant = _plant(two_link, [Fault(0, "loe", 1.0, effectiveness=0.05)])
+    ref = paper_reference(two_link.model)
+    res = simulate(plant, OracleComputedTorque(plant), ref, ref.sample(0).q, ref.sample(0).v, 2.0)
+    assert np.all(np.abs(res.commanded_torque) <= plant.torque_limit)
+    assert np.abs(res.error[-1, 0]) > ENV  # and it cannot track
+
+
+def test_stuck_joint_2_leaves_joint_1_feasible(two_link):
+    plant = _plant(two_link, [Fault(1, "stuck", 1.5, value=2.0)])
+    ref = paper_reference(two_link.model)
+    f = assess(plant, ref, 5.0, ENV, T_D)
+    assert f.feasible and f.dead_joints == ("joint2",) and f.limiting_joint == "joint1"
+    assert f.oracle_tracked and f.oracle_ratio < 0.1
+    # the static check's passive joint 2 (Euler at 1 ms) and the ORACLE's closed loop (RK4) agree
+    req = torque_requirement(plant, ref, 5.0)
+    res = simulate(plant, OracleComputedTorque(plant), ref, ref.sample(0).q, ref.sample(0).v, 5.0)
+    k = np.arange(1600, 5000)
+    assert np.abs(res.q[k, 1] - res.q[1500, 1]).max() > 0.3  # joint 2 does swing
+    np.testing.assert_allclose(req.needed[k, 0], np.abs(res.commanded_torque[k, 0]), rtol=0.02, atol=0.5)
+
+
+def test_stuck_latched_command_known_to_oracle(two_link):
+    """A stuck actuator without a value latches the oracle's command; joint 1 still tracks."""
+    plant = _plant(two_link, [Fault(1, "stuck", 1.5)])
+    ref = paper_reference(two_link.model)
+    res = simulate(plant, OracleComputedTorque(plant), ref, ref.sample(0).q, ref.sample(0).v, 4.0)
+    assert res.completed and np.abs(res.error[3600:, 0]).max() < 1e-3
+    assert np.ptp(res.applied_torque[1501:, 1]) == 0.0  # held torque
+
+
+def test_jammed_joint_needed_torque_is_reduced_model_rnea(two_link):
+    """Joint 2 jammed at 1 s: joint 1 needs the RNEA of pin.buildReducedModel with joint 2 locked."""
+    plant = _plant(two_link, [Fault(1, "jammed", 1.0)], perturbed=False)
+    ref = paper_reference(two_link.model)
+    req = torque_requirement(plant, ref, 3.0)
+    q_lock = ref.sample(1.0).q
+    red = pin.buildReducedModel(plant.model, [2], q_lock)
+    rd = red.createData()
+    for k in (1000, 1700, 2999):
+        s = ref.sample(req.t[k])
+        tau = pin.rnea(red, rd, s.q[:1], s.v[:1], s.a[:1])
+        assert req.needed[k, 0] == pytest.approx(abs(tau[0]), rel=1e-9)
+        assert np.isnan(req.needed[k, 1]) and req.dead[k, 1]
+    f = assess(plant, ref, 5.0, ENV, T_D)
+    assert f.feasible and f.dead_joints == ("joint2",) and f.oracle_ratio < 1e-3
+
+
+def test_reference_outside_the_stops_is_infeasible(two_link):
+    two_link.model.upperPositionLimit[:] = [0.05, 1.0]  # the paper's joint 1 reference reaches 0.08 rad
+    plant = Plant(two_link)
+    f = assess(plant, paper_reference(two_link.model), 3.0, ENV, T_D)
+    assert not f.feasible and f.margin < 0 and "range" in f.reason and f.limiting_joint == "joint1"
+
+
+def test_assess_setup_on_paper_scenario():
+    from conftest import SCENARIOS
+
+    from ppgeneric.scenario import build, load_scenario
+
+    sc = load_scenario(SCENARIOS / "paper_2dof.toml")  # joint 1 LOE 0.7, joint 2 stuck at 2 N m, unlimited torque
+    sc = sc.model_copy(update={"simulation": sc.simulation.model_copy(update={"horizon": 4.0})})
+    f = assess_setup(build(sc))
+    assert f.feasible and f.dead_joints == ("joint2",)
+    rec = f.as_record()
+    assert rec["feasible"] is True and rec["dead_joints"] == "joint2" and rec["feasibility_margin"] == f.margin
