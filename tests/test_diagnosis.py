@@ -112,7 +112,9 @@ def test_estimator_converges_to_a_known_loss_of_effectiveness_on_a_scripted_exci
 
 def test_stuck_actuator_is_declared_dead_and_its_torque_estimated(two_link):
     reference = _exciting_reference(two_link)
-    plant = Plant(two_link, faults=FaultSchedule(2, [Fault(1, "stuck", 1.0, value=1.5)]))
+    # no stops: with them joint 2 hits its -pi stop at 1.95 s and the momentum residual reads the
+    # impact's impulse as an actuator offset (50.7 N m at 2 s; the diagnoser does not know the stops)
+    plant = Plant(two_link, faults=FaultSchedule(2, [Fault(1, "stuck", 1.0, value=1.5)]), hard_stops=False)
     ctl = _monitored(two_link)
     result = simulate(plant, ctl, reference, reference.sample(0.0).q, reference.sample(0.0).v, 2.0)
     decl = ctl.report()["diagnosis"]["declarations"]

@@ -269,3 +269,26 @@ def test_jammed_joint_in_closed_loop_has_exactly_zero_velocity(two_link):
     k0, k1 = 501, 1000
     assert np.all(res.v[k0:k1, 0] == 0.0) and np.all(res.q[k0:k1, 0] == res.q[k0, 0])
     assert np.abs(res.v[1100:, 0]).max() > 0.0
+
+
+def test_scenario_with_jammed_fault_and_restitution_builds_and_runs():
+    """``mode = "jammed"`` and ``[plant] restitution`` from a scenario; the joint is reported as lost."""
+    from conftest import SCENARIOS
+
+    from ppgeneric.api import run
+    from ppgeneric.scenario import load_scenario
+
+    sc = load_scenario(SCENARIOS / "paper_2dof.toml")
+    d = sc.model_dump()
+    sc = sc.model_copy(update={
+        "faults": [type(sc.faults[0])(joint="joint2", mode="jammed", start=0.3, end=0.6)],
+        "plant": sc.plant.model_copy(update={"restitution": 0.2}),
+        "simulation": sc.simulation.model_copy(update={"horizon": 1.0}),
+    })
+    assert d["plant"]["hard_stops"] is True
+    out = run(sc)
+    res = out.result
+    assert out.setup.plant.restitution == 0.2
+    assert np.all(res.v[301:600, 1] == 0.0)
+    lost = out.metrics["loss_of_actuation"]
+    assert lost and lost[0]["joint"] == "joint2" and lost[0]["modes"] == ["jammed"]

@@ -96,8 +96,8 @@ def test_sweep_file_errors_name_the_key_and_the_choices(tmp_path):
         sweep_from_dict({"name": "x", "base": str(BASE), "grid": {"T_dd": [1.0]}})
     with pytest.raises(ScenarioError, match=r"unknown controller 'nope'.*ctc.*rl_ppftc"):
         sweep_from_dict({"name": "x", "base": str(BASE), "grid": {"controllers": ["nope"]}})
-    with pytest.raises(ScenarioError, match=r"unknown fault mode.*'jammed'.*loe"):
-        sweep_from_dict({"name": "x", "base": str(BASE), "grid": {"faults": {"modes": ["jammed"]}}})
+    with pytest.raises(ScenarioError, match=r"unknown fault mode.*'melted'.*loe"):  # ("jammed" is a mode since issue 11)
+        sweep_from_dict({"name": "x", "base": str(BASE), "grid": {"faults": {"modes": ["melted"]}}})
     with pytest.raises(ScenarioError, match="no random axis is on"):
         sweep_from_dict({"name": "x", "base": str(BASE), "random": {"samples": 3}})
     with pytest.raises(ScenarioError, match="base: required key is missing"):
@@ -179,7 +179,9 @@ def _short(**controller) -> dict:
 
 
 def test_run_case_records_divergence_and_exceptions_without_raising():
-    rec = run_case({"id": "d", "scenario": _short(kind="pdg", omega=3000.0), "base_dir": str(BASE.parent), "success_bound": 1.0})
+    unstable = _short(kind="pdg", omega=3000.0)
+    unstable["plant"]["hard_stops"] = False  # with its stops the arm is slammed onto them and rests there: no runaway
+    rec = run_case({"id": "d", "scenario": unstable, "base_dir": str(BASE.parent), "success_bound": 1.0})
     assert rec["status"] == "diverged" and "diverged at t = " in rec["error"]
     assert rec["metrics"]["completed"] is False and rec["summary"]["success"] is False
     rec = run_case({"id": "f", "scenario": _short(kind="ppftc", rho0=1.2), "base_dir": str(BASE.parent), "success_bound": 1.0})
