@@ -100,7 +100,7 @@ def pre_torque(
         ar = -(k1 * z1[i] + 0.5 * A1 + U1) / varpi[i]
         alpha_raw[i] = ar
         al_i = ar
-        if use_brake:
+        if use_brake and math.isfinite(a_brake[i]):  # per joint: an unlimited joint has a_brake = inf
             vb = math.sqrt(2.0 * a_brake[i] * abs(e[i]))
             lo = vd[i] - vb
             hi = vd[i] + vb
@@ -189,7 +189,7 @@ def adapt(
                 dU = 0.0
                 for k in range(r1):
                     dU += dt * g_u1 * (Om1[k, i] * z1[i] - lam_u * WU1[k, i]) * Om1[k, i]
-                block = _sign(-dU) == _sign(alpha_raw[i])
+                block = _sign(-dU) == _sign(alpha_raw[i] - alpha[i])  # the saturated side
             if not block:
                 for k in range(r1):
                     WU1[k, i] += dt * g_u1 * (Om1[k, i] * z1[i] - lam_u * WU1[k, i])
@@ -300,7 +300,7 @@ def packed_pre(V, B, P, F, W1, W2, C1, C2, X1, X2, Om1, Om2):
             V[6, i] = -kappa * (HALF_PI - ainf) * sk1 / T_d
     if F[5] != 0:  # available deceleration from the nominal M0 diagonal and G0
         for i in range(n):
-            V[8, i] = P[19] * max(V[27, i] - abs(V[25, i]), 0.0) / V[26, i]
+            V[8, i] = P[19] * max(V[27, i] - abs(V[25, i]), 0.0) / V[26, i] if math.isfinite(V[27, i]) else math.inf
     pre_torque(
         V[0], V[1], V[2], V[3], V[4], V[5], V[6], P[3],
         C1, C2, P[14], P[15], W1[0], W1[2], W2[0], W2[2], V[20],

@@ -199,7 +199,9 @@ class RLPPFTC(Controller):
         else:
             vl = np.broadcast_to(np.asarray(velocity_limit, float), (n,)).copy()
         self.velocity_limit = vl
-        self._limited = bool(np.all(np.isfinite(self.torque_limit)))
+        #: per joint: braking needs a finite torque limit (issue 14: one unlimited joint no longer turns it off on all)
+        self._brakes = np.isfinite(self.torque_limit)
+        self._limited = bool(np.any(self._brakes))
         if backend not in ("auto", "numba", "numpy"):
             raise ValueError(f"backend must be 'auto', 'numba' or 'numpy', got {backend!r}")
         compiled_ok = isinstance(self.transformation, PredefinedTimeTan)
@@ -284,6 +286,11 @@ class RLPPFTC(Controller):
             "clamped": self._clamped_i8,
         }
 
+    def reset(self, t0: float, state: State, dt: float) -> None:
+        """Start a run afresh: initial weights, robust gain, belief, counters, and the control period ``dt`` [s]."""
+        super().reset(t0, state, dt)
+        self._alloc()
+
     def set_effectiveness(self, xi_hat: np.ndarray) -> None:
         self.xi_hat = np.clip(np.asarray(xi_hat, dtype=float), self.xi_min, 1.0)
         self._xi_changed = True
@@ -363,8 +370,9 @@ class RLPPFTC(Controller):
         alpha = alpha_raw
         if g.braking_limit and self._limited:
             M = dyn.mass(q)
-            a_b = g.braking_margin * np.maximum(self.torque_limit - np.abs(dyn.gravity(q)), 0.0) / np.diag(M)
-            vb = np.sqrt(2.0 * a_b * np.abs(e))
+            room = np.where(self._brakes, np.maximum(self.torque_limit - np.abs(dyn.gravity(q)), 0.0), 0.0)
+            a_b = g.braking_margin * room / np.diag(M)
+            vb = np.where(self._brakes, np.sqrt(2.0 * a_b * np.abs(e)), np.inf)
             alpha = np.clip(alpha, ref.v - vb, ref.v + vb)
         if g.velocity_saturation:
             alpha = np.clip(alpha, -self.velocity_limit, self.velocity_limit)
@@ -403,7 +411,7 @@ class RLPPFTC(Controller):
             if g.anti_windup and np.any(alpha_sat):
                 # alpha grows when U1 falls: block the direction that deepens the saturation
                 dU = column_dot(dW, Om1)
-                deepen = alpha_sat & (np.sign(-dU) == np.sign(alpha_raw))
+                deepen = alpha_sat & (np.sign(-dU) == np.sign(alpha_raw - alpha))  # the saturated side
                 dW[:, deepen] = 0.0
             self.W_U1 += dW
         dW = dt * g.gamma_u2 * (Om2 * z2[None, :] - g.lambda_u * self.W_U2)
