@@ -152,7 +152,7 @@ def test_missing_scenario_exits_2(tmp_path, capsys):
     assert "nope.toml" in capsys.readouterr().err
 
 
-def test_plotting_failure_leaves_no_metrics_json(tmp_path, monkeypatch):
+def test_plotting_failure_leaves_no_metrics_json(tmp_path, monkeypatch, capsys):
     path = _short_scenario(tmp_path, 2.0)
     out = tmp_path / "out"
     out.mkdir()
@@ -164,8 +164,14 @@ def test_plotting_failure_leaves_no_metrics_json(tmp_path, monkeypatch):
         raise RuntimeError("plotting crashed")
 
     monkeypatch.setattr(ppgeneric.report.plots, "plot_all", plot_all_then_fail)
-    with pytest.raises(RuntimeError, match="plotting crashed"):
-        main(["run", str(path), "--out", str(out), "--horizon", "0.2", "--no-progress"])
+    monkeypatch.delenv("PPGENERIC_TRACEBACK", raising=False)
+    # issue 14: an unexpected exception is no bare traceback: a one-line message, exit 1, the traceback in a file
+    assert main(["run", str(path), "--out", str(out), "--horizon", "0.2", "--no-progress"]) == 1
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "RuntimeError: plotting crashed" in err and "full traceback: " in err
+    written = Path(err.split("full traceback: ")[1])
+    assert written.parent == out and "plot_all_then_fail" in written.read_text()
+    written.unlink()
     assert not (out / "metrics.json").exists(), "an incomplete results folder must not have a metrics.json"
     assert (out / "tracking.png").is_file() and (out / "timeseries.csv").is_file()
     assert not list(out.glob(".*.tmp"))

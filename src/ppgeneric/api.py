@@ -12,7 +12,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from .report.results import compute_metrics, save_results
-from .scenario.schema import Scenario, Setup, build, load_scenario, scenario_from_dict, scenario_to_dict
+from .scenario.schema import Scenario, Setup, build, load_scenario, scenario_from_dict, scenario_to_dict, with_horizon
 from .simulate import SimulationResult, simulate
 
 
@@ -61,7 +61,7 @@ def run(
     """
     sc = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
     if horizon is not None:
-        sc = sc.model_copy(update={"simulation": sc.simulation.model_copy(update={"horizon": float(horizon)})})
+        sc = with_horizon(sc, horizon)  # the caps are checked again (issue 14)
     setup = build(sc, robot)
     result = run_setup(setup, progress=progress)
     if out is not None:

@@ -23,6 +23,8 @@ from typing import NamedTuple
 
 import numpy as np
 
+from .errors import ScenarioError
+
 HALF_PI = 0.5 * np.pi
 
 
@@ -199,7 +201,7 @@ class ExponentialFunnel(Transformation):
     def check_initial(self, e0: np.ndarray) -> None:
         bad = np.flatnonzero(np.abs(e0) >= self.rho0)
         if bad.size:
-            raise ValueError(
+            raise ScenarioError(  # a ValueError: bad input, reported in one line by the CLI
                 f"initial error {np.abs(e0)[bad]} of joint(s) {bad.tolist()} is outside the funnel "
                 f"rho0 = {self.rho0[bad]}: the classic funnel needs |e(0)| < rho0"
             )

@@ -137,6 +137,8 @@ def perturb_document(xml_path: str, perturbation: Perturbation) -> yourdfpy.URDF
             inertia = inertia * lp.inertia_scale
             origin[:3, 3] += origin[:3, :3] @ np.asarray(lp.com_offset, dtype=float)
         check_inertia(link.name, mass, inertia)
+        if not np.all(np.isfinite(origin)):
+            raise InvalidInertia(f"link {link.name!r}: centre of mass is not finite (com_offset NaN or inf?)")
         link.inertial = yourdfpy.Inertial(origin=origin, mass=mass, inertia=inertia)
     return doc
 

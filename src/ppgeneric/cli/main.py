@@ -12,7 +12,12 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import math
+import os
 import sys
+import tempfile
+import time
+import traceback
 from pathlib import Path
 
 from ..errors import PPGenericError
@@ -93,6 +98,17 @@ def cmd_run(args: argparse.Namespace) -> int:
     return 0 if r.result.completed else 3
 
 
+def _seconds(text: str) -> float:
+    """A finite time > 0 [s] (an argparse type)."""
+    try:
+        x = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not (math.isfinite(x) and x > 0):
+        raise argparse.ArgumentTypeError(f"must be a finite time > 0 s, got {text}")
+    return x
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="ppgeneric", description="RL-PPFTC and baselines on any URDF arm")
     sub = p.add_subparsers(dest="command")
@@ -102,7 +118,7 @@ def build_parser() -> argparse.ArgumentParser:
                    "from the model (default reference, perturbation, controller), what it assumed is printed and saved")
     r.add_argument("--controller", metavar="KIND", help="controller of a --robot run (default: rl_ppftc)")
     r.add_argument("--out", help="results folder (default: results/<scenario name>)")
-    r.add_argument("--horizon", type=float, help="override the simulated time [s]")
+    r.add_argument("--horizon", type=_seconds, help="override the simulated time [s]")
     r.add_argument("--no-progress", action="store_true", help="no progress bar")
     r.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     r.add_argument("--no-html", action="store_true", help="skip animation.html (the run as a static meshcat animation)")
@@ -126,9 +142,51 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     try:
         return args.func(args)
-    except PPGenericError as e:
-        print(f"ppgeneric: error: {e}", file=sys.stderr)
+    except PPGenericError as e:  # bad input: one line, exit 2
+        print(f"ppgeneric: error: {one_line(str(e))}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print("ppgeneric: interrupted", file=sys.stderr)
+        return 130
+    except Exception as e:  # a bug, not bad input: a short message, the traceback in a file
+        if os.environ.get("PPGENERIC_TRACEBACK"):
+            raise
+        where = write_traceback(e, getattr(args, "out", None))
+        print(f"ppgeneric: internal error: {type(e).__name__}: {one_line(str(e))[:300]} "
+              f"(a bug, please report it); full traceback: {where}", file=sys.stderr)
+        return 1
+
+
+def one_line(message: str) -> str:
+    """A possibly multi-line error message as one line (its lines joined by '; ')."""
+    parts = [p.strip() for p in message.splitlines() if p.strip()]
+    if len(parts) > 1 and parts[0].endswith(":"):
+        return parts[0] + " " + "; ".join(parts[1:])
+    return "; ".join(parts)
+
+
+def traceback_dir(out: str | os.PathLike | None = None) -> Path:
+    """Where a traceback is written: the results folder if it exists, else ``$XDG_CACHE_HOME/ppgeneric`` (``~/.cache``)."""
+    if out and Path(out).is_dir():
+        return Path(out)
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return Path(base) / "ppgeneric"
+
+
+def write_traceback(exc: BaseException, out: str | os.PathLike | None = None) -> str:
+    """Write the traceback of ``exc`` to a new file (mode 0600) and return its path (or why it could not be written)."""
+    text = "".join(traceback.format_exception(type(exc), exc, exc.__traceback__))
+    header = f"ppgeneric {' '.join(sys.argv[1:])}\n{time.strftime('%Y-%m-%dT%H:%M:%SZ', time.gmtime())}\n\n"
+    for folder in (traceback_dir(out), Path(tempfile.gettempdir())):
+        try:
+            folder.mkdir(parents=True, exist_ok=True)
+            fd, path = tempfile.mkstemp(prefix="traceback-", suffix=".txt", dir=folder)
+            with os.fdopen(fd, "w") as f:
+                f.write(header + text)
+            return path
+        except OSError:
+            continue
+    return "(not written: no writable folder)"
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -217,7 +217,7 @@ class DiagnosisParams(BaseModel):
     chain is something a real controller knows).
     """
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
     observer_gain: float = DiagnoserGains.observer_gain
     gamma_xi: float = DiagnoserGains.gamma_xi
     gamma_b: float = DiagnoserGains.gamma_b
@@ -239,7 +239,7 @@ class DiagnosisParams(BaseModel):
 class AccommodationParams(BaseModel):
     """How the diagnosis is used: ``xi_min`` and the optional offset compensation."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
     xi_min: float = 0.05
     offset_compensation: bool = False
 
@@ -247,7 +247,7 @@ class AccommodationParams(BaseModel):
 class OracleFault(BaseModel):
     """One fault the oracle is told (the fields of a scenario's ``[[faults]]``)."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
     joint: str
     mode: str
     start: float

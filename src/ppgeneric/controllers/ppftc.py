@@ -6,6 +6,7 @@ from dataclasses import replace
 
 import numpy as np
 
+from ..errors import ScenarioError
 from ..model import Robot
 from ..performance import ExponentialFunnel
 from ..reference import RefSample
@@ -58,6 +59,6 @@ class PPFTC(RLPPFTC):
             if bad.size:
                 names = self.robot.joint_names
                 what = ", ".join(f"joint {names[i]!r}: |e(0)| = {abs(e0[i]):.3g} rad >= rho0 = {rho0[i]:.3g} rad" for i in bad)
-                raise ValueError(f"PPFTC refuses to start: the initial error is outside its funnel ({what}); "
+                raise ScenarioError(f"PPFTC refuses to start: the initial error is outside its funnel ({what}); "
                                  "the classic funnel needs |e(0)| < rho0 (the predefined-time envelope of RL-PPFTC has no such limit)")
         return super().compute(t, state, ref)

@@ -6,6 +6,7 @@ call here; the scenario format, the CLI and the study pick it up.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, fields
 from typing import Any, Callable
 
@@ -24,7 +25,11 @@ from .rl_ppftc import PAPER_SWITCHES, RLPPFTC, RLPPFTCGains
 
 
 class _Params(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)  # no NaN or inf in any float (issue 14)
+
+
+#: Centres of one RBF network at most (``r1``, ``r2``); the same cap as ``ppgeneric.scenario.fields.MAX_RBF_CENTRES``.
+MAX_RBF_CENTRES = 1_000
 
 
 FloatOrList = float | list[float]
@@ -94,9 +99,11 @@ class RLPPFTCParams(_Params):
             elif want == "int":
                 ok = isinstance(val, int) and not isinstance(val, bool)
             else:
-                ok = isinstance(val, (int, float)) and not isinstance(val, bool)
+                ok = isinstance(val, (int, float)) and not isinstance(val, bool) and math.isfinite(val)
             if not ok:
-                raise ValueError(f"gain {name!r} must be a {want}, got {val!r}")
+                raise ValueError(f"gain {name!r} must be a {'finite ' if want == 'float' else ''}{want}, got {val!r}")
+            if name in ("r1", "r2") and val > MAX_RBF_CENTRES:
+                raise ValueError(f"gain {name!r}: at most {MAX_RBF_CENTRES:,} RBF centres (docs/input.md), got {val}")
         try:
             RLPPFTCGains(**v)
         except ValueError as e:

@@ -46,12 +46,43 @@ from ..model import Robot, load_robot
 from ..plant import LinkPerturbation, Perturbation, Plant
 from ..reference import CombinedReference, QuinticReference, Reference, SinusoidReference, paper_reference
 from ..sensors import Sensor
+from .fields import (
+    MAX_CONTROL_SAMPLES,
+    MAX_DELAY_STEPS,
+    MAX_FAULT_EVENTS,
+    MAX_JOINT_POSITION,
+    MAX_PLANT_STEPS,
+    MAX_SUBSTEPS,
+    FiniteFloat,
+    FloatList,
+    FloatOrList,
+    NonNegativeInt,
+    StrictInt,
+    StrictModel,
+)
 
-FloatOrList = float | list[float]
+#: Largest magnitude of an initial joint velocity [rad/s or m/s].
+MAX_JOINT_SPEED = 1e4
+#: Largest angular frequency of a reference term [rad/s].
+MAX_REFERENCE_OMEGA = 1e4
+
+_Model = StrictModel  # every section: unknown keys refused, no NaN/inf (scenario/fields.py)
 
 
-class _Model(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+def _positions(v, what: str = "joint positions"):
+    """Refuse positions beyond MAX_JOINT_POSITION (a value like 1e300 is no robot's)."""
+    if v is None or isinstance(v, str):
+        return v
+    flat = [abs(x) for row in v for x in row] if isinstance(v, list) and v and isinstance(v[0], list) else np.abs(np.ravel(v))
+    if len(flat) and max(flat) > MAX_JOINT_POSITION:
+        raise ValueError(f"{what} must be within +-{MAX_JOINT_POSITION:g} rad (or m), got {v}")
+    return v
+
+
+def _fault_mode(v: str) -> str:
+    if v not in MODES or v == "normal":
+        raise ValueError(f"unknown fault mode {v!r}; valid: {', '.join(m for m in MODES if m != 'normal')}")
+    return v
 
 
 # --------------------------------------------------------------------------- sections
@@ -60,8 +91,8 @@ class _Model(BaseModel):
 class RobotSection(_Model):
     source: str = Field(description="URDF path (relative to the scenario file) or example-robot-data name")
     locked_joints: list[str] | Literal["default"] = "default"
-    locked_positions: dict[str, float] = Field(default_factory=dict)
-    gravity: float = 9.81
+    locked_positions: dict[str, FiniteFloat] = Field(default_factory=dict)
+    gravity: FiniteFloat = 9.81
 
     @field_validator("gravity")
     @classmethod
@@ -72,9 +103,16 @@ class RobotSection(_Model):
 
 
 class LinkPerturbationSection(_Model):
-    mass_scale: float = 1.0
-    com_offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    inertia_scale: float = 1.0
+    mass_scale: FiniteFloat = 1.0
+    com_offset: tuple[FiniteFloat, FiniteFloat, FiniteFloat] = (0.0, 0.0, 0.0)
+    inertia_scale: FiniteFloat = 1.0
+
+    @field_validator("com_offset")
+    @classmethod
+    def _com(cls, v):
+        if max(abs(x) for x in v) > MAX_JOINT_POSITION:
+            raise ValueError(f"a centre-of-mass offset must be within +-{MAX_JOINT_POSITION:g} m, got {v}")
+        return v
 
     @field_validator("mass_scale", "inertia_scale")
     @classmethod
@@ -85,12 +123,12 @@ class LinkPerturbationSection(_Model):
 
 
 class PerturbationSection(_Model):
-    random_size: float = 0.0
-    seed: int = 0
+    random_size: FiniteFloat = 0.0
+    seed: NonNegativeInt = 0
     links: dict[str, LinkPerturbationSection] = Field(default_factory=dict)
     viscous: FloatOrList = 0.0
     coulomb: FloatOrList = 0.0
-    coulomb_velocity: float = 0.01
+    coulomb_velocity: FiniteFloat = 0.01
 
     @field_validator("random_size")
     @classmethod
@@ -128,16 +166,23 @@ class PlantSection(_Model):
 
 class DisturbanceSection(_Model):
     kind: Literal["paper", "constant", "sinusoid", "noise"]
-    scale: float = 0.7
+    scale: FiniteFloat = 0.7
     omega: FloatOrList = 0.1
     value: FloatOrList | None = None
     amplitude: FloatOrList | None = None
     phase: FloatOrList = 0.0
     offset: FloatOrList = 0.0
     rms: FloatOrList = 0.0
-    f_low: float = 0.1
-    f_high: float = 5.0
-    seed: int = 0
+    f_low: FiniteFloat = 0.1
+    f_high: FiniteFloat = 5.0
+    seed: NonNegativeInt = 0
+
+    @field_validator("rms")
+    @classmethod
+    def _rms(cls, v):
+        if np.any(np.asarray(v, dtype=float) < 0):
+            raise ValueError(f"an RMS must be >= 0 N m, got {v}")
+        return v
 
     @model_validator(mode="after")
     def _need(self):
@@ -153,19 +198,17 @@ class DisturbanceSection(_Model):
 class FaultSection(_Model):
     joint: str
     mode: str
-    start: float
-    end: float | None = None
-    effectiveness: float = 1.0
-    value: float | None = None
-    amplitude: float = 0.0
-    omega: float = 0.0
+    start: FiniteFloat
+    end: FiniteFloat | None = None
+    effectiveness: FiniteFloat = 1.0
+    value: FiniteFloat | None = None
+    amplitude: FiniteFloat = 0.0
+    omega: FiniteFloat = 0.0
 
     @field_validator("mode")
     @classmethod
     def _mode(cls, v: str) -> str:
-        if v not in MODES or v == "normal":
-            raise ValueError(f"unknown fault mode {v!r}; valid: {', '.join(m for m in MODES if m != 'normal')}")
-        return v
+        return _fault_mode(v)
 
     @model_validator(mode="after")
     def _check(self):
@@ -183,14 +226,14 @@ class FaultSection(_Model):
 class IntermittentSection(_Model):
     joint: str
     mode: str
-    seed: int = 0
-    rate: float = 0.5
-    mean_duration: float = 0.5
-    start_after: float = 0.0
-    effectiveness: float = 1.0
-    value: float | None = None
-    amplitude: float = 0.0
-    omega: float = 0.0
+    seed: NonNegativeInt = 0
+    rate: FiniteFloat = 0.5
+    mean_duration: FiniteFloat = 0.5
+    start_after: FiniteFloat = 0.0
+    effectiveness: FiniteFloat = 1.0
+    value: FiniteFloat | None = None
+    amplitude: FiniteFloat = 0.0
+    omega: FiniteFloat = 0.0
 
     @field_validator("rate", "mean_duration")
     @classmethod
@@ -199,26 +242,59 @@ class IntermittentSection(_Model):
             raise ValueError(f"must be > 0, got {v}")
         return v
 
+    @field_validator("mode")
+    @classmethod
+    def _mode(cls, v: str) -> str:
+        return _fault_mode(v)
+
+    @field_validator("start_after")
+    @classmethod
+    def _after(cls, v: float) -> float:
+        if v < 0:
+            raise ValueError(f"must be >= 0 s, got {v}")
+        return v
+
+    def expected_events(self, horizon: float) -> float:
+        """Expected number of onsets over ``horizon`` [s]: ``rate x (horizon - start_after)``."""
+        return self.rate * max(horizon - self.start_after, 0.0)
+
 
 class TermSection(_Model):
     joint: str
-    amplitude: float
-    omega: float
-    phase: float = 0.0
+    amplitude: FiniteFloat
+    omega: FiniteFloat
+    phase: FiniteFloat = 0.0
+
+    @field_validator("amplitude")
+    @classmethod
+    def _amp(cls, v: float) -> float:
+        return _positions(v, "an amplitude")
+
+    @field_validator("omega")
+    @classmethod
+    def _omega(cls, v: float) -> float:
+        if abs(v) > MAX_REFERENCE_OMEGA:
+            raise ValueError(f"must be within +-{MAX_REFERENCE_OMEGA:g} rad/s, got {v}")
+        return v
 
 
 class ReferenceSection(_Model):
     kind: Literal["paper", "sinusoid", "quintic"] = "sinusoid"
-    home: list[float] | None = None
-    offset: list[float] | None = None
+    home: FloatList | None = None
+    offset: FloatList | None = None
     terms: list[TermSection] = Field(default_factory=list)
-    waypoints: list[list[float]] = Field(default_factory=list)
-    durations: list[float] = Field(default_factory=list)
+    waypoints: list[FloatList] = Field(default_factory=list)
+    durations: FloatList = Field(default_factory=list)
+
+    @field_validator("home", "offset", "waypoints")
+    @classmethod
+    def _pos(cls, v):
+        return _positions(v)
 
     @model_validator(mode="after")
     def _check(self):
-        if self.durations and any(d <= 0 for d in self.durations):
-            raise ValueError("every quintic duration must be > 0 s")
+        if self.durations and any(d < 1e-3 for d in self.durations):
+            raise ValueError(f"every quintic duration must be > 0 s (at least 1 ms), got {self.durations}")
         if self.kind == "quintic" and len(self.waypoints) < 2:
             raise ValueError("a quintic reference needs at least 2 waypoints")
         if self.waypoints and len(self.durations) != len(self.waypoints) - 1:
@@ -227,9 +303,21 @@ class ReferenceSection(_Model):
 
 
 class InitialSection(_Model):
-    q: list[float] | None = None
-    error: list[float] | None = None
-    v: list[float] | Literal["reference"] = "reference"
+    q: FloatList | None = None
+    error: FloatList | None = None
+    v: FloatList | Literal["reference"] = "reference"
+
+    @field_validator("q", "error")
+    @classmethod
+    def _pos(cls, v):
+        return _positions(v)
+
+    @field_validator("v")
+    @classmethod
+    def _speed(cls, v):
+        if not isinstance(v, str) and v and max(abs(x) for x in v) > MAX_JOINT_SPEED:
+            raise ValueError(f"initial velocities must be within +-{MAX_JOINT_SPEED:g} rad/s (or m/s), got {v}")
+        return v
 
     @model_validator(mode="after")
     def _one(self):
@@ -239,7 +327,7 @@ class InitialSection(_Model):
 
 
 class ControllerSection(BaseModel):
-    model_config = ConfigDict(extra="allow")
+    model_config = ConfigDict(extra="allow", allow_inf_nan=False)  # the extras: validated by the controller's own model
     kind: str
 
     @field_validator("kind")
@@ -254,11 +342,11 @@ class ControllerSection(BaseModel):
 
 
 class SimulationSection(_Model):
-    horizon: float = 20.0
-    control_rate: float = 1000.0
-    substeps: int = 1
+    horizon: FiniteFloat = 20.0
+    control_rate: FiniteFloat = 1000.0
+    substeps: StrictInt = 1
     integrator: Literal["rk4", "euler"] = "rk4"
-    T_d: float = 2.0
+    T_d: FiniteFloat = 2.0
 
     @field_validator("horizon", "control_rate", "T_d")
     @classmethod
@@ -273,16 +361,31 @@ class SimulationSection(_Model):
     def _sub(cls, v: int) -> int:
         if v < 1:
             raise ValueError(f"must be >= 1, got {v}")
+        if v > MAX_SUBSTEPS:
+            raise ValueError(f"at most {MAX_SUBSTEPS} plant steps per control period (docs/input.md), got {v}")
         return v
+
+    @model_validator(mode="after")
+    def _sizes(self):
+        samples = self.horizon * self.control_rate
+        if samples < 1:
+            raise ValueError(f"horizon x control_rate = {samples:.3g}: a run needs at least one control sample")
+        if samples > MAX_CONTROL_SAMPLES:
+            raise ValueError(f"horizon x control_rate = {samples:.4g} control samples exceeds the cap of {MAX_CONTROL_SAMPLES:,} "
+                             "(every signal is recorded per sample; docs/input.md)")
+        if samples * self.substeps > MAX_PLANT_STEPS:
+            raise ValueError(f"horizon x control_rate x substeps = {samples * self.substeps:.4g} plant steps exceeds the cap of "
+                             f"{MAX_PLANT_STEPS:,} (docs/input.md)")
+        return self
 
 
 class SensorsSection(_Model):
     """What the controller measures (:class:`~ppgeneric.sensors.Sensor`); absent: the exact state."""
 
-    encoder_counts: int | None = Field(default=None, description="encoder counts per revolution (positions quantised); none: exact")
+    encoder_counts: StrictInt | None = Field(default=None, description="encoder counts per revolution (positions quantised); none: exact")
     velocity_noise: FloatOrList = Field(default=0.0, description="white noise std on measured velocity [rad/s]")
-    delay_steps: int = Field(default=0, description="measurement delay [control periods]")
-    seed: int = 0
+    delay_steps: StrictInt = Field(default=0, description="measurement delay [control periods]")
+    seed: NonNegativeInt = 0
 
     @field_validator("encoder_counts")
     @classmethod
@@ -303,11 +406,13 @@ class SensorsSection(_Model):
     def _delay(cls, v: int) -> int:
         if v < 0:
             raise ValueError(f"must be >= 0 control periods, got {v}")
+        if v > MAX_DELAY_STEPS:
+            raise ValueError(f"at most {MAX_DELAY_STEPS:,} control periods (docs/input.md), got {v}")
         return v
 
 
 class MetricsSection(_Model):
-    steady_from: float | None = Field(default=None, description="start of the steady window [s]; default T_d")
+    steady_from: FiniteFloat | None = Field(default=None, description="start of the steady window [s]; default T_d")
 
 
 class Scenario(_Model):
@@ -331,9 +436,25 @@ class Scenario(_Model):
     #: folder of the scenario file: relative URDF paths are resolved from here
     base_dir: str = "."
 
+    @model_validator(mode="after")
+    def _whole(self):
+        sf = self.metrics.steady_from
+        if sf is not None and sf < 0:
+            raise ValueError(f"metrics.steady_from = {sf} s must be >= 0 s")
+        check_fault_events(self, self.simulation.horizon)
+        return self
+
     @property
     def steady_from(self) -> float:
         return self.metrics.steady_from if self.metrics.steady_from is not None else self.simulation.T_d
+
+
+def check_fault_events(sc: "Scenario", horizon: float) -> None:
+    """Refuse more fault events than MAX_FAULT_EVENTS (listed + expected intermittent onsets over ``horizon``)."""
+    expected = len(sc.faults) + sum(f.expected_events(horizon) for f in sc.intermittent_faults)
+    if expected > MAX_FAULT_EVENTS:
+        raise ValueError(f"intermittent_faults: {expected:.4g} fault events expected over {horizon:g} s (faults + rate x "
+                         f"(horizon - start_after)) exceeds the cap of {MAX_FAULT_EVENTS:,} (docs/input.md)")
 
 
 # --------------------------------------------------------------------------- parsing
@@ -343,7 +464,7 @@ def _format_validation(err: ValidationError, where: str) -> str:
     lines = []
     for e in err.errors():
         key = ".".join(str(p) for p in e["loc"]) or "(top level)"
-        msg = e["msg"]
+        msg = e["msg"].removeprefix("Value error, ")
         if e["type"] == "extra_forbidden":
             msg = "unknown key"
         elif e["type"] == "missing":
@@ -384,10 +505,49 @@ def read_toml(path: str | Path, what: str = "scenario") -> dict:
         raise ScenarioError(f"{path} is not valid TOML: {e}") from None
 
 
+#: Top-level keys that only a study or a sweep file has (a scenario has ``robot`` and ``controller``).
+STUDY_KEYS = ("controllers", "fault_cases", "comparison", "T_d_sweep", "initial_conditions", "controller_params")
+SWEEP_KEYS = ("grid", "random", "override", "success")
+
+
+def file_kind(data: dict) -> str:
+    """``"scenario"``, ``"study"`` or ``"sweep"``, from a file's top-level keys (``"scenario"`` if unsure)."""
+    if "robot" in data or "controller" in data or "base" not in data:
+        return "scenario"
+    if any(k in data for k in STUDY_KEYS):
+        return "study"
+    if any(k in data for k in SWEEP_KEYS):
+        return "sweep"
+    return "scenario"
+
+
 def load_scenario(path: str | Path) -> Scenario:
-    """Read and validate a TOML scenario file."""
+    """Read and validate a TOML scenario file (a study or sweep file is refused, naming its command)."""
     path = Path(path)
-    return scenario_from_dict(read_toml(path), path.parent.resolve(), str(path))
+    data = read_toml(path)
+    kind = file_kind(data)
+    if kind != "scenario":
+        raise ScenarioError(f"{path} is a {kind} file (top-level keys: {', '.join(data)}), not a scenario: "
+                            f"run it with `ppgeneric {kind} {path}`")
+    sc = scenario_from_dict(data, path.parent.resolve(), str(path))
+    sf, h = sc.metrics.steady_from, sc.simulation.horizon
+    if sf is not None and sf > h:  # a file's own window; a shorter --horizon or a study's horizon may leave it empty
+        raise ScenarioError(f"invalid scenario {path}: metrics.steady_from = {sf:g} s must be within the horizon [0, {h:g}] s")
+    return sc
+
+
+def with_horizon(sc: Scenario, horizon: float, where: str = "--horizon") -> Scenario:
+    """``sc`` with another simulated time [s], the simulation caps and fault-event cap checked again."""
+    try:
+        sim = SimulationSection.model_validate({**sc.simulation.model_dump(), "horizon": horizon})
+    except ValidationError as e:
+        raise ScenarioError(_format_validation(e, where).replace("\n  ", " simulation.", 1)) from None
+    out = sc.model_copy(update={"simulation": sim})
+    try:
+        check_fault_events(out, sim.horizon)
+    except ValueError as e:
+        raise ScenarioError(f"{where}: {e}") from None
+    return out
 
 
 # --------------------------------------------------------------------------- building
@@ -494,6 +654,7 @@ def build_faults(sc: Scenario, robot: Robot) -> FaultSchedule:
     for k, f in enumerate(sc.intermittent_faults):
         j = _joint(robot, f.joint, f"intermittent_faults[{k}].joint")
         try:
+            check_fault_events(sc, sc.simulation.horizon)
             faults += intermittent_faults(j, f.mode, sc.simulation.horizon, f.seed, f.rate, f.mean_duration, f.start_after,
                                           effectiveness=f.effectiveness, value=f.value, amplitude=f.amplitude, omega=f.omega)
         except ValueError as e:
@@ -522,6 +683,21 @@ def torque_limit_of(sc: Scenario, robot: Robot) -> np.ndarray | None:
     return _vec(lim, robot.nv, "plant.torque_limit")
 
 
+def _check_initial(sc: Scenario, robot: Robot, q0: np.ndarray, v0: np.ndarray) -> None:
+    """The initial state against the robot: finite, and inside the limits of every bounded joint."""
+    key = "initial.q" if sc.initial.q is not None else "initial.error" if sc.initial.error is not None else "initial (the reference at t = 0)"
+    if not (np.all(np.isfinite(q0)) and np.all(np.isfinite(v0))):
+        raise ScenarioError(f"{key}: the initial state is not finite (q0 = {q0.tolist()}, v0 = {v0.tolist()})")
+    lower, upper, bounded = robot.position_bounds()
+    tangent = pin.difference(robot.model, pin.neutral(robot.model), q0)
+    tol = 1e-9
+    outside = np.flatnonzero(bounded & ((tangent < lower - tol) | (tangent > upper + tol)))
+    if outside.size:
+        names = robot.joint_names
+        what = ", ".join(f"{names[i]} = {tangent[i]:.4g} not in [{lower[i]:.4g}, {upper[i]:.4g}]" for i in outside)
+        raise ScenarioError(f"{key}: the initial position is outside the joint limits ({what}) [rad or m]")
+
+
 def build(sc: Scenario, robot: Robot | None = None) -> Setup:
     """Build the robot, plant, controller, reference and initial state of a scenario."""
     robot = robot or build_robot(sc)
@@ -548,6 +724,7 @@ def build(sc: Scenario, robot: Robot | None = None) -> Setup:
     else:
         q0 = ref0.q.copy()
     v0 = ref0.v.copy() if sc.initial.v == "reference" else _vec(sc.initial.v, n, "initial.v")
+    _check_initial(sc, robot, q0, v0)
     spec = REGISTRY[sc.controller.kind]
     params = spec.params.model_validate(sc.controller.params())
     ctx = {"T_d": sc.simulation.T_d, "torque_limit": lim, "home": reference.home}
