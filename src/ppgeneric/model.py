@@ -8,8 +8,13 @@ limits, with the conventions ppgeneric uses everywhere:
   (errors, torques) in the tangent space ``R^nv``; errors are
   ``pin.difference(q_d, q)`` and integration is ``pin.integrate``, so arms
   with continuous joints (``nq != nv``, e.g. Kinova) work unchanged;
-- a URDF is first read as a document by yourdfpy, which gives a clear error
-  for a malformed file before Pinocchio sees it;
+- a URDF is first parsed safely (lxml without entity expansion, DTD loading
+  or network access; a document that declares entities is refused) and read as
+  a document by yourdfpy, and its physics is checked (:func:`check_urdf_physics`:
+  finite inertials, mass >= 0, inertia positive semi-definite and satisfying the
+  triangle inequality, non-zero joint axes, finite limits with lower <= upper),
+  so that a malformed or physically impossible file gets a clear error naming
+  the link or joint before Pinocchio sees it;
 - ``package://NAME/...`` paths are resolved by searching upwards from the URDF
   for a folder called NAME, plus any ``package_dirs`` given.
 """
@@ -21,16 +26,21 @@ import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Sequence
-from xml.etree import ElementTree
-
 import numpy as np
 import pinocchio as pin
 import yourdfpy
+from lxml import etree
 
 from .errors import FloatingBaseError, JointNotFound, URDFError
 
 #: Gravity of the paper [m/s^2]; Pinocchio's default is 9.81.
 PAPER_GRAVITY = 9.8
+
+#: Largest URDF file read [bytes].
+MAX_URDF_BYTES = 50 * 1024 * 1024
+#: Relative tolerance of the inertia checks (positive semi-definite, triangle inequality),
+#: times the largest principal moment: CAD exports round their moments.
+INERTIA_TOLERANCE = 1e-6
 
 #: Joint-name fragments locked by default for arms nobody wrote a scenario for.
 GRIPPER_WORDS = ("finger", "gripper", "hand", "head", "jaw", "claw")
@@ -146,26 +156,132 @@ class Robot:
 # ---------------------------------------------------------------------------
 
 
-def read_urdf_document(path: str | os.PathLike) -> yourdfpy.URDF:
-    """Read and check a URDF with yourdfpy, raising :class:`URDFError` with the reason.
+def _safe_xml(path: Path) -> etree._Element:
+    """The URDF's root element, parsed strictly and safely (no recovery, no entities, no DTD, no network)."""
+    if path.stat().st_size > MAX_URDF_BYTES:
+        raise URDFError(f"{path} is not a valid URDF: larger than {MAX_URDF_BYTES // (1024 * 1024)} MiB")
+    parser = etree.XMLParser(resolve_entities=False, no_network=True, load_dtd=False, dtd_validation=False,
+                             huge_tree=False, recover=False, remove_blank_text=True)
+    try:
+        tree = etree.parse(str(path), parser)
+    except etree.XMLSyntaxError as e:
+        raise URDFError(f"{path} is not a valid URDF: malformed XML: {e}") from None
+    dtd = tree.docinfo.internalDTD
+    if dtd is not None and (list(dtd.iterentities()) or list(dtd.elements())):
+        raise URDFError(f"{path} is not a valid URDF: it declares XML entities or a DTD (<!DOCTYPE ... [<!ENTITY ...]>); "
+                        "refused, entities are not expanded")
+    root = tree.getroot()
+    if root is None or root.tag != "robot":
+        raise URDFError(f"{path} is not a valid URDF: the root element is <{getattr(root, 'tag', None)}>, not <robot>")
+    for node in root.iter():
+        if isinstance(node, etree._Entity):
+            raise URDFError(f"{path} is not a valid URDF: it uses the XML entity {node.text!r}; refused, entities are not expanded")
+    etree.strip_tags(root, etree.Comment)
+    etree.cleanup_namespaces(root)
+    return root
 
-    Checks: the file exists, parses as XML with a ``<robot>`` root, has at least
-    one actuated (non-fixed) joint, and no floating or planar joint (a floating
-    base is out of scope for ppgeneric).
+
+def load_urdf_document(path: str | os.PathLike) -> yourdfpy.URDF:
+    """The URDF at ``path`` as a yourdfpy document, parsed safely (never with yourdfpy's ``recover=True`` fallback).
+
+    :class:`URDFError` with the reason for a missing, malformed or entity-declaring file.
     """
     path = Path(path)
     if not path.is_file():
         raise URDFError(f"URDF file not found: {path}")
-    try:  # strict parse first: yourdfpy silently recovers from malformed XML
-        ElementTree.parse(path)
-    except ElementTree.ParseError as e:
-        raise URDFError(f"{path} is not a valid URDF: malformed XML: {e}") from e
+    root = _safe_xml(path)
     try:
-        doc = yourdfpy.URDF.load(
-            str(path), build_scene_graph=False, load_meshes=False, load_collision_meshes=False
-        )
-    except Exception as e:  # yourdfpy/lxml raise many types; wrap them all
-        raise URDFError(f"{path} is not a valid URDF: {type(e).__name__}: {e}") from e
+        robot = yourdfpy.URDF._parse_robot(xml_element=root)
+        return yourdfpy.URDF(robot=robot, build_scene_graph=False, load_meshes=False, load_collision_meshes=False,
+                             mesh_dir=str(path.parent))
+    except Exception as e:  # yourdfpy raises many types on a bad attribute; wrap them all
+        raise URDFError(f"{path} is not a valid URDF: {type(e).__name__}: {e}") from None
+
+
+def _floats(values, what: str) -> np.ndarray:
+    try:
+        return np.asarray(values, dtype=float)
+    except (TypeError, ValueError):
+        raise URDFError(f"{what}: not a number ({values!r})") from None
+
+
+def check_urdf_physics(doc: yourdfpy.URDF, where: str = "URDF") -> list[str]:
+    """Refuse a URDF whose inertials, axes or limits are not physical; return the links without mass.
+
+    Every ``<inertial>``: origin, mass and inertia finite, mass >= 0, rotational
+    inertia positive semi-definite and its principal moments satisfying the
+    triangle inequality ``I1 + I2 >= I3`` (both up to :data:`INERTIA_TOLERANCE`
+    of the largest moment). A point mass (mass > 0, zero rotational inertia) and a
+    link without ``<inertial>`` are accepted: that is the documented point-mass
+    case (the plant then refuses to *perturb* that link; ``ppgeneric run --robot``
+    runs the nominal plant and says so). Every revolute, continuous and prismatic
+    joint: origin and axis finite, axis non-zero, limits finite or absent,
+    ``lower <= upper``, effort and velocity >= 0.
+    If no link has mass, the model is kinematic-only: refused, naming the links.
+    """
+    massless: list[str] = []
+    for link in doc.robot.links:
+        inertial = link.inertial
+        what = f"{where}: link {link.name!r}"
+        if inertial is None:
+            massless.append(link.name)
+            continue
+        mass = 0.0 if inertial.mass is None else float(_floats(inertial.mass, what + " mass"))
+        if not np.isfinite(mass) or mass < 0:
+            raise URDFError(f"{what}: mass must be finite and >= 0 kg, got {mass}")
+        if inertial.origin is not None and not np.all(np.isfinite(_floats(inertial.origin, what + " inertial origin"))):
+            raise URDFError(f"{what}: the centre of mass (inertial origin) is not finite")
+        inertia = np.zeros((3, 3)) if inertial.inertia is None else _floats(inertial.inertia, what + " inertia").reshape(3, 3)
+        if not np.all(np.isfinite(inertia)):
+            raise URDFError(f"{what}: the rotational inertia is not finite ({inertia.ravel().tolist()})")
+        eig = np.linalg.eigvalsh(0.5 * (inertia + inertia.T))
+        tol = INERTIA_TOLERANCE * max(abs(float(eig[-1])), abs(float(eig[0])), 1e-300)
+        if eig[0] < -tol:
+            raise URDFError(f"{what}: the rotational inertia is not positive semi-definite (principal moments {eig.tolist()} kg m^2)")
+        if eig[0] + eig[1] < eig[2] - tol:
+            raise URDFError(f"{what}: principal moments {eig.tolist()} kg m^2 violate the triangle inequality I1 + I2 >= I3")
+        if mass == 0:
+            massless.append(link.name)
+    for joint in doc.robot.joints:
+        what = f"{where}: joint {joint.name!r}"
+        if joint.origin is not None and not np.all(np.isfinite(_floats(joint.origin, what + " origin"))):
+            raise URDFError(f"{what}: the origin is not finite")
+        if joint.type not in ("revolute", "continuous", "prismatic"):
+            continue
+        axis = _floats(joint.axis if joint.axis is not None else [1.0, 0.0, 0.0], what + " axis")
+        if axis.shape != (3,) or not np.all(np.isfinite(axis)):
+            raise URDFError(f"{what}: the axis must be 3 finite numbers, got {axis.tolist()}")
+        if np.linalg.norm(axis) < 1e-9:
+            raise URDFError(f"{what}: the axis is zero ({axis.tolist()}); a joint needs a direction")
+        lim = joint.limit
+        if lim is not None:
+            for name in ("lower", "upper", "effort", "velocity"):
+                x = getattr(lim, name)
+                if x is not None and not np.isfinite(float(x)):
+                    raise URDFError(f"{what}: limit {name} must be finite or absent, got {x}")
+            for name in ("effort", "velocity"):
+                x = getattr(lim, name)
+                if x is not None and float(x) < 0:
+                    raise URDFError(f"{what}: limit {name} must be >= 0, got {x}")
+            if joint.type != "continuous" and lim.lower is not None and lim.upper is not None and float(lim.lower) > float(lim.upper):
+                raise URDFError(f"{what}: limit lower = {lim.lower} > upper = {lim.upper}")
+    if len(massless) == len(doc.robot.links):
+        raise URDFError(f"{where} is a kinematic-only model: no link has mass or inertia (links {massless} have no <inertial> "
+                        "or zero mass); a dynamics simulation needs the mass and inertia of the moving links")
+    return massless
+
+
+def read_urdf_document(path: str | os.PathLike) -> yourdfpy.URDF:
+    """Read and check a URDF, raising :class:`URDFError` with the reason.
+
+    Checks: the file exists, parses safely as XML with a ``<robot>`` root
+    (:func:`load_urdf_document`), its inertials, axes and limits are physical
+    (:func:`check_urdf_physics`), it has at least one actuated (non-fixed)
+    joint, and no floating or planar joint (a floating base is out of scope
+    for ppgeneric).
+    """
+    path = Path(path)
+    doc = load_urdf_document(path)
     if doc.robot is None:
         raise URDFError(f"{path} is not a valid URDF: no <robot> element")
     kinds = {j.name: j.type for j in doc.robot.joints}
@@ -177,6 +293,7 @@ def read_urdf_document(path: str | os.PathLike) -> yourdfpy.URDF:
         )
     if not any(k in ("revolute", "continuous", "prismatic") for k in kinds.values()):
         raise URDFError(f"{path} has no actuated joint (all joints are fixed); nothing to control")
+    check_urdf_physics(doc, str(path))
     return doc
 
 
@@ -390,6 +507,8 @@ __all__ = [
     "load_example_robot",
     "load_robot",
     "load_urdf",
+    "load_urdf_document",
+    "check_urdf_physics",
     "lock_joints",
     "model_from_urdf_xml",
     "read_urdf_document",

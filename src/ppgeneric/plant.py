@@ -27,7 +27,7 @@ import yourdfpy
 from .disturbances import Disturbance, ZeroDisturbance
 from .errors import InvalidInertia, JointNotFound
 from .faults import FaultSchedule
-from .model import Robot, lock_joints, model_from_urdf_xml
+from .model import Robot, load_urdf_document, lock_joints, model_from_urdf_xml
 
 # ---------------------------------------------------------------------------
 # Inertial perturbation
@@ -106,7 +106,7 @@ def _inertia_matrix(inertial: yourdfpy.Inertial) -> np.ndarray:
 
 def perturb_document(xml_path: str, perturbation: Perturbation) -> yourdfpy.URDF:
     """The URDF document with each link's inertial parameters perturbed and checked."""
-    doc = yourdfpy.URDF.load(xml_path, build_scene_graph=False, load_meshes=False, load_collision_meshes=False)
+    doc = load_urdf_document(xml_path)  # parsed safely, as the nominal model was
     links = {link.name: link for link in doc.robot.links}
     for name in perturbation.links:
         if name not in links:
@@ -172,7 +172,7 @@ def build_true_model(robot: Robot, perturbation: Perturbation) -> TruePlantModel
         model.upperPositionLimit = robot.model.upperPositionLimit.copy()
         return TruePlantModel(model, xml)
     if np.any(np.asarray(perturbation.viscous) != 0) or np.any(np.asarray(perturbation.coulomb) != 0):
-        doc = yourdfpy.URDF.load(str(robot.urdf_path), build_scene_graph=False, load_meshes=False)
+        doc = load_urdf_document(robot.urdf_path)
         _write_friction(doc, robot, perturbation)
         xml = _xml_text(doc)
     return TruePlantModel(model, xml)

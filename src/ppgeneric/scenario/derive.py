@@ -116,7 +116,7 @@ def mid_range_home(robot: Robot) -> np.ndarray:
 
 def _mass(model: pin.Model, q: np.ndarray, data: pin.Data | None = None) -> np.ndarray:
     data = data or model.createData()
-    M = pin.crba(model, data, q)
+    M = np.array(pin.crba(model, data, q)).reshape(model.nv, model.nv)  # 1 x 1 for a single joint
     return np.triu(M) + np.triu(M, 1).T
 
 
@@ -168,7 +168,8 @@ class Conditioning:
         q = pin.integrate(self.model, self.neutral, np.asarray(home, dtype=float))
         if self.criterion == "mass":
             return float(np.linalg.cond(_mass(self.model, q, self.data)))
-        J = pin.computeFrameJacobian(self.model, self.data, q, self.frame, pin.LOCAL_WORLD_ALIGNED).copy()
+        # reshape: Pinocchio returns a single-joint arm's 6 x 1 Jacobian as a vector
+        J = np.array(pin.computeFrameJacobian(self.model, self.data, q, self.frame, pin.LOCAL_WORLD_ALIGNED)).reshape(6, self.model.nv)
         J[:3] /= self.reach
         s = np.linalg.svd(J, compute_uv=False)
         k = min(6, self.model.nv)
@@ -556,6 +557,13 @@ def derive_scenario(
     lower, upper, bounded, rng = bounded_joints(robot)
     home = mid_range_home(robot)
     massless = massless_joints(robot, pin.integrate(robot.model, pin.neutral(robot.model), home))
+    if massless and len(massless) == robot.nv:  # issue 14: say so instead of "locking leaves no actuated joint"
+        from ..model import check_urdf_physics, load_urdf_document
+
+        links = check_urdf_physics(load_urdf_document(robot.urdf_path), str(robot.urdf_path))
+        raise PPGenericError(f"{source}: no actuated joint moves any mass (joints {massless}; links without mass or inertia: "
+                             f"{links}): a dynamics simulation needs the mass and inertia of the moving links "
+                             "(a kinematic-only model?)")
     if massless:
         locked = locked + massless
         positions = {n: float(home[robot.joint_index(n)]) for n in massless}
