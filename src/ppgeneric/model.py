@@ -191,7 +191,8 @@ def load_urdf_document(path: str | os.PathLike) -> yourdfpy.URDF:
         raise URDFError(f"URDF file not found: {path}")
     root = _safe_xml(path)
     try:
-        robot = yourdfpy.URDF._parse_robot(xml_element=root)
+        with np.errstate(invalid="ignore", over="ignore"):  # a NaN origin: refused by check_urdf_physics, quietly
+            robot = yourdfpy.URDF._parse_robot(xml_element=root)
         return yourdfpy.URDF(robot=robot, build_scene_graph=False, load_meshes=False, load_collision_meshes=False,
                              mesh_dir=str(path.parent))
     except Exception as e:  # yourdfpy raises many types on a bad attribute; wrap them all

@@ -731,7 +731,10 @@ def build(sc: Scenario, robot: Robot | None = None) -> Setup:
     sensor = None
     if sc.sensors is not None:
         s_ = sc.sensors
-        sensor = Sensor(robot, s_.encoder_counts, _vec(s_.velocity_noise, n, "sensors.velocity_noise"), s_.delay_steps, s_.seed)
+        try:
+            sensor = Sensor(robot, s_.encoder_counts, _vec(s_.velocity_noise, n, "sensors.velocity_noise"), s_.delay_steps, s_.seed)
+        except ValueError as e:  # ScenarioError included: it names its key already
+            raise e if isinstance(e, ScenarioError) else ScenarioError(f"sensors: {e}") from None
         ctx["measurement_delay_steps"] = s_.delay_steps
     ctx["diagnosis"] = sc.diagnosis
     if getattr(params, "faults", None) == "scenario":  # only the labelled oracle asks: a copy, as plain data
@@ -743,7 +746,11 @@ def build(sc: Scenario, robot: Robot | None = None) -> Setup:
         controller = spec.factory(robot, params, ctx)
     except (ValueError, TypeError, PPGenericError) as e:  # TypeError: e.g. a gain given as a string
         raise ScenarioError(f"controller: {e}") from None
-    controller = attach_diagnosis(controller, robot, sc.diagnosis, ctx)
+    try:
+        controller = attach_diagnosis(controller, robot, sc.diagnosis, ctx)
+    except (ValueError, TypeError, PPGenericError) as e:
+        key = "diagnosis" if sc.diagnosis is not None else "controller.diagnosis"
+        raise ScenarioError(f"{key}: {e}") from None
     return Setup(
         scenario=sc,
         robot=robot,
