@@ -236,3 +236,64 @@ def test_unexpected_exception_is_one_line_and_a_traceback_file(tmp_path, capsys,
 
 def test_registry_and_fields_share_the_rbf_cap():
     assert MAX_RBF_CENTRES == fields.MAX_RBF_CENTRES
+
+
+# --------------------------------------------------------------------------- simulation-time guards
+
+
+class _Scripted:
+    """A duck-typed controller: returns ``command(k)`` at step k, or raises what it returns if an exception."""
+
+    name = "scripted"
+
+    def __init__(self, n, command):
+        self.n, self.command, self.k = n, command, 0
+
+    def reset(self, t0, state, dt):
+        self.k = 0
+
+    def compute(self, t, state, ref):
+        out = self.command(self.k)
+        self.k += 1
+        if isinstance(out, BaseException):
+            raise out
+        return np.asarray(out, dtype=float)
+
+    def telemetry(self):
+        return {}
+
+    def report(self):
+        return {}
+
+
+@pytest.mark.parametrize("command, reason", [
+    (lambda k: np.array([NAN, 0.0]) if k == 3 else np.zeros(2), "command is NaN or inf"),
+    (lambda k: np.array([0.0, INF]) if k == 3 else np.zeros(2), "command is NaN or inf"),
+    (lambda k: ZeroDivisionError("division by zero") if k == 3 else np.zeros(2), "ZeroDivisionError"),
+    (lambda k: np.array([1e300, 0.0]), "NaN or inf"),  # the plant's state overflows
+])
+def test_non_finite_command_or_state_is_a_recorded_divergence(two_link, command, reason):
+    from ppgeneric.plant import Plant
+    from ppgeneric.reference import paper_reference
+    from ppgeneric.simulate import simulate
+
+    ref = paper_reference(two_link.model)
+    r0 = ref.sample(0.0)
+    result = simulate(Plant(two_link, torque_limit=np.inf), _Scripted(2, command), ref, r0.q, r0.v, 0.05)
+    assert not result.completed and reason in result.divergence.reason, result.divergence
+    assert result.divergence.joint in ("joint1", "joint2")
+    # the state recorded is finite; a non-finite command is recorded only at the sample the divergence names
+    assert np.all(np.isfinite(result.error))
+    assert np.all(np.isfinite(result.commanded_torque[:-1]))
+    if result.t.size and not np.all(np.isfinite(result.commanded_torque[-1])):
+        assert result.divergence.t == pytest.approx(result.t[-1]) and "command" in result.divergence.reason
+
+
+def test_huge_initial_state_via_the_api_is_a_divergence_not_a_zero_division(two_link):
+    from ppgeneric.controllers.rl_ppftc import RLPPFTC
+    from ppgeneric.plant import Plant
+    from ppgeneric.reference import paper_reference
+    from ppgeneric.simulate import simulate
+
+    result = simulate(Plant(two_link), RLPPFTC(two_link), paper_reference(two_link.model), np.array([1e300, 0.0]), np.zeros(2), 0.05)
+    assert not result.completed or np.all(np.isfinite(result.commanded_torque))

@@ -196,7 +196,13 @@ def simulate(
         t = k * control_dt
         ref = reference.sample(t)
         qm, vm = meas(t, q, v)
-        u = controller.compute(t, State(qm, vm), ref)
+        try:
+            u = controller.compute(t, State(qm, vm), ref)
+        except ArithmeticError as exc:  # e.g. a compiled kernel dividing by an envelope gain that underflowed to 0
+            err = np.abs(q - ref.q) if flat else np.abs(pin.difference(model, ref.q, q))
+            j = int(np.argmax(np.where(np.isfinite(err), err, np.inf)))
+            divergence = Divergence(t, names[j], f"the controller failed on this state ({type(exc).__name__}: {exc})")
+            break
         tau = plant.actuate(t, u)
         d_now = plant.disturbance(t)
         rec["t"][k] = t
