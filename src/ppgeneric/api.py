@@ -20,6 +20,7 @@ from .scenario.schema import (
     run_setup,
     scenario_from_dict,
     scenario_to_dict,
+    with_horizon,
 )
 from .simulate import SimulationResult
 
@@ -68,7 +69,7 @@ def run(
     """
     sc = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
     if horizon is not None:
-        sc = sc.model_copy(update={"simulation": sc.simulation.model_copy(update={"horizon": float(horizon)})})
+        sc = with_horizon(sc, horizon)  # the caps are checked again (issue 14)
     setup = build(sc, robot)
     result = run_setup(setup, progress=progress)
     if out is not None:

@@ -34,9 +34,9 @@ FloatOrList = float | list[float]
 
 
 class Params(BaseModel):
-    """Base of every controller's parameter model: unknown keys are refused."""
+    """Base of every controller's parameter model: unknown keys are refused, and NaN or inf in any float."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
 
 
 _Params = Params  # the name the built-in modules used
