@@ -292,3 +292,14 @@ def test_scenario_with_jammed_fault_and_restitution_builds_and_runs():
     assert np.all(res.v[301:600, 1] == 0.0)
     lost = out.metrics["loss_of_actuation"]
     assert lost and lost[0]["joint"] == "joint2" and lost[0]["modes"] == ["jammed"]
+
+
+def test_initial_state_outside_the_stops_is_refused_naming_the_joint(two_link):
+    from ppgeneric.reference import paper_reference
+
+    plant = Plant(_two_link())
+    with pytest.raises(ValueError, match=r"joint 'joint2' at 1\.5 is outside its stops \[-1, 1\]"):
+        simulate(plant, ComputedTorque(two_link), paper_reference(two_link.model), np.array([0.0, 1.5]), np.zeros(2), 0.1)
+    res = simulate(Plant(_two_link(), hard_stops=False), ComputedTorque(two_link), paper_reference(two_link.model),
+                   np.array([0.0, 1.5]), np.zeros(2), 0.1)
+    assert res.completed

@@ -29,8 +29,8 @@ constraints of the same kind, a set ``S`` of joints held at ``v_S = 0``:
   solved as a small active-set LCP), a jam only at its fault's end.
 
 ``M^-1`` is Pinocchio's ``computeMinverse`` (armature included). None of this
-runs while no joint touches a stop and none is jammed: then a step is the
-plain ABA step, bitwise.
+runs while no joint reaches a stop and none is jammed: then a step is the
+plain ABA step, bitwise, plus one vector test of the result against the stops.
 """
 
 from __future__ import annotations
@@ -316,6 +316,11 @@ class Plant:
             self.stop_v, self._stop_q = _NO_JOINTS, _NO_JOINTS
             self.stop_lower, self.stop_upper = np.zeros(0), np.zeros(0)
         self._has_stops = bool(self.stop_v.size)
+        # the stops over the whole configuration vector (+-inf elsewhere): no fancy index per step
+        self._q_lower = np.full(self.model.nq, -np.inf)
+        self._q_upper = np.full(self.model.nq, np.inf)
+        self._q_lower[self._stop_q] = self.stop_lower
+        self._q_upper[self._stop_q] = self.stop_upper
         self._lower_triangle = np.tril_indices(n, -1)
         #: number of stop impacts and jam engagements so far (diagnostics)
         self.impacts = 0
@@ -361,8 +366,10 @@ class Plant:
         one plain RK4 or Euler step.
         """
         locked = self.faults.locked_joints(t) if self.faults.has_locking else _NO_JOINTS
-        if locked.size or (self._has_stops and self._touching(q)):
+        if locked.size:
             return self._constrained_step(t, q, v, tau, dt, integrator, locked)
+        # A joint resting on a stop (or hitting one) shows as a free step that ends beyond it:
+        # then the step is redone from (q, v) with the stop. One test per step, no Pinocchio call.
         q_next, v_next = self._step(t, q, v, tau, dt, integrator, None)
         if self._has_stops and self._beyond(q_next):
             return self._constrained_step(t, q, v, tau, dt, integrator, locked)
@@ -418,13 +425,19 @@ class Plant:
         W = self.inverse_mass(q)
         return np.linalg.solve(W[np.ix_(locked, locked)], -a[locked])
 
-    def _touching(self, q: np.ndarray) -> bool:
-        qs = q[self._stop_q]
-        return bool(np.any(qs >= self.stop_upper) or np.any(qs <= self.stop_lower))
+    def outside_stops(self, q: np.ndarray, tol: float = 1e-9) -> list[tuple[str, float, float, float]]:
+        """``(joint, position, lower, upper)`` of every joint of ``q`` beyond its stops by more than ``tol``."""
+        names = self.robot.joint_names
+        out = []
+        for k, i in enumerate(self.stop_v):
+            x = float(q[self._stop_q[k]])
+            if x > self.stop_upper[k] + tol or x < self.stop_lower[k] - tol:
+                out.append((names[i], x, float(self.stop_lower[k]), float(self.stop_upper[k])))
+        return out
 
     def _beyond(self, q: np.ndarray) -> bool:
-        qs = q[self._stop_q]
-        return bool(np.any(qs > self.stop_upper) or np.any(qs < self.stop_lower))
+        """Some joint strictly beyond a stop (or a NaN): the cheap test of every step."""
+        return not ((self._q_lower <= q).all() and (q <= self._q_upper).all())
 
     def _contacts(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Masks over the stop joints: at (or beyond) the upper stop, at the lower stop."""
@@ -510,8 +523,8 @@ class Plant:
             v = self._impact(q, v, locked)
             held = self._held_set(t0, q, v, tau, locked)
             q1, v1 = self._step(t0, q, v, tau, remaining, integrator, held)
-            if not (self._has_stops and self._beyond(q1)):
-                return q1, v1
+            if not (self._has_stops and self._beyond(q1)) or not np.isfinite(q1).all():
+                return q1, v1  # (a NaN is left to the caller's divergence check)
             s, k, q, v = self._locate(t0, q, v, tau, remaining, integrator, held, q1)
             iq = self._stop_q[k]  # on the stop to within 1e-12: put it there
             q[iq] = self.stop_upper[k] if q[iq] - self.stop_upper[k] > self.stop_lower[k] - q[iq] else self.stop_lower[k]

@@ -168,6 +168,13 @@ def simulate(
     if not (np.all(np.isfinite(q)) and np.all(np.isfinite(v))):
         raise ValueError("initial state contains NaN or inf")
     names = plant.robot.joint_names
+    outside = plant.outside_stops(q)
+    if outside:
+        name, x, lo, hi = outside[0]
+        raise ValueError(
+            f"initial configuration: joint {name!r} at {x:.6g} is outside its stops [{lo:.6g}, {hi:.6g}] "
+            "(the URDF limits); start inside them, or build the plant with hard_stops=False"
+        )
     if max_speed is None:
         vl = plant.robot.velocity_limit
         max_speed = np.where(vl > 0, np.maximum(50.0, 20.0 * vl), 1e3)
