@@ -303,3 +303,47 @@ def test_initial_state_outside_the_stops_is_refused_naming_the_joint(two_link):
     res = simulate(Plant(_two_link(), hard_stops=False), ComputedTorque(two_link), paper_reference(two_link.model),
                    np.array([0.0, 1.5]), np.zeros(2), 0.1)
     assert res.completed
+
+
+SLIDER = """<?xml version="1.0"?>
+<robot name="slider">
+  <link name="base"/>
+  <joint name="z" type="prismatic">
+    <parent link="base"/><child link="carriage"/><axis xyz="0 0 1"/>
+    <limit lower="-0.2" upper="0.5" effort="100" velocity="5"/>
+  </joint>
+  <link name="carriage">
+    <inertial><mass value="2.0"/><inertia ixx="0.01" ixy="0" ixz="0" iyy="0.01" iyz="0" izz="0.01"/></inertial>
+  </link>
+</robot>
+"""
+
+
+@pytest.mark.parametrize("integrator", ["rk4", "euler"])
+def test_prismatic_joint_falls_onto_its_stop_at_free_fall_speed_and_rests(tmp_path, integrator):
+    """A 2 kg carriage dropped 0.5 m: hits at sqrt(2 g h) (e = 0.5: rebounds at half of it), then rests at -0.2 m."""
+    path = tmp_path / "slider.urdf"
+    path.write_text(SLIDER)
+    robot = load_robot(path, gravity=9.81)
+    plant = Plant(robot, restitution=0.5)
+    assert list(plant.stop_v) == [0]
+    q, v = np.array([0.3]), np.zeros(1)
+    v_hit = np.sqrt(2 * 9.81 * 0.5)
+    vs = []
+    for k in range(3000):
+        n0 = plant.impacts
+        q, v = plant.step(k * DT, q, v, np.zeros(1), DT, integrator)
+        if plant.impacts and not n0:
+            vs.append(v[0])
+    assert abs(vs[0] - 0.5 * v_hit) < 9.81 * DT + (0.05 if integrator == "euler" else 1e-9)
+    assert q[0] == -0.2 and v[0] == 0.0
+
+
+def test_jammed_continuous_joint_kinova(kinova):
+    """A continuous joint (nq = 2) can jam too: its velocity is exactly 0 while jammed."""
+    j = [kinova.model.joints[i].idx_v for i in range(1, kinova.model.njoints) if kinova.model.joints[i].nq == 2][0]
+    plant = _jam_plant(kinova, j, 0.1, 0.4)
+    q0 = pin.neutral(plant.model)
+    Q, V, E = _run(plant, q0, np.full(kinova.nv, 0.3), DT, 0.5)
+    assert np.all(V[101:401, j] == 0.0) and np.abs(V[450:, j]).max() > 0.0
+    assert np.max(np.diff(E[102:401])) < 1e-9  # no energy created while jammed
