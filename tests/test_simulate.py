@@ -165,7 +165,8 @@ def test_nq_differs_from_nv_on_kinova(kinova):
     model = kinova.model
     home = pin.neutral(model)
     reference = SinusoidReference(model, home, np.zeros(6), [[(0.05, 2.0, 0.0)] for _ in range(6)])
-    result = simulate(Plant(kinova), PDGravity(kinova, omega=5.0), reference, home, np.zeros(6), 0.05)
+    # Pinocchio's neutral is outside joint 2's URDF range [0.82, 5.46] rad: no stops, or simulate refuses it
+    result = simulate(Plant(kinova, hard_stops=False), PDGravity(kinova, omega=5.0), reference, home, np.zeros(6), 0.05)
     assert result.completed
     assert result.q.shape == (50, 9) and result.q_ref.shape == (50, 9)
     assert result.v.shape == result.error.shape == result.applied_torque.shape == (50, 6)
