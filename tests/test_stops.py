@@ -13,8 +13,8 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 import pytest
-from conftest import TWO_LINK_URDF, symmetric_mass
 
+from conftest import TWO_LINK_URDF, symmetric_mass
 from ppgeneric.controllers.computed_torque import ComputedTorque
 from ppgeneric.faults import Fault, FaultSchedule
 from ppgeneric.model import load_robot
@@ -140,12 +140,15 @@ def test_pendulum_rebound_velocity_matches_closed_form(pendulum_factory, restitu
     robot = pendulum_factory(-1.0, 2.5)  # q = 0: horizontal; it swings down through pi/2 onto the stop at 2.5
     plant = Plant(robot, restitution=restitution)
     q0, v = np.array([0.0]), np.zeros(1)
-    I = symmetric_mass(plant.model, plant.data, q0)[0, 0]
-    V = lambda q: pin.computePotentialEnergy(plant.model, plant.data, q)
-    v_hit = np.sqrt(2 * (V(q0) - V(np.array([2.5]))) / I)
+    inertia = symmetric_mass(plant.model, plant.data, q0)[0, 0]
+
+    def V(q):
+        return pin.computePotentialEnergy(plant.model, plant.data, q)
+
+    v_hit = np.sqrt(2 * (V(q0) - V(np.array([2.5]))) / inertia)
     q = q0.copy()
     for k in range(5000):
-        q_prev, v_prev = q, v
+        v_prev = v
         q, v = plant.step(k * DT, q, v, np.zeros(1), DT)
         if plant.impacts:
             break
@@ -166,7 +169,9 @@ def test_impulse_is_along_inverse_mass_column():
     p = M @ (v_plus - v_minus)
     assert np.isclose(v_plus[0], -0.3 * 2.0)
     assert abs(p[1]) < 1e-12 * np.abs(p).max() and p[0] < 0
-    T = lambda v: 0.5 * v @ M @ v
+    def T(v):
+        return 0.5 * v @ M @ v
+
     W = np.linalg.inv(M)
     assert np.isclose(T(v_plus) - T(v_minus), -(1 - 0.3**2) / 2 * v_minus[0] ** 2 / W[0, 0], rtol=1e-10)
 
@@ -244,7 +249,9 @@ def test_jammed_free_joints_follow_pinocchio_reduced_model(panda):
     rd = red.createData()
     free = [i for i in range(panda.nv) if i != j]
     q, v = q0[free].copy(), np.zeros(len(free))
-    f = lambda q_, v_: pin.aba(red, rd, q_, v_, np.zeros(len(free)))
+    def f(q_, v_):
+        return pin.aba(red, rd, q_, v_, np.zeros(len(free)))
+
     for k in range(300):
         a1 = f(q, v)
         a2 = f(q + 0.5 * DT * v, v + 0.5 * DT * a1)
@@ -274,7 +281,6 @@ def test_jammed_joint_in_closed_loop_has_exactly_zero_velocity(two_link):
 def test_scenario_with_jammed_fault_and_restitution_builds_and_runs():
     """``mode = "jammed"`` and ``[plant] restitution`` from a scenario; the joint is reported as lost."""
     from conftest import SCENARIOS
-
     from ppgeneric.api import run
     from ppgeneric.scenario import load_scenario
 

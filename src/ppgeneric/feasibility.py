@@ -45,7 +45,7 @@ import pinocchio as pin
 from .controllers.controller import Controller, State
 from .faults import MODES, Fault, FaultSchedule
 from .plant import Plant
-from .reference import RefSample, Reference
+from .reference import Reference, RefSample
 
 #: fault modes after which a joint is dead (no usable actuation)
 PASSIVE_MODES = ("stuck", "outage")
@@ -330,7 +330,7 @@ def torque_requirement(
         if key != interval or sinusoidal:
             fs, interval = fault_state(schedule, t), key
             dead = fs.dead
-            any_passive, any_locked = bool(fs.passive.any()), bool(fs.locked.any())
+            any_passive = bool(fs.passive.any())
             for i in np.flatnonzero(dead & ~was_dead):  # starts dying now: from the reference, at rest if jammed
                 if q_dead is None:
                     q_dead = ref.q.copy()

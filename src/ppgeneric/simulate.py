@@ -22,7 +22,6 @@ from .controllers.controller import Controller, State, is_flat
 from .plant import INTEGRATORS, Plant
 from .reference import Reference
 
-
 #: causes of a divergence: the plant has hard stops and friction, so a finite
 #: runaway of a joint is driven by the controller's torques ("controller"); a
 #: NaN or inf in the command or the state is "non-finite"
