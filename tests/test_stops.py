@@ -13,8 +13,8 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 import pytest
-from conftest import TWO_LINK_URDF, symmetric_mass
 
+from conftest import TWO_LINK_URDF, symmetric_mass
 from ppgeneric.controllers.computed_torque import ComputedTorque
 from ppgeneric.faults import Fault, FaultSchedule
 from ppgeneric.model import load_robot
@@ -140,12 +140,15 @@ def test_pendulum_rebound_velocity_matches_closed_form(pendulum_factory, restitu
     robot = pendulum_factory(-1.0, 2.5)  # q = 0: horizontal; it swings down through pi/2 onto the stop at 2.5
     plant = Plant(robot, restitution=restitution)
     q0, v = np.array([0.0]), np.zeros(1)
-    I = symmetric_mass(plant.model, plant.data, q0)[0, 0]
-    V = lambda q: pin.computePotentialEnergy(plant.model, plant.data, q)
-    v_hit = np.sqrt(2 * (V(q0) - V(np.array([2.5]))) / I)
+    inertia = symmetric_mass(plant.model, plant.data, q0)[0, 0]
+
+    def V(q):
+        return pin.computePotentialEnergy(plant.model, plant.data, q)
+
+    v_hit = np.sqrt(2 * (V(q0) - V(np.array([2.5]))) / inertia)
     q = q0.copy()
     for k in range(5000):
-        q_prev, v_prev = q, v
+        v_prev = v
         q, v = plant.step(k * DT, q, v, np.zeros(1), DT)
         if plant.impacts:
             break
@@ -166,7 +169,9 @@ def test_impulse_is_along_inverse_mass_column():
     p = M @ (v_plus - v_minus)
     assert np.isclose(v_plus[0], -0.3 * 2.0)
     assert abs(p[1]) < 1e-12 * np.abs(p).max() and p[0] < 0
-    T = lambda v: 0.5 * v @ M @ v
+    def T(v):
+        return 0.5 * v @ M @ v
+
     W = np.linalg.inv(M)
     assert np.isclose(T(v_plus) - T(v_minus), -(1 - 0.3**2) / 2 * v_minus[0] ** 2 / W[0, 0], rtol=1e-10)
 
@@ -244,7 +249,9 @@ def test_jammed_free_joints_follow_pinocchio_reduced_model(panda):
     rd = red.createData()
     free = [i for i in range(panda.nv) if i != j]
     q, v = q0[free].copy(), np.zeros(len(free))
-    f = lambda q_, v_: pin.aba(red, rd, q_, v_, np.zeros(len(free)))
+    def f(q_, v_):
+        return pin.aba(red, rd, q_, v_, np.zeros(len(free)))
+
     for k in range(300):
         a1 = f(q, v)
         a2 = f(q + 0.5 * DT * v, v + 0.5 * DT * a1)
@@ -274,7 +281,6 @@ def test_jammed_joint_in_closed_loop_has_exactly_zero_velocity(two_link):
 def test_scenario_with_jammed_fault_and_restitution_builds_and_runs():
     """``mode = "jammed"`` and ``[plant] restitution`` from a scenario; the joint is reported as lost."""
     from conftest import SCENARIOS
-
     from ppgeneric.api import run
     from ppgeneric.scenario import load_scenario
 
@@ -292,3 +298,58 @@ def test_scenario_with_jammed_fault_and_restitution_builds_and_runs():
     assert np.all(res.v[301:600, 1] == 0.0)
     lost = out.metrics["loss_of_actuation"]
     assert lost and lost[0]["joint"] == "joint2" and lost[0]["modes"] == ["jammed"]
+
+
+def test_initial_state_outside_the_stops_is_refused_naming_the_joint(two_link):
+    from ppgeneric.reference import paper_reference
+
+    plant = Plant(_two_link())
+    with pytest.raises(ValueError, match=r"joint 'joint2' at 1\.5 is outside its stops \[-1, 1\]"):
+        simulate(plant, ComputedTorque(two_link), paper_reference(two_link.model), np.array([0.0, 1.5]), np.zeros(2), 0.1)
+    res = simulate(Plant(_two_link(), hard_stops=False), ComputedTorque(two_link), paper_reference(two_link.model),
+                   np.array([0.0, 1.5]), np.zeros(2), 0.1)
+    assert res.completed
+
+
+SLIDER = """<?xml version="1.0"?>
+<robot name="slider">
+  <link name="base"/>
+  <joint name="z" type="prismatic">
+    <parent link="base"/><child link="carriage"/><axis xyz="0 0 1"/>
+    <limit lower="-0.2" upper="0.5" effort="100" velocity="5"/>
+  </joint>
+  <link name="carriage">
+    <inertial><mass value="2.0"/><inertia ixx="0.01" ixy="0" ixz="0" iyy="0.01" iyz="0" izz="0.01"/></inertial>
+  </link>
+</robot>
+"""
+
+
+@pytest.mark.parametrize("integrator", ["rk4", "euler"])
+def test_prismatic_joint_falls_onto_its_stop_at_free_fall_speed_and_rests(tmp_path, integrator):
+    """A 2 kg carriage dropped 0.5 m: hits at sqrt(2 g h) (e = 0.5: rebounds at half of it), then rests at -0.2 m."""
+    path = tmp_path / "slider.urdf"
+    path.write_text(SLIDER)
+    robot = load_robot(path, gravity=9.81)
+    plant = Plant(robot, restitution=0.5)
+    assert list(plant.stop_v) == [0]
+    q, v = np.array([0.3]), np.zeros(1)
+    v_hit = np.sqrt(2 * 9.81 * 0.5)
+    vs = []
+    for k in range(3000):
+        n0 = plant.impacts
+        q, v = plant.step(k * DT, q, v, np.zeros(1), DT, integrator)
+        if plant.impacts and not n0:
+            vs.append(v[0])
+    assert abs(vs[0] - 0.5 * v_hit) < 9.81 * DT + (0.05 if integrator == "euler" else 1e-9)
+    assert q[0] == -0.2 and v[0] == 0.0
+
+
+def test_jammed_continuous_joint_kinova(kinova):
+    """A continuous joint (nq = 2) can jam too: its velocity is exactly 0 while jammed."""
+    j = [kinova.model.joints[i].idx_v for i in range(1, kinova.model.njoints) if kinova.model.joints[i].nq == 2][0]
+    plant = _jam_plant(kinova, j, 0.1, 0.4)
+    q0 = pin.neutral(plant.model)
+    Q, V, E = _run(plant, q0, np.full(kinova.nv, 0.3), DT, 0.5)
+    assert np.all(V[101:401, j] == 0.0) and np.abs(V[450:, j]).max() > 0.0
+    assert np.max(np.diff(E[102:401])) < 1e-9  # no energy created while jammed
