@@ -27,61 +27,16 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import __version__
-from ..faults import MODES
-from ..fdi_evaluation import diagnosis_metrics, has_diagnosis, true_fault_signals
-from ..metrics import envelope_report, tracking_metrics
+from ..fdi_evaluation import has_diagnosis, true_fault_signals
+from ..metrics import Metrics, compute_metrics
+from ..metrics import loss_of_actuation as _loss_of_actuation
 from ..simulate import SimulationResult
 from ..storage import atomic_path, atomic_savez, atomic_write_json, atomic_write_text
 
 
 def loss_of_actuation(result: SimulationResult) -> list[dict]:
-    """Joints whose actuator was stuck or out, from when to when (from the recorded fault modes)."""
-    out = []
-    fm = result.fault_mode
-    total = np.isin(fm, [MODES.index("stuck"), MODES.index("outage")])
-    for i, name in enumerate(result.joint_names):
-        idx = np.flatnonzero(total[:, i])
-        if idx.size:
-            modes = sorted({MODES[c] for c in fm[idx, i]})
-            end = None if total[-1, i] else float(result.t[idx[-1]] + result.dt)
-            out.append({"joint": name, "modes": modes, "from": float(result.t[idx[0]]), "until": end})
-    return out
-
-
-def compute_metrics(result: SimulationResult, steady_from: float, faults=None) -> dict:
-    """Everything ``metrics.json`` holds, from a result.
-
-    ``faults``: the plant's :class:`~ppgeneric.faults.FaultSchedule`; with it, a
-    run that recorded a fault diagnoser gets its estimates scored against the
-    truth (``diagnosis``).
-    """
-    lost = loss_of_actuation(result)
-    lost_names = {d["joint"] for d in lost}
-    actuated = [i for i, n in enumerate(result.joint_names) if n not in lost_names]
-    m = {
-        "ppgeneric_version": __version__,
-        "controller": result.controller_name,
-        "completed": result.completed,
-        "divergence": None if result.divergence is None else {"t": result.divergence.t, "joint": result.divergence.joint, "reason": result.divergence.reason},
-        "simulated_time": float(result.t[-1] + result.dt) if len(result.t) else 0.0,
-        "units": "rad (revolute joints), m (prismatic joints); TE = ||q - q_d|| over the joints listed",
-        "all_joints": tracking_metrics(result.t, result.error, steady_from, result.joint_names),
-        "actuated_joints": tracking_metrics(result.t, result.error, steady_from, result.joint_names, actuated),
-        "loss_of_actuation": lost,
-        "controller_report": result.controller_report,
-    }
-    if "envelope" in result.signals:
-        env = result.signals["envelope"]
-        m["envelope"] = {
-            "whole": envelope_report(result.t, result.error, env, result.joint_names),
-            "steady": envelope_report(result.t, result.error, env, result.joint_names, steady_from),
-        }
-    sat_cmd = np.abs(result.commanded_torque - result.applied_torque) > 1e-9
-    m["torque_differs_from_command_s"] = dict(zip(result.joint_names, (sat_cmd.sum(axis=0) * result.dt).tolist()))
-    if faults is not None and has_diagnosis(result):
-        m["diagnosis"] = diagnosis_metrics(result, faults)
-    return m
+    """Joints whose actuator was stuck or out, from when to when (as in ``metrics.json``)."""
+    return [d.to_dict() for d in _loss_of_actuation(result)]
 
 
 def write_timeseries_csv(path: Path, result: SimulationResult, truth: dict[str, np.ndarray] | None = None) -> None:
@@ -184,4 +139,4 @@ def load_timeseries(out_dir: str | os.PathLike) -> dict[str, np.ndarray]:
         return {k: z[k] for k in z.files}
 
 
-__all__ = ["atomic_path", "compute_metrics", "load_timeseries", "loss_of_actuation", "save_results"]
+__all__ = ["Metrics", "atomic_path", "compute_metrics", "load_timeseries", "loss_of_actuation", "save_results"]
