@@ -95,7 +95,7 @@ def test_runs_differ_only_in_the_varied_fields():
     assert set(varied_fields(plan)) <= set(VARIED_FIELDS)
     base = plan.study.base
     for r in plan.runs.values():
-        d = r.data
+        d = r.scenario
         assert d["plant"] == plan.study.base_data["plant"]
         assert d["disturbance"] == plan.study.base_data["disturbance"]
         assert d["reference"] == plan.study.base_data["reference"]
@@ -142,8 +142,8 @@ def test_a_failed_run_is_recorded_not_fatal():
     plan = expand(st)
     out = run_plan(plan, workers=1, progress=False)
     by = {c.controller: out[c.run_key] for c in plan.cases}
-    assert not by["ppftc"].ok and "outside its funnel" in by["ppftc"].error and "joint1" in by["ppftc"].error
-    assert by["pdg"].ok and by["pdg"].metrics["completed"]
+    assert not by["ppftc"].ran and "outside its funnel" in by["ppftc"].error and "joint1" in by["ppftc"].error
+    assert by["pdg"].ran and by["pdg"].metrics.completed
 
 
 # --------------------------------------------------------------------------- the reduced study, end to end

@@ -50,29 +50,17 @@ runs; a run that raises or diverges is recorded, never fatal. The report
 from __future__ import annotations
 
 import copy
-import hashlib
 import json
 import math
 import os
-import re
 import time
-import traceback
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Annotated, Any
 
 import numpy as np
 import tomllib
-from pydantic import (
-    AfterValidator,
-    BaseModel,
-    ConfigDict,
-    Field,
-    ValidationError,
-    field_validator,
-    model_validator,
-)
+from pydantic import AfterValidator, Field, ValidationError, field_validator, model_validator
 
 from ..controllers.registry import REGISTRY, controller_names
 from ..errors import ScenarioError
@@ -85,16 +73,24 @@ from ..scenario.schema import (
     scenario_from_dict,
     scenario_to_dict,
 )
+from .engine import (
+    Case,
+    CaseRecord,
+    Job,
+    StrictModel,
+    case_id,
+    check_name,
+    format_validation,
+    open_pool,
+    run_cases,
+    urdf_of,
+)
 
 #: Fields a study may vary between runs (dotted paths into the scenario dict).
 VARIED_FIELDS = ("name", "controller", "faults", "initial.q", "simulation.T_d", "metrics.steady_from")
 
 #: Samples kept per second for plots (the metrics use every sample).
 PLOT_RATE = 100.0
-
-
-class _Model(BaseModel):
-    model_config = ConfigDict(extra="forbid")
 
 
 def _check_controllers(v: list[str]) -> list[str]:
@@ -111,10 +107,7 @@ def _check_controllers(v: list[str]) -> list[str]:
 #: A list of registered controller names, each once.
 ControllerList = Annotated[list[str], AfterValidator(_check_controllers)]
 
-_NAME = re.compile(r"^[A-Za-z0-9_\-]+$")
-
-
-class FaultCase(_Model):
+class FaultCase(StrictModel):
     """A named set of faults (one row of the paper's Table IV)."""
 
     name: str
@@ -124,12 +117,10 @@ class FaultCase(_Model):
     @field_validator("name")
     @classmethod
     def _name(cls, v: str) -> str:
-        if not _NAME.match(v):
-            raise ValueError(f"fault case names are letters, digits, '_' and '-' (used in file names), got {v!r}")
-        return v
+        return check_name(v, "fault case names")
 
 
-class ComparisonGroup(_Model):
+class ComparisonGroup(StrictModel):
     """Every controller from one initial position under one fault case: Table V, Figs. 11-12."""
 
     q: list[float] | None = Field(default=None, description="initial joint positions [rad]; default the base scenario's")
@@ -137,7 +128,7 @@ class ComparisonGroup(_Model):
     controllers: ControllerList | None = None
 
 
-class FaultsGroup(_Model):
+class FaultsGroup(StrictModel):
     """Every controller under each fault case, from the comparison's initial position: Figs. 7-8."""
 
     cases: list[str]
@@ -152,7 +143,7 @@ class FaultsGroup(_Model):
         return v
 
 
-class InitialConditionsGroup(_Model):
+class InitialConditionsGroup(StrictModel):
     """Several initial positions under one fault case: Figs. 3-4."""
 
     q: list[list[float]]
@@ -167,7 +158,7 @@ class InitialConditionsGroup(_Model):
         return v
 
 
-class TdSweepGroup(_Model):
+class TdSweepGroup(StrictModel):
     """Several prescribed times ``T_d`` [s] (steady window ``t >= T_d``): Fig. 5."""
 
     values: list[float]
@@ -186,10 +177,10 @@ class TdSweepGroup(_Model):
         return v
 
 
-class StudyFile(_Model):
+class StudyFile(StrictModel):
     """A whole study file."""
 
-    name: str = "study"
+    name: str = Field(default="study", description="the study's name (default report folder results/<name>)")
     description: str = ""
     base: str = Field(description="base scenario (TOML), relative to the study file")
     horizon: float | None = Field(default=None, description="simulated time of every run [s]; default the base scenario's")
@@ -203,6 +194,11 @@ class StudyFile(_Model):
     faults: FaultsGroup | None = None
     initial_conditions: InitialConditionsGroup | None = None
     T_d_sweep: TdSweepGroup | None = None
+
+    @field_validator("name")
+    @classmethod
+    def _study_name(cls, v: str) -> str:
+        return check_name(v, "study names")
 
     @field_validator("horizon", "settling_tolerance")
     @classmethod
@@ -246,18 +242,7 @@ class StudyFile(_Model):
 
 
 def _format(err: ValidationError, where: str) -> str:
-    lines = []
-    for e in err.errors():
-        key = ".".join(str(p) for p in e["loc"] if not str(p).startswith("function-")) or "(top level)"
-        msg = e["msg"]
-        if e["type"] == "extra_forbidden":
-            msg = "unknown key"
-        elif e["type"] == "missing":
-            msg = "required key is missing"
-        got = e.get("input")
-        got_s = "" if e["type"] == "missing" or isinstance(got, dict) else f" (got {got!r})"
-        lines.append(f"  {key}: {msg}{got_s}")
-    return f"invalid study file {where}:\n" + "\n".join(lines)
+    return format_validation(err, "study file", where)
 
 
 @dataclass
@@ -367,8 +352,8 @@ def controller_params(study: Study, name: str) -> dict[str, Any]:
 
 
 @dataclass
-class Case:
-    """One run of the study as the report sees it: group, case, controller and the run it uses."""
+class Entry:
+    """One entry of the study as the report sees it: group, case, controller and the run (engine case) it uses."""
 
     group: str  # "comparison" | "faults" | "initial_conditions" | "T_d_sweep"
     case: str  # e.g. "main", "ic1", "T_d=3"
@@ -382,29 +367,21 @@ class Case:
 
 
 @dataclass
-class RunSpec:
-    """What a worker needs: the scenario as a plain dict and the analysis settings."""
-
-    key: str
-    data: dict
-    base_dir: str
-    settling_tolerance: float
-    windows: list[float]
-    envelope: dict  # T_d, aleph_inf, kappa of the reference predefined-time envelope
-    first_fault: float = math.inf  # [s]: the transient is measured before it
-
-
-@dataclass
 class Plan:
-    """A study expanded: its cases and the distinct runs behind them."""
+    """A study expanded: its entries and the distinct runs behind them (engine cases, by id).
+
+    A run's ``params`` hold the analysis settings: ``settling_tolerance`` [rad],
+    ``windows`` (steady-window starts [s]), ``envelope`` (T_d, aleph_inf, kappa of
+    the reference predefined-time envelope) and ``first_fault`` [s].
+    """
 
     study: Study
     horizon: float
-    cases: list[Case]
-    runs: dict[str, RunSpec]
+    cases: list[Entry]
+    runs: dict[str, Case]
     notes: list[str] = field(default_factory=list)
 
-    def cases_of(self, group: str) -> list[Case]:
+    def cases_of(self, group: str) -> list[Entry]:
         return [c for c in self.cases if c.group == group]
 
 
@@ -420,12 +397,6 @@ def fault_case_label(study: Study, name: str) -> str:
         return "the base scenario's faults"
     fc = next(f for f in study.spec.fault_cases if f.name == name)
     return fc.label or name
-
-
-def _run_key(data: dict) -> str:
-    """Identical scenarios (names aside) share one run."""
-    d = {k: v for k, v in data.items() if k != "name"}
-    return hashlib.sha1(json.dumps(d, sort_keys=True, default=str).encode()).hexdigest()[:12]
 
 
 def expand(study: Study, horizon: float | None = None, quick: bool = False) -> Plan:
@@ -450,8 +421,10 @@ def expand(study: Study, horizon: float | None = None, quick: bool = False) -> P
     cmp_q = s.comparison.q if (s.comparison and s.comparison.q is not None) else base_q
     aleph_inf = controller_params(study, "rl_ppftc").get("aleph_inf", 0.78)
     kappa = controller_params(study, "rl_ppftc").get("kappa", 2.0)
-    runs: dict[str, RunSpec] = {}
-    cases: list[Case] = []
+    runs: dict[str, Case] = {}
+    cases: list[Entry] = []
+    base_dir = str(study.base_path.parent)
+    _, urdf_sha = urdf_of(study.base_data, base_dir) if "robot" in study.base_data else (None, None)
     windows: set[float] = set()
 
     def add(group: str, case: str, label: str, fault_case: str, q0: list[float] | None, T_d: float | None, controllers: list[str]) -> None:
@@ -470,15 +443,16 @@ def expand(study: Study, horizon: float | None = None, quick: bool = False) -> P
                 data["initial"] = {**data.get("initial", {}), "q": list(map(float, q0))}
                 data["initial"].pop("error", None)
             sc = scenario_from_dict(data, study.base_path.parent, f"{study.path} ({group} {case} {ctrl})")
-            key = _run_key(scenario_to_dict(sc))
             T = sc.simulation.T_d
+            key = case_id({k: v for k, v in scenario_to_dict(sc).items() if k != "name"}, urdf_sha)  # identical runs, names aside: one run
             windows.add(sc.steady_from)
             if key not in runs:
                 starts = [f.start for f in sc.faults] + [f.start_after for f in sc.intermittent_faults]
-                runs[key] = RunSpec(key, data, str(study.base_path.parent), s.settling_tolerance, [],
-                                    {"T_d": T, "aleph_inf": aleph_inf, "kappa": kappa}, min(starts, default=math.inf))
+                runs[key] = Case(key, data, {"scenario": data["name"], "controller": ctrl}, base_dir, urdf_sha, None,
+                                 {"settling_tolerance": s.settling_tolerance, "windows": [],
+                                  "envelope": {"T_d": T, "aleph_inf": aleph_inf, "kappa": kappa}, "first_fault": min(starts, default=math.inf)})
             q_used = list(sc.initial.q) if sc.initial.q is not None else []
-            cases.append(Case(group, case, label, ctrl, fault_case, key, q_used, T, sc.steady_from))
+            cases.append(Entry(group, case, label, ctrl, fault_case, key, q_used, T, sc.steady_from))
 
     def take(xs: list) -> list:
         return xs[:2] if quick else xs
@@ -509,7 +483,7 @@ def expand(study: Study, horizon: float | None = None, quick: bool = False) -> P
         if kept:
             windows.add(max(kept))
     for r in runs.values():
-        r.windows = sorted(windows)
+        r.params["windows"] = sorted(windows)
     plan = Plan(study, H, cases, runs, notes)
     varied_fields(plan)  # the fair harness: raises if anything else differs
     return plan
@@ -532,31 +506,25 @@ def varied_fields(plan: Plan) -> list[str]:
     """Return the scenario fields that differ between runs; raise if one is not in :data:`VARIED_FIELDS`."""
     dicts = []
     for r in plan.runs.values():
-        d = scenario_to_dict(scenario_from_dict(r.data, r.base_dir))
+        d = scenario_to_dict(scenario_from_dict(r.scenario, r.base_dir))
         dicts.append(_flatten({k: v for k, v in d.items() if k not in ("controller", "faults")}))
     keys = set().union(*dicts) if dicts else set()
     differ = sorted(k for k in keys if len({json.dumps(d.get(k), sort_keys=True) for d in dicts}) > 1)
     bad = [k for k in differ if not any(k == f or k.startswith(f + ".") for f in VARIED_FIELDS)]
     if bad:
         raise ScenarioError(f"study {plan.study.name}: runs differ in {bad}, outside the varied fields {VARIED_FIELDS}")
-    n_ctrl = len({r.data["controller"]["kind"] for r in plan.runs.values()})
-    n_faults = len({json.dumps(r.data.get("faults", []), sort_keys=True) for r in plan.runs.values()})
+    n_ctrl = len({r.scenario["controller"]["kind"] for r in plan.runs.values()})
+    n_faults = len({json.dumps(r.scenario.get("faults", []), sort_keys=True) for r in plan.runs.values()})
     return (["controller"] if n_ctrl > 1 else []) + (["faults"] if n_faults > 1 else []) + [k for k in differ if k != "name"]
 
 
-# --------------------------------------------------------------------------- running (in a worker)
+# --------------------------------------------------------------------------- analysis (in a worker)
 
 
 @dataclass
-class RunOutcome:
-    """What one run returns to the parent: metrics and analyses at full rate, time series downsampled."""
+class StudyAnalysis:
+    """What the study's report needs of one run besides its metrics: analyses at full rate, time series downsampled."""
 
-    key: str
-    ok: bool
-    error: str | None = None
-    wall_s: float = 0.0
-    cpu_s: float = 0.0
-    metrics: dict | None = None
     windows: dict = field(default_factory=dict)
     transient: dict = field(default_factory=dict)
     tloe: list = field(default_factory=list)
@@ -564,6 +532,11 @@ class RunOutcome:
     series: dict = field(default_factory=dict)
     joint_names: list = field(default_factory=list)
     peak_command: dict = field(default_factory=dict)
+
+    def to_dict(self) -> dict:
+        """The analyses as ``results.json`` holds them (no time series)."""
+        return {"transient": self.transient, "loss_of_actuation_analysis": self.tloe,
+                "outside_reference_envelope": self.outside_reference_envelope, "peak_command": self.peak_command}
 
 
 def _window_stats(result, t_from: float, actuated: list[int]) -> dict:
@@ -695,100 +668,70 @@ def _reference_envelope(t: np.ndarray, env: dict) -> np.ndarray:
         return np.array([np.where(a >= np.pi / 2 - 1e-15, np.inf, np.tan(a)) for a in (np.atleast_1d(ang.value(x)) for x in t)])
 
 
-def execute_run(spec: RunSpec) -> RunOutcome:
-    """Simulate one run and analyse it (called in a worker process; never raises)."""
-    t0, c0 = time.perf_counter(), time.process_time()
-    try:
-        from ..api import run_setup
-        from ..report.plots import joint_positions
-        from ..report.results import compute_metrics
-        from ..scenario.schema import build
+def analyse(case: Case, setup, result, metrics) -> StudyAnalysis:
+    """The study's analyses of one run (the engine's per-case hook; runs in the worker)."""
+    from ..report.plots import joint_positions
 
-        sc = scenario_from_dict(spec.data, spec.base_dir)
-        setup = build(sc)
-        result = run_setup(setup)
-        metrics = compute_metrics(result, setup.steady_from)
-        lost = {d["joint"] for d in metrics["loss_of_actuation"]}
-        actuated = [i for i, n in enumerate(result.joint_names) if n not in lost]
-        windows = {f"{w:g}": _window_stats(result, w, actuated) for w in spec.windows}
-        env = _reference_envelope(result.t, spec.envelope)
-        if env.ndim == 1:
-            env = np.broadcast_to(env[:, None], result.error.shape)
-        outside = np.abs(result.error) >= env
-        ratio = np.abs(result.error) / env
-        outside_ref = {n: {"samples": int(outside[:, i].sum()), "seconds": float(outside[:, i].sum() * result.dt),
-                           "first_time": float(result.t[np.flatnonzero(outside[:, i])[0]]) if outside[:, i].any() else None,
-                           "max_ratio": float(np.max(ratio[:, i])) if len(ratio) else 0.0}
-                       for i, n in enumerate(result.joint_names)}
-        stride = max(1, int(round(1.0 / (PLOT_RATE * result.dt))))
-        q_t, q_ref_t = joint_positions(result, setup.robot.model)
-        series = {
-            "t": result.t[::stride].copy(),
-            "error": result.error[::stride].copy(),
-            "q": q_t[::stride].copy(),
-            "q_ref": q_ref_t[::stride].copy(),
-            "commanded_torque": result.commanded_torque[::stride].copy(),
-            "applied_torque": result.applied_torque[::stride].copy(),
-        }
-        if "envelope" in result.signals:
-            series["envelope"] = result.signals["envelope"][::stride].copy()
-        return RunOutcome(
-            key=spec.key, ok=True, wall_s=time.perf_counter() - t0, cpu_s=time.process_time() - c0, metrics=metrics, windows=windows,
-            transient=_transient(result, spec.settling_tolerance, spec.first_fault),
-            tloe=_tloe_analysis(result, setup.plant, setup.robot.model, metrics["loss_of_actuation"]),
-            outside_reference_envelope=outside_ref, series=series, joint_names=list(result.joint_names),
-            peak_command=dict(zip(result.joint_names, np.max(np.abs(result.commanded_torque), axis=0).tolist())),
-        )
-    except Exception as e:  # noqa: BLE001 - a failed run is recorded, never fatal
-        tb = traceback.format_exc(limit=3)
-        return RunOutcome(key=spec.key, ok=False, error=f"{type(e).__name__}: {e}\n{tb}", wall_s=time.perf_counter() - t0,
-                          cpu_s=time.process_time() - c0)
+    p = case.params
+    lost = set(metrics.lost_joints)
+    actuated = [i for i, n in enumerate(result.joint_names) if n not in lost]
+    windows = {f"{w:g}": _window_stats(result, w, actuated) for w in p["windows"]}
+    env = _reference_envelope(result.t, p["envelope"])
+    if env.ndim == 1:
+        env = np.broadcast_to(env[:, None], result.error.shape)
+    outside = np.abs(result.error) >= env
+    ratio = np.abs(result.error) / env
+    outside_ref = {n: {"samples": int(outside[:, i].sum()), "seconds": float(outside[:, i].sum() * result.dt),
+                       "first_time": float(result.t[np.flatnonzero(outside[:, i])[0]]) if outside[:, i].any() else None,
+                       "max_ratio": float(np.max(ratio[:, i])) if len(ratio) else 0.0}
+                   for i, n in enumerate(result.joint_names)}
+    stride = max(1, int(round(1.0 / (PLOT_RATE * result.dt))))
+    q_t, q_ref_t = joint_positions(result, setup.robot.model)
+    series = {
+        "t": result.t[::stride].copy(),
+        "error": result.error[::stride].copy(),
+        "q": q_t[::stride].copy(),
+        "q_ref": q_ref_t[::stride].copy(),
+        "commanded_torque": result.commanded_torque[::stride].copy(),
+        "applied_torque": result.applied_torque[::stride].copy(),
+    }
+    if "envelope" in result.signals:
+        series["envelope"] = result.signals["envelope"][::stride].copy()
+    return StudyAnalysis(
+        windows=windows, transient=_transient(result, p["settling_tolerance"], p["first_fault"]),
+        tloe=_tloe_analysis(result, setup.plant, setup.robot.model, [d.to_dict() for d in metrics.loss_of_actuation]),
+        outside_reference_envelope=outside_ref, series=series, joint_names=list(result.joint_names),
+        peak_command=dict(zip(result.joint_names, np.max(np.abs(result.commanded_torque), axis=0).tolist())),
+    )
 
 
-def run_plan(plan: Plan, workers: int | None = None, progress: bool = True) -> dict[str, RunOutcome]:
-    """Execute every distinct run, in parallel (at most ``workers`` processes, capped by the CPU count)."""
-    specs = list(plan.runs.values())
+#: what every study run does: the simulation, the assessors and the study's analyses
+STUDY_JOB = Job(analyse=analyse)
+
+
+def run_plan(plan: Plan, workers: int | None = None, progress: bool = True, job: Job = STUDY_JOB) -> dict[str, CaseRecord]:
+    """Execute every distinct run, in parallel (at most ``workers`` processes, capped by the CPU count); records by run id."""
+    runs = list(plan.runs.values())
     n = workers if workers is not None else plan.study.spec.workers
-    n = max(1, min(int(n), os.cpu_count() or 1, len(specs) or 1))
-    out: dict[str, RunOutcome] = {}
-    bar = None
-    if progress:
-        from tqdm.auto import tqdm
-
-        bar = tqdm(total=len(specs), unit="run", desc=f"study {plan.study.name}")
-
-    def done(o: RunOutcome, label: str) -> None:
-        out[o.key] = o
-        if bar is not None:
-            bar.set_postfix_str(label[-40:], refresh=False)
-            bar.update(1)
-
-    if n == 1:
-        for s in specs:
-            done(execute_run(s), s.data["name"])
-    else:
-        from concurrent.futures.process import BrokenProcessPool
-
-        try:
-            with ProcessPoolExecutor(max_workers=n) as pool:
-                futures = {pool.submit(execute_run, s): s for s in specs}
-                for fut in as_completed(futures):
-                    s = futures[fut]
-                    try:
-                        o = fut.result()
-                    except BrokenProcessPool as e:  # a worker died (e.g. killed): record, go on
-                        o = RunOutcome(key=s.key, ok=False, error=f"worker process died: {e}")
-                    done(o, s.data["name"])
-        except BrokenProcessPool:
-            for s in specs:
-                if s.key not in out:
-                    done(RunOutcome(key=s.key, ok=False, error="worker pool broke before this run finished"), s.data["name"])
-    if bar is not None:
-        bar.close()
+    n = max(1, min(int(n), os.cpu_count() or 1, len(runs) or 1))
+    out: dict[str, CaseRecord] = {}
+    with open_pool("process", n) as pool:
+        run_cases(runs, job, pool, lambda case, rec: out.__setitem__(case.id, rec),
+                  progress=f"study {plan.study.name}" if progress else None, unit="run")
     return out
 
 
 # --------------------------------------------------------------------------- top level
+
+
+def check_windows(plan: Plan) -> None:
+    """Raise :class:`ScenarioError` if a run's horizon is not longer than its T_d or steady-window start (the report needs both)."""
+    for c in plan.cases:
+        if plan.horizon <= max(c.T_d, c.steady_from):
+            raise ScenarioError(
+                f"study {plan.study.name}: the horizon {plan.horizon:g} s is not longer than T_d = {c.T_d:g} s / the steady window "
+                f"t >= {c.steady_from:g} s of {c.group} {c.case} ({c.controller}): its steady window would be empty; "
+                f"give a horizon > {max(c.T_d, c.steady_from):g} s (the study's horizon or --horizon)")
 
 
 def run_study(
@@ -805,6 +748,7 @@ def run_study(
 
     st = study if isinstance(study, Study) else load_study(study)
     plan = expand(st, horizon=horizon, quick=quick)
+    check_windows(plan)  # up front: a clean error, not a half-written report
     out_dir = Path(out) if out is not None else Path("results") / st.name
     stale = out_dir / "report.md"
     if stale.exists():
@@ -817,5 +761,5 @@ def run_study(
     return out_dir
 
 
-__all__ = ["Case", "Plan", "RunOutcome", "RunSpec", "Study", "StudyFile", "controller_params", "execute_run",
-           "expand", "load_study", "run_plan", "run_study", "study_from_dict", "varied_fields"]
+__all__ = ["Entry", "Plan", "Study", "StudyAnalysis", "StudyFile", "analyse", "check_windows", "controller_params", "expand", "load_study",
+           "run_plan", "run_study", "study_from_dict", "varied_fields"]

@@ -67,32 +67,42 @@ connects to the address given; everything after the ``Client`` is the same code.
 from __future__ import annotations
 
 import copy
-import hashlib
 import json
 import math
 import os
-import socket
 import subprocess
-import tempfile
 import time
-import traceback
 import uuid
 from dataclasses import dataclass, field
-from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
 import tomllib
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import Field, ValidationError, field_validator, model_validator
 
-from .. import __version__
 from ..errors import ScenarioError
 from ..faults import MODES, TOTAL_LOSS
+from ..metrics import Metrics
 from ..storage import atomic_write_json, atomic_write_text, to_jsonable
+from .engine import (
+    FINISHED,
+    Case,
+    CaseRecord,
+    Job,
+    RecordStore,
+    StrictModel,
+    case_id,
+    check_name,
+    execute_case,
+    format_validation,
+    is_case_id,
+    machine_workers,
+    open_pool,
+    run_cases,
+    urdf_of,
+)
 
-#: statuses of a finished case (not run again on resume); "lost" (the worker died) is retried
-FINISHED = ("ok", "diverged", "failed")
 FAULT_MODES = tuple(m for m in MODES if m != "normal")
 
 #: fault parameters used when a sweep file does not give them: the paper's 70 % effectiveness,
@@ -117,11 +127,7 @@ def fault_class(mode: str | None) -> str:
 # --------------------------------------------------------------------------- sweep file model
 
 
-class _Model(BaseModel):
-    model_config = ConfigDict(extra="forbid")
-
-
-class FaultGrid(_Model):
+class FaultGrid(StrictModel):
     """Fault axis: every mode x joint x start time (plus one fault-free case for ``normal``)."""
 
     modes: list[str] | Literal["all"] = "all"
@@ -175,7 +181,7 @@ class FaultGrid(_Model):
         return {**DEFAULT_FAULT_PARAMS.get(mode, {}), **self.params.get(mode, {})}
 
 
-class Grid(_Model):
+class Grid(StrictModel):
     """Grid axes; an absent axis keeps the base scenario's value."""
 
     controllers: list[str | dict[str, Any]] | Literal["all"] = Field(default_factory=lambda: ["base"])
@@ -221,7 +227,7 @@ class Grid(_Model):
         return v
 
 
-class RandomAxes(_Model):
+class RandomAxes(StrictModel):
     """Random axes: ``samples`` seeded draws, crossed with the grid."""
 
     samples: int = 1
@@ -257,7 +263,7 @@ class RandomAxes(_Model):
         return self
 
 
-class SuccessSection(_Model):
+class SuccessSection(StrictModel):
     """Success = the run completed and every joint's ``|e|`` stayed below the bound on ``t >= T_d``."""
 
     aleph_inf: float = 0.78
@@ -281,7 +287,7 @@ class SuccessSection(_Model):
         return float(self.bound) if self.bound is not None else math.tan(self.aleph_inf)
 
 
-class ReportSection(_Model):
+class ReportSection(StrictModel):
     worst: int = 10
 
     @field_validator("worst")
@@ -292,12 +298,17 @@ class ReportSection(_Model):
         return v
 
 
-class Sweep(_Model):
+class Sweep(StrictModel):
     """A whole sweep file."""
 
-    name: str
+    name: str = Field(description="the sweep's name (default output folder results/sweeps/<name>)")
     description: str = ""
     base: str = Field(description="base scenario TOML, relative to the sweep file")
+
+    @field_validator("name")
+    @classmethod
+    def _name(cls, v: str) -> str:
+        return check_name(v, "sweep names")
     override: dict[str, Any] = Field(default_factory=dict)
     grid: Grid = Field(default_factory=Grid)
     random: RandomAxes = Field(default_factory=RandomAxes)
@@ -313,23 +324,12 @@ class Sweep(_Model):
         return p if p.is_absolute() else Path(self.base_dir) / p
 
 
-def _format_validation(err: ValidationError, where: str) -> str:
-    lines = []
-    for e in err.errors():
-        key = ".".join(str(p) for p in e["loc"]) or "(top level)"
-        msg = "unknown key" if e["type"] == "extra_forbidden" else "required key is missing" if e["type"] == "missing" else e["msg"]
-        got = e.get("input")
-        got_s = "" if e["type"] == "missing" or isinstance(got, dict) else f" (got {got!r})"
-        lines.append(f"  {key}: {msg}{got_s}")
-    return f"invalid sweep {where}:\n" + "\n".join(lines)
-
-
 def sweep_from_dict(data: dict, base_dir: str | Path = ".", where: str = "") -> Sweep:
     """Validate a sweep given as a dict (e.g. from TOML)."""
     try:
         return Sweep.model_validate({**data, "base_dir": str(base_dir)})
     except ValidationError as e:
-        raise ScenarioError(_format_validation(e, where or "(dict)")) from None
+        raise ScenarioError(format_validation(e, "sweep", where or "(dict)")) from None
 
 
 def load_sweep(path: str | os.PathLike) -> Sweep:
@@ -344,29 +344,6 @@ def load_sweep(path: str | os.PathLike) -> Sweep:
 
 
 @dataclass
-class Case:
-    """One case of a sweep: a scenario dict, where it came from, and its content id.
-
-    Attributes:
-        id: hash of the scenario dict (and URDF text): the same content, the same id.
-        scenario: the validated scenario dict (defaults filled), or the generated
-            dict when it does not validate (the case then fails with the message).
-        axes: the axis values that produced it (controller label, fault, T_d, ...).
-        base_dir: folder relative robot paths in ``scenario`` are resolved from.
-        urdf_sha256: hash of the URDF text for file robots, else ``None``.
-        invalid: the validation error of an invalid generated scenario.
-
-    """
-
-    id: str
-    scenario: dict
-    axes: dict
-    base_dir: str
-    urdf_sha256: str | None = None
-    invalid: str | None = None
-
-
-@dataclass
 class Expansion:
     """The expanded sweep: its cases in run order and a count per axis."""
 
@@ -374,7 +351,7 @@ class Expansion:
     cases: list[Case]
     axis_sizes: dict[str, int]
     duplicates: int = 0
-    urdf_texts: dict[str, str] = field(default_factory=dict)
+    urdf_texts: dict[str, bytes] = field(default_factory=dict)
 
     def describe(self) -> str:
         parts = " x ".join(f"{n} {k}" for k, n in self.axis_sizes.items())
@@ -390,16 +367,6 @@ def _deep_merge(base: dict, patch: dict) -> dict:
         else:
             out[k] = copy.deepcopy(v)
     return out
-
-
-def canonical_json(obj: Any) -> str:
-    return json.dumps(to_jsonable(obj), sort_keys=True, separators=(",", ":"), allow_nan=False)
-
-
-def case_id(scenario: dict, urdf_sha256: str | None = None) -> str:
-    """Content id of a case: 16 hex digits of SHA-256 over the canonical JSON of the scenario (and URDF hash)."""
-    payload = canonical_json({"scenario": scenario, "urdf_sha256": urdf_sha256})
-    return hashlib.sha256(payload.encode()).hexdigest()[:16]
 
 
 def _controller_entries(grid: Grid, base_ctrl: dict) -> list[tuple[str, dict]]:
@@ -481,23 +448,6 @@ def _apply_random(d: dict, draw: dict) -> None:
             f["seed"] = draw["intermittent_seed"] + k
 
 
-def _file_source(scenario: dict, base_dir: str) -> Path | None:
-    """Return the URDF file of a scenario dict (as :func:`~ppgeneric.scenario.resolve_robot_source`), or ``None``."""
-    src = str(scenario["robot"]["source"])
-    if src.lower().endswith(".urdf") or "/" in src:
-        p = Path(src)
-        return p if p.is_absolute() else Path(base_dir) / p
-    return None  # an example-robot-data name
-
-
-def _urdf_of(scenario: dict, base_dir: str) -> tuple[Path | None, str | None]:
-    """Return the URDF file of a scenario dict and the SHA-256 of its text (``None`` if unreadable or not a file)."""
-    p = _file_source(scenario, base_dir)
-    if p is None or not p.is_file():
-        return p, None
-    return p, hashlib.sha256(p.read_bytes()).hexdigest()
-
-
 def expand(sweep: Sweep) -> Expansion:
     """All cases of a sweep, in run order (sample, fault, T_d, initial condition, controller).
 
@@ -530,8 +480,8 @@ def expand(sweep: Sweep) -> Expansion:
     tds = sweep.grid.T_d or [None]
     inits = sweep.grid.initial or [None]
     draws = [_random_draws(r, k) for k in range(r.samples)]
-    urdf_path, urdf_sha = _urdf_of(base, base_dir)
-    texts = {urdf_sha: urdf_path.read_text()} if urdf_path is not None and urdf_sha else {}
+    urdf_path, urdf_sha = urdf_of(base, base_dir)
+    texts = {urdf_sha: urdf_path.read_bytes()} if urdf_path is not None and urdf_sha else {}
 
     cases: list[Case] = []
     seen: set[str] = set()
@@ -578,42 +528,12 @@ def expand(sweep: Sweep) -> Expansion:
                             "initial": init_label if init_label is not None else "base",
                             **draw,
                         }
-                        cases.append(Case(cid, d, axes, base_dir, urdf_sha, invalid))
+                        cases.append(Case(cid, d, axes, base_dir, urdf_sha, invalid, {"success_bound": sweep.success.value()}))
     sizes = {"controllers": len(controllers), "faults": len(faults), "T_d": len(tds), "initial conditions": len(inits), "random samples": len(draws)}
     return Expansion(sweep, cases, sizes, duplicates, texts)
 
 
-# --------------------------------------------------------------------------- one case (runs on a worker)
-
-_ROBOT_CACHE: dict[tuple, Any] = {}
-
-
-def _cached_robot(sc) -> Any:
-    """Return the nominal robot of a scenario, loaded once per worker process (a copy per case)."""
-    from ..scenario.schema import build_robot, resolve_robot_source
-
-    key = (resolve_robot_source(sc), str(sc.robot.locked_joints), tuple(sorted(sc.robot.locked_positions.items())), sc.robot.gravity)
-    if key not in _ROBOT_CACHE:
-        _ROBOT_CACHE[key] = build_robot(sc)
-    return _ROBOT_CACHE[key].copy()
-
-
-def _local_urdf(scenario: dict, base_dir: str, urdf_sha: str | None, texts: dict[str, str] | None) -> tuple[dict, str]:
-    """Point the scenario at a readable copy of its URDF (the case carries the text for remote workers)."""
-    if not urdf_sha:
-        return scenario, base_dir
-    path, sha = _urdf_of(scenario, base_dir)
-    if sha == urdf_sha:
-        return scenario, base_dir
-    if not texts or urdf_sha not in texts:
-        raise ScenarioError(f"robot.source: {path} is not readable here and the case carries no URDF text")
-    folder = Path(tempfile.gettempdir()) / "ppgeneric-urdf" / urdf_sha
-    target = folder / (path.name if path else "robot.urdf")
-    if not target.is_file():
-        atomic_write_text(target, texts[urdf_sha])
-    s = copy.deepcopy(scenario)
-    s["robot"]["source"] = str(target)
-    return s, str(folder)
+# --------------------------------------------------------------------------- one case
 
 
 def success_of(t: np.ndarray, error: np.ndarray, T_d: float, bound: float, joints: list[int]) -> dict:
@@ -625,85 +545,58 @@ def success_of(t: np.ndarray, error: np.ndarray, T_d: float, bound: float, joint
     return {"max_error": m, "ratio": m / bound}
 
 
-def run_case(payload: dict, urdf_texts: dict[str, str] | None = None) -> dict:
-    """Run one case and return its record; never raises (a failure is a record with the error)."""
-    from ..api import run_setup
-    from ..report.results import compute_metrics
-    from ..scenario.schema import build, scenario_from_dict
-
-    started = datetime.now(timezone.utc).isoformat()
-    t0 = time.perf_counter()
-    rec: dict[str, Any] = {
-        "id": payload["id"],
-        "status": "failed",
-        "error": None,
-        "traceback": None,
-        "metrics": None,
-        "summary": {},
-        "host": socket.gethostname(),
-        "pid": os.getpid(),
-        "started_at": started,
+def _summary(case: Case, rec: CaseRecord, result) -> dict:
+    """The record's flat values: Table V (:func:`summarize`) and the success check against the sweep's bound."""
+    if rec.metrics is None or result is None:
+        return {}
+    bound = float(case.params["success_bound"])
+    T_d = float(case.scenario["simulation"]["T_d"])
+    actuated = [i for i, n in enumerate(result.joint_names) if n not in set(rec.metrics.lost_joints)]
+    s_all = success_of(result.t, result.error, T_d, bound, list(range(result.n)))
+    s_act = success_of(result.t, result.error, T_d, bound, actuated)
+    ok = result.completed
+    return summarize(rec.metrics) | {
+        "success_bound": bound,
+        "steady_max_error": s_all["max_error"],
+        "steady_envelope_ratio": s_all["ratio"],
+        "success": bool(ok and s_all["ratio"] < 1.0),
+        "actuated_steady_max_error": s_act["max_error"],
+        "success_actuated": bool(ok and (s_act["ratio"] < 1.0 if actuated else True)),
     }
-    try:
-        if payload.get("invalid"):
-            raise ScenarioError(payload["invalid"])
-        scenario, base_dir = _local_urdf(payload["scenario"], payload["base_dir"], payload.get("urdf_sha256"), urdf_texts)
-        sc = scenario_from_dict(scenario, base_dir, f"case {payload['id']}")
-        setup = build(sc, robot=_cached_robot(sc))
-        result = run_setup(setup)
-        metrics = compute_metrics(result, setup.steady_from)
-        rec["metrics"] = metrics
-        bound = float(payload["success_bound"])
-        T_d = sc.simulation.T_d
-        lost = {d["joint"] for d in metrics["loss_of_actuation"]}
-        actuated = [i for i, n in enumerate(result.joint_names) if n not in lost]
-        s_all = success_of(result.t, result.error, T_d, bound, list(range(result.n)))
-        s_act = success_of(result.t, result.error, T_d, bound, actuated)
-        ok = result.completed
-        rec["summary"] = summarize(metrics) | {
-            "success_bound": bound,
-            "steady_max_error": s_all["max_error"],
-            "steady_envelope_ratio": s_all["ratio"],
-            "success": bool(ok and s_all["ratio"] < 1.0),
-            "actuated_steady_max_error": s_act["max_error"],
-            "success_actuated": bool(ok and (s_act["ratio"] < 1.0 if actuated else True)),
-        }
-        if result.completed:
-            rec["status"] = "ok"
-        else:
-            rec["status"] = "diverged"
-            rec["error"] = str(result.divergence)
-    except Exception as e:  # noqa: BLE001 - every failure becomes the case's record
-        rec["status"] = "failed"
-        rec["error"] = f"{type(e).__name__}: {e}"
-        rec["traceback"] = traceback.format_exc()
-    rec["wall_time_s"] = time.perf_counter() - t0
-    rec["finished_at"] = datetime.now(timezone.utc).isoformat()
-    rec["ppgeneric_version"] = __version__
-    return rec
 
 
-def summarize(metrics: dict) -> dict:
-    """Flat metrics of the comparative study (Table V, whole and steady, all and actuated joints)."""
+#: what every sweep case runs: the simulation, the assessors and the success check
+SWEEP_JOB = Job(summarize=_summary)
+
+
+def run_case(payload: dict, urdf_texts: dict[str, bytes | str] | None = None) -> dict:
+    """Run one case given as a plain dict (``id``, ``scenario``, ``base_dir``, ``success_bound``, ...) and return its record dict."""
+    case = Case(payload["id"], payload["scenario"], payload.get("axes", {}), payload["base_dir"], payload.get("urdf_sha256"),
+                payload.get("invalid"), {"success_bound": payload["success_bound"]})
+    return execute_case(case, SWEEP_JOB, urdf_texts).to_dict()
+
+
+def summarize(metrics: Metrics | dict) -> dict:
+    """Flat metrics of one case, the columns of ``results.csv`` (Table V, whole and steady, all and actuated joints)."""
+    m = metrics if isinstance(metrics, Metrics) else Metrics.from_dict(metrics)
     out: dict[str, Any] = {
-        "completed": metrics["completed"],
-        "simulated_time": metrics["simulated_time"],
-        "divergence_t": metrics["divergence"]["t"] if metrics["divergence"] else None,
-        "divergence_joint": metrics["divergence"]["joint"] if metrics["divergence"] else None,
-        "lost_actuation": ";".join(d["joint"] for d in metrics["loss_of_actuation"]),
+        "completed": m.completed,
+        "simulated_time": m.simulated_time,
+        "divergence_t": m.divergence.t if m.divergence else None,
+        "divergence_joint": m.divergence.joint if m.divergence else None,
+        "lost_actuation": ";".join(m.lost_joints),
     }
-    for scope, prefix in (("all_joints", ""), ("actuated_joints", "actuated_")):
+    for js, prefix in ((m.all_joints, ""), (m.actuated_joints, "actuated_")):
         for window in ("steady", "whole"):
+            w = js.window(window)
             for stat in ("RMSE", "ME", "SD", "MAE"):
-                out[f"{prefix}{window}_{stat}"] = metrics[scope][window][stat]
-    for name, pj in metrics["all_joints"]["per_joint"].items():
-        out[f"steady_RMSE[{name}]"] = pj["steady"]["RMSE"]
-        out[f"steady_MAE[{name}]"] = pj["steady"]["MAE"]
-    env = metrics.get("envelope")
-    if env:
-        out["own_envelope_samples_outside_steady"] = env["steady"]["samples_outside"]
-    sat = metrics.get("torque_differs_from_command_s") or {}
-    out["torque_saturated_s"] = float(sum(sat.values()))
+                out[f"{prefix}{window}_{stat}"] = getattr(w, stat)
+    for name, pj in m.all_joints.per_joint.items():
+        out[f"steady_RMSE[{name}]"] = pj.steady.RMSE
+        out[f"steady_MAE[{name}]"] = pj.steady.MAE
+    if m.envelope is not None:
+        out["own_envelope_samples_outside_steady"] = m.envelope.steady.samples_outside
+    out["torque_saturated_s"] = float(sum(m.torque_differs_from_command_s.values()))
     return out
 
 
@@ -716,7 +609,7 @@ def case_dir(out: Path) -> Path:
 
 def _rel_source(scenario: dict, base_dir: str, to_dir: Path) -> dict:
     """Return the scenario with a file robot's path made relative to ``to_dir`` (so the TOML runs from where it is)."""
-    path, _ = _urdf_of(scenario, base_dir)
+    path, _ = urdf_of(scenario, base_dir)
     if path is None:
         return scenario
     s = copy.deepcopy(scenario)
@@ -733,22 +626,20 @@ def write_case_toml(path: Path, scenario: dict, base_dir: str, header: str = "")
     atomic_write_text(path, dumps(_rel_source(scenario, base_dir, path.parent), header))
 
 
+def store_of(out: Path) -> RecordStore:
+    """The case records of the sweep in ``out``."""
+    return RecordStore(case_dir(out))
+
+
 def read_case(path: Path) -> dict | None:
-    try:
-        return json.loads(path.read_text())
-    except (OSError, ValueError):
-        return None
+    """The record dict of ``cases/<id>.json`` (``None`` if absent, unreadable or not named by a case id)."""
+    path = Path(path)
+    return RecordStore(path.parent).read_dict(path.stem) if is_case_id(path.stem) else None
 
 
 def finished_ids(out: Path, retry_failed: bool = False) -> dict[str, str]:
     """``{id: status}`` of the cases already finished in ``out`` (what a rerun skips)."""
-    keep = ("ok", "diverged") if retry_failed else FINISHED
-    done = {}
-    for p in case_dir(out).glob("*.json"):
-        rec = read_case(p)
-        if rec and rec.get("status") in keep and rec.get("id") == p.stem:
-            done[p.stem] = rec["status"]
-    return done
+    return store_of(out).finished(retry_failed)
 
 
 def _source_revision() -> str | None:
@@ -779,18 +670,18 @@ def _write_sweep_json(out: Path, exp: Expansion, sweep_file: str | None) -> None
     })
 
 
-def _commit_case(out: Path, case: Case, rec: dict, extra: dict) -> None:
+def _commit_case(out: Path, case: Case, rec: CaseRecord, extra: dict) -> None:
     """Write ``cases/<id>.toml`` then ``cases/<id>.json`` (the JSON marks the case as done)."""
     cdir = case_dir(out)
-    rec = {**rec, **extra, "axes": case.axes, "scenario": case.scenario, "base_dir": case.base_dir, "urdf_sha256": case.urdf_sha256}
+    rec.extra = {**extra, "scenario": case.scenario, "base_dir": case.base_dir, "urdf_sha256": case.urdf_sha256}
     try:
         write_case_toml(cdir / f"{case.id}.toml", case.scenario, case.base_dir,
                         f"ppgeneric sweep case {case.id} ({extra.get('sweep')}): {json.dumps(to_jsonable(case.axes))}\nrerun alone: ppgeneric run {cdir / case.id}.toml")
-        rec["case_toml"] = f"{case.id}.toml"
+        rec.extra["case_toml"] = f"{case.id}.toml"
     except Exception as e:  # noqa: BLE001 - the result matters more than its convenience copy
-        rec["case_toml"] = None
-        rec["case_toml_error"] = f"{type(e).__name__}: {e}"
-    atomic_write_json(cdir / f"{case.id}.json", rec)
+        rec.extra["case_toml"] = None
+        rec.extra["case_toml_error"] = f"{type(e).__name__}: {e}"
+    store_of(out).write(rec)
 
 
 # --------------------------------------------------------------------------- running
@@ -816,25 +707,6 @@ class SweepRun:
         return len(self.expansion.cases)
 
 
-def machine_workers() -> int:
-    """CPUs this process may use: the default local cluster size."""
-    if hasattr(os, "sched_getaffinity"):
-        return max(1, len(os.sched_getaffinity(0)))
-    return os.cpu_count() or 1
-
-
-def _start_client(scheduler: str | None, workers: int | None):
-    import logging
-
-    from distributed import Client, LocalCluster
-
-    if scheduler:
-        return Client(scheduler), None
-    n = workers or machine_workers()
-    cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=":0", silence_logs=logging.ERROR)
-    return Client(cluster), cluster
-
-
 def run_sweep(
     sweep: Sweep | str | os.PathLike,
     out: str | os.PathLike | None = None,
@@ -845,26 +717,28 @@ def run_sweep(
     progress: bool = True,
     report: bool = True,
     log=print,
+    security=None,
+    job: Job = SWEEP_JOB,
 ) -> SweepRun:
     """Run every missing case of a sweep on Dask distributed and rebuild the table and report.
 
     Args:
         sweep: a :class:`Sweep` or a sweep TOML path.
         out: output folder (default ``results/sweeps/<name>``); cases already
-            finished there are skipped.
-        scheduler: address of a running Dask scheduler (``tcp://host:8786``);
-            ``None`` starts a local cluster with ``workers`` processes (default
-            one per available CPU), one thread each.
+            finished there are skipped. Everything is written inside it.
+        scheduler: address of a running Dask scheduler (``tcp://host:8786``,
+            ``tls://host:8786`` with ``security``); ``None`` starts a local cluster
+            with ``workers`` processes (default one per available CPU), one thread each.
         workers: size of the local cluster (ignored with ``scheduler``).
         max_cases: run at most this many of the missing cases, then stop.
         retry_failed: run again cases recorded as ``failed``.
         progress: show a progress bar over the cases.
         report: write ``results.csv`` and ``report/`` at the end.
         log: where the case count and status lines go (default ``print``).
+        security: a :class:`distributed.Security` (see :func:`~.engine.tls_security`).
+        job: what each case runs (the default: simulation, assessors, success check).
 
     """
-    from distributed import as_completed
-
     sweep_file = None
     if not isinstance(sweep, Sweep):
         sweep_file = str(Path(sweep).resolve())
@@ -884,56 +758,20 @@ def run_sweep(
     extra = {"sweep": sweep.name, "session": session, "source_revision": _source_revision()}
     run = SweepRun(out, exp, skipped, {}, session=session)
     t0 = time.perf_counter()
-    if todo:
-        client, cluster = _start_client(scheduler, workers)
-        futures: dict = {}
-        try:
-            info = client.scheduler_info()
-            nworkers = len(info.get("workers", {}))
-            run.workers = nworkers
-            run.startup_s = time.perf_counter() - t0
-            where = f"scheduler {scheduler} ({nworkers} worker(s) now)" if scheduler else f"local cluster, {nworkers} worker(s)"
-            dashboard = f"; dashboard {client.dashboard_link}" if "dashboard" in info.get("services", {}) else ""
-            log(f"running on {where}{dashboard}")
-            texts = client.scatter([exp.urdf_texts], broadcast=True)[0] if exp.urdf_texts else None
-            by_key = {}
-            for c in todo:
-                payload = {"id": c.id, "scenario": c.scenario, "base_dir": c.base_dir, "urdf_sha256": c.urdf_sha256,
-                           "invalid": c.invalid, "success_bound": sweep.success.value()}
-                f = client.submit(run_case, payload, texts, key=f"ppgeneric-case-{c.id}", pure=False)
-                futures[f.key] = f
-                by_key[f.key] = c
-            bar, not_ok = None, 0
-            if progress:
-                from tqdm.auto import tqdm
 
-                bar = tqdm(total=len(todo), unit="case", desc=sweep.name, mininterval=0.5)
-            for fut in as_completed(list(futures.values())):
-                case = by_key[fut.key]
-                try:
-                    rec = fut.result()
-                except Exception as e:  # noqa: BLE001 - the worker died or the task was lost: retried on rerun
-                    rec = {"id": case.id, "status": "lost", "error": f"{type(e).__name__}: {e}", "traceback": traceback.format_exc(),
-                           "metrics": None, "summary": {}, "ppgeneric_version": __version__}
-                _commit_case(out, case, rec, extra)
-                run.ran[case.id] = rec["status"]
-                futures.pop(fut.key, None)
-                fut.release()
-                not_ok += rec["status"] != "ok"
-                if bar is not None:
-                    bar.update(1)
-                    if not_ok:
-                        bar.set_postfix(not_ok=not_ok, refresh=False)
-            run.elapsed_s = time.perf_counter() - t0  # up to the last result: cluster shutdown not counted
-            if bar is not None:
-                bar.close()
+    def commit(case: Case, rec: CaseRecord) -> None:
+        _commit_case(out, case, rec, extra)
+        run.ran[case.id] = rec.status
+        run.elapsed_s = time.perf_counter() - t0  # up to the last result: cluster shutdown not counted
+
+    if todo:
+        try:
+            with open_pool("dask", workers, scheduler, security) as pool:
+                run.workers, run.startup_s = pool.workers, pool.startup_s
+                log(f"running on {pool.where}")
+                run_cases(todo, job, pool, commit, shared=exp.urdf_texts or None, progress=sweep.name if progress else None)
         except KeyboardInterrupt:
             run.interrupted = True
-            client.cancel(list(futures.values()))
-        finally:
-            client.close()
-            if cluster is not None:
-                cluster.close()
     run.elapsed_s = run.elapsed_s or time.perf_counter() - t0
     if report:
         from ..report.sweep import build_table, write_report
@@ -944,6 +782,6 @@ def run_sweep(
 
 
 __all__ = [
-    "Case", "Expansion", "Sweep", "SweepRun", "case_id", "expand", "finished_ids", "load_sweep", "run_case",
+    "FINISHED", "Case", "CaseRecord", "Expansion", "Sweep", "SweepRun", "case_id", "expand", "finished_ids", "load_sweep", "machine_workers", "run_case",
     "run_sweep", "summarize", "sweep_from_dict",
 ]

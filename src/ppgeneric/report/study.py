@@ -34,8 +34,11 @@ import numpy as np  # noqa: E402
 from matplotlib.ticker import LogLocator, NullLocator  # noqa: E402
 
 from .. import __version__  # noqa: E402
-from ..campaigns.study import Case, Plan, RunOutcome, controller_params, fault_case_label, varied_fields  # noqa: E402
+from ..campaigns.engine import CaseRecord  # noqa: E402
+from ..campaigns.study import Entry as Case  # noqa: E402
+from ..campaigns.study import Plan, StudyAnalysis, controller_params, fault_case_label, varied_fields  # noqa: E402
 from ..controllers.registry import REGISTRY  # noqa: E402
+from ..metrics import LossOfActuation, Metrics  # noqa: E402
 from ..storage import atomic_path, atomic_write_json, atomic_write_text, to_jsonable  # noqa: E402
 
 #: The paper's Table V (main fault, q(0) = [-1.3, 0.7]); window not stated (steady assumed by the spec).
@@ -92,7 +95,7 @@ def _save(fig, path: Path) -> None:
 class _View:
     """Lookups over a plan and its outcomes."""
 
-    def __init__(self, plan: Plan, outcomes: dict[str, RunOutcome]) -> None:
+    def __init__(self, plan: Plan, outcomes: dict[str, CaseRecord]) -> None:
         self.plan = plan
         self.out = outcomes
         self.study = plan.study
@@ -105,16 +108,20 @@ class _View:
                 seen.append(c.controller)
         return seen
 
-    def o(self, case: Case) -> RunOutcome | None:
+    def o(self, case: Case) -> CaseRecord | None:
         return self.out.get(case.run_key)
 
     def ok(self, case: Case) -> bool:
         o = self.o(case)
-        return o is not None and o.ok
+        return o is not None and o.ran
 
-    def m(self, case: Case) -> dict | None:
+    def m(self, case: Case) -> Metrics | None:
         o = self.o(case)
-        return o.metrics if o is not None and o.ok else None
+        return o.metrics if o is not None and o.ran else None
+
+    def completed(self, case: Case) -> bool:
+        m = self.m(case)
+        return m is not None and m.completed
 
     def group_cases(self, group: str) -> dict[str, list[Case]]:
         out: dict[str, list[Case]] = {}
@@ -126,39 +133,39 @@ class _View:
         o = self.o(case)
         if o is None:
             return "not run"
-        if not o.ok:
+        if not o.ran:
             return "FAILED: " + (o.error or "").splitlines()[0]
-        d = o.metrics["divergence"]
-        return "completed" if d is None else f"DIVERGED at t = {d['t']:.3f} s ({d['joint']}: {d['reason']})"
+        d = o.metrics.divergence
+        return "completed" if d is None else f"DIVERGED at t = {d.t:.3f} s ({d.joint}: {d.reason})"
 
     def actuated(self, case: Case) -> list[str]:
         m = self.m(case)
-        return m["actuated_joints"]["joints"] if m else []
+        return list(m.actuated_joints.joints) if m else []
 
-    def lost(self, case: Case) -> list[dict]:
+    def lost(self, case: Case) -> list[LossOfActuation]:
         m = self.m(case)
-        return m["loss_of_actuation"] if m else []
+        return list(m.loss_of_actuation) if m else []
 
     def stat(self, case: Case, joints: str, window: str, metric: str) -> float:
         m = self.m(case)
         if m is None:
             return float("nan")
-        return float(m["all_joints" if joints == "all" else "actuated_joints"][window][metric])
+        return float(getattr(m.joint_set(joints).window(window), metric))
 
     def joint_stat(self, case: Case, joint: str, window: str, metric: str) -> float:
         m = self.m(case)
-        if m is None or joint not in m["all_joints"]["per_joint"]:
+        if m is None or joint not in m.all_joints.per_joint:
             return float("nan")
-        return float(m["all_joints"]["per_joint"][joint][window][metric])
+        return float(getattr(m.all_joints.per_joint[joint].window(window), metric))
 
     def joint_names(self) -> list[str]:
         for o in self.out.values():
-            if o.ok:
-                return o.joint_names
+            if o.ran:
+                return o.analysis.joint_names
         return []
 
     def fault_starts(self, fault_case: str) -> list[tuple[float, str]]:
-        faults = self.plan.runs[next(c.run_key for c in self.plan.cases if c.fault_case == fault_case)].data.get("faults", [])
+        faults = self.plan.runs[next(c.run_key for c in self.plan.cases if c.fault_case == fault_case)].scenario.get("faults", [])
         return [(float(f["start"]), f"{f['joint']} {f['mode']}") for f in faults]
 
 
@@ -180,15 +187,15 @@ def fig_abs_errors(path: Path, v: _View, rows: list[tuple[str, list[Case]]], tit
             ax = axes[r, j]
             for c in cases:
                 o = v.o(c)
-                if o is None or not o.ok:
+                if o is None or not o.ran:
                     continue
-                s = o.series
+                s = o.analysis.series
                 (h,) = ax.semilogy(s["t"], np.maximum(np.abs(s["error"][:, j]), 1e-6), lw=0.9, color=v.colour[c.controller], label=name_of(c.controller))
                 handles[c.controller] = h
             if cases:
                 _mark_faults(ax, v.fault_starts(cases[0].fault_case))
                 ax.axvline(cases[0].steady_from, color="grey", lw=0.8, ls="--")
-                if any(jn == d["joint"] for c in cases for d in v.lost(c)):
+                if any(jn == d.joint for c in cases for d in v.lost(c)):
                     ax.text(0.99, 0.04, "actuation lost", transform=ax.transAxes, ha="right", fontsize=7, color="#c03030")
             ax.set_ylim(1e-6, None)
             ax.yaxis.set_major_locator(LogLocator(base=100.0, numticks=6))
@@ -224,9 +231,9 @@ def fig_signed_errors(path: Path, v: _View, columns: list[tuple[str, list[tuple[
             peak_late = 0.0
             for n, (label, c) in enumerate(lines):
                 o = v.o(c)
-                if o is None or not o.ok:
+                if o is None or not o.ran:
                     continue
-                s = o.series
+                s = o.analysis.series
                 colour = _COLOURS[n % len(_COLOURS)]
                 ax.plot(s["t"], s["error"][:, j], lw=1.0, color=colour, label=label)
                 if "envelope" in s:
@@ -259,9 +266,9 @@ def fig_tracking(path: Path, v: _View, lines: list[tuple[str, Case]], title: str
         ref_done = False
         for n, (label, c) in enumerate(lines):
             o = v.o(c)
-            if o is None or not o.ok:
+            if o is None or not o.ran:
                 continue
-            s = o.series
+            s = o.analysis.series
             if not ref_done:
                 ax.plot(s["t"], s["q_ref"][:, j], "k--", lw=1.0, label="reference q_d")
                 ref_done = True
@@ -283,8 +290,8 @@ def fig_torques(path: Path, v: _View, rows: list[tuple[str, Case]], title: str) 
         o = v.o(c)
         for j, jn in enumerate(joints):
             ax = axes[r, j]
-            if o is not None and o.ok:
-                s = o.series
+            if o is not None and o.ran:
+                s = o.analysis.series
                 u, tau = s["commanded_torque"][:, j], s["applied_torque"][:, j]
                 ax.plot(s["t"], u, lw=0.9, label="commanded u")
                 ax.plot(s["t"], tau, lw=0.9, ls="--", label="applied τ")
@@ -352,12 +359,12 @@ def _table_v_rows(v: _View, cases: list[Case], paper: bool) -> list[list[Any]]:
     rows = []
     for c in cases:
         m = v.m(c)
-        div = m["divergence"]["t"] if m and m["divergence"] else None
+        div = m.divergence.t if m and m.divergence else None
         for joints in ("all", "actuated"):
-            used = (m["all_joints" if joints == "all" else "actuated_joints"]["joints"]) if m else []
+            used = m.joint_set(joints).joints if m else []
             for window in ("whole", "steady"):
                 wdef = f"0 <= t < {v.plan.horizon:g} s" if window == "whole" else f"t >= {c.steady_from:g} s"
-                st = (m["all_joints" if joints == "all" else "actuated_joints"][window]) if m else {}
+                st = m.joint_set(joints).window(window).to_dict() if m else {}
                 rows.append(["ours", c.controller, joints, " ".join(used), window, wdef] + [st.get(k, float("nan")) for k in METRICS]
                             + [st.get("samples", 0), v.status(c).split(":")[0].split(" at")[0].lower(), div])
         if paper and c.controller in PAPER_TABLE_V:
@@ -379,7 +386,7 @@ def table_v_markdown(v: _View, cases: list[Case], window: str, paper: bool) -> s
         head += [f"{k} paper" for k in METRICS]
     lines = [f"| {' | '.join(head)} |", "|" + "---|" * len(head)]
     for c in cases:
-        row = [name_of(c.controller) + ("" if v.ok(c) and v.m(c)["completed"] else " (†)")]
+        row = [name_of(c.controller) + ("" if v.completed(c) else " (†)")]
         row += [fmt(v.stat(c, "all", window, k)) for k in METRICS]
         row += [fmt(v.stat(c, "actuated", window, k)) for k in METRICS]
         if paper:
@@ -389,7 +396,7 @@ def table_v_markdown(v: _View, cases: list[Case], window: str, paper: bool) -> s
     wdef = f"t ≥ {cases[0].steady_from:g} s" if window == "steady" else f"0 ≤ t < {v.plan.horizon:g} s"
     note = (f"\nTE = ‖q − q_d‖ [rad] over the joints named; window {wdef}. \"all\": both joints; \"act.\": {act_label}."
             + (" \"paper\": the paper's claimed Table V (window not stated), printed beside ours, not a target." if paper else "")
-            + (" (†) diverged or failed: statistics over the samples before it stopped." if any(not (v.ok(c) and v.m(c)["completed"]) for c in cases) else ""))
+            + (" (†) diverged or failed: statistics over the samples before it stopped." if any(not (v.completed(c)) for c in cases) else ""))
     return "\n".join(lines) + "\n" + note + "\n"
 
 
@@ -418,7 +425,7 @@ def _settings_section(v: _View, wall_s: float, workers: int) -> list[str]:
         f"| horizon | {plan.horizon:g} s |",
         f"| control | {base.simulation.control_rate:g} Hz, zero-order hold; plant {base.simulation.integrator}, {base.simulation.substeps} substep(s) per control period |",
         f"| T_d | {base.simulation.T_d:g} s (T_d sweep: the swept value) |",
-        f"| metric windows | whole run 0 ≤ t < {plan.horizon:g} s; steady window t ≥ {base.steady_from:g} s (T_d sweep: t ≥ T_d, and a common window t ≥ {max(plan.runs[next(iter(plan.runs))].windows):g} s) |",
+        f"| metric windows | whole run 0 ≤ t < {plan.horizon:g} s; steady window t ≥ {base.steady_from:g} s (T_d sweep: t ≥ T_d, and a common window t ≥ {max(plan.runs[next(iter(plan.runs))].params['windows']):g} s) |",
         "| tracking error | TE = ‖q − q_d‖ per sample [rad]; RMSE = √mean TE², ME = mean TE, SD = std TE, MAE = max TE (spec section 9) |",
         "| actuated joints | the joints whose actuator was never stuck or out during the run; their metrics leave the dead joints out |",
         f"| settling | a joint has settled at the first time after which \\|e\\| < {st.spec.settling_tolerance:g} rad for the rest of the run |",
@@ -451,7 +458,7 @@ def _settings_section(v: _View, wall_s: float, workers: int) -> list[str]:
         if c.fault_case in shown:
             continue
         shown.append(c.fault_case)
-        faults = plan.runs[c.run_key].data.get("faults", [])
+        faults = plan.runs[c.run_key].scenario.get("faults", [])
         L.append(f"| `{c.fault_case}` | {fault_case_label(st, c.fault_case)}: {'; '.join(_fault_text(f) for f in faults) or 'none'} |")
     L.append("")
     if plan.notes:
@@ -491,9 +498,9 @@ def _tloe_rows(v: _View, cases: list[Case]) -> list[list[Any]]:
     rows = []
     for c in cases:
         o = v.o(c)
-        if o is None or not o.ok:
+        if o is None or not o.ran:
             continue
-        for d in o.tloe:
+        for d in o.analysis.tloe:
             rows.append([c.group, c.case, c.controller, d["joint"], "/".join(d["modes"]), d["from"], d["applied_torque"], d["kind"],
                          d["angle_at_fault"], d["mean_angle_last"], d["min_angle_last"], d["max_angle_last"], d["final_angle"],
                          d["revolutions"], d["balance_angle_nearest"], d["gravity_balance"]["max_gravity_torque"], d["final_error"], d["behaviour"]])
@@ -517,7 +524,7 @@ def _tloe_section(v: _View, tloe_csv: str) -> list[str]:
     # one summary line per (fault case, joint): what every controller's run did
     by_fc: dict[tuple[str, str], list[tuple[Case, dict]]] = {}
     for c in cases:
-        for d in v.o(c).tloe:
+        for d in (v.o(c).analysis.tloe if v.ok(c) else []):
             by_fc.setdefault((c.fault_case, d["joint"]), []).append((c, d))
     for (fc, joint), items in by_fc.items():
         counts = {k: sorted({name_of(c.controller) for c, d in items if d["kind"] == k}) for k in ("spins", "swings", "hangs")}
@@ -532,9 +539,9 @@ def _tloe_section(v: _View, tloe_csv: str) -> list[str]:
           "|---|---|---|---|---|---|---|---|---|"]
     for c in v.plan.cases_of("comparison"):
         o = v.o(c)
-        if o is None or not o.ok:
+        if o is None or not o.ran:
             continue
-        for d in o.tloe:
+        for d in o.analysis.tloe:
             L.append(f"| `{c.case}` | {name_of(c.controller)} | {d['joint']} | {d['from']:g} | {d['applied_torque']:.3g} | {d['behaviour']} | "
                      f"{d['final_angle']:.3f} | {d['revolutions']:.2f} | {d['final_error']:.3f} |")
     L.append("")
@@ -566,7 +573,7 @@ def _tloe_summary(items: list[tuple[Case, dict]]) -> str:
 
 
 def _ranking(v: _View, cases: list[Case], joints: str, metric: str) -> list[tuple[str, float]]:
-    vals = [(c.controller, v.stat(c, joints, "steady", metric)) for c in cases if v.ok(c) and v.m(c)["completed"]]
+    vals = [(c.controller, v.stat(c, joints, "steady", metric)) for c in cases if v.completed(c)]
     return sorted([x for x in vals if math.isfinite(x[1])], key=lambda x: x[1])
 
 
@@ -587,14 +594,14 @@ def _disagreements(v: _View) -> list[str]:
     if cmp_cases:
         c0 = cmp_cases[0]
         lost = v.lost(c0)
-        lost_txt = ", ".join(f"{d['joint']} ({'/'.join(d['modes'])} from {d['from']:g} s)" for d in lost)
+        lost_txt = ", ".join(f"{d.joint} ({'/'.join(d.modes)} from {d.t_from:g} s)" for d in lost)
         parts = []
         for ctrl in PAPER_TABLE_V:
             c = by.get(ctrl)
             if c is None or not v.ok(c):
                 continue
             a, b, p = v.stat(c, "all", "steady", "RMSE"), v.stat(c, "actuated", "steady", "RMSE"), PAPER_TABLE_V[ctrl]["RMSE"]
-            flag = "" if v.m(c)["completed"] else f" (diverged at {v.m(c)['divergence']['t']:.2f} s)"
+            flag = "" if v.m(c).completed else f" (diverged at {v.m(c).divergence.t:.2f} s)"
             parts.append(f"{name_of(ctrl)}{flag} {fmt(a)} over all joints and {fmt(b)} over the actuated joints (paper: {p})")
         if parts:
             L.append(f"**Magnitudes (Table V, `{c0.case}`, steady window t ≥ {c0.steady_from:g} s).** Our steady-window RMSE is "
@@ -611,7 +618,7 @@ def _disagreements(v: _View) -> list[str]:
                        else f"This **disagrees** with the paper: among the paper's four methods RL-PPFTC ranks {pos} of {len(paper_set)}.")
             if rank[0][0] != "rl_ppftc":
                 verdict += f" The best controller overall is {name_of(rank[0][0])}" + (", a plain baseline the paper does not show." if rank[0][0] in ("ctc", "pdg") else ".")
-            dropped = [name_of(c.controller) for c in cmp_cases if not (v.ok(c) and v.m(c)["completed"])]
+            dropped = [name_of(c.controller) for c in cmp_cases if not (v.completed(c))]
             if dropped:
                 verdict += f" Not ranked because the run diverged or failed: {', '.join(dropped)} (see the failures section)."
             L.append(f"**Ranking by steady-window RMSE over the actuated joints:** {order}. {verdict}")
@@ -627,7 +634,7 @@ def _disagreements(v: _View) -> list[str]:
                 for k in ("RMSE", "ME", "SD", "MAE"):
                     a, b = v.stat(rl, "actuated", "steady", k), v.stat(c, "actuated", "steady", k)
                     vals.append(f"{k} {100 * (1 - a / b):+.0f} %" if b > 0 and math.isfinite(a) and math.isfinite(b) else f"{k} –")
-                flag = "" if v.m(c)["completed"] else f" (diverged at {v.m(c)['divergence']['t']:.2f} s: statistics before it)"
+                flag = "" if v.m(c).completed else f" (diverged at {v.m(c).divergence.t:.2f} s: statistics before it)"
                 red.append(f"vs {name_of(ctrl)}{flag}: " + ", ".join(vals))
             if red:
                 L.append("**Claimed improvements.** The paper claims RL-PPFTC reduces RMSE by 81–85 %, ME by 50–68 %, MAE by 85–88 % and SD "
@@ -638,18 +645,18 @@ def _disagreements(v: _View) -> list[str]:
     rl_cases = [c for c in f_cases if c.controller == "rl_ppftc" and v.ok(c)]
     bad = []
     for c in rl_cases:
-        for d in v.o(c).tloe:
+        for d in v.o(c).analysis.tloe:
             bad.append(f"`{c.case}`: {d['joint']} {d['kind']} (steady-window RMSE {fmt(v.joint_stat(c, d['joint'], 'steady', 'RMSE'))} rad)")
     if bad:
         L.append("**Fault cases (Fig. 7).** The paper says that under every fault case \"the errors remain bounded and converge within the "
                  "predefined time\". Ours: the stuck joint does not converge under any controller; RL-PPFTC: " + "; ".join(dict.fromkeys(bad)) + ".")
     viol = []
     for c in rl_cases:
-        env = (v.m(c).get("envelope") or {}).get("steady")
-        if env:
-            for j, d in env["per_joint"].items():
-                if d["samples_outside"]:
-                    viol.append(f"`{c.case}` {j} ({d['samples_outside']} samples from t = {d['first_time']:.2f} s, up to {d['max_ratio']:.3g}× the bound)")
+        env = v.m(c).envelope
+        if env is not None:
+            for j, d in env.steady.per_joint.items():
+                if d.samples_outside:
+                    viol.append(f"`{c.case}` {j} ({d.samples_outside} samples from t = {d.first_time:.2f} s, up to {d.max_ratio:.3g}× the bound)")
     if rl_cases:
         L.append("**Prescribed envelope.** RL-PPFTC's error leaves its own envelope ±tan ℵ(t) in the steady window: "
                  + ("; ".join(viol) if viol else "never") + ". A dead joint's error cannot be held inside any envelope.")
@@ -660,7 +667,7 @@ def _disagreements(v: _View) -> list[str]:
         for c in nn + rl_cases:
             o = v.o(c)
             act = v.actuated(c)
-            secs = sum(o.outside_reference_envelope[j]["seconds"] for j in act)
+            secs = sum(o.analysis.outside_reference_envelope[j]["seconds"] for j in act)
             act_out.append((c.controller, c.case, secs))
         nn_out = sum(x[2] for x in act_out if x[0] == "rl_nn" and x[1] != "no_fault")
         verdict = ("RL-NN does leave the envelope in the fault cases, as the paper says." if nn_out > 0
@@ -673,7 +680,7 @@ def _disagreements(v: _View) -> list[str]:
     if len(sev) >= 2:
         jn = v.joint_names()[0]
         peaks = [v.joint_stat(c, jn, "steady", "MAE") for c in sev]
-        faulty = [(c, x) for c, x in zip(sev, peaks) if v.lost(c) or v.plan.runs[c.run_key].data.get("faults")]
+        faulty = [(c, x) for c, x in zip(sev, peaks) if v.lost(c) or v.plan.runs[c.run_key].scenario.get("faults")]
         grows = len(faulty) >= 2 and all(b >= a for (_, a), (_, b) in zip(faulty, faulty[1:]))
         L.append(f"**Fault severity.** The paper says peak errors grow from fault 0 to fault 2. RL-PPFTC's largest |e| of {jn} (actuated in every case) "
                  "in the steady window: " + ", ".join(f"`{c.case}` {fmt(x)} rad" for c, x in zip(sev, peaks)) + ". "
@@ -683,9 +690,9 @@ def _disagreements(v: _View) -> list[str]:
     td = [c for c in v.plan.cases_of("T_d_sweep") if c.controller == "rl_ppftc" and v.ok(c)]
     if len(td) >= 2:
         jn = v.joint_names()[0]
-        reach = [v.o(c).transient[jn]["reach_time"] for c in td]
-        ov = [v.o(c).transient[jn]["overshoot_pre_fault"] for c in td]
-        ratio = max(v.o(c).outside_reference_envelope[jn]["max_ratio"] for c in td)
+        reach = [v.o(c).analysis.transient[jn]["reach_time"] for c in td]
+        ov = [v.o(c).analysis.transient[jn]["overshoot_pre_fault"] for c in td]
+        ratio = max(v.o(c).analysis.outside_reference_envelope[jn]["max_ratio"] for c in td)
         tol = v.study.spec.settling_tolerance
 
         def trend(xs: list, what: str, claim_increasing: bool) -> str:
@@ -708,9 +715,9 @@ def _disagreements(v: _View) -> list[str]:
                  "converges long before T_d and the envelope, the only place T_d enters, never binds.")
     ic = [c for c in v.plan.cases_of("initial_conditions") if c.controller == "rl_ppftc" and v.ok(c)]
     if len(ic) >= 2:
-        s0 = v.o(ic[0]).series
+        s0 = v.o(ic[0]).analysis.series
         late = s0["t"] >= 1.0
-        diff = max(float(np.max(np.abs(v.o(c).series["error"][late] - s0["error"][late]))) if np.any(late) and len(v.o(c).series["t"]) == len(s0["t"]) else float("nan")
+        diff = max(float(np.max(np.abs(v.o(c).analysis.series["error"][late] - s0["error"][late]))) if np.any(late) and len(v.o(c).analysis.series["t"]) == len(s0["t"]) else float("nan")
                    for c in ic[1:])
         L.append(f"**Initial conditions and transient peaks (Fig. 4).** From t = 1 s on, RL-PPFTC's errors from the {len(ic)} initial conditions differ by at most {fmt(diff)} rad: "
                  "the initial condition only shapes the first fraction of a second, so the paper's claim that larger initial deviations give higher "
@@ -721,7 +728,7 @@ def _disagreements(v: _View) -> list[str]:
                  + (" — the joint that lost actuation does not track from any of them." if any(v.lost(c) for c in ic) else "."))
     # unsaturated commands
     if cmp_cases:
-        peaks = [(c.controller, max(v.o(c).peak_command.values())) for c in cmp_cases if v.ok(c)]
+        peaks = [(c.controller, max(v.o(c).analysis.peak_command.values())) for c in cmp_cases if v.ok(c)]
         if peaks:
             L.append("**Torque.** The paper's runs (and this study's base scenario) are unsaturated. The largest commanded |u| in the comparison: "
                      + ", ".join(f"{name_of(k)} {x:.3g} N m" for k, x in peaks)
@@ -732,7 +739,7 @@ def _disagreements(v: _View) -> list[str]:
 # --------------------------------------------------------------------------- the report
 
 
-def write_report(out_dir: str | Path, plan: Plan, outcomes: dict[str, RunOutcome], wall_s: float = 0.0, workers: int = 1,
+def write_report(out_dir: str | Path, plan: Plan, outcomes: dict[str, CaseRecord], wall_s: float = 0.0, workers: int = 1,
                  command: str | None = None) -> Path:
     """Write the whole report folder; returns the path of ``report.md``."""
     out = Path(out_dir)
@@ -740,8 +747,8 @@ def write_report(out_dir: str | Path, plan: Plan, outcomes: dict[str, RunOutcome
     figs.mkdir(parents=True, exist_ok=True)
     v = _View(plan, outcomes)
     st = plan.study
-    failed = [k for k, o in outcomes.items() if not o.ok]
-    diverged = [k for k, o in outcomes.items() if o.ok and not o.metrics["completed"]]
+    failed = [k for k, o in outcomes.items() if not o.ran]
+    diverged = [k for k, o in outcomes.items() if o.ran and not o.metrics.completed]
     L: list[str] = [f"# {st.name}: the paper's comparative study on our plant", ""]
     if st.spec.description:
         L += [st.spec.description + ".", ""]
@@ -770,7 +777,7 @@ def write_report(out_dir: str | Path, plan: Plan, outcomes: dict[str, RunOutcome
         fig_abs_errors(out / f11, v, [(f"{c0.case}, q(0) = {_vec(c0.q0)}", cases)], f"Fig. 11: tracking errors of every controller, {c0.label}")
         fig_table_v(out / f12, v, cases, f"Fig. 12 / Table V: steady window t ≥ {c0.steady_from:g} s, {c0.label}")
         L += [f"Case `{name}`: {c0.label}, q(0) = {_vec(c0.q0)}, v(0) = 0. "
-              f"Lost actuation: {', '.join(d['joint'] + ' from ' + format(d['from'], 'g') + ' s' for d in v.lost(c0)) or 'none'}.", "",
+              f"Lost actuation: {', '.join(d.joint + ' from ' + format(d.t_from, 'g') + ' s' for d in v.lost(c0)) or 'none'}.", "",
               f"### Steady window (t ≥ {c0.steady_from:g} s)", "", table_v_markdown(v, cases, "steady", paper=True),
               "### Whole run", "", table_v_markdown(v, cases, "whole", paper=False),
               f"CSV: [`{table_files['comparison/' + name]}`]({table_files['comparison/' + name]}).", "",
@@ -817,7 +824,7 @@ def write_report(out_dir: str | Path, plan: Plan, outcomes: dict[str, RunOutcome
         for name, cases in ic.items():
             for c in cases:
                 o = v.o(c)
-                tr = o.transient if o is not None and o.ok else {}
+                tr = o.analysis.transient if o is not None and o.ran else {}
                 settle = [tr.get(j, {}).get("settling_time") for j in jn]
                 over = [tr.get(j, {}).get("overshoot") for j in jn]
                 vals = [v.stat(c, "all", "whole", "RMSE"), v.stat(c, "all", "steady", "RMSE"), v.stat(c, "actuated", "steady", "RMSE"), v.stat(c, "actuated", "steady", "MAE")]
@@ -852,14 +859,14 @@ def write_report(out_dir: str | Path, plan: Plan, outcomes: dict[str, RunOutcome
         for cases in td.values():
             for c in cases:
                 o = v.o(c)
-                ok = o is not None and o.ok
-                tr = o.transient if ok else {}
-                cw = o.windows.get(f"{common:g}", {}).get("actuated", {}).get("RMSE", float("nan")) if ok else float("nan")
-                env = (o.metrics.get("envelope") or {}).get("steady", {}).get("per_joint", {}) if ok else {}
+                ok = o is not None and o.ran
+                tr = o.analysis.transient if ok else {}
+                cw = o.analysis.windows.get(f"{common:g}", {}).get("actuated", {}).get("RMSE", float("nan")) if ok else float("nan")
+                env = o.metrics.envelope.steady.per_joint if ok and o.metrics.envelope is not None else {}
                 settle = [tr.get(j, {}).get("settling_time") for j in jn]
                 over = [tr.get(j, {}).get("overshoot") for j in jn]
                 rows_csv.append([c.T_d, c.controller, v.status(c), c.steady_from, v.stat(c, "all", "steady", "RMSE"), v.stat(c, "actuated", "steady", "RMSE"), cw]
-                                + settle + over + [env.get(j, {}).get("samples_outside") for j in jn])
+                                + settle + over + [env[j].samples_outside if j in env else None for j in jn])
                 md.append(f"| {c.T_d:g} | {name_of(c.controller)} | {fmt(v.stat(c, 'all', 'steady', 'RMSE'))} | {fmt(v.stat(c, 'actuated', 'steady', 'RMSE'))} | {fmt(cw)} | "
                           + " | ".join("never" if (s is None and tr) else fmt(s, 3) for s in settle) + " | " + " | ".join(fmt(x, 3) for x in over) + " |")
         _csv(out / "T_d_sweep.csv", header, rows_csv)
@@ -887,10 +894,10 @@ def write_report(out_dir: str | Path, plan: Plan, outcomes: dict[str, RunOutcome
         os_ = [outcomes[k] for k in {c.run_key for c in plan.cases if c.controller == ctrl} if k in outcomes]
         if not os_:
             continue
-        sim = sum(o.metrics["simulated_time"] for o in os_ if o.ok)
-        cpu = sum(o.cpu_s for o in os_ if o.ok)
-        L.append(f"| {name_of(ctrl)} | {len(os_)} | {np.mean([o.cpu_s for o in os_]):.2f} | {cpu / sim if sim > 0 else float('nan'):.3f} | "
-                 f"{np.mean([o.wall_s for o in os_]):.2f} |")
+        sim = sum(o.metrics.simulated_time for o in os_ if o.ran)
+        cpu = sum(o.cpu_time_s for o in os_ if o.ran)
+        L.append(f"| {name_of(ctrl)} | {len(os_)} | {np.mean([o.cpu_time_s for o in os_]):.2f} | {cpu / sim if sim > 0 else float('nan'):.3f} | "
+                 f"{np.mean([o.wall_time_s for o in os_]):.2f} |")
     L.append("")
     # ---- cases.csv, results.json, study.json
     jn = v.joint_names()
@@ -898,14 +905,13 @@ def write_report(out_dir: str | Path, plan: Plan, outcomes: dict[str, RunOutcome
          ["group", "case", "label", "controller", "fault_case", "q0", "T_d_s", "steady_from_s", "status", "lost_actuation", "wall_s",
           "whole_RMSE_all", "steady_RMSE_all", "whole_RMSE_actuated", "steady_RMSE_actuated"] + [f"peak_command_{j}_Nm" for j in jn],
          [[c.group, c.case, c.label, c.controller, c.fault_case, _vec(c.q0), c.T_d, c.steady_from, v.status(c),
-           " ".join(d["joint"] for d in v.lost(c)), v.o(c).wall_s if v.o(c) else None,
+           " ".join(d.joint for d in v.lost(c)), v.o(c).wall_time_s if v.o(c) else None,
            v.stat(c, "all", "whole", "RMSE"), v.stat(c, "all", "steady", "RMSE"), v.stat(c, "actuated", "whole", "RMSE"), v.stat(c, "actuated", "steady", "RMSE")]
-          + [v.o(c).peak_command.get(j) if v.ok(c) else None for j in jn] for c in plan.cases])
+          + [v.o(c).analysis.peak_command.get(j) if v.ok(c) else None for j in jn] for c in plan.cases])
     _write_compact_json(out / "results.json", {
         "study": st.name,
-        "runs": {k: {"scenario": plan.runs[k].data["name"], "ok": o.ok, "error": o.error, "wall_s": o.wall_s, "cpu_s": o.cpu_s, "metrics": _trim(o.metrics),
-                     "windows": o.windows, "transient": o.transient, "loss_of_actuation_analysis": o.tloe,
-                     "outside_reference_envelope": o.outside_reference_envelope, "peak_command": o.peak_command}
+        "runs": {k: {"scenario": plan.runs[k].scenario["name"], "ok": o.ran, "error": o.error, "wall_s": o.wall_time_s, "cpu_s": o.cpu_time_s, "metrics": _trim(o.metrics),
+                     "windows": o.analysis.windows if o.ran else {}, **(o.analysis.to_dict() if o.ran else StudyAnalysis().to_dict())}
                  for k, o in outcomes.items()},
         "cases": [{"group": c.group, "case": c.case, "controller": c.controller, "run": c.run_key} for c in plan.cases],
     })
@@ -926,11 +932,11 @@ def _vec(q) -> str:
     return "[" + ", ".join(f"{x:g}" for x in q) + "]"
 
 
-def _trim(metrics: dict | None) -> dict | None:
+def _trim(metrics: Metrics | None) -> dict | None:
     """Metrics without the controller's gains (the report's settings list them)."""
     if metrics is None:
         return None
-    m = dict(metrics)
+    m = metrics.to_dict()
     m["controller_report"] = {k: v for k, v in (m.get("controller_report") or {}).items() if k != "gains"}
     return m
 

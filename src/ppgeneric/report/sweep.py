@@ -22,7 +22,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from ..campaigns.sweep import case_dir, read_case, write_case_toml
+from ..campaigns.engine import ASSESSMENT_FIELDS
+from ..campaigns.sweep import case_dir, store_of, write_case_toml
 from ..storage import atomic_path, atomic_write_text
 
 AXES = ["controller", "controller_kind", "fault_mode", "fault_class", "fault_joint", "fault_start", "T_d", "initial", "sample",
@@ -42,27 +43,36 @@ def _num(x):
 
 
 def build_table(out: str | os.PathLike, write: bool = True) -> pd.DataFrame:
-    """One row per case of the sweep in ``out`` (from ``sweep.json`` and ``cases/``); written to ``results.csv``."""
+    """One row per case of the sweep in ``out`` (from ``sweep.json`` and the case records); written to ``results.csv``.
+
+    The assessment columns (:data:`~ppgeneric.campaigns.engine.ASSESSMENT_FIELDS`) are
+    always there, empty for cases where no assessor computed them.
+    """
     out = Path(out)
     meta = json.loads((out / "sweep.json").read_text())
+    store = store_of(out)
     rows = []
     for order, c in enumerate(meta["cases"]):
-        rec = read_case(case_dir(out) / f"{c['id']}.json")
+        rec = store.read(c["id"])  # refuses an id that is not a case id (a tampered sweep.json)
         row = {"case_id": c["id"], "order": order, **{k: c["axes"].get(k) for k in AXES}}
         if rec is None:
             row["status"] = "missing"
         else:
-            row["status"] = rec["status"]
-            row["error"] = " ".join(x.strip() for x in rec["error"].splitlines()) if rec.get("error") else None
-            row.update({k: _num(v) for k, v in (rec.get("summary") or {}).items()})
-            row["wall_time_s"] = rec.get("wall_time_s")
-            row["ppgeneric_version"] = rec.get("ppgeneric_version")
-            row["source_revision"] = rec.get("source_revision")
-            row["session"] = rec.get("session")
-            row["finished_at"] = rec.get("finished_at")
-            row["case_file"] = f"cases/{c['id']}.toml" if rec.get("case_toml") else None
+            row["status"] = rec.status
+            row["error"] = " ".join(x.strip() for x in rec.error.splitlines()) if rec.error else None
+            row.update({k: _num(v) for k, v in rec.summary.items()})
+            row.update(rec.assessment())
+            row["wall_time_s"] = rec.wall_time_s
+            row["ppgeneric_version"] = rec.ppgeneric_version
+            row["source_revision"] = rec.extra.get("source_revision")
+            row["session"] = rec.extra.get("session")
+            row["finished_at"] = rec.finished_at
+            row["case_file"] = f"cases/{c['id']}.toml" if rec.extra.get("case_toml") else None
         rows.append(row)
     table = pd.DataFrame(rows)
+    for k in ASSESSMENT_FIELDS:
+        if k not in table:
+            table[k] = None
     if write:
         with atomic_path(out / "results.csv") as tmp:
             table.to_csv(tmp, index=False)
@@ -157,12 +167,12 @@ def _success_plot(panels: list[tuple[pd.DataFrame, str]], path: Path) -> None:
 
 def _rerun(out: Path, report_dir: Path, case_id: str) -> str:
     """Copy a case's scenario next to the report and return the command that reruns it."""
-    rec = read_case(case_dir(out) / f"{case_id}.json")
-    if rec is None:
+    rec = store_of(out).read(case_id)
+    if rec is None or "scenario" not in rec.extra:
         return ""
     target = report_dir / "cases" / f"{case_id}.toml"
     try:
-        write_case_toml(target, rec["scenario"], rec["base_dir"], f"ppgeneric sweep case {case_id}: {json.dumps(rec.get('axes'))}")
+        write_case_toml(target, rec.extra["scenario"], rec.extra["base_dir"], f"ppgeneric sweep case {case_id}: {json.dumps(rec.labels)}")
     except Exception:  # noqa: BLE001 - e.g. a URDF moved away since the sweep: point at the original copy
         target = case_dir(out) / f"{case_id}.toml"
     return f"ppgeneric run {_rel(target)}"
@@ -173,6 +183,26 @@ def _bound_origin(meta: dict) -> str:
     if success.get("bound") is not None:
         return "the sweep's [success] bound"
     return f"tan(aleph_inf) with the sweep's [success] aleph_inf = {success.get('aleph_inf', 0.78):g} rad"
+
+
+def _feasibility_section(ran: pd.DataFrame, controllers: list[str]) -> list[str]:
+    """Success rates split into feasible and infeasible cases, when an assessor filled the ``feasible`` column."""
+    if "feasible" not in ran or not ran["feasible"].notna().any():
+        return []
+    kind = ran["feasible"].map(lambda x: "not assessed" if x is None or (isinstance(x, float) and np.isnan(x))
+                               else ("feasible" if bool(x) else "infeasible"))
+    sub = ran.assign(feasibility=kind)
+    cols = [c for c in ("feasible", "infeasible", "not assessed") if c in set(kind)]
+    rate = sub.pivot_table(index="controller", columns="feasibility", values="success",
+                           aggfunc=lambda s: 100.0 * np.mean(s.astype(bool))).reindex(index=controllers, columns=cols)
+    n = sub.pivot_table(index="controller", columns="feasibility", values="case_id", aggfunc="count").reindex(index=controllers, columns=cols)
+    for c in cols:
+        rate[f"{c} runs"] = n[c].fillna(0).astype(int)
+    rate.index.name = "controller"
+    return ["## Feasible and infeasible cases", "",
+            f"{int((kind == 'feasible').sum())} case(s) assessed feasible, {int((kind == 'infeasible').sum())} infeasible "
+            f"(the `feasible` column of `results.csv`: whether the task can be done at all within the plant's limits). "
+            "Success rate [%] per controller, feasible and infeasible cases apart:", "", _md_table(rate, "{:.0f}"), ""]
 
 
 def write_report(out: str | os.PathLike, table: pd.DataFrame | None = None) -> Path:
@@ -237,6 +267,7 @@ def write_report(out: str | os.PathLike, table: pd.DataFrame | None = None) -> P
             lines += ["Counting only the joints that keep actuation (a stuck or dead joint excluded from the check; "
                       "right panel of the figure):", "", _md_table(ract, "{:.0f}"), ""]
         _success_plot(panels, rdir / "success_rate.png")
+        lines += _feasibility_section(ran, controllers)
 
         def fault_text(r) -> str:
             return r["fault"] + (f" from {r['fault_start']:g} s" if pd.notna(r["fault_start"]) else "")
