@@ -29,6 +29,7 @@ import copy
 import hashlib
 import importlib
 import json
+import math
 import os
 import re
 import socket
@@ -43,7 +44,7 @@ from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any, Callable, Iterable, Iterator
 
-from pydantic import BaseModel, ConfigDict, ValidationError
+from pydantic import AfterValidator, BaseModel, ConfigDict, ValidationError
 
 from .. import __version__
 from ..errors import ScenarioError
@@ -82,6 +83,33 @@ class StrictModel(BaseModel):
     """
 
     model_config = ConfigDict(extra="forbid")
+
+
+def positive(unit: str = "") -> AfterValidator:
+    """A field check: ``None`` or a finite number > 0 (``unit`` in the message, e.g. ``" s"``)."""
+    def check(v):
+        if v is not None and not (math.isfinite(v) and v > 0):
+            raise ValueError(f"must be > 0{unit}, got {v}")
+        return v
+    return AfterValidator(check)
+
+
+def at_least(lo: int) -> AfterValidator:
+    """A field check: an integer ``>= lo``."""
+    def check(v):
+        if v < lo:
+            raise ValueError(f"must be >= {lo}, got {v}")
+        return v
+    return AfterValidator(check)
+
+
+def nonempty(what: str) -> AfterValidator:
+    """A field check: a list with at least one ``what``."""
+    def check(v):
+        if v is not None and not v:
+            raise ValueError(f"needs at least one {what}")
+        return v
+    return AfterValidator(check)
 
 
 def format_validation(err: ValidationError, what: str, where: str) -> str:
@@ -237,8 +265,9 @@ class RecordStore:
         return self.folder / f"{cid}.json"
 
     def read_dict(self, cid: str) -> dict | None:
+        path = self.path(cid)  # raises for an id that is not a case id
         try:
-            return json.loads(self.path(cid).read_text())
+            return json.loads(path.read_text())
         except (OSError, ValueError):
             return None
 
@@ -590,7 +619,7 @@ def run_cases(
 
 
 __all__ = [
-    "ASSESSMENT_FIELDS", "Case", "CaseRecord", "DEFAULT_ASSESSORS", "FINISHED", "Job", "NAME_PATTERN", "Pool", "RecordStore",
+    "ASSESSMENT_FIELDS", "Case", "at_least", "nonempty", "positive", "CaseRecord", "DEFAULT_ASSESSORS", "FINISHED", "Job", "NAME_PATTERN", "Pool", "RecordStore",
     "StrictModel", "canonical_json", "case_id", "check_name", "execute_case", "format_validation", "local_urdf", "machine_workers",
     "open_pool", "private_dir", "run_assessors", "run_cases", "tls_security", "urdf_of",
 ]

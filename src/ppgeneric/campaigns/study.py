@@ -78,10 +78,13 @@ from .engine import (
     CaseRecord,
     Job,
     StrictModel,
+    at_least,
     case_id,
     check_name,
     format_validation,
+    nonempty,
     open_pool,
+    positive,
     run_cases,
     urdf_of,
 )
@@ -131,31 +134,17 @@ class ComparisonGroup(StrictModel):
 class FaultsGroup(StrictModel):
     """Every controller under each fault case, from the comparison's initial position: Figs. 7-8."""
 
-    cases: list[str]
+    cases: Annotated[list[str], nonempty("fault case")]
     q: list[float] | None = None
     controllers: ControllerList | None = None
-
-    @field_validator("cases")
-    @classmethod
-    def _cases(cls, v: list[str]) -> list[str]:
-        if not v:
-            raise ValueError("needs at least one fault case")
-        return v
 
 
 class InitialConditionsGroup(StrictModel):
     """Several initial positions under one fault case: Figs. 3-4."""
 
-    q: list[list[float]]
+    q: Annotated[list[list[float]], nonempty("initial position")]
     fault_case: str = "base"
     controllers: ControllerList | None = None
-
-    @field_validator("q")
-    @classmethod
-    def _q(cls, v: list[list[float]]) -> list[list[float]]:
-        if not v:
-            raise ValueError("needs at least one initial position")
-        return v
 
 
 class TdSweepGroup(StrictModel):
@@ -183,12 +172,12 @@ class StudyFile(StrictModel):
     name: str = Field(default="study", description="the study's name (default report folder results/<name>)")
     description: str = ""
     base: str = Field(description="base scenario (TOML), relative to the study file")
-    horizon: float | None = Field(default=None, description="simulated time of every run [s]; default the base scenario's")
-    workers: int = 2
+    horizon: Annotated[float | None, positive()] = Field(default=None, description="simulated time of every run [s]; default the base scenario's")
+    workers: Annotated[int, at_least(1)] = 2
     controllers: ControllerList
     controller_params: dict[str, dict[str, Any]] = Field(default_factory=dict)
     inherit_controller_params: bool = Field(default=True, description="give each controller the base controller's parameters it accepts")
-    settling_tolerance: float = Field(default=0.05, description="|e_i| below which a joint counts as settled [rad]")
+    settling_tolerance: Annotated[float, positive()] = Field(default=0.05, description="|e_i| below which a joint counts as settled [rad]")
     fault_cases: list[FaultCase] = Field(default_factory=list)
     comparison: ComparisonGroup | None = None
     faults: FaultsGroup | None = None
@@ -199,20 +188,6 @@ class StudyFile(StrictModel):
     @classmethod
     def _study_name(cls, v: str) -> str:
         return check_name(v, "study names")
-
-    @field_validator("horizon", "settling_tolerance")
-    @classmethod
-    def _pos(cls, v: float | None) -> float | None:
-        if v is not None and not (math.isfinite(v) and v > 0):
-            raise ValueError(f"must be > 0, got {v}")
-        return v
-
-    @field_validator("workers")
-    @classmethod
-    def _workers(cls, v: int) -> int:
-        if v < 1:
-            raise ValueError(f"must be >= 1, got {v}")
-        return v
 
     @field_validator("controller_params")
     @classmethod
@@ -289,16 +264,17 @@ def load_study(path: str | os.PathLike) -> Study:
     return study
 
 
+def _groups(s: StudyFile, keys: tuple[str, ...]) -> list[tuple[str, Any]]:
+    """The groups of the study among ``keys``, as ``(key, group)``."""
+    return [(k, getattr(s, k)) for k in keys if getattr(s, k) is not None]
+
+
 def _check_references(study: Study, where: str) -> None:
     """Fault-case names, joint names, vector lengths and merged controller parameters."""
     s = study.spec
     problems: list[str] = []
     valid_cases = s.fault_case_names()
-    refs: list[tuple[str, str]] = []
-    for key in ("comparison", "initial_conditions", "T_d_sweep"):
-        g = getattr(s, key)
-        if g is not None:
-            refs.append((f"{key}.fault_case", g.fault_case))
+    refs = [(f"{key}.fault_case", g.fault_case) for key, g in _groups(s, ("comparison", "initial_conditions", "T_d_sweep"))]
     if s.faults is not None:
         refs += [(f"faults.cases[{k}]", c) for k, c in enumerate(s.faults.cases)]
     for key, name in refs:
@@ -310,11 +286,7 @@ def _check_references(study: Study, where: str) -> None:
         for j, f in enumerate(fc.faults):
             if f.joint not in joints:
                 problems.append(f"fault_cases[{k}].faults[{j}].joint: unknown joint {f.joint!r}; the robot's joints are: {', '.join(joints)}")
-    vectors: list[tuple[str, list[float] | None]] = []
-    for key in ("comparison", "faults", "T_d_sweep"):
-        g = getattr(s, key)
-        if g is not None:
-            vectors.append((f"{key}.q", g.q))
+    vectors = [(f"{key}.q", g.q) for key, g in _groups(s, ("comparison", "faults", "T_d_sweep"))]
     if s.initial_conditions is not None:
         vectors += [(f"initial_conditions.q[{k}]", q) for k, q in enumerate(s.initial_conditions.q)]
     for key, q in vectors:

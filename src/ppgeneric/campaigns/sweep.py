@@ -75,7 +75,7 @@ import time
 import uuid
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
 import numpy as np
 import tomllib
@@ -92,13 +92,16 @@ from .engine import (
     Job,
     RecordStore,
     StrictModel,
+    at_least,
     case_id,
     check_name,
     execute_case,
     format_validation,
     is_case_id,
     machine_workers,
+    nonempty,
     open_pool,
+    positive,
     run_cases,
     urdf_of,
 )
@@ -133,7 +136,7 @@ class FaultGrid(StrictModel):
     modes: list[str] | Literal["all"] = "all"
     joints: list[str] | Literal["all"] = "all"
     starts: list[float] = Field(default_factory=lambda: [1.0])
-    duration: float | None = Field(default=None, description="fault length [s]; default permanent")
+    duration: Annotated[float | None, positive(" s")] = Field(default=None, description="fault length [s]; default permanent")
     params: dict[str, dict[str, float]] = Field(default_factory=dict)
 
     @field_validator("modes")
@@ -152,13 +155,6 @@ class FaultGrid(StrictModel):
     def _starts(cls, v):
         if not v or any(not (math.isfinite(s) and s >= 0) for s in v):
             raise ValueError(f"needs one or more fault start times >= 0 s, got {v}")
-        return v
-
-    @field_validator("duration")
-    @classmethod
-    def _dur(cls, v):
-        if v is not None and not v > 0:
-            raise ValueError(f"must be > 0 s, got {v}")
         return v
 
     @field_validator("params")
@@ -191,7 +187,7 @@ class Grid(StrictModel):
     )
     faults: FaultGrid | None = None
     T_d: list[float] | None = None
-    initial: list[dict[str, Any]] | None = None
+    initial: Annotated[list[dict[str, Any]] | None, nonempty("initial condition")] = None
 
     @field_validator("T_d")
     @classmethod
@@ -219,30 +215,16 @@ class Grid(StrictModel):
                 raise ValueError(f"entry {k}: label must be a string, got {c['label']!r}")
         return v
 
-    @field_validator("initial")
-    @classmethod
-    def _init(cls, v):
-        if v is not None and not v:
-            raise ValueError("needs at least one initial condition")
-        return v
-
 
 class RandomAxes(StrictModel):
     """Random axes: ``samples`` seeded draws, crossed with the grid."""
 
-    samples: int = 1
+    samples: Annotated[int, at_least(1)] = 1
     seed: int = 0
     perturbation_seed: bool = False
     perturbation_size: float | tuple[float, float] | None = None
     disturbance_seed: bool = False
     intermittent_seed: bool = False
-
-    @field_validator("samples")
-    @classmethod
-    def _n(cls, v):
-        if v < 1:
-            raise ValueError(f"must be >= 1, got {v}")
-        return v
 
     @field_validator("perturbation_size")
     @classmethod
@@ -267,7 +249,7 @@ class SuccessSection(StrictModel):
     """Success = the run completed and every joint's ``|e|`` stayed below the bound on ``t >= T_d``."""
 
     aleph_inf: float = 0.78
-    bound: float | None = Field(default=None, description="bound [rad]; default tan(aleph_inf)")
+    bound: Annotated[float | None, positive(" rad")] = Field(default=None, description="bound [rad]; default tan(aleph_inf)")
 
     @field_validator("aleph_inf")
     @classmethod
@@ -276,26 +258,12 @@ class SuccessSection(StrictModel):
             raise ValueError(f"must be in (0, pi/2) rad, got {v}")
         return v
 
-    @field_validator("bound")
-    @classmethod
-    def _b(cls, v):
-        if v is not None and not v > 0:
-            raise ValueError(f"must be > 0 rad, got {v}")
-        return v
-
     def value(self) -> float:
         return float(self.bound) if self.bound is not None else math.tan(self.aleph_inf)
 
 
 class ReportSection(StrictModel):
-    worst: int = 10
-
-    @field_validator("worst")
-    @classmethod
-    def _w(cls, v):
-        if v < 0:
-            raise ValueError(f"must be >= 0, got {v}")
-        return v
+    worst: Annotated[int, at_least(0)] = 10
 
 
 class Sweep(StrictModel):

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from ..campaigns.engine import tls_security
 from ..campaigns.sweep import SweepRun, expand, load_sweep, run_sweep
 from ..scenario.locate import find_scenario
 
@@ -29,6 +30,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     import signal
 
     path = find_scenario(args.sweep)
+    security = tls_security(args.scheduler, args.tls_ca_file, args.tls_cert, args.tls_key)  # bad combinations: a clean error
     if args.report_only:
         from ..report.sweep import build_table, write_report
 
@@ -47,7 +49,8 @@ def cmd_sweep(args: argparse.Namespace) -> int:
 
     previous = signal.signal(signal.SIGTERM, _term)
     try:
-        run = run_sweep(path, args.out, args.scheduler, args.workers, args.max_cases, args.retry_failed, progress=not args.no_progress)
+        run = run_sweep(path, args.out, args.scheduler, args.workers, args.max_cases, args.retry_failed, progress=not args.no_progress,
+                        security=security)
     finally:
         signal.signal(signal.SIGTERM, previous)
     _print_outcome(run)
@@ -58,7 +61,11 @@ def add_subparser(subparsers) -> None:
     s = subparsers.add_parser("sweep", help="run a robustness campaign (Monte Carlo sweep) on Dask, resumable")
     s.add_argument("sweep", help="sweep TOML (path, or a name in scenarios/)")
     s.add_argument("--out", help="output folder (default: results/sweeps/<sweep name>); finished cases there are skipped")
-    s.add_argument("--scheduler", metavar="ADDRESS", help="Dask scheduler address (e.g. tcp://10.0.0.5:8786); default: a local cluster")
+    s.add_argument("--scheduler", metavar="ADDRESS",
+                   help="Dask scheduler address (tcp://10.0.0.5:8786, or tls://... with the --tls-* options); default: a local cluster")
+    s.add_argument("--tls-ca-file", metavar="PEM", help="with --scheduler tls://...: the cluster's CA certificate")
+    s.add_argument("--tls-cert", metavar="PEM", help="with --scheduler tls://...: this client's certificate")
+    s.add_argument("--tls-key", metavar="PEM", help="with --scheduler tls://...: this client's private key")
     s.add_argument("--workers", type=int, help="local cluster size (default: one worker per CPU)")
     s.add_argument("--max-cases", type=int, help="run at most N of the missing cases, then stop")
     s.add_argument("--retry-failed", action="store_true", help="run again the cases recorded as failed")

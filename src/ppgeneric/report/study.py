@@ -910,7 +910,7 @@ def write_report(out_dir: str | Path, plan: Plan, outcomes: dict[str, CaseRecord
           + [v.o(c).analysis.peak_command.get(j) if v.ok(c) else None for j in jn] for c in plan.cases])
     _write_compact_json(out / "results.json", {
         "study": st.name,
-        "runs": {k: {"scenario": plan.runs[k].scenario["name"], "ok": o.ran, "error": o.error, "wall_s": o.wall_time_s, "cpu_s": o.cpu_time_s, "metrics": _trim(o.metrics),
+        "runs": {k: {"scenario": plan.runs[k].scenario["name"], "ok": o.ran, "error": None if o.ran else "\n".join(x for x in (o.error, o.traceback) if x), "wall_s": o.wall_time_s, "cpu_s": o.cpu_time_s, "metrics": _trim(o.metrics),
                      "windows": o.analysis.windows if o.ran else {}, **(o.analysis.to_dict() if o.ran else StudyAnalysis().to_dict())}
                  for k, o in outcomes.items()},
         "cases": [{"group": c.group, "case": c.case, "controller": c.controller, "run": c.run_key} for c in plan.cases],
