@@ -16,7 +16,17 @@ import pytest
 
 from ppgeneric.api import run
 from ppgeneric.campaigns import engine
-from ppgeneric.campaigns.engine import Case, CaseRecord, Job, RecordStore, case_id, execute_case, open_pool, run_cases, tls_security
+from ppgeneric.campaigns.engine import (
+    Case,
+    CaseRecord,
+    Job,
+    RecordStore,
+    case_id,
+    execute_case,
+    open_pool,
+    run_cases,
+    tls_security,
+)
 from ppgeneric.campaigns.study import study_from_dict
 from ppgeneric.campaigns.sweep import SWEEP_JOB, expand, run_sweep, sweep_from_dict
 from ppgeneric.cli.main import main

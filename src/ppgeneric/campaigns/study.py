@@ -40,10 +40,14 @@ that its own parameter model accepts (e.g. ``aleph_inf``, ``clamp_fraction``
 for the envelope family) plus the study's ``[controller_params.<name>]``.
 
 Runs that are identical (e.g. the comparison case and the ``T_d = 2`` case of
-the sweep) are simulated once. Runs execute in parallel
-(:class:`concurrent.futures.ProcessPoolExecutor`) with a progress bar over
-runs; a run that raises or diverges is recorded, never fatal. The report
-(:mod:`ppgeneric.study_report`) is written file by file, atomically,
+the sweep) are simulated once: each distinct run is one engine
+:class:`~ppgeneric.campaigns.engine.Case` (its id the content hash of the
+scenario, name aside). Runs execute on the engine
+(:func:`~ppgeneric.campaigns.engine.run_cases` on a local process pool) with a
+progress bar over runs; a run that raises or diverges is recorded in its
+:class:`~ppgeneric.campaigns.engine.CaseRecord`, never fatal. A horizon not
+longer than a run's T_d or steady-window start is refused before anything runs. The report
+(:mod:`ppgeneric.report.study`) is written file by file, atomically,
 ``report.md`` last.
 """
 

@@ -59,9 +59,12 @@ Output folder ``OUT/``::
     results.csv           one row per case (rebuilt from cases/ after every sweep)
     report/report.md      summary report with plots and the worst cases
 
-Cases run through ``distributed``: ``run_sweep`` starts a
-``LocalCluster`` sized to the machine when no scheduler address is given, or
-connects to the address given; everything after the ``Client`` is the same code.
+Cases run on the campaign engine (:mod:`.engine`) through Dask's
+``Client.get_executor()``: ``run_sweep`` starts a ``LocalCluster`` sized to
+the machine when no scheduler address is given, or connects to the address
+given (``tls://`` with a :class:`distributed.Security`); everything after the
+executor is the same code. This module holds the sweep file's schema and its
+expansion into engine cases.
 """
 
 from __future__ import annotations

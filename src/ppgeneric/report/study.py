@@ -14,7 +14,7 @@ Layout of ``OUT/``::
     T_d_sweep.csv               the T_d sweep
     figures/*.png               the paper's figures, on our runs
 
-Every file is written atomically (:mod:`ppgeneric.io`).
+Every file is written atomically (:mod:`ppgeneric.storage`).
 """
 
 from __future__ import annotations
@@ -410,7 +410,7 @@ def _settings_section(v: _View, wall_s: float, workers: int) -> list[str]:
     base = st.base
     L = ["## 1. Settings: identical in every run (the fair harness)", ""]
     L.append(f"Every run is the base scenario `{_rel(st.base_path)}` with only these fields replaced: "
-             f"**{', '.join(varied_fields(plan))}** (checked by `ppgeneric.study.varied_fields`; anything else differing would stop the study).")
+             f"**{', '.join(varied_fields(plan))}** (checked by `ppgeneric.campaigns.study.varied_fields`; anything else differing would stop the study).")
     L.append("")
     p = base.plant.perturbation
     lim = base.plant.torque_limit

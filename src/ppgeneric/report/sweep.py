@@ -2,7 +2,7 @@
 
 ``results.csv``: one row per case of the sweep (in run order), with the case's
 axis values, status, error, the flat Table V metrics of
-:func:`ppgeneric.sweep.summarize`, success and wall time
+:func:`ppgeneric.campaigns.sweep.summarize`, success and wall time
 (``pandas.read_csv(OUT / "results.csv")``).
 
 ``report/``: ``report.md`` (counts, success definition, tables of steady RMSE
