@@ -28,10 +28,12 @@ from ppgeneric.campaigns.engine import (
     tls_security,
 )
 from ppgeneric.campaigns.study import study_from_dict
-from ppgeneric.campaigns.sweep import SWEEP_JOB, expand, run_sweep, sweep_from_dict
+from ppgeneric.campaigns.sweep import expand, sweep_from_dict
+from ppgeneric.campaigns.sweep_runs import SWEEP_JOB
 from ppgeneric.cli.main import main
 from ppgeneric.errors import ScenarioError
 from ppgeneric.metrics import Metrics, compute_metrics
+from ppgeneric.report.sweep import run_sweep
 from ppgeneric.scenario.schema import load_scenario, scenario_from_dict, scenario_to_dict
 from ppgeneric.storage import to_jsonable
 
@@ -299,3 +301,23 @@ def test_a_sweep_runs_on_a_tls_scheduler_with_certificates(tmp_path):
 def test_compute_metrics_is_the_typed_metrics_as_a_dict():
     r = run(scenario_from_dict(_short(kind="ctc"), BASE.parent))
     assert compute_metrics(r.result, r.setup.steady_from) == Metrics.of(r.result, r.setup.steady_from).to_dict()
+
+
+def test_a_study_whose_every_run_failed_still_gets_a_complete_report(tmp_path):
+    import re
+    import warnings
+
+    from ppgeneric.report.study import run_study
+
+    st = study_from_dict({"name": "allfail", "base": "paper_2dof.toml", "horizon": 2.2, "controllers": ["ppftc"],
+                          "fault_cases": [{"name": "none", "faults": []}], "comparison": {"q": [-3.0, 0.7], "fault_case": "none"},
+                          "T_d_sweep": {"values": [1.0], "controllers": ["ppftc"]}}, SCENARIOS, "allfail.toml")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)  # matplotlib on empty axes
+        out = run_study(st, out=tmp_path / "report", workers=1, progress=False)
+    text = (out / "report.md").read_text()
+    assert "FAILED: ValueError" in text and "funnel" in text
+    summary = json.loads((out / "study.json").read_text())
+    assert summary["failed"] == summary["runs"] == 2
+    for rel in {x for x in re.findall(r"\]\(([^)\s]+)\)", text) if not re.match(r"^[a-z]+://", x)}:
+        assert (out / rel).is_file(), rel

@@ -4,15 +4,23 @@ from __future__ import annotations
 
 import csv
 import re
-import tomllib
 from pathlib import Path
 
 import pytest
-from conftest import REPO
+import tomllib
 
+from conftest import REPO
+from ppgeneric.campaigns.study import (
+    VARIED_FIELDS,
+    controller_params,
+    expand,
+    load_study,
+    study_from_dict,
+    varied_fields,
+)
+from ppgeneric.campaigns.study_runs import run_plan
 from ppgeneric.cli.main import build_parser, main
 from ppgeneric.errors import ScenarioError
-from ppgeneric.campaigns.study import VARIED_FIELDS, controller_params, expand, load_study, run_plan, study_from_dict, varied_fields
 
 SCENARIOS = REPO / "scenarios"
 QUICK = SCENARIOS / "paper_study_quick.toml"

@@ -22,21 +22,15 @@ import pytest
 import tomllib
 
 from ppgeneric.api import run
+from ppgeneric.campaigns.engine import case_id
+from ppgeneric.campaigns.sweep import expand, load_sweep, sweep_from_dict
+from ppgeneric.campaigns.sweep_runs import finished_ids, run_case, summarize
 from ppgeneric.cli.main import main
 from ppgeneric.errors import ScenarioError
-from ppgeneric.storage import to_jsonable
+from ppgeneric.report.sweep import run_sweep
 from ppgeneric.scenario.schema import load_scenario, scenario_from_dict, scenario_to_dict
-from ppgeneric.campaigns.sweep import (
-    case_id,
-    expand,
-    finished_ids,
-    load_sweep,
-    run_case,
-    run_sweep,
-    summarize,
-    sweep_from_dict,
-)
 from ppgeneric.scenario.toml import dumps
+from ppgeneric.storage import to_jsonable
 
 REPO = Path(__file__).resolve().parents[1]
 BASE = REPO / "scenarios" / "paper_2dof_nofault.toml"

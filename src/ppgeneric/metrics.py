@@ -356,3 +356,15 @@ def compute_metrics(result: "SimulationResult", steady_from: float, faults=None)
     truth (``diagnosis``).
     """
     return Metrics.of(result, steady_from, faults).to_dict()
+
+
+def joint_positions(result: "SimulationResult", model=None) -> tuple[np.ndarray, np.ndarray]:
+    """Joint positions and reference as angles [rad] (tangent coordinates about neutral, unwrapped)."""
+    if result.q.shape[1] == result.n or model is None:
+        return result.q[:, : result.n], result.q_ref[:, : result.n]
+    import pinocchio as pin
+
+    neutral = pin.neutral(model)
+    q_ref_t = np.unwrap(np.array([pin.difference(model, neutral, q) for q in result.q_ref]), axis=0)
+    return q_ref_t + result.error, q_ref_t
+

@@ -5,7 +5,8 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from ..campaigns.study import load_study, run_study
+from ..campaigns.study import load_study
+from ..report.study import run_study
 from ..scenario.locate import find_scenario
 
 

@@ -6,7 +6,9 @@ import argparse
 from pathlib import Path
 
 from ..campaigns.engine import tls_security
-from ..campaigns.sweep import SweepRun, expand, load_sweep, run_sweep
+from ..campaigns.sweep import expand, load_sweep
+from ..campaigns.sweep_runs import SweepRun
+from ..report.sweep import run_sweep
 from ..scenario.locate import find_scenario
 
 
@@ -49,8 +51,8 @@ def cmd_sweep(args: argparse.Namespace) -> int:
 
     previous = signal.signal(signal.SIGTERM, _term)
     try:
-        run = run_sweep(path, args.out, args.scheduler, args.workers, args.max_cases, args.retry_failed, progress=not args.no_progress,
-                        security=security)
+        run = run_sweep(path, args.out, scheduler=args.scheduler, workers=args.workers, max_cases=args.max_cases,
+                        retry_failed=args.retry_failed, progress=not args.no_progress, security=security)
     finally:
         signal.signal(signal.SIGTERM, previous)
     _print_outcome(run)

@@ -11,6 +11,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from ..faults import MODES  # noqa: E402
+from ..metrics import joint_positions  # noqa: E402
 from ..simulate import SimulationResult  # noqa: E402
 from ..storage import atomic_path  # noqa: E402
 
@@ -40,17 +41,6 @@ def _shade_faults(ax, result: SimulationResult, i: int) -> None:
 def _grid(n: int, height: float = 2.0):
     fig, axes = plt.subplots(n, 1, figsize=(8, max(2.5, height * n)), sharex=True, squeeze=False)
     return fig, axes[:, 0]
-
-
-def joint_positions(result: SimulationResult, model=None) -> tuple[np.ndarray, np.ndarray]:
-    """Joint positions and reference as angles (tangent coordinates about neutral, unwrapped)."""
-    if result.q.shape[1] == result.n or model is None:
-        return result.q[:, : result.n], result.q_ref[:, : result.n]
-    import pinocchio as pin
-
-    neutral = pin.neutral(model)
-    q_ref_t = np.unwrap(np.array([pin.difference(model, neutral, q) for q in result.q_ref]), axis=0)
-    return q_ref_t + result.error, q_ref_t
 
 
 def plot_tracking(path: Path, result: SimulationResult, model=None) -> None:

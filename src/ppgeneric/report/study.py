@@ -23,6 +23,8 @@ import csv
 import io
 import json
 import math
+import os
+import time
 from pathlib import Path
 from typing import Any, Iterable, Sequence
 
@@ -36,7 +38,17 @@ from matplotlib.ticker import LogLocator, NullLocator  # noqa: E402
 from .. import __version__  # noqa: E402
 from ..campaigns.engine import CaseRecord  # noqa: E402
 from ..campaigns.study import Entry as Case  # noqa: E402
-from ..campaigns.study import Plan, StudyAnalysis, controller_params, fault_case_label, varied_fields  # noqa: E402
+from ..campaigns.study import (  # noqa: E402
+    Plan,
+    Study,
+    check_windows,
+    controller_params,
+    expand,
+    fault_case_label,
+    load_study,
+    varied_fields,
+)
+from ..campaigns.study_runs import StudyAnalysis, run_plan  # noqa: E402
 from ..controllers.registry import REGISTRY  # noqa: E402
 from ..metrics import LossOfActuation, Metrics  # noqa: E402
 from ..storage import atomic_path, atomic_write_json, atomic_write_text, to_jsonable  # noqa: E402
@@ -162,7 +174,9 @@ class _View:
         for o in self.out.values():
             if o.ran:
                 return o.analysis.joint_names
-        return []
+        from ..scenario.schema import build_robot
+
+        return list(build_robot(self.study.base).joint_names)  # no run ran: the base robot's joints, every figure keeps its panels
 
     def fault_starts(self, fault_case: str) -> list[tuple[float, str]]:
         faults = self.plan.runs[next(c.run_key for c in self.plan.cases if c.fault_case == fault_case)].scenario.get("faults", [])
@@ -208,7 +222,7 @@ def fig_abs_errors(path: Path, v: _View, rows: list[tuple[str, list[Case]]], tit
     for ax in axes[-1]:
         ax.set_xlabel("t [s]")
     fig.tight_layout()
-    fig.legend(list(handles.values()), [name_of(k) for k in handles], loc="upper center", ncol=min(7, len(handles)), fontsize=8,
+    fig.legend(list(handles.values()), [name_of(k) for k in handles], loc="upper center", ncol=max(1, min(7, len(handles))), fontsize=8,
                bbox_to_anchor=(0.5, 0.0))
     fig.suptitle(title + "\n(dotted: fault starts; dashed: start of the steady window)", fontsize=9, y=1.0, va="bottom")
     _save(fig, path)
@@ -945,4 +959,36 @@ def _write_compact_json(path: Path, obj: Any) -> None:
     atomic_write_text(path, json.dumps(to_jsonable(obj), separators=(",", ":"), allow_nan=False) + "\n")
 
 
-__all__ = ["PAPER_TABLE_V", "TABLE_V_HEADER", "fmt", "table_v_markdown", "write_report"]
+# --------------------------------------------------------------------------- run and report
+
+
+def run_study(
+    study: Study | str | os.PathLike,
+    out: str | os.PathLike | None = None,
+    horizon: float | None = None,
+    workers: int | None = None,
+    quick: bool = False,
+    progress: bool = True,
+    command: str | None = None,
+) -> Path:
+    """Expand, run and report a study; returns the report folder (``report.md`` inside).
+
+    Everything is written inside ``out`` (default ``results/<study name>``); a
+    horizon not longer than a run's T_d is refused before anything runs or is deleted.
+    """
+    st = study if isinstance(study, Study) else load_study(study)
+    plan = expand(st, horizon=horizon, quick=quick)
+    check_windows(plan)  # up front: a clean error, not a half-written report
+    out_dir = Path(out) if out is not None else Path("results") / st.name
+    stale = out_dir / "report.md"
+    if stale.exists():
+        stale.unlink()  # the folder is incomplete until the new report is written
+    t0 = time.perf_counter()
+    outcomes = run_plan(plan, workers=workers, progress=progress)
+    wall = time.perf_counter() - t0
+    n_workers = max(1, min(int(workers or st.spec.workers), os.cpu_count() or 1))
+    write_report(out_dir, plan, outcomes, wall_s=wall, workers=n_workers, command=command)
+    return out_dir
+
+
+__all__ = ["PAPER_TABLE_V", "TABLE_V_HEADER", "fmt", "run_study", "table_v_markdown", "write_report"]

@@ -23,7 +23,8 @@ import numpy as np
 import pandas as pd
 
 from ..campaigns.engine import ASSESSMENT_FIELDS
-from ..campaigns.sweep import case_dir, store_of, write_case_toml
+from ..campaigns.sweep import Sweep
+from ..campaigns.sweep_runs import SweepRun, case_dir, execute_sweep, store_of, write_case_toml
 from ..storage import atomic_path, atomic_write_text
 
 AXES = ["controller", "controller_kind", "fault_mode", "fault_class", "fault_joint", "fault_start", "T_d", "initial", "sample",
@@ -309,4 +310,22 @@ def write_report(out: str | os.PathLike, table: pd.DataFrame | None = None) -> P
     return path
 
 
-__all__ = ["build_table", "write_report"]
+# --------------------------------------------------------------------------- run and report
+
+
+def run_sweep(sweep: Sweep | str | os.PathLike, out: str | os.PathLike | None = None, *, report: bool = True, **options) -> SweepRun:
+    """Run every missing case of a sweep on Dask, then rebuild the table and report.
+
+    ``options``: those of :func:`~ppgeneric.campaigns.sweep_runs.execute_sweep`
+    (``scheduler``, ``workers``, ``max_cases``, ``retry_failed``, ``progress``,
+    ``log``, ``security``, ``job``); ``report``: write ``results.csv`` and
+    ``report/`` at the end (else the case files only).
+    """
+    run = execute_sweep(sweep, out, **options)
+    if report:
+        run.table = build_table(run.out)
+        write_report(run.out, run.table)
+    return run
+
+
+__all__ = ["build_table", "run_sweep", "write_report"]

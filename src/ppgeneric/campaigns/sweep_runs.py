@@ -1,0 +1,280 @@
+"""A sweep's cases on the campaign engine: the per-case summary and success check, the output folder, running.
+
+Output folder ``OUT/`` (everything is written inside it, atomically)::
+
+    sweep.json            the sweep as expanded: every case id and its axis values
+    cases/<id>.json       one finished case (a :class:`~.engine.CaseRecord`): status, error and
+                          traceback, metrics, summary, assessments, the scenario, version, timings
+    cases/<id>.toml       the same scenario as a file: ``ppgeneric run cases/<id>.toml`` reruns it alone
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import os
+import subprocess
+import time
+import uuid
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..metrics import Metrics
+from ..storage import atomic_write_json, atomic_write_text, to_jsonable
+from .engine import (
+    Case,
+    CaseRecord,
+    Job,
+    RecordStore,
+    execute_case,
+    is_case_id,
+    open_pool,
+    run_cases,
+    urdf_of,
+)
+from .sweep import Expansion, Sweep, expand, load_sweep
+
+
+def success_of(t: np.ndarray, error: np.ndarray, T_d: float, bound: float, joints: list[int]) -> dict:
+    """Largest ``|e_i| / bound`` over ``t >= T_d`` and the joints given; success if below 1."""
+    window = np.asarray(t) >= T_d - 1e-12
+    if not joints or not np.any(window):
+        return {"max_error": float("nan"), "ratio": float("nan")}
+    m = float(np.max(np.abs(np.asarray(error)[np.ix_(window, joints)])))
+    return {"max_error": m, "ratio": m / bound}
+
+
+def _summary(case: Case, rec: CaseRecord, result) -> dict:
+    """The record's flat values: Table V (:func:`summarize`) and the success check against the sweep's bound."""
+    if rec.metrics is None or result is None:
+        return {}
+    bound = float(case.params["success_bound"])
+    T_d = float(case.scenario["simulation"]["T_d"])
+    actuated = [i for i, n in enumerate(result.joint_names) if n not in set(rec.metrics.lost_joints)]
+    s_all = success_of(result.t, result.error, T_d, bound, list(range(result.n)))
+    s_act = success_of(result.t, result.error, T_d, bound, actuated)
+    ok = result.completed
+    return summarize(rec.metrics) | {
+        "success_bound": bound,
+        "steady_max_error": s_all["max_error"],
+        "steady_envelope_ratio": s_all["ratio"],
+        "success": bool(ok and s_all["ratio"] < 1.0),
+        "actuated_steady_max_error": s_act["max_error"],
+        "success_actuated": bool(ok and (s_act["ratio"] < 1.0 if actuated else True)),
+    }
+
+
+#: what every sweep case runs: the simulation, the assessors and the success check
+SWEEP_JOB = Job(summarize=_summary)
+
+
+def run_case(payload: dict, urdf_texts: dict[str, bytes | str] | None = None) -> dict:
+    """Run one case given as a plain dict (``id``, ``scenario``, ``base_dir``, ``success_bound``, ...) and return its record dict."""
+    case = Case(payload["id"], payload["scenario"], payload.get("axes", {}), payload["base_dir"], payload.get("urdf_sha256"),
+                payload.get("invalid"), {"success_bound": payload["success_bound"]})
+    return execute_case(case, SWEEP_JOB, urdf_texts).to_dict()
+
+
+def summarize(metrics: Metrics | dict) -> dict:
+    """Flat metrics of one case, the columns of ``results.csv`` (Table V, whole and steady, all and actuated joints)."""
+    m = metrics if isinstance(metrics, Metrics) else Metrics.from_dict(metrics)
+    out: dict[str, Any] = {
+        "completed": m.completed,
+        "simulated_time": m.simulated_time,
+        "divergence_t": m.divergence.t if m.divergence else None,
+        "divergence_joint": m.divergence.joint if m.divergence else None,
+        "lost_actuation": ";".join(m.lost_joints),
+    }
+    for js, prefix in ((m.all_joints, ""), (m.actuated_joints, "actuated_")):
+        for window in ("steady", "whole"):
+            w = js.window(window)
+            for stat in ("RMSE", "ME", "SD", "MAE"):
+                out[f"{prefix}{window}_{stat}"] = getattr(w, stat)
+    for name, pj in m.all_joints.per_joint.items():
+        out[f"steady_RMSE[{name}]"] = pj.steady.RMSE
+        out[f"steady_MAE[{name}]"] = pj.steady.MAE
+    if m.envelope is not None:
+        out["own_envelope_samples_outside_steady"] = m.envelope.steady.samples_outside
+    out["torque_saturated_s"] = float(sum(m.torque_differs_from_command_s.values()))
+    return out
+
+
+# --------------------------------------------------------------------------- output folder
+
+
+def case_dir(out: Path) -> Path:
+    return Path(out) / "cases"
+
+
+def _rel_source(scenario: dict, base_dir: str, to_dir: Path) -> dict:
+    """Return the scenario with a file robot's path made relative to ``to_dir`` (so the TOML runs from where it is)."""
+    path, _ = urdf_of(scenario, base_dir)
+    if path is None:
+        return scenario
+    s = copy.deepcopy(scenario)
+    a, b = path.resolve(), to_dir.resolve()
+    shared = os.path.commonpath([a, b]) != os.path.sep  # one tree (a repository): a relative path still works when moved
+    s["robot"]["source"] = os.path.relpath(a, b) if shared else str(a)
+    return s
+
+
+def write_case_toml(path: Path, scenario: dict, base_dir: str, header: str = "") -> None:
+    """Write the case's scenario as a TOML file that ``ppgeneric run`` reads."""
+    from ..scenario.toml import dumps
+
+    atomic_write_text(path, dumps(_rel_source(scenario, base_dir, path.parent), header))
+
+
+def store_of(out: Path) -> RecordStore:
+    """The case records of the sweep in ``out``."""
+    return RecordStore(case_dir(out))
+
+
+def read_case(path: Path) -> dict | None:
+    """The record dict of ``cases/<id>.json`` (``None`` if absent, unreadable or not named by a case id)."""
+    path = Path(path)
+    return RecordStore(path.parent).read_dict(path.stem) if is_case_id(path.stem) else None
+
+
+def finished_ids(out: Path, retry_failed: bool = False) -> dict[str, str]:
+    """``{id: status}`` of the cases already finished in ``out`` (what a rerun skips)."""
+    return store_of(out).finished(retry_failed)
+
+
+def _source_revision() -> str | None:
+    here = Path(__file__).resolve().parent
+    try:
+        rev = subprocess.run(["git", "-C", str(here), "rev-parse", "--short", "HEAD"], capture_output=True, text=True, timeout=5)
+        if rev.returncode != 0:
+            return None
+        dirty = subprocess.run(["git", "-C", str(here), "status", "--porcelain", "--", "."], capture_output=True, text=True, timeout=5)
+        return rev.stdout.strip() + ("+dirty" if dirty.stdout.strip() else "")
+    except (OSError, subprocess.SubprocessError):
+        return None
+
+
+def _write_sweep_json(out: Path, exp: Expansion, sweep_file: str | None) -> None:
+    sw = exp.sweep
+    atomic_write_json(out / "sweep.json", {
+        "name": sw.name,
+        "description": sw.description,
+        "sweep_file": sweep_file,
+        "sweep": sw.model_dump(mode="json", exclude={"base_dir"}),
+        "base_scenario": str(sw.base_path.resolve()),
+        "count": len(exp.cases),
+        "axis_sizes": exp.axis_sizes,
+        "success_bound": sw.success.value(),
+        "worst": sw.report.worst,
+        "cases": [{"id": c.id, "axes": c.axes} for c in exp.cases],
+    })
+
+
+def _commit_case(out: Path, case: Case, rec: CaseRecord, extra: dict) -> None:
+    """Write ``cases/<id>.toml`` then ``cases/<id>.json`` (the JSON marks the case as done)."""
+    cdir = case_dir(out)
+    rec.extra = {**extra, "scenario": case.scenario, "base_dir": case.base_dir, "urdf_sha256": case.urdf_sha256}
+    try:
+        write_case_toml(cdir / f"{case.id}.toml", case.scenario, case.base_dir,
+                        f"ppgeneric sweep case {case.id} ({extra.get('sweep')}): {json.dumps(to_jsonable(case.axes))}\nrerun alone: ppgeneric run {cdir / case.id}.toml")
+        rec.extra["case_toml"] = f"{case.id}.toml"
+    except Exception as e:  # noqa: BLE001 - the result matters more than its convenience copy
+        rec.extra["case_toml"] = None
+        rec.extra["case_toml_error"] = f"{type(e).__name__}: {e}"
+    store_of(out).write(rec)
+
+
+# --------------------------------------------------------------------------- running
+
+
+@dataclass
+class SweepRun:
+    """What one ``run_sweep`` call did."""
+
+    out: Path
+    expansion: Expansion
+    skipped: int
+    ran: dict[str, str]
+    interrupted: bool = False
+    session: str = ""
+    elapsed_s: float = 0.0
+    startup_s: float = 0.0
+    workers: int = 0
+    table: Any = None
+
+    @property
+    def total(self) -> int:
+        return len(self.expansion.cases)
+
+
+def execute_sweep(
+    sweep: Sweep | str | os.PathLike,
+    out: str | os.PathLike | None = None,
+    scheduler: str | None = None,
+    workers: int | None = None,
+    max_cases: int | None = None,
+    retry_failed: bool = False,
+    progress: bool = True,
+    log=print,
+    security=None,
+    job: Job = SWEEP_JOB,
+) -> SweepRun:
+    """Run every missing case of a sweep on Dask distributed (no table or report: :func:`ppgeneric.report.sweep.run_sweep` adds them).
+
+    Args:
+        sweep: a :class:`Sweep` or a sweep TOML path.
+        out: output folder (default ``results/sweeps/<name>``); cases already
+            finished there are skipped. Everything is written inside it.
+        scheduler: address of a running Dask scheduler (``tcp://host:8786``,
+            ``tls://host:8786`` with ``security``); ``None`` starts a local cluster
+            with ``workers`` processes (default one per available CPU), one thread each.
+        workers: size of the local cluster (ignored with ``scheduler``).
+        max_cases: run at most this many of the missing cases, then stop.
+        retry_failed: run again cases recorded as ``failed``.
+        progress: show a progress bar over the cases.
+        log: where the case count and status lines go (default ``print``).
+        security: a :class:`distributed.Security` (see :func:`~.engine.tls_security`).
+        job: what each case runs (the default: simulation, assessors, success check).
+
+    """
+    sweep_file = None
+    if not isinstance(sweep, Sweep):
+        sweep_file = str(Path(sweep).resolve())
+        sweep = load_sweep(sweep)
+    exp = expand(sweep)
+    out = Path(out) if out is not None else Path("results") / "sweeps" / sweep.name
+    log(exp.describe())
+    out.mkdir(parents=True, exist_ok=True)
+    _write_sweep_json(out, exp, sweep_file)
+    done = finished_ids(out, retry_failed)
+    todo = [c for c in exp.cases if c.id not in done]
+    skipped = len(exp.cases) - len(todo)
+    if max_cases is not None:
+        todo = todo[: max(0, max_cases)]
+    log(f"{skipped} already done in {out}, {len(todo)} to run" + (f" (limited by max_cases = {max_cases})" if max_cases is not None else ""))
+    session = uuid.uuid4().hex[:12]
+    extra = {"sweep": sweep.name, "session": session, "source_revision": _source_revision()}
+    run = SweepRun(out, exp, skipped, {}, session=session)
+    t0 = time.perf_counter()
+
+    def commit(case: Case, rec: CaseRecord) -> None:
+        _commit_case(out, case, rec, extra)
+        run.ran[case.id] = rec.status
+        run.elapsed_s = time.perf_counter() - t0  # up to the last result: cluster shutdown not counted
+
+    if todo:
+        try:
+            with open_pool("dask", workers, scheduler, security) as pool:
+                run.workers, run.startup_s = pool.workers, pool.startup_s
+                log(f"running on {pool.where}")
+                run_cases(todo, job, pool, commit, shared=exp.urdf_texts or None, progress=sweep.name if progress else None)
+        except KeyboardInterrupt:
+            run.interrupted = True
+    run.elapsed_s = run.elapsed_s or time.perf_counter() - t0
+    return run
+
+
+__all__ = ["SWEEP_JOB", "SweepRun", "case_dir", "execute_sweep", "finished_ids", "read_case", "run_case", "store_of", "success_of",
+           "summarize", "write_case_toml"]
