@@ -40,39 +40,29 @@ that its own parameter model accepts (e.g. ``aleph_inf``, ``clamp_fraction``
 for the envelope family) plus the study's ``[controller_params.<name>]``.
 
 Runs that are identical (e.g. the comparison case and the ``T_d = 2`` case of
-the sweep) are simulated once. Runs execute in parallel
-(:class:`concurrent.futures.ProcessPoolExecutor`) with a progress bar over
-runs; a run that raises or diverges is recorded, never fatal. The report
-(:mod:`ppgeneric.study_report`) is written file by file, atomically,
+the sweep) are simulated once: each distinct run is one engine
+:class:`~ppgeneric.campaigns.engine.Case` (its id the content hash of the
+scenario, name aside). Runs execute on the engine
+(:func:`~ppgeneric.campaigns.engine.run_cases` on a local process pool) with a
+progress bar over runs; a run that raises or diverges is recorded in its
+:class:`~ppgeneric.campaigns.engine.CaseRecord`, never fatal. A horizon not
+longer than a run's T_d or steady-window start is refused before anything runs. The report
+(:mod:`ppgeneric.report.study`) is written file by file, atomically,
 ``report.md`` last.
 """
 
 from __future__ import annotations
 
 import copy
-import hashlib
 import json
 import math
 import os
-import re
-import time
-import traceback
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Annotated, Any
 
-import numpy as np
 import tomllib
-from pydantic import (
-    AfterValidator,
-    BaseModel,
-    ConfigDict,
-    Field,
-    ValidationError,
-    field_validator,
-    model_validator,
-)
+from pydantic import AfterValidator, Field, ValidationError, field_validator, model_validator
 
 from ..controllers.registry import REGISTRY, controller_names
 from ..errors import ScenarioError
@@ -85,16 +75,11 @@ from ..scenario.schema import (
     scenario_from_dict,
     scenario_to_dict,
 )
+from . import engine
+from .engine import Case, StrictModel, case_id, urdf_of
 
 #: Fields a study may vary between runs (dotted paths into the scenario dict).
 VARIED_FIELDS = ("name", "controller", "faults", "initial.q", "simulation.T_d", "metrics.steady_from")
-
-#: Samples kept per second for plots (the metrics use every sample).
-PLOT_RATE = 100.0
-
-
-class _Model(BaseModel):
-    model_config = ConfigDict(extra="forbid")
 
 
 def _check_controllers(v: list[str]) -> list[str]:
@@ -111,10 +96,7 @@ def _check_controllers(v: list[str]) -> list[str]:
 #: A list of registered controller names, each once.
 ControllerList = Annotated[list[str], AfterValidator(_check_controllers)]
 
-_NAME = re.compile(r"^[A-Za-z0-9_\-]+$")
-
-
-class FaultCase(_Model):
+class FaultCase(StrictModel):
     """A named set of faults (one row of the paper's Table IV)."""
 
     name: str
@@ -124,12 +106,10 @@ class FaultCase(_Model):
     @field_validator("name")
     @classmethod
     def _name(cls, v: str) -> str:
-        if not _NAME.match(v):
-            raise ValueError(f"fault case names are letters, digits, '_' and '-' (used in file names), got {v!r}")
-        return v
+        return engine.check_name(v, "fault case names")
 
 
-class ComparisonGroup(_Model):
+class ComparisonGroup(StrictModel):
     """Every controller from one initial position under one fault case: Table V, Figs. 11-12."""
 
     q: list[float] | None = Field(default=None, description="initial joint positions [rad]; default the base scenario's")
@@ -137,37 +117,23 @@ class ComparisonGroup(_Model):
     controllers: ControllerList | None = None
 
 
-class FaultsGroup(_Model):
+class FaultsGroup(StrictModel):
     """Every controller under each fault case, from the comparison's initial position: Figs. 7-8."""
 
-    cases: list[str]
+    cases: Annotated[list[str], engine.nonempty("fault case")]
     q: list[float] | None = None
     controllers: ControllerList | None = None
 
-    @field_validator("cases")
-    @classmethod
-    def _cases(cls, v: list[str]) -> list[str]:
-        if not v:
-            raise ValueError("needs at least one fault case")
-        return v
 
-
-class InitialConditionsGroup(_Model):
+class InitialConditionsGroup(StrictModel):
     """Several initial positions under one fault case: Figs. 3-4."""
 
-    q: list[list[float]]
+    q: Annotated[list[list[float]], engine.nonempty("initial position")]
     fault_case: str = "base"
     controllers: ControllerList | None = None
 
-    @field_validator("q")
-    @classmethod
-    def _q(cls, v: list[list[float]]) -> list[list[float]]:
-        if not v:
-            raise ValueError("needs at least one initial position")
-        return v
 
-
-class TdSweepGroup(_Model):
+class TdSweepGroup(StrictModel):
     """Several prescribed times ``T_d`` [s] (steady window ``t >= T_d``): Fig. 5."""
 
     values: list[float]
@@ -186,37 +152,28 @@ class TdSweepGroup(_Model):
         return v
 
 
-class StudyFile(_Model):
+class StudyFile(StrictModel):
     """A whole study file."""
 
-    name: str = "study"
+    name: str = Field(default="study", description="the study's name (default report folder results/<name>)")
     description: str = ""
     base: str = Field(description="base scenario (TOML), relative to the study file")
-    horizon: float | None = Field(default=None, description="simulated time of every run [s]; default the base scenario's")
-    workers: int = 2
+    horizon: Annotated[float | None, engine.positive()] = Field(default=None, description="simulated time of every run [s]; default the base scenario's")
+    workers: Annotated[int, engine.at_least(1)] = 2
     controllers: ControllerList
     controller_params: dict[str, dict[str, Any]] = Field(default_factory=dict)
     inherit_controller_params: bool = Field(default=True, description="give each controller the base controller's parameters it accepts")
-    settling_tolerance: float = Field(default=0.05, description="|e_i| below which a joint counts as settled [rad]")
+    settling_tolerance: Annotated[float, engine.positive()] = Field(default=0.05, description="|e_i| below which a joint counts as settled [rad]")
     fault_cases: list[FaultCase] = Field(default_factory=list)
     comparison: ComparisonGroup | None = None
     faults: FaultsGroup | None = None
     initial_conditions: InitialConditionsGroup | None = None
     T_d_sweep: TdSweepGroup | None = None
 
-    @field_validator("horizon", "settling_tolerance")
+    @field_validator("name")
     @classmethod
-    def _pos(cls, v: float | None) -> float | None:
-        if v is not None and not (math.isfinite(v) and v > 0):
-            raise ValueError(f"must be > 0, got {v}")
-        return v
-
-    @field_validator("workers")
-    @classmethod
-    def _workers(cls, v: int) -> int:
-        if v < 1:
-            raise ValueError(f"must be >= 1, got {v}")
-        return v
+    def _study_name(cls, v: str) -> str:
+        return engine.check_name(v, "study names")
 
     @field_validator("controller_params")
     @classmethod
@@ -246,18 +203,7 @@ class StudyFile(_Model):
 
 
 def _format(err: ValidationError, where: str) -> str:
-    lines = []
-    for e in err.errors():
-        key = ".".join(str(p) for p in e["loc"] if not str(p).startswith("function-")) or "(top level)"
-        msg = e["msg"]
-        if e["type"] == "extra_forbidden":
-            msg = "unknown key"
-        elif e["type"] == "missing":
-            msg = "required key is missing"
-        got = e.get("input")
-        got_s = "" if e["type"] == "missing" or isinstance(got, dict) else f" (got {got!r})"
-        lines.append(f"  {key}: {msg}{got_s}")
-    return f"invalid study file {where}:\n" + "\n".join(lines)
+    return engine.format_validation(err, "study file", where)
 
 
 @dataclass
@@ -304,16 +250,17 @@ def load_study(path: str | os.PathLike) -> Study:
     return study
 
 
+def _groups(s: StudyFile, keys: tuple[str, ...]) -> list[tuple[str, Any]]:
+    """The groups of the study among ``keys``, as ``(key, group)``."""
+    return [(k, getattr(s, k)) for k in keys if getattr(s, k) is not None]
+
+
 def _check_references(study: Study, where: str) -> None:
     """Fault-case names, joint names, vector lengths and merged controller parameters."""
     s = study.spec
     problems: list[str] = []
     valid_cases = s.fault_case_names()
-    refs: list[tuple[str, str]] = []
-    for key in ("comparison", "initial_conditions", "T_d_sweep"):
-        g = getattr(s, key)
-        if g is not None:
-            refs.append((f"{key}.fault_case", g.fault_case))
+    refs = [(f"{key}.fault_case", g.fault_case) for key, g in _groups(s, ("comparison", "initial_conditions", "T_d_sweep"))]
     if s.faults is not None:
         refs += [(f"faults.cases[{k}]", c) for k, c in enumerate(s.faults.cases)]
     for key, name in refs:
@@ -325,11 +272,7 @@ def _check_references(study: Study, where: str) -> None:
         for j, f in enumerate(fc.faults):
             if f.joint not in joints:
                 problems.append(f"fault_cases[{k}].faults[{j}].joint: unknown joint {f.joint!r}; the robot's joints are: {', '.join(joints)}")
-    vectors: list[tuple[str, list[float] | None]] = []
-    for key in ("comparison", "faults", "T_d_sweep"):
-        g = getattr(s, key)
-        if g is not None:
-            vectors.append((f"{key}.q", g.q))
+    vectors = [(f"{key}.q", g.q) for key, g in _groups(s, ("comparison", "faults", "T_d_sweep"))]
     if s.initial_conditions is not None:
         vectors += [(f"initial_conditions.q[{k}]", q) for k, q in enumerate(s.initial_conditions.q)]
     for key, q in vectors:
@@ -367,8 +310,8 @@ def controller_params(study: Study, name: str) -> dict[str, Any]:
 
 
 @dataclass
-class Case:
-    """One run of the study as the report sees it: group, case, controller and the run it uses."""
+class Entry:
+    """One entry of the study as the report sees it: group, case, controller and the run (engine case) it uses."""
 
     group: str  # "comparison" | "faults" | "initial_conditions" | "T_d_sweep"
     case: str  # e.g. "main", "ic1", "T_d=3"
@@ -382,29 +325,21 @@ class Case:
 
 
 @dataclass
-class RunSpec:
-    """What a worker needs: the scenario as a plain dict and the analysis settings."""
-
-    key: str
-    data: dict
-    base_dir: str
-    settling_tolerance: float
-    windows: list[float]
-    envelope: dict  # T_d, aleph_inf, kappa of the reference predefined-time envelope
-    first_fault: float = math.inf  # [s]: the transient is measured before it
-
-
-@dataclass
 class Plan:
-    """A study expanded: its cases and the distinct runs behind them."""
+    """A study expanded: its entries and the distinct runs behind them (engine cases, by id).
+
+    A run's ``params`` hold the analysis settings: ``settling_tolerance`` [rad],
+    ``windows`` (steady-window starts [s]), ``envelope`` (T_d, aleph_inf, kappa of
+    the reference predefined-time envelope) and ``first_fault`` [s].
+    """
 
     study: Study
     horizon: float
-    cases: list[Case]
-    runs: dict[str, RunSpec]
+    cases: list[Entry]
+    runs: dict[str, Case]
     notes: list[str] = field(default_factory=list)
 
-    def cases_of(self, group: str) -> list[Case]:
+    def cases_of(self, group: str) -> list[Entry]:
         return [c for c in self.cases if c.group == group]
 
 
@@ -420,12 +355,6 @@ def fault_case_label(study: Study, name: str) -> str:
         return "the base scenario's faults"
     fc = next(f for f in study.spec.fault_cases if f.name == name)
     return fc.label or name
-
-
-def _run_key(data: dict) -> str:
-    """Identical scenarios (names aside) share one run."""
-    d = {k: v for k, v in data.items() if k != "name"}
-    return hashlib.sha1(json.dumps(d, sort_keys=True, default=str).encode()).hexdigest()[:12]
 
 
 def expand(study: Study, horizon: float | None = None, quick: bool = False) -> Plan:
@@ -450,8 +379,10 @@ def expand(study: Study, horizon: float | None = None, quick: bool = False) -> P
     cmp_q = s.comparison.q if (s.comparison and s.comparison.q is not None) else base_q
     aleph_inf = controller_params(study, "rl_ppftc").get("aleph_inf", 0.78)
     kappa = controller_params(study, "rl_ppftc").get("kappa", 2.0)
-    runs: dict[str, RunSpec] = {}
-    cases: list[Case] = []
+    runs: dict[str, Case] = {}
+    cases: list[Entry] = []
+    base_dir = str(study.base_path.parent)
+    _, urdf_sha = urdf_of(study.base_data, base_dir) if "robot" in study.base_data else (None, None)
     windows: set[float] = set()
 
     def add(group: str, case: str, label: str, fault_case: str, q0: list[float] | None, T_d: float | None, controllers: list[str]) -> None:
@@ -470,15 +401,16 @@ def expand(study: Study, horizon: float | None = None, quick: bool = False) -> P
                 data["initial"] = {**data.get("initial", {}), "q": list(map(float, q0))}
                 data["initial"].pop("error", None)
             sc = scenario_from_dict(data, study.base_path.parent, f"{study.path} ({group} {case} {ctrl})")
-            key = _run_key(scenario_to_dict(sc))
             T = sc.simulation.T_d
+            key = case_id({k: v for k, v in scenario_to_dict(sc).items() if k != "name"}, urdf_sha)  # identical runs, names aside: one run
             windows.add(sc.steady_from)
             if key not in runs:
                 starts = [f.start for f in sc.faults] + [f.start_after for f in sc.intermittent_faults]
-                runs[key] = RunSpec(key, data, str(study.base_path.parent), s.settling_tolerance, [],
-                                    {"T_d": T, "aleph_inf": aleph_inf, "kappa": kappa}, min(starts, default=math.inf))
+                runs[key] = Case(key, data, {"scenario": data["name"], "controller": ctrl}, base_dir, urdf_sha, None,
+                                 {"settling_tolerance": s.settling_tolerance, "windows": [],
+                                  "envelope": {"T_d": T, "aleph_inf": aleph_inf, "kappa": kappa}, "first_fault": min(starts, default=math.inf)})
             q_used = list(sc.initial.q) if sc.initial.q is not None else []
-            cases.append(Case(group, case, label, ctrl, fault_case, key, q_used, T, sc.steady_from))
+            cases.append(Entry(group, case, label, ctrl, fault_case, key, q_used, T, sc.steady_from))
 
     def take(xs: list) -> list:
         return xs[:2] if quick else xs
@@ -509,7 +441,7 @@ def expand(study: Study, horizon: float | None = None, quick: bool = False) -> P
         if kept:
             windows.add(max(kept))
     for r in runs.values():
-        r.windows = sorted(windows)
+        r.params["windows"] = sorted(windows)
     plan = Plan(study, H, cases, runs, notes)
     varied_fields(plan)  # the fair harness: raises if anything else differs
     return plan
@@ -532,290 +464,27 @@ def varied_fields(plan: Plan) -> list[str]:
     """Return the scenario fields that differ between runs; raise if one is not in :data:`VARIED_FIELDS`."""
     dicts = []
     for r in plan.runs.values():
-        d = scenario_to_dict(scenario_from_dict(r.data, r.base_dir))
+        d = scenario_to_dict(scenario_from_dict(r.scenario, r.base_dir))
         dicts.append(_flatten({k: v for k, v in d.items() if k not in ("controller", "faults")}))
     keys = set().union(*dicts) if dicts else set()
     differ = sorted(k for k in keys if len({json.dumps(d.get(k), sort_keys=True) for d in dicts}) > 1)
     bad = [k for k in differ if not any(k == f or k.startswith(f + ".") for f in VARIED_FIELDS)]
     if bad:
         raise ScenarioError(f"study {plan.study.name}: runs differ in {bad}, outside the varied fields {VARIED_FIELDS}")
-    n_ctrl = len({r.data["controller"]["kind"] for r in plan.runs.values()})
-    n_faults = len({json.dumps(r.data.get("faults", []), sort_keys=True) for r in plan.runs.values()})
+    n_ctrl = len({r.scenario["controller"]["kind"] for r in plan.runs.values()})
+    n_faults = len({json.dumps(r.scenario.get("faults", []), sort_keys=True) for r in plan.runs.values()})
     return (["controller"] if n_ctrl > 1 else []) + (["faults"] if n_faults > 1 else []) + [k for k in differ if k != "name"]
 
 
-# --------------------------------------------------------------------------- running (in a worker)
+def check_windows(plan: Plan) -> None:
+    """Raise :class:`ScenarioError` if a run's horizon is not longer than its T_d or steady-window start (the report needs both)."""
+    for c in plan.cases:
+        if plan.horizon <= max(c.T_d, c.steady_from):
+            raise ScenarioError(
+                f"study {plan.study.name}: the horizon {plan.horizon:g} s is not longer than T_d = {c.T_d:g} s / the steady window "
+                f"t >= {c.steady_from:g} s of {c.group} {c.case} ({c.controller}): its steady window would be empty; "
+                f"give a horizon > {max(c.T_d, c.steady_from):g} s (the study's horizon or --horizon)")
 
 
-@dataclass
-class RunOutcome:
-    """What one run returns to the parent: metrics and analyses at full rate, time series downsampled."""
-
-    key: str
-    ok: bool
-    error: str | None = None
-    wall_s: float = 0.0
-    cpu_s: float = 0.0
-    metrics: dict | None = None
-    windows: dict = field(default_factory=dict)
-    transient: dict = field(default_factory=dict)
-    tloe: list = field(default_factory=list)
-    outside_reference_envelope: dict = field(default_factory=dict)
-    series: dict = field(default_factory=dict)
-    joint_names: list = field(default_factory=list)
-    peak_command: dict = field(default_factory=dict)
-
-
-def _window_stats(result, t_from: float, actuated: list[int]) -> dict:
-    from ..metrics import tracking_metrics
-
-    names = result.joint_names
-    return {"all": tracking_metrics(result.t, result.error, t_from, names)["steady"],
-            "actuated": tracking_metrics(result.t, result.error, t_from, names, actuated)["steady"]}
-
-
-def _transient(result, tol: float, first_fault: float = math.inf) -> dict:
-    """Per joint: reach time (first |e| < tol), settling time (|e| < tol from then on), overshoot past zero.
-
-    ``overshoot_pre_fault`` and ``reach_time`` look only at ``t < first_fault``
-    (the initial transient, before a fault adds its own error).
-    """
-    out = {}
-    t, e = result.t, result.error
-    pre = t < first_fault
-    for i, name in enumerate(result.joint_names):
-        a = np.abs(e[:, i])
-        above = np.flatnonzero(a >= tol)
-        if above.size == 0:
-            settle = 0.0
-        elif above[-1] == len(a) - 1:
-            settle = None  # never settled
-        else:
-            settle = float(t[above[-1] + 1])
-        below = np.flatnonzero((a < tol) & pre)
-        reach = float(t[below[0]]) if below.size else None
-        s0 = np.sign(e[0, i]) if e[0, i] != 0 else 1.0
-        over = -s0 * e[:, i]
-        out[name] = {"settling_time": settle, "reach_time": reach,
-                     "overshoot": float(max(0.0, np.max(over))) if len(a) else 0.0,
-                     "overshoot_pre_fault": float(max(0.0, np.max(over[pre]))) if np.any(pre) else 0.0,
-                     "initial_error": float(e[0, i]), "final_error": float(e[-1, i])}
-    return out
-
-
-def _gravity_balance(plant, q_mean: np.ndarray, joint: int, torque: float) -> dict:
-    """Angles of ``joint`` where the true plant's gravity balances ``torque``, others at ``q_mean``."""
-    import pinocchio as pin
-
-    model = plant.model
-    data = model.createData()
-    neutral = pin.neutral(model)
-    grid = np.linspace(-np.pi, np.pi, 1441)
-    G = np.empty_like(grid)
-    for k, x in enumerate(grid):
-        dq = np.array(q_mean, dtype=float)
-        dq[joint] = x
-        G[k] = pin.computeGeneralizedGravity(model, data, pin.integrate(model, neutral, dq))[joint]
-    f = G - torque
-    roots = []
-    for k in np.flatnonzero(np.sign(f[:-1]) * np.sign(f[1:]) <= 0):
-        x = grid[k] - f[k] * (grid[k + 1] - grid[k]) / (f[k + 1] - f[k]) if f[k + 1] != f[k] else grid[k]
-        slope = (G[k + 1] - G[k]) / (grid[k + 1] - grid[k])
-        roots.append({"angle": float(x), "stable": bool(slope > 0)})  # M dd(dq) = -dG/dq dq
-    return {"max_gravity_torque": float(np.max(np.abs(G))), "roots": roots}
-
-
-def _wrap_near(x: float, ref: float) -> float:
-    return x + 2 * np.pi * round((ref - x) / (2 * np.pi))
-
-
-def _tloe_analysis(result, plant, model, lost: list[dict]) -> list[dict]:
-    """For each joint that lost actuation: what it did (from the time series and the true plant's gravity)."""
-    from ..report.plots import joint_positions
-
-    if not lost:
-        return []
-    q_t, _ = joint_positions(result, model)
-    t = result.t
-    out = []
-    for d in lost:
-        i = result.joint_names.index(d["joint"])
-        after = t >= d["from"] - 1e-12
-        if not np.any(after):
-            continue
-        t_end = float(t[-1])
-        span = t_end - d["from"]
-        last = t >= t_end - min(5.0, 0.5 * span)
-        qi = q_t[:, i]
-        q_start = float(qi[after][0])
-        tau = float(np.mean(result.applied_torque[after, i]))
-        dist = float(np.mean(result.disturbance[last, i]))
-        q_mean_all = q_t[last].mean(axis=0)
-        bal = _gravity_balance(plant, q_mean_all, i, tau + dist)
-        mean_last = float(np.mean(qi[last]))
-        lo, hi = float(np.min(qi[last])), float(np.max(qi[last]))
-        rev_total = float((qi[-1] - q_start) / (2 * np.pi))
-        rev_last = float((qi[last][-1] - qi[last][0]) / (2 * np.pi))
-        centre = 0.5 * (lo + hi)
-        spins = abs(rev_total) >= 1.0 or abs(rev_last) >= 1.0 or (hi - lo) >= 2 * np.pi
-        stable = [r["angle"] for r in bal["roots"] if r["stable"]]
-        nearest = min((_wrap_near(a, centre) for a in stable), key=lambda a: abs(a - centre), default=None)
-        if spins:
-            why = (f"the applied {tau + dist:.3g} N m (stuck torque + disturbance) exceeds the largest gravity torque "
-                   f"{bal['max_gravity_torque']:.3g} N m" if not bal["roots"] else
-                   f"gravity alone could hold it near {stable[0] if stable else float('nan'):.3f} rad, but the motion of the rest of the arm throws it over the top")
-            behaviour = f"spins: {abs(rev_total):.1f} revolutions after the fault ({'+' if rev_total > 0 else '-'} direction); {why}"
-            kind = "spins"
-        else:
-            near = nearest is not None and abs(nearest - centre) < 0.1 + 0.25 * (hi - lo)
-            where = (f"near {nearest:.3f} rad, where the true plant's gravity balances the applied {tau + dist:.3g} N m"
-                     if near else (f"away from the gravity-balance angle {nearest:.3f} rad" if nearest is not None else "with no gravity-balance angle"))
-            direction = "falls" if abs(mean_last - q_start) > 0.1 else "stays"
-            behaviour = (f"{direction} from {q_start:.3f} rad and swings between {lo:.3f} and {hi:.3f} rad (centre {centre:.3f}, "
-                         f"mean {mean_last:.3f} rad over the last {t_end - float(t[last][0]):.1f} s), {where}")
-            kind = "swings" if hi - lo > 0.05 else "hangs"
-        out.append({
-            "joint": d["joint"], "modes": d["modes"], "from": d["from"], "until": d["until"],
-            "applied_torque": tau, "disturbance_last": dist, "angle_at_fault": q_start,
-            "final_angle": float(qi[-1]), "mean_angle_last": mean_last, "centre_angle_last": centre, "min_angle_last": lo, "max_angle_last": hi,
-            "revolutions": rev_total, "revolutions_last_window": rev_last,
-            "mean_abs_velocity_last": float(np.mean(np.abs(result.v[last, i]))),
-            "gravity_balance": bal, "balance_angle_nearest": nearest,
-            "kind": kind, "behaviour": behaviour,
-            "final_error": float(result.error[-1, i]),
-        })
-    return out
-
-
-def _reference_envelope(t: np.ndarray, env: dict) -> np.ndarray:
-    from ..performance import PredefinedTimeAngle
-
-    ang = PredefinedTimeAngle(env["T_d"], np.asarray(env["aleph_inf"], dtype=float), env["kappa"])
-    with np.errstate(over="ignore"):
-        return np.array([np.where(a >= np.pi / 2 - 1e-15, np.inf, np.tan(a)) for a in (np.atleast_1d(ang.value(x)) for x in t)])
-
-
-def execute_run(spec: RunSpec) -> RunOutcome:
-    """Simulate one run and analyse it (called in a worker process; never raises)."""
-    t0, c0 = time.perf_counter(), time.process_time()
-    try:
-        from ..api import run_setup
-        from ..report.plots import joint_positions
-        from ..report.results import compute_metrics
-        from ..scenario.schema import build
-
-        sc = scenario_from_dict(spec.data, spec.base_dir)
-        setup = build(sc)
-        result = run_setup(setup)
-        metrics = compute_metrics(result, setup.steady_from)
-        lost = {d["joint"] for d in metrics["loss_of_actuation"]}
-        actuated = [i for i, n in enumerate(result.joint_names) if n not in lost]
-        windows = {f"{w:g}": _window_stats(result, w, actuated) for w in spec.windows}
-        env = _reference_envelope(result.t, spec.envelope)
-        if env.ndim == 1:
-            env = np.broadcast_to(env[:, None], result.error.shape)
-        outside = np.abs(result.error) >= env
-        ratio = np.abs(result.error) / env
-        outside_ref = {n: {"samples": int(outside[:, i].sum()), "seconds": float(outside[:, i].sum() * result.dt),
-                           "first_time": float(result.t[np.flatnonzero(outside[:, i])[0]]) if outside[:, i].any() else None,
-                           "max_ratio": float(np.max(ratio[:, i])) if len(ratio) else 0.0}
-                       for i, n in enumerate(result.joint_names)}
-        stride = max(1, int(round(1.0 / (PLOT_RATE * result.dt))))
-        q_t, q_ref_t = joint_positions(result, setup.robot.model)
-        series = {
-            "t": result.t[::stride].copy(),
-            "error": result.error[::stride].copy(),
-            "q": q_t[::stride].copy(),
-            "q_ref": q_ref_t[::stride].copy(),
-            "commanded_torque": result.commanded_torque[::stride].copy(),
-            "applied_torque": result.applied_torque[::stride].copy(),
-        }
-        if "envelope" in result.signals:
-            series["envelope"] = result.signals["envelope"][::stride].copy()
-        return RunOutcome(
-            key=spec.key, ok=True, wall_s=time.perf_counter() - t0, cpu_s=time.process_time() - c0, metrics=metrics, windows=windows,
-            transient=_transient(result, spec.settling_tolerance, spec.first_fault),
-            tloe=_tloe_analysis(result, setup.plant, setup.robot.model, metrics["loss_of_actuation"]),
-            outside_reference_envelope=outside_ref, series=series, joint_names=list(result.joint_names),
-            peak_command=dict(zip(result.joint_names, np.max(np.abs(result.commanded_torque), axis=0).tolist())),
-        )
-    except Exception as e:  # noqa: BLE001 - a failed run is recorded, never fatal
-        tb = traceback.format_exc(limit=3)
-        return RunOutcome(key=spec.key, ok=False, error=f"{type(e).__name__}: {e}\n{tb}", wall_s=time.perf_counter() - t0,
-                          cpu_s=time.process_time() - c0)
-
-
-def run_plan(plan: Plan, workers: int | None = None, progress: bool = True) -> dict[str, RunOutcome]:
-    """Execute every distinct run, in parallel (at most ``workers`` processes, capped by the CPU count)."""
-    specs = list(plan.runs.values())
-    n = workers if workers is not None else plan.study.spec.workers
-    n = max(1, min(int(n), os.cpu_count() or 1, len(specs) or 1))
-    out: dict[str, RunOutcome] = {}
-    bar = None
-    if progress:
-        from tqdm.auto import tqdm
-
-        bar = tqdm(total=len(specs), unit="run", desc=f"study {plan.study.name}")
-
-    def done(o: RunOutcome, label: str) -> None:
-        out[o.key] = o
-        if bar is not None:
-            bar.set_postfix_str(label[-40:], refresh=False)
-            bar.update(1)
-
-    if n == 1:
-        for s in specs:
-            done(execute_run(s), s.data["name"])
-    else:
-        from concurrent.futures.process import BrokenProcessPool
-
-        try:
-            with ProcessPoolExecutor(max_workers=n) as pool:
-                futures = {pool.submit(execute_run, s): s for s in specs}
-                for fut in as_completed(futures):
-                    s = futures[fut]
-                    try:
-                        o = fut.result()
-                    except BrokenProcessPool as e:  # a worker died (e.g. killed): record, go on
-                        o = RunOutcome(key=s.key, ok=False, error=f"worker process died: {e}")
-                    done(o, s.data["name"])
-        except BrokenProcessPool:
-            for s in specs:
-                if s.key not in out:
-                    done(RunOutcome(key=s.key, ok=False, error="worker pool broke before this run finished"), s.data["name"])
-    if bar is not None:
-        bar.close()
-    return out
-
-
-# --------------------------------------------------------------------------- top level
-
-
-def run_study(
-    study: Study | str | os.PathLike,
-    out: str | os.PathLike | None = None,
-    horizon: float | None = None,
-    workers: int | None = None,
-    quick: bool = False,
-    progress: bool = True,
-    command: str | None = None,
-) -> Path:
-    """Expand, run and report a study; returns the report folder (``report.md`` inside)."""
-    from ..report.study import write_report
-
-    st = study if isinstance(study, Study) else load_study(study)
-    plan = expand(st, horizon=horizon, quick=quick)
-    out_dir = Path(out) if out is not None else Path("results") / st.name
-    stale = out_dir / "report.md"
-    if stale.exists():
-        stale.unlink()  # the folder is incomplete until the new report is written
-    t0 = time.perf_counter()
-    outcomes = run_plan(plan, workers=workers, progress=progress)
-    wall = time.perf_counter() - t0
-    n_workers = max(1, min(int(workers or st.spec.workers), os.cpu_count() or 1))
-    write_report(out_dir, plan, outcomes, wall_s=wall, workers=n_workers, command=command)
-    return out_dir
-
-
-__all__ = ["Case", "Plan", "RunOutcome", "RunSpec", "Study", "StudyFile", "controller_params", "execute_run",
-           "expand", "load_study", "run_plan", "run_study", "study_from_dict", "varied_fields"]
+__all__ = ["VARIED_FIELDS", "Entry", "Plan", "Study", "StudyFile", "check_windows", "controller_params", "expand", "fault_case_label",
+           "load_study", "study_from_dict", "varied_fields"]

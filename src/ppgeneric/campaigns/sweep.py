@@ -59,40 +59,32 @@ Output folder ``OUT/``::
     results.csv           one row per case (rebuilt from cases/ after every sweep)
     report/report.md      summary report with plots and the worst cases
 
-Cases run through ``distributed``: ``run_sweep`` starts a
-``LocalCluster`` sized to the machine when no scheduler address is given, or
-connects to the address given; everything after the ``Client`` is the same code.
+This module holds the sweep file's schema and its expansion into engine
+cases (:mod:`.engine`); :mod:`.sweep_runs` runs them through Dask's
+``Client.get_executor()`` (a ``LocalCluster`` sized to the machine when no
+scheduler address is given, else the address given, ``tls://`` with a
+:class:`distributed.Security`: the same code after the executor), and
+:func:`ppgeneric.report.sweep.run_sweep` adds the table and report.
 """
 
 from __future__ import annotations
 
 import copy
-import hashlib
-import json
 import math
 import os
-import socket
-import subprocess
-import tempfile
-import time
-import traceback
-import uuid
 from dataclasses import dataclass, field
-from datetime import datetime, timezone
 from pathlib import Path
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
 import numpy as np
 import tomllib
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import Field, ValidationError, field_validator, model_validator
 
-from .. import __version__
 from ..errors import ScenarioError
 from ..faults import MODES, TOTAL_LOSS
-from ..storage import atomic_write_json, atomic_write_text, to_jsonable
+from . import engine
+from .engine import Case, StrictModel, case_id, urdf_of
 
-#: statuses of a finished case (not run again on resume); "lost" (the worker died) is retried
-FINISHED = ("ok", "diverged", "failed")
 FAULT_MODES = tuple(m for m in MODES if m != "normal")
 
 #: fault parameters used when a sweep file does not give them: the paper's 70 % effectiveness,
@@ -118,17 +110,13 @@ def fault_class(mode: str | None) -> str:
 # --------------------------------------------------------------------------- sweep file model
 
 
-class _Model(BaseModel):
-    model_config = ConfigDict(extra="forbid")
-
-
-class FaultGrid(_Model):
+class FaultGrid(StrictModel):
     """Fault axis: every mode x joint x start time (plus one fault-free case for ``normal``)."""
 
     modes: list[str] | Literal["all"] = "all"
     joints: list[str] | Literal["all"] = "all"
     starts: list[float] = Field(default_factory=lambda: [1.0])
-    duration: float | None = Field(default=None, description="fault length [s]; default permanent")
+    duration: Annotated[float | None, engine.positive(" s")] = Field(default=None, description="fault length [s]; default permanent")
     params: dict[str, dict[str, float]] = Field(default_factory=dict)
 
     @field_validator("modes")
@@ -147,13 +135,6 @@ class FaultGrid(_Model):
     def _starts(cls, v):
         if not v or any(not (math.isfinite(s) and s >= 0) for s in v):
             raise ValueError(f"needs one or more fault start times >= 0 s, got {v}")
-        return v
-
-    @field_validator("duration")
-    @classmethod
-    def _dur(cls, v):
-        if v is not None and not v > 0:
-            raise ValueError(f"must be > 0 s, got {v}")
         return v
 
     @field_validator("params")
@@ -176,7 +157,7 @@ class FaultGrid(_Model):
         return {**DEFAULT_FAULT_PARAMS.get(mode, {}), **self.params.get(mode, {})}
 
 
-class Grid(_Model):
+class Grid(StrictModel):
     """Grid axes; an absent axis keeps the base scenario's value."""
 
     controllers: list[str | dict[str, Any]] | Literal["all"] = Field(default_factory=lambda: ["base"])
@@ -186,7 +167,7 @@ class Grid(_Model):
     )
     faults: FaultGrid | None = None
     T_d: list[float] | None = None
-    initial: list[dict[str, Any]] | None = None
+    initial: Annotated[list[dict[str, Any]] | None, engine.nonempty("initial condition")] = None
 
     @field_validator("T_d")
     @classmethod
@@ -214,30 +195,16 @@ class Grid(_Model):
                 raise ValueError(f"entry {k}: label must be a string, got {c['label']!r}")
         return v
 
-    @field_validator("initial")
-    @classmethod
-    def _init(cls, v):
-        if v is not None and not v:
-            raise ValueError("needs at least one initial condition")
-        return v
 
-
-class RandomAxes(_Model):
+class RandomAxes(StrictModel):
     """Random axes: ``samples`` seeded draws, crossed with the grid."""
 
-    samples: int = 1
+    samples: Annotated[int, engine.at_least(1)] = 1
     seed: int = 0
     perturbation_seed: bool = False
     perturbation_size: float | tuple[float, float] | None = None
     disturbance_seed: bool = False
     intermittent_seed: bool = False
-
-    @field_validator("samples")
-    @classmethod
-    def _n(cls, v):
-        if v < 1:
-            raise ValueError(f"must be >= 1, got {v}")
-        return v
 
     @field_validator("perturbation_size")
     @classmethod
@@ -258,11 +225,11 @@ class RandomAxes(_Model):
         return self
 
 
-class SuccessSection(_Model):
+class SuccessSection(StrictModel):
     """Success = the run completed and every joint's ``|e|`` stayed below the bound on ``t >= T_d``."""
 
     aleph_inf: float = 0.78
-    bound: float | None = Field(default=None, description="bound [rad]; default tan(aleph_inf)")
+    bound: Annotated[float | None, engine.positive(" rad")] = Field(default=None, description="bound [rad]; default tan(aleph_inf)")
 
     @field_validator("aleph_inf")
     @classmethod
@@ -271,34 +238,25 @@ class SuccessSection(_Model):
             raise ValueError(f"must be in (0, pi/2) rad, got {v}")
         return v
 
-    @field_validator("bound")
-    @classmethod
-    def _b(cls, v):
-        if v is not None and not v > 0:
-            raise ValueError(f"must be > 0 rad, got {v}")
-        return v
-
     def value(self) -> float:
         return float(self.bound) if self.bound is not None else math.tan(self.aleph_inf)
 
 
-class ReportSection(_Model):
-    worst: int = 10
-
-    @field_validator("worst")
-    @classmethod
-    def _w(cls, v):
-        if v < 0:
-            raise ValueError(f"must be >= 0, got {v}")
-        return v
+class ReportSection(StrictModel):
+    worst: Annotated[int, engine.at_least(0)] = 10
 
 
-class Sweep(_Model):
+class Sweep(StrictModel):
     """A whole sweep file."""
 
-    name: str
+    name: str = Field(description="the sweep's name (default output folder results/sweeps/<name>)")
     description: str = ""
     base: str = Field(description="base scenario TOML, relative to the sweep file")
+
+    @field_validator("name")
+    @classmethod
+    def _name(cls, v: str) -> str:
+        return engine.check_name(v, "sweep names")
     override: dict[str, Any] = Field(default_factory=dict)
     grid: Grid = Field(default_factory=Grid)
     random: RandomAxes = Field(default_factory=RandomAxes)
@@ -314,23 +272,12 @@ class Sweep(_Model):
         return p if p.is_absolute() else Path(self.base_dir) / p
 
 
-def _format_validation(err: ValidationError, where: str) -> str:
-    lines = []
-    for e in err.errors():
-        key = ".".join(str(p) for p in e["loc"]) or "(top level)"
-        msg = "unknown key" if e["type"] == "extra_forbidden" else "required key is missing" if e["type"] == "missing" else e["msg"]
-        got = e.get("input")
-        got_s = "" if e["type"] == "missing" or isinstance(got, dict) else f" (got {got!r})"
-        lines.append(f"  {key}: {msg}{got_s}")
-    return f"invalid sweep {where}:\n" + "\n".join(lines)
-
-
 def sweep_from_dict(data: dict, base_dir: str | Path = ".", where: str = "") -> Sweep:
     """Validate a sweep given as a dict (e.g. from TOML)."""
     try:
         return Sweep.model_validate({**data, "base_dir": str(base_dir)})
     except ValidationError as e:
-        raise ScenarioError(_format_validation(e, where or "(dict)")) from None
+        raise ScenarioError(engine.format_validation(e, "sweep", where or "(dict)")) from None
 
 
 def load_sweep(path: str | os.PathLike) -> Sweep:
@@ -345,29 +292,6 @@ def load_sweep(path: str | os.PathLike) -> Sweep:
 
 
 @dataclass
-class Case:
-    """One case of a sweep: a scenario dict, where it came from, and its content id.
-
-    Attributes:
-        id: hash of the scenario dict (and URDF text): the same content, the same id.
-        scenario: the validated scenario dict (defaults filled), or the generated
-            dict when it does not validate (the case then fails with the message).
-        axes: the axis values that produced it (controller label, fault, T_d, ...).
-        base_dir: folder relative robot paths in ``scenario`` are resolved from.
-        urdf_sha256: hash of the URDF text for file robots, else ``None``.
-        invalid: the validation error of an invalid generated scenario.
-
-    """
-
-    id: str
-    scenario: dict
-    axes: dict
-    base_dir: str
-    urdf_sha256: str | None = None
-    invalid: str | None = None
-
-
-@dataclass
 class Expansion:
     """The expanded sweep: its cases in run order and a count per axis."""
 
@@ -375,7 +299,7 @@ class Expansion:
     cases: list[Case]
     axis_sizes: dict[str, int]
     duplicates: int = 0
-    urdf_texts: dict[str, str] = field(default_factory=dict)
+    urdf_texts: dict[str, bytes] = field(default_factory=dict)
 
     def describe(self) -> str:
         parts = " x ".join(f"{n} {k}" for k, n in self.axis_sizes.items())
@@ -391,16 +315,6 @@ def _deep_merge(base: dict, patch: dict) -> dict:
         else:
             out[k] = copy.deepcopy(v)
     return out
-
-
-def canonical_json(obj: Any) -> str:
-    return json.dumps(to_jsonable(obj), sort_keys=True, separators=(",", ":"), allow_nan=False)
-
-
-def case_id(scenario: dict, urdf_sha256: str | None = None) -> str:
-    """Content id of a case: 16 hex digits of SHA-256 over the canonical JSON of the scenario (and URDF hash)."""
-    payload = canonical_json({"scenario": scenario, "urdf_sha256": urdf_sha256})
-    return hashlib.sha256(payload.encode()).hexdigest()[:16]
 
 
 def _controller_entries(grid: Grid, base_ctrl: dict) -> list[tuple[str, dict]]:
@@ -482,23 +396,6 @@ def _apply_random(d: dict, draw: dict) -> None:
             f["seed"] = draw["intermittent_seed"] + k
 
 
-def _file_source(scenario: dict, base_dir: str) -> Path | None:
-    """Return the URDF file of a scenario dict (as :func:`~ppgeneric.scenario.resolve_robot_source`), or ``None``."""
-    src = str(scenario["robot"]["source"])
-    if src.lower().endswith(".urdf") or "/" in src:
-        p = Path(src)
-        return p if p.is_absolute() else Path(base_dir) / p
-    return None  # an example-robot-data name
-
-
-def _urdf_of(scenario: dict, base_dir: str) -> tuple[Path | None, str | None]:
-    """Return the URDF file of a scenario dict and the SHA-256 of its text (``None`` if unreadable or not a file)."""
-    p = _file_source(scenario, base_dir)
-    if p is None or not p.is_file():
-        return p, None
-    return p, hashlib.sha256(p.read_bytes()).hexdigest()
-
-
 def expand(sweep: Sweep) -> Expansion:
     """All cases of a sweep, in run order (sample, fault, T_d, initial condition, controller).
 
@@ -531,8 +428,8 @@ def expand(sweep: Sweep) -> Expansion:
     tds = sweep.grid.T_d or [None]
     inits = sweep.grid.initial or [None]
     draws = [_random_draws(r, k) for k in range(r.samples)]
-    urdf_path, urdf_sha = _urdf_of(base, base_dir)
-    texts = {urdf_sha: urdf_path.read_text()} if urdf_path is not None and urdf_sha else {}
+    urdf_path, urdf_sha = urdf_of(base, base_dir)
+    texts = {urdf_sha: urdf_path.read_bytes()} if urdf_path is not None and urdf_sha else {}
 
     cases: list[Case] = []
     seen: set[str] = set()
@@ -579,372 +476,10 @@ def expand(sweep: Sweep) -> Expansion:
                             "initial": init_label if init_label is not None else "base",
                             **draw,
                         }
-                        cases.append(Case(cid, d, axes, base_dir, urdf_sha, invalid))
+                        cases.append(Case(cid, d, axes, base_dir, urdf_sha, invalid, {"success_bound": sweep.success.value()}))
     sizes = {"controllers": len(controllers), "faults": len(faults), "T_d": len(tds), "initial conditions": len(inits), "random samples": len(draws)}
     return Expansion(sweep, cases, sizes, duplicates, texts)
 
 
-# --------------------------------------------------------------------------- one case (runs on a worker)
-
-_ROBOT_CACHE: dict[tuple, Any] = {}
-
-
-def _cached_robot(sc) -> Any:
-    """Return the nominal robot of a scenario, loaded once per worker process (a copy per case)."""
-    from ..scenario.schema import build_robot, resolve_robot_source
-
-    key = (resolve_robot_source(sc), str(sc.robot.locked_joints), tuple(sorted(sc.robot.locked_positions.items())), sc.robot.gravity)
-    if key not in _ROBOT_CACHE:
-        _ROBOT_CACHE[key] = build_robot(sc)
-    return _ROBOT_CACHE[key].copy()
-
-
-def _local_urdf(scenario: dict, base_dir: str, urdf_sha: str | None, texts: dict[str, str] | None) -> tuple[dict, str]:
-    """Point the scenario at a readable copy of its URDF (the case carries the text for remote workers)."""
-    if not urdf_sha:
-        return scenario, base_dir
-    path, sha = _urdf_of(scenario, base_dir)
-    if sha == urdf_sha:
-        return scenario, base_dir
-    if not texts or urdf_sha not in texts:
-        raise ScenarioError(f"robot.source: {path} is not readable here and the case carries no URDF text")
-    folder = Path(tempfile.gettempdir()) / "ppgeneric-urdf" / urdf_sha
-    target = folder / (path.name if path else "robot.urdf")
-    if not target.is_file():
-        atomic_write_text(target, texts[urdf_sha])
-    s = copy.deepcopy(scenario)
-    s["robot"]["source"] = str(target)
-    return s, str(folder)
-
-
-def success_of(t: np.ndarray, error: np.ndarray, T_d: float, bound: float, joints: list[int]) -> dict:
-    """Largest ``|e_i| / bound`` over ``t >= T_d`` and the joints given; success if below 1."""
-    window = np.asarray(t) >= T_d - 1e-12
-    if not joints or not np.any(window):
-        return {"max_error": float("nan"), "ratio": float("nan")}
-    m = float(np.max(np.abs(np.asarray(error)[np.ix_(window, joints)])))
-    return {"max_error": m, "ratio": m / bound}
-
-
-def run_case(payload: dict, urdf_texts: dict[str, str] | None = None) -> dict:
-    """Run one case and return its record; never raises (a failure is a record with the error)."""
-    from ..api import run_setup
-    from ..report.results import compute_metrics
-    from ..scenario.schema import build, scenario_from_dict
-
-    started = datetime.now(timezone.utc).isoformat()
-    t0 = time.perf_counter()
-    rec: dict[str, Any] = {
-        "id": payload["id"],
-        "status": "failed",
-        "error": None,
-        "traceback": None,
-        "metrics": None,
-        "summary": {},
-        "host": socket.gethostname(),
-        "pid": os.getpid(),
-        "started_at": started,
-    }
-    try:
-        if payload.get("invalid"):
-            raise ScenarioError(payload["invalid"])
-        scenario, base_dir = _local_urdf(payload["scenario"], payload["base_dir"], payload.get("urdf_sha256"), urdf_texts)
-        sc = scenario_from_dict(scenario, base_dir, f"case {payload['id']}")
-        setup = build(sc, robot=_cached_robot(sc))
-        result = run_setup(setup)
-        metrics = compute_metrics(result, setup.steady_from)
-        rec["metrics"] = metrics
-        bound = float(payload["success_bound"])
-        T_d = sc.simulation.T_d
-        lost = {d["joint"] for d in metrics["loss_of_actuation"]}
-        actuated = [i for i, n in enumerate(result.joint_names) if n not in lost]
-        s_all = success_of(result.t, result.error, T_d, bound, list(range(result.n)))
-        s_act = success_of(result.t, result.error, T_d, bound, actuated)
-        ok = result.completed
-        rec["summary"] = summarize(metrics) | {
-            "success_bound": bound,
-            "steady_max_error": s_all["max_error"],
-            "steady_envelope_ratio": s_all["ratio"],
-            "success": bool(ok and s_all["ratio"] < 1.0),
-            "actuated_steady_max_error": s_act["max_error"],
-            "success_actuated": bool(ok and (s_act["ratio"] < 1.0 if actuated else True)),
-        }
-        if result.completed:
-            rec["status"] = "ok"
-        else:
-            rec["status"] = "diverged"
-            rec["error"] = str(result.divergence)
-    except Exception as e:  # noqa: BLE001 - every failure becomes the case's record
-        rec["status"] = "failed"
-        rec["error"] = f"{type(e).__name__}: {e}"
-        rec["traceback"] = traceback.format_exc()
-    rec["wall_time_s"] = time.perf_counter() - t0
-    rec["finished_at"] = datetime.now(timezone.utc).isoformat()
-    rec["ppgeneric_version"] = __version__
-    return rec
-
-
-def summarize(metrics: dict) -> dict:
-    """Flat metrics of the comparative study (Table V, whole and steady, all and actuated joints)."""
-    out: dict[str, Any] = {
-        "completed": metrics["completed"],
-        "simulated_time": metrics["simulated_time"],
-        "divergence_t": metrics["divergence"]["t"] if metrics["divergence"] else None,
-        "divergence_joint": metrics["divergence"]["joint"] if metrics["divergence"] else None,
-        "lost_actuation": ";".join(d["joint"] for d in metrics["loss_of_actuation"]),
-    }
-    for scope, prefix in (("all_joints", ""), ("actuated_joints", "actuated_")):
-        for window in ("steady", "whole"):
-            for stat in ("RMSE", "ME", "SD", "MAE"):
-                out[f"{prefix}{window}_{stat}"] = metrics[scope][window][stat]
-    for name, pj in metrics["all_joints"]["per_joint"].items():
-        out[f"steady_RMSE[{name}]"] = pj["steady"]["RMSE"]
-        out[f"steady_MAE[{name}]"] = pj["steady"]["MAE"]
-    env = metrics.get("envelope")
-    if env:
-        out["own_envelope_samples_outside_steady"] = env["steady"]["samples_outside"]
-    sat = metrics.get("torque_differs_from_command_s") or {}
-    out["torque_saturated_s"] = float(sum(sat.values()))
-    return out
-
-
-# --------------------------------------------------------------------------- output folder
-
-
-def case_dir(out: Path) -> Path:
-    return Path(out) / "cases"
-
-
-def _rel_source(scenario: dict, base_dir: str, to_dir: Path) -> dict:
-    """Return the scenario with a file robot's path made relative to ``to_dir`` (so the TOML runs from where it is)."""
-    path, _ = _urdf_of(scenario, base_dir)
-    if path is None:
-        return scenario
-    s = copy.deepcopy(scenario)
-    a, b = path.resolve(), to_dir.resolve()
-    shared = os.path.commonpath([a, b]) != os.path.sep  # one tree (a repository): a relative path still works when moved
-    s["robot"]["source"] = os.path.relpath(a, b) if shared else str(a)
-    return s
-
-
-def write_case_toml(path: Path, scenario: dict, base_dir: str, header: str = "") -> None:
-    """Write the case's scenario as a TOML file that ``ppgeneric run`` reads."""
-    from ..scenario.toml import dumps
-
-    atomic_write_text(path, dumps(_rel_source(scenario, base_dir, path.parent), header))
-
-
-def read_case(path: Path) -> dict | None:
-    try:
-        return json.loads(path.read_text())
-    except (OSError, ValueError):
-        return None
-
-
-def finished_ids(out: Path, retry_failed: bool = False) -> dict[str, str]:
-    """``{id: status}`` of the cases already finished in ``out`` (what a rerun skips)."""
-    keep = ("ok", "diverged") if retry_failed else FINISHED
-    done = {}
-    for p in case_dir(out).glob("*.json"):
-        rec = read_case(p)
-        if rec and rec.get("status") in keep and rec.get("id") == p.stem:
-            done[p.stem] = rec["status"]
-    return done
-
-
-def _source_revision() -> str | None:
-    here = Path(__file__).resolve().parent
-    try:
-        rev = subprocess.run(["git", "-C", str(here), "rev-parse", "--short", "HEAD"], capture_output=True, text=True, timeout=5)
-        if rev.returncode != 0:
-            return None
-        dirty = subprocess.run(["git", "-C", str(here), "status", "--porcelain", "--", "."], capture_output=True, text=True, timeout=5)
-        return rev.stdout.strip() + ("+dirty" if dirty.stdout.strip() else "")
-    except (OSError, subprocess.SubprocessError):
-        return None
-
-
-def _write_sweep_json(out: Path, exp: Expansion, sweep_file: str | None) -> None:
-    sw = exp.sweep
-    atomic_write_json(out / "sweep.json", {
-        "name": sw.name,
-        "description": sw.description,
-        "sweep_file": sweep_file,
-        "sweep": sw.model_dump(mode="json", exclude={"base_dir"}),
-        "base_scenario": str(sw.base_path.resolve()),
-        "count": len(exp.cases),
-        "axis_sizes": exp.axis_sizes,
-        "success_bound": sw.success.value(),
-        "worst": sw.report.worst,
-        "cases": [{"id": c.id, "axes": c.axes} for c in exp.cases],
-    })
-
-
-def _commit_case(out: Path, case: Case, rec: dict, extra: dict) -> None:
-    """Write ``cases/<id>.toml`` then ``cases/<id>.json`` (the JSON marks the case as done)."""
-    cdir = case_dir(out)
-    rec = {**rec, **extra, "axes": case.axes, "scenario": case.scenario, "base_dir": case.base_dir, "urdf_sha256": case.urdf_sha256}
-    try:
-        write_case_toml(cdir / f"{case.id}.toml", case.scenario, case.base_dir,
-                        f"ppgeneric sweep case {case.id} ({extra.get('sweep')}): {json.dumps(to_jsonable(case.axes))}\nrerun alone: ppgeneric run {cdir / case.id}.toml")
-        rec["case_toml"] = f"{case.id}.toml"
-    except Exception as e:  # noqa: BLE001 - the result matters more than its convenience copy
-        rec["case_toml"] = None
-        rec["case_toml_error"] = f"{type(e).__name__}: {e}"
-    atomic_write_json(cdir / f"{case.id}.json", rec)
-
-
-# --------------------------------------------------------------------------- running
-
-
-@dataclass
-class SweepRun:
-    """What one ``run_sweep`` call did."""
-
-    out: Path
-    expansion: Expansion
-    skipped: int
-    ran: dict[str, str]
-    interrupted: bool = False
-    session: str = ""
-    elapsed_s: float = 0.0
-    startup_s: float = 0.0
-    workers: int = 0
-    table: Any = None
-
-    @property
-    def total(self) -> int:
-        return len(self.expansion.cases)
-
-
-def machine_workers() -> int:
-    """CPUs this process may use: the default local cluster size."""
-    if hasattr(os, "sched_getaffinity"):
-        return max(1, len(os.sched_getaffinity(0)))
-    return os.cpu_count() or 1
-
-
-def _start_client(scheduler: str | None, workers: int | None):
-    import logging
-
-    from distributed import Client, LocalCluster
-
-    if scheduler:
-        return Client(scheduler), None
-    n = workers or machine_workers()
-    cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=":0", silence_logs=logging.ERROR)
-    return Client(cluster), cluster
-
-
-def run_sweep(
-    sweep: Sweep | str | os.PathLike,
-    out: str | os.PathLike | None = None,
-    scheduler: str | None = None,
-    workers: int | None = None,
-    max_cases: int | None = None,
-    retry_failed: bool = False,
-    progress: bool = True,
-    report: bool = True,
-    log=print,
-) -> SweepRun:
-    """Run every missing case of a sweep on Dask distributed and rebuild the table and report.
-
-    Args:
-        sweep: a :class:`Sweep` or a sweep TOML path.
-        out: output folder (default ``results/sweeps/<name>``); cases already
-            finished there are skipped.
-        scheduler: address of a running Dask scheduler (``tcp://host:8786``);
-            ``None`` starts a local cluster with ``workers`` processes (default
-            one per available CPU), one thread each.
-        workers: size of the local cluster (ignored with ``scheduler``).
-        max_cases: run at most this many of the missing cases, then stop.
-        retry_failed: run again cases recorded as ``failed``.
-        progress: show a progress bar over the cases.
-        report: write ``results.csv`` and ``report/`` at the end.
-        log: where the case count and status lines go (default ``print``).
-
-    """
-    from distributed import as_completed
-
-    sweep_file = None
-    if not isinstance(sweep, Sweep):
-        sweep_file = str(Path(sweep).resolve())
-        sweep = load_sweep(sweep)
-    exp = expand(sweep)
-    out = Path(out) if out is not None else Path("results") / "sweeps" / sweep.name
-    log(exp.describe())
-    out.mkdir(parents=True, exist_ok=True)
-    _write_sweep_json(out, exp, sweep_file)
-    done = finished_ids(out, retry_failed)
-    todo = [c for c in exp.cases if c.id not in done]
-    skipped = len(exp.cases) - len(todo)
-    if max_cases is not None:
-        todo = todo[: max(0, max_cases)]
-    log(f"{skipped} already done in {out}, {len(todo)} to run" + (f" (limited by max_cases = {max_cases})" if max_cases is not None else ""))
-    session = uuid.uuid4().hex[:12]
-    extra = {"sweep": sweep.name, "session": session, "source_revision": _source_revision()}
-    run = SweepRun(out, exp, skipped, {}, session=session)
-    t0 = time.perf_counter()
-    if todo:
-        client, cluster = _start_client(scheduler, workers)
-        futures: dict = {}
-        try:
-            info = client.scheduler_info()
-            nworkers = len(info.get("workers", {}))
-            run.workers = nworkers
-            run.startup_s = time.perf_counter() - t0
-            where = f"scheduler {scheduler} ({nworkers} worker(s) now)" if scheduler else f"local cluster, {nworkers} worker(s)"
-            dashboard = f"; dashboard {client.dashboard_link}" if "dashboard" in info.get("services", {}) else ""
-            log(f"running on {where}{dashboard}")
-            texts = client.scatter([exp.urdf_texts], broadcast=True)[0] if exp.urdf_texts else None
-            by_key = {}
-            for c in todo:
-                payload = {"id": c.id, "scenario": c.scenario, "base_dir": c.base_dir, "urdf_sha256": c.urdf_sha256,
-                           "invalid": c.invalid, "success_bound": sweep.success.value()}
-                f = client.submit(run_case, payload, texts, key=f"ppgeneric-case-{c.id}", pure=False)
-                futures[f.key] = f
-                by_key[f.key] = c
-            bar, not_ok = None, 0
-            if progress:
-                from tqdm.auto import tqdm
-
-                bar = tqdm(total=len(todo), unit="case", desc=sweep.name, mininterval=0.5)
-            for fut in as_completed(list(futures.values())):
-                case = by_key[fut.key]
-                try:
-                    rec = fut.result()
-                except Exception as e:  # noqa: BLE001 - the worker died or the task was lost: retried on rerun
-                    rec = {"id": case.id, "status": "lost", "error": f"{type(e).__name__}: {e}", "traceback": traceback.format_exc(),
-                           "metrics": None, "summary": {}, "ppgeneric_version": __version__}
-                _commit_case(out, case, rec, extra)
-                run.ran[case.id] = rec["status"]
-                futures.pop(fut.key, None)
-                fut.release()
-                not_ok += rec["status"] != "ok"
-                if bar is not None:
-                    bar.update(1)
-                    if not_ok:
-                        bar.set_postfix(not_ok=not_ok, refresh=False)
-            run.elapsed_s = time.perf_counter() - t0  # up to the last result: cluster shutdown not counted
-            if bar is not None:
-                bar.close()
-        except KeyboardInterrupt:
-            run.interrupted = True
-            client.cancel(list(futures.values()))
-        finally:
-            client.close()
-            if cluster is not None:
-                cluster.close()
-    run.elapsed_s = run.elapsed_s or time.perf_counter() - t0
-    if report:
-        from ..report.sweep import build_table, write_report
-
-        run.table = build_table(out)
-        write_report(out, run.table)
-    return run
-
-
-__all__ = [
-    "Case", "Expansion", "Sweep", "SweepRun", "case_id", "expand", "finished_ids", "load_sweep", "run_case",
-    "run_sweep", "summarize", "sweep_from_dict",
-]
+__all__ = ["DEFAULT_FAULT_PARAMS", "Expansion", "FaultGrid", "Grid", "RandomAxes", "Sweep", "expand", "fault_class", "load_sweep",
+           "sweep_from_dict"]
