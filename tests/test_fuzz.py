@@ -29,7 +29,6 @@ import json
 import math
 import os
 import signal
-import sys
 import tempfile
 import tomllib
 from pathlib import Path

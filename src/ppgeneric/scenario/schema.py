@@ -186,6 +186,8 @@ class DisturbanceSection(_Model):
 
     @model_validator(mode="after")
     def _need(self):
+        if self.kind == "paper" and isinstance(self.omega, list) and len(self.omega) != 1:
+            raise ValueError(f"the paper disturbance has one omega [rad/s] for every joint, got {self.omega}")
         if self.kind == "constant" and self.value is None:
             raise ValueError("a constant disturbance needs 'value' [N m]")
         if self.kind == "sinusoid" and self.amplitude is None:
@@ -702,7 +704,12 @@ def build(sc: Scenario, robot: Robot | None = None) -> Setup:
     """Build the robot, plant, controller, reference and initial state of a scenario."""
     robot = robot or build_robot(sc)
     n = robot.nv
-    reference = build_reference(sc, robot)
+    try:
+        reference = build_reference(sc, robot)
+    except ScenarioError:
+        raise
+    except (ValueError, TypeError) as e:  # e.g. a paper reference's offset of the wrong length
+        raise ScenarioError(f"reference: {e}") from None
     lim = torque_limit_of(sc, robot)
     try:
         plant = Plant(robot, build_perturbation(sc, robot), build_disturbance(sc, n), build_faults(sc, robot), lim)
