@@ -124,7 +124,7 @@ def has_nonfinite(x) -> bool:
 def assert_outcome(code: int, err: str, out_dir: Path, must_refuse: bool, why: str) -> None:
     """The three allowed outcome classes (module docstring)."""
     assert code in (0, 2, 3), f"exit {code} ({why}): {err}"
-    if os.environ.get("FUZZ_STATS"):
+    if os.environ.get("FUZZ_STATS"):  # FUZZ_STATS=FILE: append each outcome (to see what the profile exercises)
         with open(os.environ["FUZZ_STATS"], "a") as f:
             f.write(f"{code} {err.strip()[:160]!r}\n")
     if code == 2:
