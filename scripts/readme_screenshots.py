@@ -27,8 +27,7 @@ import umsgpack
 from PIL import Image
 
 from ppgeneric.cli.main import main as ppgeneric
-from ppgeneric.cli.replay import load_run
-from ppgeneric.viz.scene import export_static_html
+from ppgeneric.viz import export_static_html, load_run
 
 REPO = Path(__file__).resolve().parents[1]
 FLAGS = [

@@ -27,7 +27,7 @@ import umsgpack
 
 from ppgeneric.faults import MODE_CODE
 from ppgeneric.model import load_robot
-from ppgeneric.viz.scene import ROOT, export_static_html
+from ppgeneric.viz import ROOT, export_static_html
 
 pytestmark = pytest.mark.browser
 

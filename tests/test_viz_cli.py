@@ -21,6 +21,7 @@ import psutil
 import pytest
 
 import ppgeneric.cli.replay
+import ppgeneric.viz
 from conftest import SCENARIOS
 from ppgeneric.cli.main import main
 from ppgeneric.viz.scene import _node_names
@@ -76,7 +77,7 @@ def paper_run(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def robot(paper_run):
-    robot, _ = ppgeneric.cli.replay.load_run(paper_run)
+    robot, _ = ppgeneric.viz.load_run(paper_run)
     return robot
 
 

@@ -166,7 +166,7 @@ def write_animation(path: Path, result: SimulationResult, robot=None) -> Path | 
         path.unlink(missing_ok=True)
         return None
     from ..errors import PPGenericError
-    from ..viz.scene import export_static_html
+    from ..viz import export_static_html
 
     try:
         return export_static_html(robot, result.t, result.q, path, q_ref=result.q_ref, fault_mode=result.fault_mode)
