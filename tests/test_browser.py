@@ -18,6 +18,7 @@ import os
 import re
 import shutil
 import subprocess
+import warnings
 from pathlib import Path
 
 import matplotlib.pyplot as plt
@@ -156,3 +157,50 @@ def test_chromium_draws_the_two_link_arm(tmp_path):
     assert counts["fault"]["red"] > counts["empty"]["red"] + 1000, counts
     assert counts["fault"]["orange"] < counts["empty"]["orange"] + 100, counts
     assert counts["fault"]["blue"] > 1000, counts
+
+
+def test_chromium_draws_a_collada_texture_from_the_package_only(tmp_path):
+    """A Collada square textured magenta from its own package is drawn magenta; refused, the texture is not there."""
+    from test_viz_files import GOOD_PNG, collada
+
+    browser = chromium()
+    pages = {}
+    for name, texture in (("textured", "magenta.png"), ("refused", str(tmp_path / "elsewhere" / "magenta.png"))):
+        pkg = tmp_path / name
+        (pkg / "meshes").mkdir(parents=True)
+        (pkg / "meshes" / "magenta.png").write_bytes(GOOD_PNG)
+        (tmp_path / "elsewhere").mkdir(exist_ok=True)
+        (tmp_path / "elsewhere" / "magenta.png").write_bytes(GOOD_PNG)
+        (pkg / "meshes" / "square.dae").write_text(collada([texture]))
+        (pkg / "robot.urdf").write_text(
+            '<?xml version="1.0"?><robot name="sq"><link name="base"/>'
+            '<joint name="j" type="revolute"><parent link="base"/><child link="l"/><axis xyz="0 0 1"/>'
+            '<limit lower="-1" upper="1" effort="1" velocity="1"/></joint>'
+            '<link name="l"><inertial><mass value="1"/><inertia ixx="0.01" ixy="0" ixz="0" iyy="0.01" iyz="0" izz="0.01"/>'
+            '</inertial><visual><geometry><mesh filename="meshes/square.dae" scale="5 5 5"/></geometry></visual></link></robot>'
+        )
+        robot = load_robot(pkg / "robot.urdf")
+        t = np.arange(10) * 0.01
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            pages[name] = export_static_html(robot, t, np.zeros((len(t), 1)), tmp_path / f"{name}.html")
+        refusals = [str(w.message) for w in caught if "refused" in str(w.message)]
+        assert bool(refusals) == (name == "refused"), refusals
+    shots = screenshots(browser, pages, tmp_path)
+    magenta = {name: count(img, (1.0, 0.0, 1.0)) for name, img in shots.items()}
+    assert magenta["textured"] > 5000, magenta
+    assert magenta["refused"] < 100, magenta
+
+
+def test_chromium_draws_ur5_from_its_collada_files(tmp_path):
+    """example-robot-data's UR5 (Collada with its own materials, read by Pinocchio's DaeMeshGeometry) is on screen."""
+    browser = chromium()
+    robot = load_robot("ur5")
+    t = np.arange(10) * 0.01
+    q = np.tile([0.0, -1.2, 1.5, 0.0, 1.0, 0.0], (len(t), 1))
+    page = export_static_html(robot, t, q, tmp_path / "ur5.html")
+    empty = tmp_path / "empty.html"
+    empty.write_text(without_robot(page.read_text(encoding="utf-8")), encoding="utf-8")
+    shots = screenshots(browser, {"ur5": page, "empty": empty}, tmp_path)
+    changed = np.any(np.abs(shots["ur5"] - shots["empty"]) > 0.1, axis=-1).mean()
+    assert changed > 0.02, f"the UR5 page differs from the empty one in only {changed:.2%} of pixels"

@@ -15,6 +15,7 @@ while the legitimate mesh and texture are embedded.
 from __future__ import annotations
 
 import base64
+import io
 import os
 import re
 import uuid
@@ -24,6 +25,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import umsgpack
+from PIL import Image
 
 from ppgeneric.cli.main import main
 from ppgeneric.model import load_robot
@@ -32,10 +34,10 @@ from ppgeneric.viz.files import _package_names
 from test_viz import node, objects_by_path, page_commands
 
 MARK = {k: f"SECRET-{k}-{uuid.uuid4().hex}" for k in ("png", "obj", "txt", "dae")}
-# a 1x1 PNG (magenta); its bytes must be embedded, as a data URL, for the legitimate texture
-GOOD_PNG = base64.b64decode(
-    "iVBORw0KGgoAAAANSUhEUgAAAAEAAAABCAYAAAAfFcSJAAAADUlEQVR42mP4z8DwHwAFAAH/q842iQAAAABJRU5ErkJggg=="
-)
+# an 8x8 magenta PNG; its bytes must be embedded, as a data URL, for the legitimate texture
+_png = io.BytesIO()
+Image.new("RGB", (8, 8), (255, 0, 255)).save(_png, format="PNG")
+GOOD_PNG = _png.getvalue()
 
 
 def collada(images: list[str]) -> str:
@@ -63,7 +65,10 @@ def collada(images: list[str]) -> str:
       <source id="uv"><float_array id="uv-a" count="8">0 0 1 0 1 1 0 1</float_array>
         <technique_common><accessor source="#uv-a" count="4" stride="2">
           <param name="S" type="float"/><param name="T" type="float"/></accessor></technique_common></source>
-      <vertices id="verts"><input semantic="POSITION" source="#pos"/></vertices>
+      <source id="nrm"><float_array id="nrm-a" count="12">0 0 1 0 0 1 0 0 1 0 0 1</float_array>
+        <technique_common><accessor source="#nrm-a" count="4" stride="3">
+          <param name="X" type="float"/><param name="Y" type="float"/><param name="Z" type="float"/></accessor></technique_common></source>
+      <vertices id="verts"><input semantic="POSITION" source="#pos"/><input semantic="NORMAL" source="#nrm"/></vertices>
       <triangles material="mat" count="2">
         <input semantic="VERTEX" source="#verts" offset="0"/>
         <input semantic="TEXCOORD" source="#uv" offset="0" set="0"/>
