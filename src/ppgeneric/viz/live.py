@@ -199,7 +199,7 @@ class ViewerSession:
             self.scene.set_ghost_visible(False)
             self.scene.set_pose(pin.neutral(robot.model))
             _set_camera(
-                self.vis, _corners(robot, [self.scene.place(q) for q in _sample_configurations(robot)])
+                self.vis, _corners(robot, [self.scene.place(q) for q in _sample_configurations(robot)], self.scene.drawn)
             )
         except zmq.Again as e:
             self.close()

@@ -98,11 +98,12 @@ def _frame_indices(t: np.ndarray, fps: float) -> np.ndarray:
     return np.unique(np.append(idx, len(t) - 1))
 
 
-def _corners(robot, placements: Iterable[list[np.ndarray]]) -> np.ndarray:
-    """World corners of every geometry's local bounding box, over the given placements."""
-    boxes = []
-    for obj in robot.visual_model.geometryObjects:
-        g = obj.geometry
+def _corners(robot, placements: Iterable[list[np.ndarray]], drawn: Iterable[int]) -> np.ndarray:
+    """World corners of the local bounding box of every drawn geometry, over the given placements."""
+    objects = robot.visual_model.geometryObjects
+    boxes = {}
+    for i in drawn:
+        g = objects[i].geometry
         try:
             g.computeLocalAABB()
             lo, hi = np.asarray(g.aabb_local.min_), np.asarray(g.aabb_local.max_)
@@ -110,10 +111,8 @@ def _corners(robot, placements: Iterable[list[np.ndarray]]) -> np.ndarray:
             lo = hi = np.zeros(3)
         if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
             lo = hi = np.zeros(3)
-        boxes.append(
-            np.array([[x, y, z, 1.0] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
-        )
-    pts = [(T @ box.T).T[:, :3] for frame in placements for T, box in zip(frame, boxes)]
+        boxes[i] = np.array([[x, y, z, 1.0] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+    pts = [(frame[i] @ box.T).T[:, :3] for frame in placements for i, box in boxes.items()]
     return np.concatenate(pts) if pts else np.zeros((1, 3))
 
 

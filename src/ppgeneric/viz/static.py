@@ -107,7 +107,7 @@ def export_static_html(
     # the animation alone places and colours the nodes (see _Scene)
     anim = scene.animation(t, q, q_ref, fault_mode, fps)
     idx = _frame_indices(t, fps)
-    _set_camera(vis, _corners(robot, (scene.place(q[k]) for k in idx[:: max(1, len(idx) // 50)])))
+    _set_camera(vis, _corners(robot, (scene.place(q[k]) for k in idx[:: max(1, len(idx) // 50)]), scene.drawn))
     vis.set_animation(anim, play=True, repetitions=float("inf") if loop else 1)
     html = vis.static_html()
     path = Path(path)
