@@ -265,3 +265,18 @@ def test_example_robot_data_tree_and_symlinked_roots(tmp_path):
     assert f.texture(tmp_path / "alias" / "meshes" / "x.dae", "a.png") == (real / "meshes" / "a.png").resolve()
     with pytest.warns(RefusedFileWarning, match="outside"):
         assert f.texture(tmp_path / "alias" / "meshes" / "x.dae", "../../../etc/hosts.png") is None
+
+
+def test_primitives_read_no_file_even_beside_files_named_like_them(tmp_path, monkeypatch):
+    """Pinocchio names a primitive's meshPath "BOX" or "CYLINDER": never a file, even if the current folder has one."""
+    monkeypatch.chdir(tmp_path)
+    for name in ("BOX", "CYLINDER"):
+        (tmp_path / name).write_text(MARK["txt"])
+    robot = load_robot(Path(__file__).resolve().parents[1] / "urdf" / "two_link.urdf")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RefusedFileWarning)
+        page = export_static_html(robot, np.arange(3) * 0.1, np.zeros((3, 2)), tmp_path / "a.html")
+    html = page.read_text(encoding="utf-8")
+    assert_no_secret(html)
+    assert {p.split("/")[-2] for p in objects_by_path(page_commands(html)) if p.endswith("/visual")} == {
+        "base_link_0", "link1_0", "link2_0"}

@@ -115,7 +115,9 @@ class RobotFiles:
         a format drawn from Pinocchio's triangles).
         """
         if mesh_path not in self._meshes:
-            if not mesh_path or not os.path.exists(mesh_path):
+            # a primitive's meshPath is a bare word ("BOX"), not a file, even if the current folder has one
+            names_file = bool(mesh_path) and (os.sep in mesh_path or bool(Path(mesh_path).suffix))
+            if not names_file or not os.path.exists(mesh_path):
                 found = MeshFile(None, False)
             elif not self.inside(mesh_path):
                 self._refuse("mesh", mesh_path, self._outside())
