@@ -139,8 +139,6 @@ def _set_camera(vis, points: np.ndarray) -> None:
     )
 
 
-
-
 class _Scene:
     """ppgeneric's nodes in one meshcat visualiser: robot, ghost, red copies.
 
@@ -321,3 +319,6 @@ def _check_run(robot, t, q, q_ref, fault_mode, fps):
         q_ref = None if q_ref is None else q_ref[:k]
         fault_mode = None if fault_mode is None else fault_mode[:k]
     return t, q, q_ref, fault_mode
+
+
+__all__ = ["BACKGROUND", "FAULT_COLOR", "GHOST_COLOR", "GHOST_OPACITY", "ROOT"]
