@@ -14,7 +14,8 @@ So every file the visualisation reads is checked first, on its *real* path
 
 A URDF mesh (the geometry's ``meshPath``, resolved by Pinocchio) outside the
 tree is refused: the geometry is not drawn at all (not even the triangles
-Pinocchio read from it). A Collada texture is refused when its name is an
+Pinocchio read from it; Pinocchio parses every mesh a URDF names when
+:mod:`ppgeneric.model` loads the robot, and this keeps them out of the page). A Collada texture is refused when its name is an
 absolute path or a URI, when its real path leaves the tree (``..`` inside
 the tree is fine), when it is not an image (:data:`IMAGE_SUFFIXES`) or not
 found. A refused file is named in a :class:`RefusedFileWarning` and never
@@ -98,11 +99,11 @@ class RobotFiles:
         real = Path(os.path.realpath(path))
         return any(real == root or root in real.parents for root in self.roots)
 
-    def _refuse(self, what: str, name: str, reason: str) -> None:
+    def _refuse(self, what: str, name: str, reason: str, outcome: str = "not read") -> None:
         key = f"{what}\0{name}\0{reason}"
         if key not in self._warned:
             self._warned.add(key)
-            warnings.warn(f"{what} {name!r} refused ({reason}); not read", RefusedFileWarning, stacklevel=4)
+            warnings.warn(f"{what} {name!r} refused ({reason}); {outcome}", RefusedFileWarning, stacklevel=4)
 
     def _outside(self) -> str:
         return "outside the robot's folder tree: " + ", ".join(str(r) for r in self.roots)
@@ -120,7 +121,7 @@ class RobotFiles:
             if not names_file or not os.path.exists(mesh_path):
                 found = MeshFile(None, False)
             elif not self.inside(mesh_path):
-                self._refuse("mesh", mesh_path, self._outside())
+                self._refuse("mesh", mesh_path, self._outside(), "not drawn, nothing of it in the page")
                 found = MeshFile(None, True)
             else:
                 real = Path(os.path.realpath(mesh_path))
