@@ -382,3 +382,37 @@ def test_relative_path_and_no_stray_temporary_files(tmp_path, arm, monkeypatch):
     t, q, _ = sine_run(arm, horizon=0.1, dt=1e-2)
     export_static_html(arm, t, q, "here.html")
     assert sorted(os.listdir(tmp_path)) == ["here.html"]
+
+
+def test_primitives_drawn_by_pinocchio_match_coal(arm, tmp_path):
+    """Capsule, cone, sphere and ellipsoid (Pinocchio's converters) have coal's sizes and axes (z)."""
+    import coal
+
+    robot = arm.copy()
+    robot.visual_model = pin.GeometryModel()
+    joint = robot.model.getJointId("joint2")
+    shapes = {"capsule": coal.Capsule(0.1, 0.6), "cone": coal.Cone(0.2, 0.5), "sphere": coal.Sphere(0.15),
+              "ellipsoid": coal.Ellipsoid(0.1, 0.2, 0.3)}
+    for name, shape in shapes.items():
+        robot.visual_model.addGeometryObject(pin.GeometryObject(name, joint, pin.SE3.Identity(), shape))
+    t, q, _ = sine_run(robot, horizon=0.1, dt=1e-2)
+    objects = objects_by_path(page_commands(export_static_html(robot, t, q, tmp_path / "p.html").read_text()))
+
+    def geometry(name):
+        obj = objects[node("robot", name, "visual")]
+        return obj["geometries"][0], np.array(obj["object"]["matrix"]).reshape(4, 4).T  # three.js reads columns
+
+    capsule, _ = geometry("capsule")
+    packed = capsule["data"]["attributes"]["position"]["array"]  # a msgpack extension of float32 bytes
+    xyz = np.frombuffer(packed.data, dtype=np.float32).reshape(-1, 3)
+    assert np.allclose([xyz[:, 2].min(), xyz[:, 2].max()], [-0.4, 0.4], atol=1e-6)  # halfLength + radius
+    assert np.allclose(np.hypot(xyz[:, 0], xyz[:, 1]).max(), 0.1, atol=1e-6)
+    cone, m = geometry("cone")
+    assert cone["type"] == "CylinderGeometry" and cone["height"] == pytest.approx(0.5)
+    apex = (0.0, 0.5, 0.0) if cone["radiusTop"] == 0 else (0.0, -0.5, 0.0)  # three.js: along y
+    assert np.allclose(m[:3, :3] @ apex, [0, 0, 0.5])  # coal's tip is at +z
+    assert max(cone["radiusTop"], cone["radiusBottom"]) == pytest.approx(0.2)
+    sphere, _ = geometry("sphere")
+    assert sphere["type"] == "SphereGeometry" and sphere["radius"] == pytest.approx(0.15)
+    ellipsoid, m = geometry("ellipsoid")
+    assert ellipsoid["type"] == "SphereGeometry" and np.allclose(np.diag(m)[:3] * ellipsoid["radius"], [0.1, 0.2, 0.3])
