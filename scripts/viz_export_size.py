@@ -11,7 +11,7 @@ The page's embedded meshcat commands are decoded and summed by kind:
 - animation: the ``set_animation`` command (one key per frame and node);
 - other: background, camera, properties.
 
-    python scripts/viz_export_size.py [paper panda ur5 ...]
+    python scripts/viz_export_size.py [paper panda ur5 kinova z1]
 """
 
 from __future__ import annotations
@@ -38,6 +38,8 @@ ARMS = {
     "paper": (str(REPO / "urdf" / "two_link.urdf"), [], 20.0),
     "panda": ("panda", ["panda_finger_joint1", "panda_finger_joint2"], 12.0),
     "ur5": ("ur5", [], 12.0),
+    "kinova": ("kinova", [], 12.0),
+    "z1": ("z1", ["jointGripper"], 12.0),
 }
 
 

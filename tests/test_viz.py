@@ -416,3 +416,21 @@ def test_primitives_drawn_by_pinocchio_match_coal(arm, tmp_path):
     assert sphere["type"] == "SphereGeometry" and sphere["radius"] == pytest.approx(0.15)
     ellipsoid, m = geometry("ellipsoid")
     assert ellipsoid["type"] == "SphereGeometry" and np.allclose(np.diag(m)[:3] * ellipsoid["radius"], [0.1, 0.2, 0.3])
+
+
+def test_one_colour_meshes_are_pinocchios_triangles_not_the_file(tmp_path):
+    """A mesh drawn in its URDF colour (z1's Collada files with a URDF material) is Pinocchio's triangles.
+
+    They are the vertices coal read from the file, already scaled; the file's text is not sent.
+    """
+    robot = load_robot("z1", locked_joints=["jointGripper"])
+    t, q, _ = sine_run(robot, horizon=0.1, dt=1e-2)
+    objects = objects_by_path(page_commands(export_static_html(robot, t, q, tmp_path / "z1.html").read_text()))
+    for g in robot.visual_model.geometryObjects:
+        assert g.overrideMaterial and g.meshPath.endswith(".dae")
+        obj = objects[node("robot", g.name, "visual")]
+        geom = obj["geometries"][0]
+        assert geom["type"] == "BufferGeometry" and obj["object"]["type"] == "Mesh"
+        xyz = np.frombuffer(geom["data"]["attributes"]["position"]["array"].data, dtype=np.float32).reshape(-1, 3)
+        assert np.allclose(xyz, np.asarray(g.geometry.vertices(), dtype=np.float32))
+        assert same_color(material_color(obj), g.meshColor)

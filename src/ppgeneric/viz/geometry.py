@@ -15,7 +15,12 @@ not do:
 - colours are rounded, not truncated, to three.js' ``0xRRGGBB``, and the
   ghost's transparent material does not write depth;
 - a mesh file's scale is the object's own matrix, so the nodes carry
-  Pinocchio's placements unscaled.
+  Pinocchio's placements unscaled;
+- a mesh drawn in one colour (an STL or OBJ file, or a Collada file whose
+  URDF material overrides its own) is sent as Pinocchio's triangles
+  (``loadMesh`` of the coal mesh read from that file), not as the file: the
+  same look at about a quarter of the bytes (z1: 29 MB page -> 7 MB). Only
+  a Collada file shown with its own materials and textures is embedded whole.
 """
 
 from __future__ import annotations
@@ -165,10 +170,10 @@ class Shapes:
                 node.window.send(dae)
                 return True
             geom = self.plain(obj, index)
-        elif mesh.path is not None and not isinstance(obj.geometry, coal.ShapeBase):
-            geom = self._file_geometry(mesh.path, obj.meshScale)
-        else:
+        else:  # one colour: Pinocchio's triangles of the file (or primitive), else the file itself
             geom = self.plain(obj, index)
+            if geom is None and mesh.path is not None and not isinstance(obj.geometry, coal.ShapeBase):
+                geom = self._file_geometry(mesh.path, obj.meshScale)
         if geom is None:
             return False
         node.set_object(mg.Mesh(geom, material(np.asarray(obj.meshColor, dtype=float))))
