@@ -147,7 +147,7 @@ class RobotFiles:
             self._refuse(what, name, self._outside())
             return None
         real = Path(os.path.realpath(candidate))
-        for suffix in {Path(name).suffix.lower(), real.suffix.lower()}:
+        for suffix in dict.fromkeys((Path(name).suffix.lower(), real.suffix.lower())):
             if suffix not in IMAGE_SUFFIXES:
                 self._refuse(what, name, f"not an image: suffix {suffix or '(none)'!r}, allowed {' '.join(IMAGE_SUFFIXES)}")
                 return None
