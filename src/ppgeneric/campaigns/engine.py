@@ -378,12 +378,12 @@ def execute_case(case: Case, job: Job = Job(), shared: dict | None = None) -> Ca
             setattr(rec, k, v)
         if job.analyse is not None:
             rec.analysis = job.analyse(case, setup, result, rec.metrics)
+        if job.summarize is not None:
+            rec.summary = job.summarize(case, rec, result)
     except Exception as e:  # noqa: BLE001 - every failure becomes the case's record
-        rec.status, rec.metrics, rec.analysis = "failed", None, None
+        rec.status, rec.metrics, rec.analysis, rec.summary = "failed", None, None, {}
         rec.error = f"{type(e).__name__}: {e}"
         rec.traceback = traceback.format_exc()
-    if job.summarize is not None:
-        rec.summary = job.summarize(case, rec, result)
     rec.wall_time_s = time.perf_counter() - t0
     rec.cpu_time_s = time.process_time() - c0
     rec.finished_at = datetime.now(timezone.utc).isoformat()
@@ -480,7 +480,7 @@ class Pool:
     executor: Executor | None
     workers: int
     where: str
-    share: Callable[[Any], Any] = staticmethod(lambda x: x)  # type: ignore[assignment]
+    share: Callable[[Any], Any] = field(default=lambda x: x)  # what the executor's tasks get for ``shared`` (Dask: a scattered copy)
     startup_s: float = 0.0
 
 
