@@ -59,10 +59,6 @@ EXAMPLES = {
 CASE_SECONDS = 60.0
 #: time limit of one validation-only case (a sweep's dry run, a study with its engine stubbed) [s]
 VALIDATE_SECONDS = 15.0
-#: study and sweep validation is being rewritten on another branch (issue 14): until it lands these two
-#: tests report what they find (e.g. ``random.samples = 10**12`` hangs a sweep's dry run) without failing CI
-CAMPAIGN_VALIDATION_PENDING = pytest.mark.xfail(
-    reason="study/sweep validation is being rewritten for issue 14 (campaigns branch); remove this mark when it lands", strict=False)
 RUN_HORIZON = "0.03"  # [s] every run is this short (--horizon): the files' own values are still validated
 
 pytestmark = pytest.mark.timeout(600)
@@ -323,7 +319,6 @@ STUDY_FIELDS = ["horizon", "workers", "settling_tolerance", "controller_params.f
                 "T_d_sweep.values", "fault_cases.0.faults.0.effectiveness", "fault_cases.0.faults.0.start", "name"]
 
 
-@CAMPAIGN_VALIDATION_PENDING
 @settings(max_examples=EXAMPLES["sweep"])
 @given(st.lists(st.tuples(st.sampled_from(SWEEP_FIELDS), VALUES), min_size=1, max_size=2, unique_by=lambda c: c[0]))
 def test_fuzz_sweep_files(changes):
@@ -337,7 +332,6 @@ def test_fuzz_sweep_files(changes):
         assert_outcome(code, err, Path(d) / "out", False, f"sweep changes {changes!r}")
 
 
-@CAMPAIGN_VALIDATION_PENDING
 @settings(max_examples=EXAMPLES["study"])
 @given(st.lists(st.tuples(st.sampled_from(STUDY_FIELDS), VALUES), min_size=1, max_size=2, unique_by=lambda c: c[0]))
 def test_fuzz_study_files(changes):

@@ -44,11 +44,14 @@ from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any, Callable, Iterable, Iterator
 
-from pydantic import AfterValidator, BaseModel, ConfigDict, ValidationError
+from pydantic import AfterValidator, ValidationError
 
 from .. import __version__
 from ..errors import ScenarioError
 from ..metrics import Metrics
+from ..scenario.fields import (
+    StrictModel,  # the one strict base of every input file (no unknown keys, no NaN/inf)
+)
 from ..storage import atomic_path, atomic_write_json
 
 #: statuses of a finished case (not run again on resume); "lost" (the worker died) is retried
@@ -74,15 +77,6 @@ def check_name(v: str, what: str = "names") -> str:
 
 
 # --------------------------------------------------------------------------- file models
-
-
-class StrictModel(BaseModel):
-    """Base of the study and sweep file models: unknown keys are errors.
-
-    (Minimal; to be unified with the scenario's strict base model of issue 14.)
-    """
-
-    model_config = ConfigDict(extra="forbid")
 
 
 def positive(unit: str = "") -> AfterValidator:
@@ -354,8 +348,7 @@ def execute_case(case: Case, job: Job = Job(), shared: dict | None = None) -> Ca
 
     ``shared``: ``{sha256: URDF bytes}`` for workers where the case's URDF path does not exist.
     """
-    from ..scenario.schema import run_setup
-    from ..scenario.schema import build, scenario_from_dict
+    from ..scenario.schema import build, run_setup, scenario_from_dict
 
     t0, c0 = time.perf_counter(), time.process_time()
     rec = CaseRecord(id=case.id, labels=case.labels, host=socket.gethostname(), pid=os.getpid(),

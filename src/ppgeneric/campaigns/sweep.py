@@ -83,6 +83,7 @@ from pydantic import Field, ValidationError, field_validator, model_validator
 from ..errors import ScenarioError
 from ..faults import MODES, TOTAL_LOSS
 from . import engine
+from ..scenario.fields import MAX_CAMPAIGN_CASES, NonNegativeInt
 from .engine import Case, StrictModel, case_id, urdf_of
 
 FAULT_MODES = tuple(m for m in MODES if m != "normal")
@@ -199,8 +200,8 @@ class Grid(StrictModel):
 class RandomAxes(StrictModel):
     """Random axes: ``samples`` seeded draws, crossed with the grid."""
 
-    samples: Annotated[int, engine.at_least(1)] = 1
-    seed: int = 0
+    samples: Annotated[int, engine.at_least(1), Field(le=MAX_CAMPAIGN_CASES)] = 1
+    seed: NonNegativeInt = 0
     perturbation_seed: bool = False
     perturbation_size: float | tuple[float, float] | None = None
     disturbance_seed: bool = False
@@ -427,6 +428,10 @@ def expand(sweep: Sweep) -> Expansion:
     faults = _fault_entries(sweep.grid.faults, robot.joint_names)
     tds = sweep.grid.T_d or [None]
     inits = sweep.grid.initial or [None]
+    count = r.samples * len(faults) * len(tds) * len(inits) * len(controllers)
+    if count > MAX_CAMPAIGN_CASES:
+        raise ScenarioError(f"the sweep expands to {count:,} cases (samples x faults x T_d x initial x controllers); "
+                            f"at most {MAX_CAMPAIGN_CASES:,} per sweep file: split it")
     draws = [_random_draws(r, k) for k in range(r.samples)]
     urdf_path, urdf_sha = urdf_of(base, base_dir)
     texts = {urdf_sha: urdf_path.read_bytes()} if urdf_path is not None and urdf_sha else {}

@@ -36,6 +36,8 @@ MAX_RBF_CENTRES = 1_000
 MAX_DELAY_STEPS = 100_000
 #: Largest magnitude of a joint position given in a file [rad or m] (positions beyond it are not a robot's).
 MAX_JOINT_POSITION = 1_000.0
+#: Cases of one campaign (a sweep's grid x samples, a study's runs) at most.
+MAX_CAMPAIGN_CASES = 100_000
 
 
 class StrictModel(BaseModel):
@@ -71,6 +73,7 @@ __all__ = [
     "MAX_RBF_CENTRES",
     "MAX_SUBSTEPS",
     "NonNegativeFloat",
+    "MAX_CAMPAIGN_CASES",
     "NonNegativeInt",
     "PositiveFloat",
     "StrictInt",
