@@ -16,7 +16,7 @@ import pytest
 from conftest import REPO, SCENARIOS, TWO_LINK_URDF
 
 from ppgeneric.cli.main import main
-from ppgeneric.controllers.registry import MAX_RBF_CENTRES
+from ppgeneric.controllers.rl_ppftc import MAX_RBF_CENTRES
 from ppgeneric.errors import URDFError
 from ppgeneric.model import load_urdf, read_urdf_document
 from ppgeneric.plant import LinkPerturbation, Perturbation, perturb_document
@@ -216,9 +216,9 @@ def test_run_given_a_sweep_or_study_file_names_the_command(tmp_path, capsys, nam
 
 
 def test_unexpected_exception_is_one_line_and_a_traceback_file(tmp_path, capsys, monkeypatch):
-    import sys
+    import importlib
 
-    cli_main = sys.modules["ppgeneric.cli.main"]  # the package's ``main`` attribute is the function
+    cli_main = importlib.import_module("ppgeneric.cli.run")  # the run command looks its scenario up there
 
     def boom(name):
         raise ZeroDivisionError("deep inside")
@@ -295,5 +295,10 @@ def test_huge_initial_state_via_the_api_is_a_divergence_not_a_zero_division(two_
     from ppgeneric.reference import paper_reference
     from ppgeneric.simulate import simulate
 
-    result = simulate(Plant(two_link), RLPPFTC(two_link), paper_reference(two_link.model), np.array([1e300, 0.0]), np.zeros(2), 0.05)
+    # with its hard stops the plant refuses such a start up front, naming the joint (a clean error)
+    with pytest.raises(ValueError, match="joint1.*outside its stops"):
+        simulate(Plant(two_link), RLPPFTC(two_link), paper_reference(two_link.model), np.array([1e300, 0.0]), np.zeros(2), 0.05)
+    # without stops the controller meets the huge state: a recorded divergence, not a ZeroDivisionError
+    plant = Plant(two_link, hard_stops=False)
+    result = simulate(plant, RLPPFTC(two_link), paper_reference(two_link.model), np.array([1e300, 0.0]), np.zeros(2), 0.05)
     assert not result.completed or np.all(np.isfinite(result.commanded_torque))

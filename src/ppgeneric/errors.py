@@ -40,15 +40,5 @@ class ScenarioError(PPGenericError, ValueError):
     """A scenario file or object that does not validate; names the key and the problem."""
 
 
-class SimulationDiverged(PPGenericError, RuntimeError):
-    """A run whose state became NaN or ran away; carries the time and joint."""
-
-    def __init__(self, t: float, joint: str, reason: str) -> None:
-        self.t = t
-        self.joint = joint
-        self.reason = reason
-        super().__init__(f"simulation diverged at t = {t:.4f} s in joint {joint!r}: {reason}")
-
-
 class VisualizerError(PPGenericError, RuntimeError):
     """The meshcat visualiser could not start or connect."""

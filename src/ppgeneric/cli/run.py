@@ -1,0 +1,118 @@
+"""``ppgeneric run [SCENARIO] [--out DIR]`` and ``ppgeneric run --robot ARM [--controller KIND]``.
+
+A scenario file (default: the paper's main case, ``scenarios/paper_2dof.toml``) is
+run with a progress bar into a results folder; ``--robot`` runs an arm nobody wrote
+a scenario for on a scenario derived by :mod:`ppgeneric.scenario.derive`, printing
+and saving what it assumed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+from pathlib import Path
+
+from ..errors import PPGenericError
+from ..scenario.locate import PAPER_SCENARIO, find_scenario
+
+#: The controller of ``run --robot`` when ``--controller`` is not given.
+ROBOT_CONTROLLER = "rl_ppftc"
+
+
+def _print_summary(metrics: dict, out: Path) -> None:
+    def row(label: str, m: dict) -> str:
+        return f"  {label:<28} RMSE {m['RMSE']:.4g}  ME {m['ME']:.4g}  SD {m['SD']:.4g}  MAE {m['MAE']:.4g}"
+
+    print(f"controller: {metrics['controller']}   completed: {metrics['completed']}")
+    if metrics["divergence"]:
+        d = metrics["divergence"]
+        print(f"  DIVERGED at t = {d['t']:.4f} s in joint {d['joint']}: {d['reason']}")
+    allj = metrics["all_joints"]
+    print(f"tracking error TE = ||q - q_d|| [rad], steady window {allj['window_steady']}:")
+    print(row("all joints, whole run", allj["whole"]))
+    print(row("all joints, steady window", allj["steady"]))
+    for name, pj in allj["per_joint"].items():
+        print(row(f"{name}, steady window", pj["steady"]))
+    for lost in metrics["loss_of_actuation"]:
+        until = "the end" if lost["until"] is None else f"{lost['until']:.3f} s"
+        print(f"  joint {lost['joint']} lost actuation ({'/'.join(lost['modes'])}) from {lost['from']:.3f} s until {until}")
+    if metrics["loss_of_actuation"]:
+        print(row("actuated joints, steady", metrics["actuated_joints"]["steady"]))
+    env = metrics.get("envelope")
+    if env:
+        print(f"  samples outside the envelope: whole run {env['whole']['samples_outside']}, steady window {env['steady']['samples_outside']}")
+    print(f"results: {out}")
+
+
+def run_and_view(scenario, args: argparse.Namespace, report, **run_kwargs):
+    """``api.run`` with ``run``'s --no-html and --viz (a viewer opened before simulating, the run replayed in it after ``report(run)``)."""
+    from .replay import run_and_view as run_viewed
+
+    return run_viewed(scenario, getattr(args, "viz", False), getattr(args, "viz_port", None), report,
+                      html=not getattr(args, "no_html", False), **run_kwargs)
+
+
+def cmd_run_robot(args: argparse.Namespace) -> int:
+    """``ppgeneric run --robot ARM``: derive a scenario from the model alone, say what it assumed, run it.
+
+    The assumptions are saved as ``assumptions.json`` in the results folder,
+    the derived scenario as ``scenario.json`` (as for every run) and as
+    ``scenario.toml``, a scenario file to edit and run again.
+    """
+    from ..scenario.derive import derive_scenario
+    from ..storage import atomic_write_json, atomic_write_text
+
+    if args.scenario is not None:
+        raise PPGenericError(f"give a scenario ({args.scenario!r}) or --robot ({args.robot!r}), not both")
+    horizon = args.horizon if args.horizon is not None else 10.0
+    derived = derive_scenario(args.robot, controller=args.controller or ROBOT_CONTROLLER, horizon=horizon, T_d=min(2.0, 0.5 * horizon))
+    out = Path(args.out) if args.out else Path("results") / derived.scenario.name
+    print(derived.summary())
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "metrics.json").unlink(missing_ok=True)  # the folder is incomplete until the run's metrics are written
+    atomic_write_json(out / "assumptions.json", derived.assumptions)
+    atomic_write_text(out / "scenario.toml", derived.toml())
+    r = run_and_view(derived.scenario, args, lambda r: _print_summary(r.metrics, out), out=out, progress=not args.no_progress, plots=not args.no_plots)
+    print(f"assumed: {out / 'assumptions.json'}; the derived scenario, to edit and run again: {out / 'scenario.toml'}")
+    return 0 if r.result.completed else 3
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    if getattr(args, "robot", None):
+        return cmd_run_robot(args)
+    if getattr(args, "controller", None):
+        raise PPGenericError("--controller goes with --robot; a scenario file names its controller in [controller]")
+    path = find_scenario(args.scenario)
+    out = Path(args.out) if args.out else Path("results") / path.stem
+    print(f"scenario: {path}")
+    r = run_and_view(path, args, lambda r: _print_summary(r.metrics, out), out=out, progress=not args.no_progress, horizon=args.horizon, plots=not args.no_plots)
+    return 0 if r.result.completed else 3
+
+
+def _seconds(text: str) -> float:
+    """A finite time > 0 [s] (an argparse type)."""
+    try:
+        x = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not (math.isfinite(x) and x > 0):
+        raise argparse.ArgumentTypeError(f"must be a finite time > 0 s, got {text}")
+    return x
+
+
+def add_subparser(sub) -> None:
+    r = sub.add_parser("run", help="run a scenario and write a results folder")
+    r.add_argument("scenario", nargs="?", default=None, help=f"scenario TOML (default: scenarios/{PAPER_SCENARIO})")
+    r.add_argument("--robot", metavar="ARM", help="no scenario: a URDF path or example-robot-data name; a scenario is derived "
+                   "from the model (default reference, perturbation, controller), what it assumed is printed and saved")
+    r.add_argument("--controller", metavar="KIND", help=f"controller of a --robot run (default: {ROBOT_CONTROLLER})")
+    r.add_argument("--out", help="results folder (default: results/<scenario name>)")
+    r.add_argument("--horizon", type=_seconds, help="override the simulated time [s]")
+    r.add_argument("--no-progress", action="store_true", help="no progress bar")
+    r.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
+    r.add_argument("--no-html", action="store_true", help="skip animation.html (the run as a static meshcat animation)")
+    r.add_argument("--viz", action="store_true",
+                   help="show the run in the browser (meshcat: the robot, a transparent ghost at the reference, "
+                        "faulty links red) as it is replayed at real time right after simulating; prints the URL to open")
+    r.add_argument("--viz-port", type=int, metavar="N", help="web port of the --viz viewer (default: the first free one from 7000)")
+    r.set_defaults(func=cmd_run)
