@@ -21,6 +21,13 @@ class Disturbance:
     def __call__(self, t: float) -> np.ndarray:  # pragma: no cover - abstract
         raise NotImplementedError
 
+    def many(self, ts: np.ndarray) -> np.ndarray:
+        """``d`` at every time of ``ts`` (B,): a (B, n) array, the same numbers as calling it per time."""
+        out = np.empty((len(ts), self.n))
+        for i, t in enumerate(ts):
+            out[i] = self(float(t))
+        return out
+
     def __add__(self, other: "Disturbance") -> "Disturbance":
         return SumDisturbance(self.n, [self, other])
 
@@ -34,6 +41,9 @@ class ZeroDisturbance(Disturbance):
 
     def __call__(self, t: float) -> np.ndarray:
         return self._zero
+
+    def many(self, ts: np.ndarray) -> np.ndarray:
+        return np.zeros((len(ts), self.n))
 
 
 @dataclass
@@ -55,6 +65,14 @@ class PaperDisturbance(Disturbance):
         out[1::2] = c
         return out
 
+    def many(self, ts: np.ndarray) -> np.ndarray:
+        s = self.scale * (np.sin(self.omega * ts) + 1.0)
+        c = self.scale * (np.cos(self.omega * ts) + 1.0)
+        out = np.empty((len(ts), self.n))
+        out[:, 0::2] = s[:, None]
+        out[:, 1::2] = c[:, None]
+        return out
+
 
 @dataclass
 class ConstantDisturbance(Disturbance):
@@ -66,6 +84,9 @@ class ConstantDisturbance(Disturbance):
 
     def __call__(self, t: float) -> np.ndarray:
         return self.value
+
+    def many(self, ts: np.ndarray) -> np.ndarray:
+        return np.broadcast_to(self.value, (len(ts), self.n)).copy()
 
 
 @dataclass
@@ -86,6 +107,9 @@ class SinusoidDisturbance(Disturbance):
 
     def __call__(self, t: float) -> np.ndarray:
         return self.amplitude * np.sin(self.omega * t + self.phase) + self.offset
+
+    def many(self, ts: np.ndarray) -> np.ndarray:
+        return self.amplitude * np.sin(self.omega * ts[:, None] + self.phase) + self.offset
 
 
 @dataclass
@@ -131,4 +155,10 @@ class SumDisturbance(Disturbance):
         out = np.zeros(self.n)
         for p in self.parts:
             out += p(t)
+        return out
+
+    def many(self, ts: np.ndarray) -> np.ndarray:
+        out = np.zeros((len(ts), self.n))
+        for p in self.parts:
+            out += p.many(ts)
         return out

@@ -304,6 +304,18 @@ class Plant:
             return self._integrate(q, dt * v_next), v_next
         raise ValueError(f"unknown integrator {integrator!r}; valid: {', '.join(INTEGRATORS)}")
 
+    def compiled_step_supported(self) -> bool:
+        """True when :func:`~ppgeneric.simulate.simulate` may run this plant's step in compiled kernels.
+
+        The kernels (``_loop_kernels``) do exactly :meth:`step`'s arithmetic for
+        revolute/prismatic arms (``q + h v``); any other plant uses :meth:`step`.
+        A subclass (or an instance) that replaces :meth:`step`, :meth:`acceleration`,
+        :meth:`actuate` or :meth:`saturate` gets :meth:`step`.
+        """
+        cls, mine = type(self), vars(self)
+        hooks = ("step", "acceleration", "actuate", "saturate", "friction")
+        return self.flat and all(getattr(cls, k) is getattr(Plant, k) and k not in mine for k in hooks)
+
     # ---------------------------------------------------------------- energy
     def energy(self, q: np.ndarray, v: np.ndarray) -> float:
         """Kinetic plus potential energy of the true arm [J].

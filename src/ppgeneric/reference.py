@@ -46,6 +46,36 @@ class Reference:
 
     __call__ = sample
 
+    def offsets(self, ts: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`offset` at every time of ``ts`` (B,): three (B, nv) arrays.
+
+        Subclasses vectorise it; this default calls :meth:`offset` per sample.
+        """
+        rows = [self.offset(float(t)) for t in ts]
+        nv = self.model.nv
+        if not rows:
+            return np.empty((0, nv)), np.empty((0, nv)), np.empty((0, nv))
+        return tuple(np.array([r[i] for r in rows], dtype=float).reshape(len(rows), nv) for i in range(3))  # type: ignore[return-value]
+
+    def sample_into(self, ts: np.ndarray, q_out: np.ndarray, v_out: np.ndarray, a_out: np.ndarray) -> None:
+        """Write ``q_d, v_d, a_d`` at every time of ``ts`` (B,) into rows of (B, nq) and (B, nv) arrays.
+
+        The same numbers as :meth:`sample` at each ``t`` (elementwise the same
+        arithmetic), in one vectorised call per block.
+        """
+        d, dv, da = self.offsets(np.asarray(ts, dtype=float))
+        if self._flat is None:
+            from .controllers.controller import is_flat
+
+            self._flat = is_flat(self.model)
+        if self._flat:
+            np.add(self.home, d, out=q_out)
+        else:
+            for i in range(len(ts)):
+                q_out[i] = pin.integrate(self.model, self.home, d[i])
+        v_out[...] = dv
+        a_out[...] = da
+
 
 @dataclass
 class SinusoidReference(Reference):
@@ -88,6 +118,22 @@ class SinusoidReference(Reference):
         dv = -((self._Aw * s) @ one)
         da = -((self._Aw2 * c) @ one)
         return d, dv, da
+
+    def offsets(self, ts: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        ph = self._w[None] * ts[:, None, None] + self._p[None]
+        c, s = np.cos(ph), np.sin(ph)
+        k = self._A.shape[1]
+        # the per-sample path sums the k terms with a product by ones: the same sum, term by term in order
+        d, dv, da = self._A * c, self._Aw * s, self._Aw2 * c
+        if k == 0:
+            z = np.zeros(ts.shape + (self.model.nv,))
+            return self.offset_ + z, -z, -z
+        sd, sv, sa = d[..., 0].copy(), dv[..., 0].copy(), da[..., 0].copy()
+        for j in range(1, k):
+            sd += d[..., j]
+            sv += dv[..., j]
+            sa += da[..., j]
+        return self.offset_ + sd, -sv, -sa
 
     def max_velocity(self) -> np.ndarray:
         return np.abs(self._A * self._w).sum(axis=1)
@@ -146,6 +192,32 @@ class QuinticReference(Reference):
         dp = p1 - p0
         return p0 + b * dp, db * dp, ddb * dp
 
+    def offsets(self, ts: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        B, nv = len(ts), self.model.nv
+        d = np.empty((B, nv))
+        dv = np.zeros((B, nv))
+        da = np.zeros((B, nv))
+        done = (ts >= self._t[-1]) if len(self.durations) else np.ones(B, dtype=bool)
+        d[done] = self.waypoints[-1]
+        live = np.flatnonzero(~done)
+        if live.size:
+            t = ts[live]
+            k = np.maximum(np.searchsorted(self._t, t, side="right") - 1, 0)
+            T = self.durations[k]
+            s = (t - self._t[k]) / T
+            # integer powers as the per-sample path takes them (libm pow on scalars; numpy's array power rounds differently)
+            sl = s.tolist()
+            s2, s3, s4, s5 = (np.array([x**p for x in sl]) for p in (2, 3, 4, 5))
+            b = 10 * s3 - 15 * s4 + 6 * s5
+            db = (30 * s2 - 60 * s3 + 30 * s4) / T
+            ddb = (60 * s - 180 * s2 + 120 * s3) / T**2
+            p0, p1 = self.waypoints[k], self.waypoints[k + 1]
+            dp = p1 - p0
+            d[live] = p0 + b[:, None] * dp
+            dv[live] = db[:, None] * dp
+            da[live] = ddb[:, None] * dp
+        return d, dv, da
+
 
 @dataclass
 class CombinedReference(Reference):
@@ -160,6 +232,16 @@ class CombinedReference(Reference):
         d, dv, da = np.zeros(nv), np.zeros(nv), np.zeros(nv)
         for p in self.parts:
             a, b, c = p.offset(t)
+            d += a
+            dv += b
+            da += c
+        return d, dv, da
+
+    def offsets(self, ts: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        shape = (len(ts), self.model.nv)
+        d, dv, da = np.zeros(shape), np.zeros(shape), np.zeros(shape)
+        for p in self.parts:
+            a, b, c = p.offsets(ts)
             d += a
             dv += b
             da += c

@@ -20,7 +20,7 @@ import pinocchio as pin
 
 from .controllers.controller import Controller, State, is_flat
 from .plant import INTEGRATORS, Plant
-from .reference import Reference
+from .reference import RefSample, Reference
 
 
 @dataclass
@@ -155,13 +155,13 @@ def simulate(
     if max_speed is None:
         vl = plant.robot.velocity_limit
         max_speed = np.where(vl > 0, np.maximum(50.0, 20.0 * vl), 1e3)
-    max_speed = np.broadcast_to(np.asarray(max_speed, dtype=float), (nv,))
+    max_speed = np.ascontiguousarray(np.broadcast_to(np.asarray(max_speed, dtype=float), (nv,)))
 
     K = int(round(horizon / control_dt))
     n_sub = int(substeps)
     h = control_dt / n_sub
     rec = {
-        "t": np.empty(K),
+        "t": np.arange(K) * control_dt,  # the same t = k dt as the loop's
         "q": np.empty((K, nq)),
         "v": np.empty((K, nv)),
         "q_ref": np.empty((K, nq)),
@@ -173,13 +173,16 @@ def simulate(
         "disturbance": np.empty((K, nv)),
         "fault_mode": np.zeros((K, nv), dtype=np.int8),
     }
-    signals: dict[str, np.ndarray] = {}
     plant.reset()
     meas = sensor or (lambda t, q, v: (q, v))
     qm, vm = meas(0.0, q, v)
     controller.reset(0.0, State(qm, vm), control_dt)
-    has_faults = bool(plant.faults)
-    flat = is_flat(model)
+    # telemetry: written by the controller into buffers it is handed, or copied from its dict
+    layout = controller.telemetry_layout()
+    signals: dict[str, np.ndarray] = {}
+    if layout is not None:
+        signals = {key: np.full((K,) + tuple(shape), np.nan) for key, shape in layout.items()}
+        controller.bind_telemetry(signals)
 
     bar = None
     callback = progress if callable(progress) else None
@@ -187,58 +190,13 @@ def simulate(
         from tqdm.auto import tqdm
 
         bar = tqdm(total=K, unit="step", desc=f"{controller.name}", leave=False, mininterval=0.5)
-    divergence: Divergence | None = None
-    k_done = 0
-    for k in range(K):
-        t = k * control_dt
-        ref = reference.sample(t)
-        qm, vm = meas(t, q, v)
-        u = controller.compute(t, State(qm, vm), ref)
-        tau = plant.actuate(t, u)
-        d_now = plant.disturbance(t)
-        rec["t"][k] = t
-        rec["q"][k] = q
-        rec["v"][k] = v
-        rec["q_ref"][k] = ref.q
-        rec["v_ref"][k] = ref.v
-        rec["a_ref"][k] = ref.a
-        rec["error"][k] = q - ref.q if flat else pin.difference(model, ref.q, q)
-        rec["commanded_torque"][k] = u
-        rec["applied_torque"][k] = tau
-        rec["disturbance"][k] = d_now
-        if has_faults:
-            rec["fault_mode"][k] = plant.faults.mode_codes(t)
-        tel = controller.telemetry()
-        if tel:
-            if not signals:
-                signals = {key: np.full((K,) + np.shape(val), np.nan) for key, val in tel.items()}
-            for key, val in tel.items():
-                signals[key][k] = val
-        k_done = k + 1
-        if not math.isfinite(float(u.sum())):
-            bad_u = np.flatnonzero(~np.isfinite(u))
-            j = int(bad_u[0]) if bad_u.size else int(np.argmax(np.abs(u)))
-            divergence = Divergence(t, names[j], "the controller's command is NaN or inf")
-            break
-        for s in range(n_sub):
-            ts = t + s * h
-            if s:
-                tau = plant.actuate(ts, u)
-            q, v = plant.step(ts, q, v, tau, h, integrator)
-        if not (np.abs(v) <= max_speed).all() or not math.isfinite(float(q.sum())):
-            bad = ~np.isfinite(v) | (np.abs(v) > max_speed)
-            j = int(np.flatnonzero(bad)[0]) if np.any(bad) else 0
-            reason = (
-                "state became NaN or inf"
-                if not np.isfinite(v[j]) or not np.all(np.isfinite(q))
-                else f"runaway velocity {v[j]:.3g} rad/s (limit {max_speed[j]:.3g})"
-            )
-            divergence = Divergence(t + control_dt, names[j], reason)
-            break
-        if bar is not None and k % 200 == 0:
-            bar.update(200 if k else 1)
-        if callback is not None and k % 1000 == 0:
-            callback(k)
+    loop = _loop_compiled if plant.compiled_step_supported() and _kernels() is not None else _loop_generic
+    try:
+        k_done, divergence, signals = loop(plant, controller, reference, sensor, meas, q, v, K, control_dt, n_sub, h,
+                                           integrator, max_speed, rec, signals, layout is not None, bar, callback)
+    finally:
+        if layout is not None:
+            controller.bind_telemetry(None)
     if bar is not None:
         bar.close()
 
@@ -253,3 +211,190 @@ def simulate(
         controller_name=controller.name,
         **rec,
     )
+
+
+_LK = None
+
+
+def _kernels():
+    """The compiled loop kernels, or ``None`` if numba is unavailable (then the numpy loop runs)."""
+    global _LK
+    if _LK is None:
+        try:
+            from . import _loop_kernels
+
+            _LK = _loop_kernels
+        except ImportError:  # pragma: no cover - numba missing
+            _LK = False
+    return _LK or None
+
+
+def _divergence_of(t: float, q: np.ndarray, v: np.ndarray, max_speed: np.ndarray, names: list[str]) -> Divergence:
+    bad = ~np.isfinite(v) | (np.abs(v) > max_speed)
+    j = int(np.flatnonzero(bad)[0]) if np.any(bad) else (int(np.flatnonzero(~np.isfinite(q))[0]) if not np.all(np.isfinite(q)) else 0)
+    reason = (
+        "state became NaN or inf"
+        if not np.isfinite(v[j]) or not np.all(np.isfinite(q))
+        else f"runaway velocity {v[j]:.3g} rad/s (limit {max_speed[j]:.3g})"
+    )
+    return Divergence(t, names[j], reason)
+
+
+def _command_divergence(t: float, u: np.ndarray, names: list[str]) -> Divergence:
+    bad_u = np.flatnonzero(~np.isfinite(u))
+    j = int(bad_u[0]) if bad_u.size else int(np.argmax(np.abs(u)))
+    return Divergence(t, names[j], "the controller's command is NaN or inf")
+
+
+#: control samples per block of reference and disturbance evaluated at once
+BLOCK = 256
+
+
+def _loop_compiled(plant, controller, reference, sensor, meas, q, v, K, control_dt, n_sub, h, integrator, max_speed, rec, signals,
+                   handed, bar, callback):
+    """The closed loop with the plant's vector arithmetic in compiled kernels (revolute/prismatic arms).
+
+    The same operations as :func:`_loop_generic` and :meth:`Plant.step`, in the same order: the
+    reference and the disturbance are evaluated per block of samples in one vectorised call each,
+    the RK4 combinations between the four ABA calls and the recording run in numba.
+    """
+    LK = _kernels()
+    model, data = plant.model, plant.data
+    n = model.nv
+    names = plant.robot.joint_names
+    S = np.zeros((LK.ROWS, n))
+    S[LK.Q], S[LK.V] = q, v
+    S[LK.VISC], S[LK.COUL] = plant.viscous, plant.coulomb
+    friction, cv = plant._has_friction, plant.coulomb_velocity
+    Sq, Sv, Stau, Sqs, Sv2, Sv3, Sv4, Stot = (S[i] for i in (LK.Q, LK.V, LK.TAU, LK.QS, LK.V2, LK.V3, LK.V4, LK.TOT))
+    ddq = data.ddq  # ABA's output, a live view into the plant's data
+    aba = pin.aba
+    stage, saturate, record = LK.stage, LK.saturate, LK.record
+    finish = LK.rk4_finish if integrator == "rk4" else LK.euler_finish
+    rk4 = integrator == "rk4"
+    hh = 0.5 * h
+    lim, unlimited = plant.torque_limit, plant._unlimited
+    faults = plant.faults
+    has_faults = bool(faults)
+    rq, rv, rqr, rvr, rar, rerr, ru, rtau, rd, rfm = (rec[k] for k in ("q", "v", "q_ref", "v_ref", "a_ref", "error", "commanded_torque",
+                                                                      "applied_torque", "disturbance", "fault_mode"))
+    D = np.empty((3 * BLOCK * n_sub, n))
+    sub = np.arange(n_sub) * h
+    tel_fn = None if handed else controller.telemetry
+    divergence = None
+    k_done = 0
+    for k in range(K):
+        kb = k % BLOCK
+        if kb == 0:
+            k1 = min(k + BLOCK, K)
+            ts = rec["t"][k:k1]
+            reference.sample_into(ts, rqr[k:k1], rvr[k:k1], rar[k:k1])
+            tp = (ts[:, None] + sub[None, :]).ravel()  # t + s h, as in the per-step loop
+            grid = np.stack([tp, tp + hh, tp + h], axis=1).ravel()
+            D[: len(grid)] = plant.disturbance.many(grid)
+        t = k * control_dt
+        qd = rqr[k]
+        if sensor is not None:
+            qm, vm = meas(t, Sq.copy(), Sv.copy())
+        else:
+            qm, vm = Sq.copy(), Sv.copy()
+        controller.telemetry_row = k
+        u = controller.compute(t, State(qm, vm), RefSample(qd, rvr[k], rar[k]))
+        if u.__class__ is not np.ndarray or u.dtype != np.float64:
+            u = np.asarray(u, dtype=float)
+        finite_u = saturate(u, lim, unlimited, Stau)
+        if has_faults:
+            faults.apply(t, Stau, out=Stau)
+            rfm[k] = faults.mode_codes(t)
+        j0 = kb * n_sub
+        record(k, S, qd, rq, rv, rerr, u, ru, rtau, D, j0, rd)
+        if tel_fn is not None:
+            tel = tel_fn()
+            if tel:
+                if not signals:
+                    signals = {key: np.full((K,) + np.shape(val), np.nan) for key, val in tel.items()}
+                for key, val in tel.items():
+                    signals[key][k] = val
+        k_done = k + 1
+        if not finite_u:
+            divergence = _command_divergence(t, u, names)
+            break
+        for s in range(n_sub):
+            if s:
+                Stau[:] = plant.actuate(t + s * h, u)
+            j = j0 + s
+            if rk4:
+                stage(S, ddq, D, j, 0, hh, h, friction, cv)
+                aba(model, data, Sq, Sv, Stot)
+                stage(S, ddq, D, j, 1, hh, h, friction, cv)
+                aba(model, data, Sqs, Sv2, Stot)
+                stage(S, ddq, D, j, 2, hh, h, friction, cv)
+                aba(model, data, Sqs, Sv3, Stot)
+                stage(S, ddq, D, j, 3, hh, h, friction, cv)
+                aba(model, data, Sqs, Sv4, Stot)
+            else:
+                stage(S, ddq, D, j, 0, hh, h, friction, cv)
+                aba(model, data, Sq, Sv, Stot)
+            ok = finish(S, ddq, h, max_speed)
+        if not ok:
+            divergence = _divergence_of(t + control_dt, Sq, Sv, max_speed, names)
+            break
+        if bar is not None and k % 200 == 0:
+            bar.update(200 if k else 1)
+        if callback is not None and k % 1000 == 0:
+            callback(k)
+    return k_done, divergence, signals
+
+
+def _loop_generic(plant, controller, reference, sensor, meas, q, v, K, control_dt, n_sub, h, integrator, max_speed, rec, signals,
+                  handed, bar, callback):
+    """The closed loop in numpy, for any plant (``pin.integrate`` / ``pin.difference`` where ``nq != nv``)."""
+    model = plant.model
+    names = plant.robot.joint_names
+    flat = is_flat(model)
+    has_faults = bool(plant.faults)
+    divergence: Divergence | None = None
+    k_done = 0
+    for k in range(K):
+        t = k * control_dt
+        ref = reference.sample(t)
+        qm, vm = meas(t, q, v)
+        controller.telemetry_row = k
+        u = controller.compute(t, State(qm, vm), ref)
+        tau = plant.actuate(t, u)
+        d_now = plant.disturbance(t)
+        rec["q"][k] = q
+        rec["v"][k] = v
+        rec["q_ref"][k] = ref.q
+        rec["v_ref"][k] = ref.v
+        rec["a_ref"][k] = ref.a
+        rec["error"][k] = q - ref.q if flat else pin.difference(model, ref.q, q)
+        rec["commanded_torque"][k] = u
+        rec["applied_torque"][k] = tau
+        rec["disturbance"][k] = d_now
+        if has_faults:
+            rec["fault_mode"][k] = plant.faults.mode_codes(t)
+        if not handed:
+            tel = controller.telemetry()
+            if tel:
+                if not signals:
+                    signals = {key: np.full((K,) + np.shape(val), np.nan) for key, val in tel.items()}
+                for key, val in tel.items():
+                    signals[key][k] = val
+        k_done = k + 1
+        if not math.isfinite(float(u.sum())):
+            divergence = _command_divergence(t, u, names)
+            break
+        for s in range(n_sub):
+            ts = t + s * h
+            if s:
+                tau = plant.actuate(ts, u)
+            q, v = plant.step(ts, q, v, tau, h, integrator)
+        if not (np.abs(v) <= max_speed).all() or not math.isfinite(float(q.sum())):
+            divergence = _divergence_of(t + control_dt, q, v, max_speed, names)
+            break
+        if bar is not None and k % 200 == 0:
+            bar.update(200 if k else 1)
+        if callback is not None and k % 1000 == 0:
+            callback(k)
+    return k_done, divergence, signals

@@ -135,6 +135,20 @@ class Controller(ABC):
         """Signals of the last :meth:`compute` to record (arrays of fixed shape)."""
         return {}
 
+    #: row of the handed telemetry buffers that the next :meth:`compute` writes (set by the loop)
+    telemetry_row: int = 0
+
+    def telemetry_layout(self) -> dict[str, tuple[int, ...]] | None:
+        """Names and per-sample shapes of the telemetry, if the controller writes it into handed buffers.
+
+        ``None`` (the default): the loop copies :meth:`telemetry`'s dict at every step instead.
+        """
+        return None
+
+    def bind_telemetry(self, buffers: dict[str, np.ndarray] | None) -> None:
+        """Buffers ``(K, *shape)`` per :meth:`telemetry_layout` entry; each :meth:`compute` fills row
+        :attr:`telemetry_row`. ``None`` detaches them (the end of a run)."""
+
     def report(self) -> dict:
         """Summary of the run for ``metrics.json``."""
         return {}
