@@ -63,12 +63,44 @@ def test_backends_agree_on_panda():
     assert np.max(np.abs(a.commanded_torque - b.commanded_torque)) <= 1e-9 * np.max(np.abs(a.commanded_torque))
 
 
-def test_auto_backend_falls_back_to_numpy_for_other_transformations(two_link):
+def test_auto_backend_compiles_the_three_transformations_and_refuses_others(two_link):
+    """PPFTC's funnel and RL-NN's identity are compiled too (issue 13); any other transformation runs in numpy."""
     from ppgeneric.controllers import PPFTC, RLNN
+    from ppgeneric.performance import PredefinedTimeTan
+
+    class Custom(PredefinedTimeTan.__mro__[1]):  # a Transformation the kernels do not know
+        clamp_fraction = 0.9
 
     assert RLPPFTC(two_link).backend == "numba"
-    assert PPFTC(two_link).backend == "numpy"
-    assert RLNN(two_link).backend == "numpy"
+    assert PPFTC(two_link).backend == "numba"
+    assert RLNN(two_link).backend == "numba"
+    assert RLPPFTC(two_link, transformation=Custom()).backend == "numpy"
     with pytest.raises(ValueError, match="numba"):
-        RLNN(two_link, backend="numba")
+        RLPPFTC(two_link, transformation=Custom(), backend="numba")
     _ = pin  # noqa: F841
+
+
+@pytest.mark.parametrize("kind", ["ppftc", "rl_nn"])
+def test_baseline_backends_agree_on_the_paper_arm_under_faults(two_link, kind):
+    from ppgeneric.controllers import PPFTC, RLNN
+
+    cls = PPFTC if kind == "ppftc" else RLNN
+    runs = {}
+    for backend in ("numpy", "numba"):
+        faults = FaultSchedule(2, [Fault(0, "loe", 0.3, effectiveness=0.7), Fault(1, "stuck", 0.5, value=2.0)])
+        plant = Plant(two_link, Perturbation(random_size=0.2, seed=1), PaperDisturbance(), faults, torque_limit=200.0)
+        ctrl = cls(two_link, torque_limit=200.0, backend=backend)
+        assert ctrl.backend == backend
+        runs[backend] = (simulate(plant, ctrl, paper_reference(two_link.model), np.array([-1.3, 0.7]), np.zeros(2), 1.5), ctrl.report())
+    a, b = runs["numpy"][0], runs["numba"][0]
+    assert len(a.t) == len(b.t) == 1500
+    assert np.max(np.abs(a.commanded_torque - b.commanded_torque)) <= 1e-9 * np.max(np.abs(a.commanded_torque))
+    assert np.max(np.abs(a.q - b.q)) < 1e-10
+    for key in ("z1", "z2", "alpha", "envelope", "weight_norms", "robust_gain", "clamped"):
+        assert np.allclose(a.signals[key], b.signals[key], rtol=1e-9, atol=1e-12, equal_nan=True), key
+    ra, rb = runs["numpy"][1]["envelope"], runs["numba"][1]["envelope"]
+    assert ra["violations"] == rb["violations"] and ra["clamped_samples"] == rb["clamped_samples"]
+    for ea, eb in zip(ra["episodes"], rb["episodes"]):
+        assert ea["joint"] == eb["joint"] and ea["t_start"] == eb["t_start"] and ea["t_end"] == eb["t_end"]
+        assert ea["max_ratio"] == pytest.approx(eb["max_ratio"], rel=1e-9)
+    assert runs["numpy"][1]["saturation"] == runs["numba"][1]["saturation"]

@@ -7,8 +7,8 @@ arrays the controller allocated once. The Pinocchio calls (errors, RNEA,
 ``M0`` and ``G0`` for the braking limit) stay in Python between the two
 kernels. ``tests/test_rl_ppftc_backends.py`` checks that both paths agree.
 
-Only the predefined-time ``tan`` transformation is compiled; the funnel and
-identity transformations (PPFTC, RL-NN baselines) use the numpy path.
+The predefined-time ``tan`` transformation is compiled here; the funnel and
+identity transformations (PPFTC, RL-NN baselines) in :mod:`._rl_io_kernels`.
 """
 
 from __future__ import annotations
@@ -51,14 +51,24 @@ def pre_torque(
     k1, k2, exact_ff, actor_critic, robust, sign_fn, eps,
     vlim, use_vsat, a_brake, use_brake, alpha_f, use_filter, tau_f,
     X1, X2, Om1, Om2,
-    z1, varpi, h, bound, clamped, violated, alpha_raw, alpha, alpha_sat, z2, s, w,
+    z1, varpi, h, bound, clamped, violated, alpha_raw, alpha, alpha_sat, z2, s, w, pre_transformed=False,
 ):
-    """Transformation, step-1 virtual velocity, step-2 desired acceleration ``w``."""
+    """Transformation, step-1 virtual velocity, step-2 desired acceleration ``w``.
+
+    ``pre_transformed``: ``z1, varpi, h, bound, clamped, violated`` and the angle ``al`` were
+    written by another transformation's kernel (PPFTC's funnel, RL-NN's identity).
+    """
     n = e.shape[0]
     r1 = C1.shape[0]
     r2 = C2.shape[0]
     # --- transformation (paper eqs. 7-10) with clamping
     for i in range(n):
+        if pre_transformed:
+            X1[i, 0] = z1[i]
+            X1[i, 1] = al[i]
+            X1[i, 2] = qd_t[i]
+            X1[i, 3] = vd[i]
+            continue
         a = al[i]
         if a >= HALF_PI - 1e-15:
             b = np.inf
@@ -273,7 +283,8 @@ def adapt(
 # I (int, 3 x n): clamped, alpha-saturated and torque-saturated step counts;
 # P (float): k1, k2, eps, clamp, tau_f, dt, g_u1, g_u2, lam_u, g_a, g_c, mu, g_phi, lam_phi, ib1, ib2,
 #   t, T_d, kappa, braking_margin;
-# F (int): exact_ff, actor_critic, robust, sign_fn, use_vsat, use_brake, filter_now, scalar_phi, anti_windup, use_filter.
+# F (int): exact_ff, actor_critic, robust, sign_fn, use_vsat, use_brake, filter_now, scalar_phi, anti_windup, use_filter,
+#   pre_transformed (optional 11th: the transformation's rows were written by another kernel).
 # W1, W2 (3 x r x n): identifier, critic, actor weights of step 1 and step 2.
 # ---------------------------------------------------------------------------
 
@@ -288,7 +299,8 @@ def packed_pre(V, B, P, F, W1, W2, C1, C2, X1, X2, Om1, Om2):
     """Envelope angle, braking limit, then :func:`pre_torque`; returns the number of joints at their envelope."""
     n = V.shape[1]
     t, T_d, kappa = P[16], P[17], P[18]
-    for i in range(n):  # aleph(t), aleph'(t) (paper eq. 6)
+    pre_transformed = F.shape[0] > 10 and F[10] != 0
+    for i in range(0 if pre_transformed else n):  # aleph(t), aleph'(t) (paper eq. 6)
         ainf = V[24, i]
         if t >= T_d:
             V[5, i] = ainf
@@ -308,6 +320,7 @@ def packed_pre(V, B, P, F, W1, W2, C1, C2, X1, X2, Om1, Om2):
         V[7], F[4] != 0, V[8], F[5] != 0, V[9], F[6] != 0, P[4],
         X1, X2, Om1, Om2,
         V[10], V[11], V[12], V[13], B[0], B[1], V[14], V[15], B[2], V[16], V[17], V[18],
+        pre_transformed,
     )
     nv = 0
     for i in range(n):

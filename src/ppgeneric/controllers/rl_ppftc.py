@@ -39,19 +39,21 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, replace
 
 import numpy as np
+import pinocchio as pin
 
 from ..model import Robot
-from ..performance import PredefinedTimeTan, Transformation
+from ..performance import ExponentialFunnel, Identity, PredefinedTimeTan, Transformation
 from ..rbf import RBFFeatures, column_dot, gram_apply, halton_centres
 from ..reference import RefSample
-from .controller import Controller, State
+from .controller import Controller, NominalDynamics, State
 
 try:  # the compiled kernels are optional: the numpy path is the reference
+    from . import _rl_io_kernels as _IO
     from . import _rl_kernels as _K
 
     _HAVE_NUMBA = True
 except ImportError:  # pragma: no cover - numba missing
-    _K = None
+    _K = _IO = None
     _HAVE_NUMBA = False
 
 
@@ -202,9 +204,9 @@ class RLPPFTC(Controller):
         self._limited = bool(np.all(np.isfinite(self.torque_limit)))
         if backend not in ("auto", "numba", "numpy"):
             raise ValueError(f"backend must be 'auto', 'numba' or 'numpy', got {backend!r}")
-        compiled_ok = isinstance(self.transformation, PredefinedTimeTan)
+        compiled_ok = isinstance(self.transformation, (PredefinedTimeTan, ExponentialFunnel, Identity))
         if backend == "numba" and not compiled_ok:
-            raise ValueError("the numba backend compiles only the predefined-time tan transformation")
+            raise ValueError("the numba backend compiles the predefined-time tan, exponential funnel and identity transformations only")
         self.backend = "numba" if (backend == "numba" or (backend == "auto" and compiled_ok and _HAVE_NUMBA)) else "numpy"
         self._alloc()
 
@@ -254,7 +256,10 @@ class RLPPFTC(Controller):
         V = self._V
         V[R["phi"]] = self.phi
         V[R["vlim"]] = self.velocity_limit
-        V[R["aleph_inf"]] = self.transformation.angle.aleph_inf
+        tr = self.transformation
+        tan = isinstance(tr, PredefinedTimeTan)
+        if tan:
+            V[R["aleph_inf"]] = tr.angle.aleph_inf
         V[R["u_lim"]] = self.torque_limit
         V[R["xi_hat"]] = self.xi_hat
         self.phi, self.index1, self.index2 = V[R["phi"]], V[R["index1"]], V[R["index2"]]
@@ -265,12 +270,15 @@ class RLPPFTC(Controller):
         self._P = np.array([g.k1, g.k2, g.epsilon, self.transformation.clamp_fraction, g.command_filter or 1.0, self.dt,
                             g.gamma_u1, g.gamma_u2, g.lambda_u, g.gamma_a, g.gamma_c, g.mu, g.gamma_phi, g.lambda_phi,
                             self.feat1._inv_b2, self.feat2._inv_b2,
-                            0.0, self.transformation.angle.T_d, self.transformation.angle.kappa, g.braking_margin])
+                            0.0, tr.angle.T_d if tan else 1.0, tr.angle.kappa if tan else 2.0, g.braking_margin])
         self._F = np.array([g.exact_feedforward, g.actor_critic, g.robust, g.robust_fn == "sign", g.velocity_saturation,
                             g.braking_limit and self._limited, False, g.robust_gain == "scalar", g.anti_windup,
-                            g.command_filter > 0], dtype=np.int64)
+                            g.command_filter > 0, not tan], dtype=np.int64)
+        self._IO = np.array([R[k] for k in _IO.IO_ROWS], dtype=np.int64)
+        self._transform_kind = "tan" if tan else ("funnel" if isinstance(tr, ExponentialFunnel) else "identity")
         self._clamped_i8 = np.zeros(n, dtype=np.int8)
         self._rows = {k: V[R[k]] for k in _K.ROWS}
+        self._c1, self._c2 = self.feat1.centres, self.feat2.centres
         self._tel = {
             "z1": self._rows["z1"],
             "z2": self._rows["z2"],
@@ -301,28 +309,37 @@ class RLPPFTC(Controller):
         g, dyn, rows, V, B, P, F = self.gains, self.dyn, self._rows, self._V, self._B, self._P, self._F
         q, v = state.q, state.v
         e = rows["e"]
-        e[:] = dyn.error(q, ref.q)
+        model, data = dyn.model, dyn.data
+        if dyn.flat:  # inputs straight from the state, the reference and Pinocchio's live data
+            if F[5]:  # braking limit needs the nominal G0 and diag(M0)
+                pin.computeGeneralizedGravity(model, data, q)
+                pin.crba(model, data, q)
+            _IO.load(V, self._IO, q, v, ref.q, ref.v, data.g, data.M, F[5] != 0)
+        else:
+            e[:] = dyn.error(q, ref.q)
+            rows["v"][:] = v
+            rows["vd"][:] = ref.v
+            rows["qd_t"][:] = dyn.tangent(ref.q)
+            rows["q_t"][:] = dyn.tangent(q)
+            if F[5]:
+                rows["gravity"][:] = dyn.gravity(q)
+                rows["m_diag"][:] = dyn.mass_diagonal(q)
         if self._steps == 0:
             self.transformation.check_initial(e)
             P[5] = self.dt
         if self._xi_changed:
             rows["xi_hat"][:] = self.xi_hat
             self._xi_changed = False
-        rows["v"][:] = v
-        rows["vd"][:] = ref.v
-        if dyn.flat:
-            rows["qd_t"][:] = ref.q
-            rows["q_t"][:] = q
-        else:
-            rows["qd_t"][:] = dyn.tangent(ref.q)
-            rows["q_t"][:] = dyn.tangent(q)
         P[16] = t
-        if F[5]:  # braking limit needs the nominal G0 and diag(M0)
-            rows["gravity"][:] = dyn.gravity(q)
-            rows["m_diag"][:] = dyn.mass_diagonal(q)
+        kind = self._transform_kind
+        if kind == "funnel":
+            tr = self.transformation
+            _IO.funnel(V, self._IO, B, t, tr.rho0, tr.rho_inf, tr.rate, tr.clamp_fraction, float(np.exp(-tr.rate * t)))
+        elif kind == "identity":
+            _IO.identity(V, self._IO, B)
         filt = g.command_filter > 0
         F[6] = filt and self._steps > 0
-        W1, W2, c1, c2, X1, X2, O1, O2 = self._W1, self._W2, self.feat1.centres, self.feat2.centres, self._X1, self._X2, self._Om1, self._Om2
+        W1, W2, c1, c2, X1, X2, O1, O2 = self._W1, self._W2, self._c1, self._c2, self._X1, self._X2, self._Om1, self._Om2
         n_viol = _K.packed_pre(V, B, P, F, W1, W2, c1, c2, X1, X2, O1, O2)
         if filt and self._steps == 0:  # the filter starts at the first virtual velocity
             rows["alpha_f"][:] = rows["alpha"]
@@ -330,16 +347,40 @@ class RLPPFTC(Controller):
             n_viol = _K.packed_pre(V, B, P, F, W1, W2, c1, c2, X1, X2, O1, O2)
         if n_viol or self._open:
             self._track_envelope(t, e, rows["bound"], B[1])
-        rows["u"][:] = dyn.inverse_dynamics(q, v, rows["w"])
-        if _K.finish_torque(V, B) and g.torque_scaling:
+        if type(dyn) is NominalDynamics:
+            pin.rnea(model, data, q, v, rows["w"])
+            saturated = _IO.finish(V, B, self._IO, data.tau)
+        else:  # e.g. the partitioned dynamics of a dead joint (accommodation)
+            rows["u"][:] = dyn.inverse_dynamics(q, v, rows["w"])
+            saturated = _K.finish_torque(V, B)
+        if saturated and g.torque_scaling:
             u = rows["u"]
             hv = dyn.nonlinear(q, v) / self.xi_hat
             u[:] = hv + self._fit_scale(u - hv, hv) * (u - hv)
         _K.packed_adapt(V, B, self._I, P, F, W1, W2, O1, O2, self._norms)
-        self._clamped_i8[:] = B[0]
+        bufs = self._tel_bufs
+        if bufs is not None:
+            _IO.record(self.telemetry_row, V, self._IO, B, self._norms, *bufs)
+        else:
+            self._clamped_i8[:] = B[0]
         self._steps += 1
         self._t_last = t
         return rows["u"].copy()
+
+    # ------------------------------------------------------------------ telemetry buffers
+    _TEL_KEYS = ("z1", "z2", "alpha", "envelope", "robust_gain", "index1", "index2", "xi_hat", "clamped", "weight_norms")
+    _tel_bufs: tuple | None = None
+
+    def telemetry_layout(self) -> dict[str, tuple[int, ...]] | None:
+        if self.backend != "numba":
+            return None
+        n = self.n
+        return {k: ((6, n) if k == "weight_norms" else (n,)) for k in self._TEL_KEYS}
+
+    def bind_telemetry(self, buffers: dict[str, np.ndarray] | None) -> None:
+        self._tel_bufs = None if buffers is None else tuple(buffers[k] for k in self._TEL_KEYS)
+        if buffers is None:
+            self._clamped_i8[:] = self._B[0]
 
     def _compute_numpy(self, t: float, state: State, ref: RefSample) -> np.ndarray:
         """Reference implementation: vectorised numpy, one allocation per intermediate."""
