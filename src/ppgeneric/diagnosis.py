@@ -71,8 +71,15 @@ from typing import NamedTuple, Sequence
 
 import numpy as np
 
+import pinocchio as pin
+
 from .controllers.controller import NominalDynamics, State
 from .model import Robot
+
+try:  # the compiled update is optional: the numpy code below is the reference
+    from . import _diagnosis_kernels as _DK
+except ImportError:  # pragma: no cover - numba missing
+    _DK = None
 
 
 @dataclass(frozen=True)
@@ -204,6 +211,27 @@ class Diagnoser:
         self._commands: list[np.ndarray] = []
         self._steps = 0
         self._declarations: list[dict] = []
+        self._tel_bufs: tuple | None = None
+        #: the momentum observer itself (not a subclass such as the oracle) runs in compiled kernels
+        self._compiled = _DK is not None and type(self) is Diagnoser
+        if self._compiled:
+            self._pack()
+
+    def _pack(self) -> None:
+        """Move the state into the packed buffers of :mod:`._diagnosis_kernels`; the attributes become views."""
+        n, g = self.n, self.gains
+        X = np.zeros((len(_DK.ROWS), n))
+        F = np.zeros((3, n), dtype=np.bool_)
+        for row, name in ((_DK.RES, "residual"), (_DK.UF, "u_filtered"), (_DK.XI, "xi_hat"), (_DK.OFF, "offset"), (_DK.BELOW, "_below"),
+                          (_DK.EPSLP, "_eps_lp"), (_DK.P0, "_p0"), (_DK.INTEG, "_integral"), (_DK.BPREV, "_beta_prev")):
+            X[row] = getattr(self, name)
+            setattr(self, name, X[row])
+        X[_DK.LIM] = self.torque_limit
+        F[_DK.DEAD], F[_DK.EXC] = self.dead, self.excited
+        self.dead, self.excited = F[_DK.DEAD], F[_DK.EXC]
+        self._X, self._F = X, F
+        self._S = np.array([0.0, 0.0, self.t0, np.nan])
+        self._G = np.array([self.dt] + [float(getattr(g, k)) for k in _DK.GAINS[1:]])
 
     def _beta(self, state: State) -> np.ndarray:
         """``C0(q, v)^T v - G0(q)`` [N m]."""
@@ -218,6 +246,8 @@ class Diagnoser:
             u_prev: the command issued at the previous sample (held until ``t``) [N m].
 
         """
+        if self._compiled:
+            return self._update_compiled(t, state, u_prev)
         g, dt = self.gains, self.dt
         self._commands.append(np.clip(np.asarray(u_prev, dtype=float), -self.torque_limit, self.torque_limit))
         if len(self._commands) <= g.delay_steps:
@@ -236,6 +266,37 @@ class Diagnoser:
         self._estimate_step(t)
         self._steps += 1
         return self.estimate()
+
+    def advance(self, t: float, state: State, u_prev: np.ndarray) -> None:
+        """:meth:`update` without building the :class:`Estimate` (a monitor that only records)."""
+        if self._compiled:
+            self._update_compiled(t, state, u_prev, False)
+        else:
+            self.update(t, state, u_prev)
+
+    def _update_compiled(self, t: float, state: State, u_prev: np.ndarray, estimate: bool = True) -> Estimate | None:
+        """:meth:`update` with the arithmetic in one kernel (the same operations, joint by joint)."""
+        X, delay = self._X, self.gains.delay_steps
+        if delay:
+            self._commands.append(np.clip(np.asarray(u_prev, dtype=float), -self.torque_limit, self.torque_limit))
+            if len(self._commands) <= delay:
+                return self.estimate() if estimate else None
+            X[_DK.U] = self._commands.pop(0)
+        else:
+            X[_DK.U] = u_prev  # clipped in the kernel
+        q, v = state.q, state.v
+        m, d = self.dyn.model, self.dyn.data
+        pin.computeCoriolisMatrix(m, d, q, v)
+        pin.computeGeneralizedGravity(m, d, q)
+        pin.crba(m, d, q)
+        new = _DK.update(X, self._F, self._S, self._G, d.M, d.C, d.g, np.asarray(v, dtype=float), float(t), not delay)
+        if not self.armed and self._S[0]:
+            self.armed, self.armed_at = True, float(self._S[3])
+        if new:
+            for i in np.flatnonzero(self._F[_DK.NEW]):
+                self._record_declaration(int(i), t)
+        self._steps += 1
+        return self.estimate() if estimate else None
 
     def _estimate_step(self, t: float) -> None:
         self._fit(t)
@@ -295,6 +356,21 @@ class Diagnoser:
     def passive_torque(self) -> np.ndarray:
         """The torque each joint applies with its command at 0, as far as the nominal model sees it [N m]."""
         return self.offset.copy()
+
+    TELEMETRY_KEYS = ("fdi_residual", "fdi_xi_hat", "fdi_offset", "fdi_dead", "fdi_excited", "fdi_armed")
+
+    def telemetry_layout(self) -> dict[str, tuple[int, ...]] | None:
+        """Per-sample shapes of :meth:`telemetry` if :meth:`record_telemetry` can write it into buffers (compiled path)."""
+        if not self._compiled:
+            return None
+        return {k: (() if k == "fdi_armed" else (self.n,)) for k in self.TELEMETRY_KEYS}
+
+    def bind_telemetry(self, buffers: dict[str, np.ndarray] | None) -> None:
+        self._tel_bufs = None if buffers is None else tuple(buffers[k] for k in self.TELEMETRY_KEYS)
+
+    def record_telemetry(self, row: int) -> None:
+        """Write :meth:`telemetry` into row ``row`` of the bound buffers."""
+        _DK.record(row, self._X, self._F, self._S, *self._tel_bufs)
 
     def telemetry(self) -> dict[str, np.ndarray]:
         return {

@@ -159,19 +159,25 @@ class Accommodated(Controller):
         self._swaps.append({"t": float(t), "dead": [self.robot.joint_names[i] for i in np.flatnonzero(dead)]})
 
     def compute(self, t: float, state: State, ref: RefSample) -> np.ndarray:
+        if not self.accommodate:  # a monitor: the diagnosis is recorded, not used
+            if self._started:
+                self.diagnoser.advance(t, state, self._u_prev)
+            self._started = True
+            return self._monitor(t, state, ref)
         if self._started:
             est = self.diagnoser.update(t, state, self._u_prev)
         else:  # the first sample: nothing applied yet
             est = self.diagnoser.estimate()
             self._started = True
         dead = est.dead
-        xi = np.where(dead, 1.0, np.clip(est.xi_hat, self.xi_min, 1.0))
         if self.accommodate:
+            xi = np.where(dead, 1.0, np.clip(est.xi_hat, self.xi_min, 1.0))
             if not np.array_equal(dead, self._dead):
                 self._repartition(t, dead)
             if np.any(dead):
                 self.inner.dyn.set_passive_torque(self.diagnoser.passive_torque())
             self.inner.set_effectiveness(xi)
+        self.inner.telemetry_row = self.telemetry_row
         u = np.array(self.inner.compute(t, state, ref), dtype=float)
         if self.accommodate:
             if self.offset_compensation:
@@ -181,13 +187,48 @@ class Accommodated(Controller):
             u[dead] = 0.0
         self.diagnoser.command_issued(t, u)
         self._u_prev = u
-        tel = dict(self.inner.telemetry())
-        tel.update(self.diagnoser.telemetry())
-        self._tel = tel
+        if self._bound:
+            self.diagnoser.record_telemetry(self.telemetry_row)
+        else:
+            tel = dict(self.inner.telemetry())
+            tel.update(self.diagnoser.telemetry())
+            self._tel = tel
+        return u
+
+    def _monitor(self, t: float, state: State, ref: RefSample) -> np.ndarray:
+        """The inner controller's command unchanged, the diagnosis recorded beside it."""
+        self.inner.telemetry_row = self.telemetry_row
+        u = np.array(self.inner.compute(t, state, ref), dtype=float)
+        self.diagnoser.command_issued(t, u)
+        self._u_prev = u
+        if self._bound:
+            self.diagnoser.record_telemetry(self.telemetry_row)
+        else:
+            tel = dict(self.inner.telemetry())
+            tel.update(self.diagnoser.telemetry())
+            self._tel = tel
         return u
 
     def telemetry(self) -> dict[str, np.ndarray]:
         return self._tel
+
+    _bound = False
+
+    def telemetry_layout(self) -> dict[str, tuple[int, ...]] | None:
+        inner, diag = self.inner.telemetry_layout(), getattr(self.diagnoser, "telemetry_layout", lambda: None)()
+        if inner is None or diag is None:
+            return None
+        return {**inner, **diag}
+
+    def bind_telemetry(self, buffers: dict[str, np.ndarray] | None) -> None:
+        self._bound = buffers is not None
+        if buffers is None:
+            self.inner.bind_telemetry(None)
+            self.diagnoser.bind_telemetry(None)
+            return
+        keys = set(self.diagnoser.telemetry_layout())
+        self.inner.bind_telemetry({k: v for k, v in buffers.items() if k not in keys})
+        self.diagnoser.bind_telemetry({k: v for k, v in buffers.items() if k in keys})
 
     def report(self) -> dict:
         out = dict(self.inner.report())

@@ -1,0 +1,44 @@
+"""The compiled momentum observer (``_diagnosis_kernels``) against its numpy reference, over arming, a LOE and a stuck joint.
+
+The 0.3 s stored reference runs end before the diagnoser arms (0.5 s of
+calibration at least); here a 3 s accommodated run on the paper's arm goes
+through calibration, arming, the effectiveness fit and a dead-joint
+declaration with both implementations.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+import ppgeneric.diagnosis as diagnosis
+from ppgeneric.api import run_setup
+from ppgeneric.scenario import build, load_scenario
+
+SCENARIO = Path(__file__).resolve().parents[1] / "scenarios" / "paper_2dof_accommodated.toml"
+
+
+def _run(monkeypatch, compiled: bool):
+    if not compiled:
+        monkeypatch.setattr(diagnosis, "_DK", None)
+    setup = build(load_scenario(SCENARIO))
+    res = run_setup(setup, horizon=3.0)
+    monkeypatch.undo()
+    assert setup.controller.diagnoser._compiled is compiled
+    return res
+
+
+def test_compiled_diagnoser_matches_numpy(monkeypatch):
+    a, b = _run(monkeypatch, False), _run(monkeypatch, True)
+    assert a.completed and b.completed and len(a.t) == len(b.t) == 3000
+    da, db = a.controller_report["diagnosis"], b.controller_report["diagnosis"]
+    assert da["armed_at"] == db["armed_at"] and da["armed_at"] is not None
+    assert [d["joint"] for d in da["declarations"]] == [d["joint"] for d in db["declarations"]] == ["joint2"]
+    assert [d["t"] for d in da["declarations"]] == [d["t"] for d in db["declarations"]]
+    for key in ("fdi_residual", "fdi_xi_hat", "fdi_offset"):
+        scale = 1.0 + np.max(np.abs(a.signals[key]))
+        assert np.max(np.abs(a.signals[key] - b.signals[key])) <= 1e-9 * scale, key
+    for key in ("fdi_dead", "fdi_excited", "fdi_armed"):
+        np.testing.assert_array_equal(a.signals[key], b.signals[key], err_msg=key)
+    assert np.max(np.abs(a.q - b.q)) < 1e-10
