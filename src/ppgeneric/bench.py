@@ -156,6 +156,216 @@ def load_urdf_quiet(path: Path, armature: float = 0.05) -> Robot:
     return robot
 
 
+def hand_loop(model: pin.Model, ref: SinusoidReference, q0: np.ndarray, v0: np.ndarray, K: int, dt: float, integrator: str,
+              kp: np.ndarray, kd: np.ndarray) -> np.ndarray:
+    """The minimal hand-written Pinocchio loop of issue 13: computed torque, ZOH, exact plant; returns q (K, nq).
+
+    Per step: the reference (one sinusoid per joint, in numpy), ``u = crba @ a +
+    coriolis @ v + gravity``, then four ``aba`` calls with ``q + h v`` (RK4) or
+    one (semi-implicit Euler). It records only ``q``.
+    """
+    data = model.createData()
+    q, v = q0.copy(), v0.copy()
+    A, w, p, home = ref._A[:, 0], ref._w[:, 0], ref._p[:, 0], ref.home
+    Aw, Aw2 = A * w, A * w * w
+    Q = np.empty((K, model.nq))
+    h = 0.5 * dt
+    rk4 = integrator == "rk4"
+    crba, cor, grav, aba = pin.crba, pin.computeCoriolisMatrix, pin.computeGeneralizedGravity, pin.aba
+    for k in range(K):
+        ph = w * (k * dt) + p
+        c = np.cos(ph)
+        a = -Aw2 * c - kd * (v + Aw * np.sin(ph)) - kp * (q - home - A * c)
+        u = crba(model, data, q) @ a + cor(model, data, q, v) @ v + grav(model, data, q)
+        Q[k] = q
+        if rk4:
+            a1 = aba(model, data, q, v, u)
+            v2 = v + h * a1
+            a2 = aba(model, data, q + h * v, v2, u)
+            v3 = v + h * a2
+            a3 = aba(model, data, q + h * v2, v3, u)
+            v4 = v + dt * a3
+            a4 = aba(model, data, q + dt * v3, v4, u)
+            q = q + (dt / 6.0) * (v + 2.0 * (v2 + v3) + v4)
+            v = v + (dt / 6.0) * (a1 + 2.0 * (a2 + a3) + a4)
+        else:
+            v = v + dt * aba(model, data, q, v, u)
+            q = q + dt * v
+    return Q
+
+
+def _best(fs: dict[str, Callable[[], object]], rounds: int) -> dict[str, float]:
+    """Best wall time [s] of each callable over ``rounds`` interleaved rounds (robust to other jobs' load)."""
+    best = {k: np.inf for k in fs}
+    for _ in range(rounds):
+        for k, f in fs.items():
+            t0 = time.perf_counter()
+            f()
+            best[k] = min(best[k], time.perf_counter() - t0)
+    return best
+
+
+def loop_vs_hand(horizon: float = 10.0, rounds: int = 3) -> dict:
+    """CTC ``simulate`` against the hand-written loop, Panda, exact plant, RK4 and Euler [us per step]."""
+    robot = load_robot("panda", None)
+    _, ref = _home_and_reference(robot)
+    r0 = ref.sample(0.0)
+    K = int(round(horizon / 1e-3))
+    omega = 10.0
+    kp, kd = np.full(robot.nv, omega**2), np.full(robot.nv, 2 * omega)
+    plant = Plant(robot)  # exact: the nominal model, no disturbance, no friction, no fault
+    out = {"horizon": horizon, "K": K}
+    for integ in ("rk4", "euler"):
+        ctc = ComputedTorque(robot, omega)
+        simulate(plant, ctc, ref, r0.q, r0.v, 0.05, integrator=integ)  # kernels loaded
+        best = _best({
+            "hand": lambda: hand_loop(robot.model, ref, r0.q, r0.v, K, 1e-3, integ, kp, kd),
+            "simulate": lambda: simulate(plant, ctc, ref, r0.q, r0.v, horizon, integrator=integ),
+        }, rounds)
+        out[integ] = {k: v / K * 1e6 for k, v in best.items()}
+    return out
+
+
+def controller_steps(repeat: int) -> list[dict]:
+    """Every registered controller's step on the Panda (``panda_nofault``'s settings), and whether it is compiled."""
+    from .controllers.registry import REGISTRY
+    from .scenario import build, load_scenario, read_toml, scenario_from_dict
+
+    path = REPO / "scenarios" / "panda_nofault.toml"
+    base = read_toml(path)
+    setup = build(load_scenario(path))
+    r0 = setup.reference.sample(0.0)
+    st = State(setup.q0, r0.v.copy())
+    rs = setup.reference.sample(0.5)
+    rows = []
+    for name in sorted(REGISTRY):
+        data = {**base, "controller": {"kind": name}}
+        sc = scenario_from_dict(data, path.parent.resolve(), name)
+        c = build(sc, robot=setup.robot).controller
+        c.reset(0.0, st, 1e-3)
+        c.compute(0.0, st, r0)
+        inner = getattr(c, "inner", c)
+        compiled = getattr(inner, "backend", "numpy") == "numba"
+        rows.append({"name": name, "step": timeit(lambda: c.compute(0.5, st, rs), repeat),
+                     "compiled": compiled, "wrapped": inner is not c})
+    return rows
+
+
+def realtime_runs(horizon: float, rounds: int = 2) -> dict:
+    """Real-time factor and per-step cost of RL-PPFTC on ``panda_nofault``, with and without diagnosis."""
+    from .api import run_setup
+    from .scenario import build, read_toml, scenario_from_dict
+
+    path = REPO / "scenarios" / "panda_nofault.toml"
+    base = read_toml(path)
+    variants = {
+        "rl_ppftc": base,
+        "rl_ppftc+diagnosis": {**base, "diagnosis": {}},
+        "rl_ppftc_fdi": {**base, "controller": {k: v for k, v in base["controller"].items() if k != "preset"} | {"kind": "rl_ppftc_fdi"}},
+    }
+    setups = {k: build(scenario_from_dict(d, path.parent.resolve(), k)) for k, d in variants.items()}
+    for s in setups.values():
+        run_setup(s, horizon=0.05)
+    best = _best({k: (lambda s=s: run_setup(s, horizon=horizon)) for k, s in setups.items()}, rounds)
+    K = int(round(horizon / 1e-3))
+    return {k: {"us_per_step": v / K * 1e6, "realtime": horizon / v} for k, v in best.items()}
+
+
+def linear_scaling(ns: list[int], horizon: float = 0.5) -> dict:
+    """Closed-loop step (RL-PPFTC + RK4) [us] on synthetic chains, and its straight-line fit."""
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for n in ns:
+            robot = load_urdf_quiet(write_chain_urdf(Path(tmp) / f"chain{n}.urdf", n))
+            plant = Plant(robot, Perturbation(random_size=0.1, seed=0))
+            _, ref = _home_and_reference(robot)
+            r0 = ref.sample(0.0)
+            simulate(plant, RLPPFTC(robot), ref, r0.q, r0.v, 0.02)
+            K = int(round(horizon / 1e-3))
+            best = _best({"run": lambda: simulate(plant, RLPPFTC(robot), ref, r0.q, r0.v, horizon)}, 3)["run"]
+            m, d = robot.model, robot.model.createData()
+            q, v = r0.q, np.full(n, 0.1)
+            aba = timeit(lambda: pin.aba(m, d, q, v, q), 300)[0]
+            rows.append((n, best / K * 1e6, aba))
+    n, c = np.array([r[0] for r in rows], float), np.array([r[1] for r in rows])
+    slope, icpt = np.polyfit(n, c, 1)
+    fit = slope * n + icpt
+    r2 = 1 - np.sum((c - fit) ** 2) / np.sum((c - c.mean()) ** 2)
+    return {"rows": rows, "slope": float(slope), "intercept": float(icpt), "r2": float(r2),
+            "max_rel_dev": float(np.max(np.abs(c - fit) / fit))}
+
+
+def campaign_overhead(rounds: int = 3) -> list[dict]:
+    """Where a campaign worker's time goes on a 2 s case [ms]: build, plant URDF, simulation, metrics, serialisation.
+
+    Measured through the existing pieces (``scenario_from_dict``, ``scenario.build``,
+    ``api.run_setup``, ``results.compute_metrics``, ``sweep.run_case``), not a rewrite of them.
+    """
+    import json
+    import pickle
+
+    from .api import run_setup
+    from .plant import build_true_model
+    from .results import compute_metrics
+    from .scenario import build, build_perturbation, read_toml, scenario_from_dict
+    from .sweep import _cached_robot, run_case
+
+    out = []
+    for fname in ("paper_2dof.toml", "panda_shoulder_loe.toml"):
+        path = REPO / "scenarios" / fname
+        data = read_toml(path)
+        data["simulation"]["horizon"] = 2.0
+        base_dir = str(path.parent.resolve())
+        sc = scenario_from_dict(data, base_dir, fname)
+        robot = _cached_robot(sc)
+        run_setup(build(sc, robot=robot), horizon=0.05)
+        t = {k: np.inf for k in ("validate", "build", "plant_urdf", "simulate", "metrics", "serialise", "run_case")}
+        for _ in range(rounds):
+            t0 = time.perf_counter()
+            sc = scenario_from_dict(data, base_dir, fname)
+            t1 = time.perf_counter()
+            setup = build(sc, robot=_cached_robot(sc))
+            t2 = time.perf_counter()
+            build_true_model(setup.robot, build_perturbation(sc, setup.robot))
+            t3 = time.perf_counter()
+            res = run_setup(setup)
+            t4 = time.perf_counter()
+            metrics = compute_metrics(res, setup.steady_from)
+            t5 = time.perf_counter()
+            blob = pickle.dumps({"metrics": metrics}) + json.dumps(metrics, default=str).encode()
+            t6 = time.perf_counter()
+            rec = run_case({"id": "bench", "scenario": data, "base_dir": base_dir, "success_bound": 0.05})
+            t7 = time.perf_counter()
+            for k, dt in zip(t, (t1 - t0, t2 - t1, t3 - t2, t4 - t3, t5 - t4, t6 - t5, t7 - t6)):
+                t[k] = min(t[k], dt)
+        t = {k: v * 1e3 for k, v in t.items()}
+        t["bytes"] = len(blob)
+        t["status"] = rec["status"]
+        out.append({"case": fname, **t})
+    return out
+
+
+def cold_start(rounds: int = 3) -> dict:
+    """Whole ``ppgeneric run scenarios/paper_2dof_nofault.toml --no-html`` command against the warm in-process simulation [s]."""
+    from .api import run_setup
+    from .scenario import build, load_scenario
+
+    path = REPO / "scenarios" / "paper_2dof_nofault.toml"
+    setup = build(load_scenario(path))
+    run_setup(setup, horizon=0.05)
+    warm = _best({"warm": lambda: run_setup(setup)}, 2)["warm"]
+    exe = Path(sys.executable).with_name("ppgeneric")
+    cmd = [str(exe)] if exe.exists() else [sys.executable, "-m", "ppgeneric.cli"]
+    walls = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for _ in range(rounds):
+            t0 = time.perf_counter()
+            subprocess.run(cmd + ["run", str(path), "--no-html", "--out", str(Path(tmp) / "run")], check=True, capture_output=True,
+                           env={**os.environ, "PYTHONPATH": str(REPO / "src")})
+            walls.append(time.perf_counter() - t0)
+    return {"warm": warm, "cold_best": min(walls), "cold_median": float(np.median(walls)), "horizon": setup.horizon}
+
+
 def machine() -> str:
     cpu = platform.processor() or platform.machine()
     try:
@@ -213,11 +423,71 @@ def run_benchmarks(quick: bool = False) -> tuple[str, list[tuple[int, float, flo
         f"- Peak traced memory of a {mem['samples'] / 1000:g} s run at 1 kHz with full recording: {mem['peak_MB']:.1f} MB, "
         f"for {mem['stored_MB']:.1f} MB of recorded arrays (the rest is the model, the controller and the interpreter's working set)."
     )
+    lines += issue13_section(quick, repeat)
     ns = [2, 4, 7, 10, 15, 20] if not quick else [2, 7, 20]
     curve = scaling(ns, repeat)
     lines += ["", "Closed-loop step (RL-PPFTC + RK4) on synthetic chains:", "", "| n | closed-loop step [us] | bare M+C+G [us] |", "|---|---|---|"]
     lines += [f"| {n} | {c:.1f} | {b:.1f} |" for n, c, b in curve]
     return "\n".join(lines) + "\n", curve
+
+
+def _load() -> str:
+    try:
+        return ", ".join(f"{x:.2f}" for x in os.getloadavg())
+    except OSError:  # pragma: no cover
+        return "unknown"
+
+
+def issue13_section(quick: bool, repeat: int) -> list[str]:
+    """The ratios of issue 13, all measured in this process: best of interleaved rounds."""
+    H = 2.0 if quick else 10.0
+    lines = ["", "## Closed loop against a hand-written Pinocchio loop (issue 13)", "",
+             f"Load average (1, 5, 15 min) when this section started: {_load()} on {os.cpu_count()} cores. "
+             "Best of interleaved rounds; ratios are robust to the machine's speed, absolute figures are not.", ""]
+    lh = loop_vs_hand(H, 2 if quick else 3)
+    lines += ["| loop (Panda, 7 joints, exact plant, 1 kHz ZOH, "
+              f"{H:g} s) | hand loop [us/step] | `simulate` + CTC [us/step] | speed vs hand loop | target |", "|---|---|---|---|---|"]
+    for integ, label in (("rk4", "RK4 (4 ABA per step)"), ("euler", "semi-implicit Euler (1 ABA)")):
+        r = lh[integ]
+        lines.append(f"| {label} | {r['hand']:.1f} | {r['simulate']:.1f} | **{r['hand'] / r['simulate']:.2f}x** | >= 1.5x |")
+    rt = realtime_runs(H, 2)
+    base = rt["rl_ppftc"]
+    lines += ["", f"| RL-PPFTC on `panda_nofault` ({H:g} s) | us per control step, all in | real-time factor | vs RL-PPFTC | target |",
+              "|---|---|---|---|---|"]
+    for k, r in rt.items():
+        target = "<= 33 us, >= 30x" if k == "rl_ppftc" else ("<= 1.3x" if k == "rl_ppftc+diagnosis" else "")
+        lines.append(f"| {k} | {r['us_per_step']:.1f} | {r['realtime']:.1f}x | {r['us_per_step'] / base['us_per_step']:.2f}x | {target} |")
+    lines.append(f"| (hand RK4 loop, same machine, same moment) | {lh['rk4']['hand']:.1f} | {1e3 / lh['rk4']['hand']:.1f}x | | |")
+    steps = controller_steps(max(300, repeat // 2))
+    rl = next(r["step"][0] for r in steps if r["name"] == "rl_ppftc")
+    lines += ["", "Every registered controller's step on the Panda (`panda_nofault` settings, one `compute` call):", "",
+              "| controller | step [us] | vs RL-PPFTC step | compiled path | within target (compiled or <= 1.5x) |", "|---|---|---|---|---|"]
+    for r in steps:
+        ratio = r["step"][0] / rl
+        ok = r["compiled"] or ratio <= 1.5
+        lines.append(f"| {r['name']}{' (wrapped with diagnosis)' if r['wrapped'] else ''} | {_fmt(r['step'])} | {ratio:.2f}x | "
+                     f"{'yes' if r['compiled'] else 'no'} | {'yes' if ok else '**no**'} |")
+    ns = [2, 4, 7, 10, 15, 20] if quick else list(range(2, 21, 2))
+    lin = linear_scaling(ns, 0.2 if quick else 0.5)
+    lines += ["", "Cost against n (synthetic chains, RL-PPFTC + RK4 closed loop, whole `simulate`):", "",
+              "| n | closed-loop step [us] | one ABA [us] |", "|---|---|---|"]
+    lines += [f"| {n} | {c:.1f} | {a:.2f} |" for n, c, a in lin["rows"]]
+    lines += ["", f"Straight-line fit: {lin['slope']:.2f} us per joint + {lin['intercept']:.1f} us, R^2 = {lin['r2']:.4f}, "
+              f"largest deviation from the line {100 * lin['max_rel_dev']:.1f} %."]
+    camp = campaign_overhead(2 if quick else 3)
+    lines += ["", "Campaign worker, one 2 s case (best of rounds) [ms]: where the time goes outside the simulation:", "",
+              "| case | validate | build (incl. plant URDF) | plant URDF alone | simulate | metrics | serialise | `sweep.run_case` whole | simulating |",
+              "|---|---|---|---|---|---|---|---|---|"]
+    for c in camp:
+        share = c["simulate"] / c["run_case"]
+        lines.append(f"| {c['case']} | {c['validate']:.1f} | {c['build']:.1f} | {c['plant_urdf']:.1f} | {c['simulate']:.1f} | "
+                     f"{c['metrics']:.1f} | {c['serialise']:.2f} ({c['bytes'] / 1024:.0f} kB) | {c['run_case']:.1f} | {100 * share:.0f} % |")
+    lines += ["", "(target: >= 90 % of a worker's time simulating; `run_case` does not write files, the sweep driver does.)"]
+    cs = cold_start(2 if quick else 3)
+    lines += ["", f"Cold start: `ppgeneric run scenarios/paper_2dof_nofault.toml --no-html` takes {cs['cold_best']:.2f} s (best; median "
+              f"{cs['cold_median']:.2f} s) for {cs['warm']:.2f} s of warm in-process simulation of its {cs['horizon']:g} s: "
+              f"**{cs['cold_best'] / cs['warm']:.2f}x** (target <= 1.6x). Load average at the end: {_load()}."]
+    return lines
 
 
 def plot_scaling(path: Path, curve: list[tuple[int, float, float]]) -> None:
