@@ -99,10 +99,16 @@ class FaultSchedule:
         self._cache_key = -1
         self._cache: list[tuple[int, Fault]] = []
         self._codes = np.zeros(self.n, dtype=np.int8)
+        self._lo, self._hi = 1.0, 0.0  # the cached interval [lo, hi) between two edges (empty: none yet)
 
     def _active(self, t: float) -> list[tuple[int, "Fault"]]:
         """(joint, fault) pairs active at ``t``, cached between fault edges."""
+        if self._lo <= t < self._hi:  # still between the same two edges: two float comparisons
+            return self._cache
         key = int(np.searchsorted(self._edges, t, side="right"))
+        e = self._edges
+        self._lo = float(e[key - 1]) if key > 0 else -np.inf
+        self._hi = float(e[key]) if key < len(e) else np.inf
         if key != self._cache_key:
             self._cache = [(i, f) for i in range(self.n) if (f := self.active_fault(i, t)) is not None]
             self._codes = np.zeros(self.n, dtype=np.int8)

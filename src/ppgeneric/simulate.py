@@ -280,7 +280,8 @@ def _loop_compiled(plant, controller, reference, sensor, meas, q, v, K, control_
                                                                       "applied_torque", "disturbance", "fault_mode"))
     D = np.empty((3 * BLOCK * n_sub, n))
     sub = np.arange(n_sub) * h
-    tel_fn = None if handed else controller.telemetry
+    plain = type(controller).telemetry is Controller.telemetry and "telemetry" not in vars(controller)
+    tel_fn = None if (handed or plain) else controller.telemetry  # the base class records nothing
     divergence = None
     k_done = 0
     for k in range(K):

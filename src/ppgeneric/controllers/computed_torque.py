@@ -3,10 +3,16 @@
 from __future__ import annotations
 
 import numpy as np
+import pinocchio as pin
 
 from ..model import Robot
 from ..reference import RefSample
-from .controller import Controller, State
+from .controller import Controller, NominalDynamics, State
+
+try:  # optional: the numpy expression is the reference
+    from ._ctc_kernels import desired_acceleration as _desired
+except ImportError:  # pragma: no cover - numba missing
+    _desired = None
 
 
 class ComputedTorque(Controller):
@@ -30,8 +36,14 @@ class ComputedTorque(Controller):
             raise ValueError(f"computed torque: omega must be > 0 rad/s, got {omega}")
         self.kp = omega**2
         self.kd = 2.0 * omega
+        self._a_star = np.zeros(self.n)
 
     def compute(self, t: float, state: State, ref: RefSample) -> np.ndarray:
+        dyn = self.dyn
+        if _desired is not None and dyn.flat and type(dyn) is NominalDynamics:
+            a_star = self._a_star
+            _desired(state.q, state.v, ref.q, ref.v, ref.a, self.kp, self.kd, a_star)
+            return pin.rnea(dyn.model, dyn.data, state.q, state.v, a_star)  # a new array
         e = self.dyn.error(state.q, ref.q)
         de = state.v - ref.v
         a_star = ref.a - self.kd * de - self.kp * e
