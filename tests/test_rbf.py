@@ -166,3 +166,22 @@ def test_controller_step_never_forms_an_r_by_r_matrix(two_link, backend):
     # and the weights did move (the step really ran the adaptation laws)
     assert np.linalg.norm(ctrl.W_U1) > 0 and np.linalg.norm(ctrl.W_U2) > 0
     assert np.all(ctrl.W_C1 < 0.5) and np.all(ctrl.W_A2 < 0.5)  # critics and actors decayed from 0.5
+
+
+def test_cached_halton_points_are_scipys(tmp_path, monkeypatch):
+    """The on-disk cache of the Halton points (cold start) returns exactly scipy's sequence, also when unwritable."""
+    from scipy.stats import qmc
+
+    from ppgeneric.rbf import halton_unit
+
+    monkeypatch.setenv("PPGENERIC_CACHE_DIR", str(tmp_path / "cache"))
+    want = qmc.Halton(d=5, scramble=True, seed=3).random(28)
+    first = halton_unit(28, 5, 3)  # computed and written
+    assert list((tmp_path / "cache").rglob("r28_d5_s3.npy"))
+    second = halton_unit(28, 5, 3)  # read back
+    np.testing.assert_array_equal(first, want)
+    np.testing.assert_array_equal(second, want)
+    blocker = tmp_path / "file"
+    blocker.write_text("not a folder")
+    monkeypatch.setenv("PPGENERIC_CACHE_DIR", str(blocker))
+    np.testing.assert_array_equal(halton_unit(28, 5, 3), want)

@@ -12,8 +12,47 @@ grow linearly with the number of joints ``n`` (a full grid over the stacked
 
 from __future__ import annotations
 
+import os
+from pathlib import Path
+
 import numpy as np
-from scipy.stats import qmc
+
+
+def _halton_cache_dir() -> Path:
+    base = os.environ.get("PPGENERIC_CACHE_DIR") or os.path.join(os.environ.get("XDG_CACHE_HOME") or os.path.expanduser("~/.cache"), "ppgeneric")
+    return Path(base) / "halton"
+
+
+def halton_unit(r: int, dim: int, seed: int) -> np.ndarray:
+    """``r`` points (r, dim) of scipy's seeded scrambled Halton sequence in ``[0, 1)^dim``.
+
+    ``scipy.stats`` takes most of a second to import; the points depend only on
+    ``(r, dim, seed)`` and scipy's version, so they are kept in a small cache
+    file per key (``$PPGENERIC_CACHE_DIR`` or ``~/.cache/ppgeneric/halton``),
+    written atomically the first time; where the cache cannot be written, they
+    are computed every time. ``tests/test_rbf.py`` checks the cached points are scipy's.
+    """
+    import scipy
+
+    path = _halton_cache_dir() / f"scipy-{scipy.__version__}" / f"r{r}_d{dim}_s{seed}.npy"
+    try:
+        pts = np.load(path)
+        if pts.shape == (r, dim):
+            return pts
+    except (OSError, ValueError):
+        pass
+    from scipy.stats import qmc
+
+    pts = qmc.Halton(d=dim, scramble=True, seed=seed).random(r)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+        with open(tmp, "wb") as f:
+            np.save(f, pts)
+        os.replace(tmp, path)
+    except OSError:
+        pass  # read-only home: no cache, same points
+    return pts
 
 
 def halton_centres(r: int, dim: int, low: float = -np.pi, high: float = np.pi, seed: int = 0) -> np.ndarray:
@@ -22,7 +61,7 @@ def halton_centres(r: int, dim: int, low: float = -np.pi, high: float = np.pi, s
         raise ValueError(f"need r >= 1 centres of dimension >= 1, got r={r}, dim={dim}")
     if not high > low:
         raise ValueError(f"centre box needs high > low, got [{low}, {high}]")
-    sample = qmc.Halton(d=dim, scramble=True, seed=seed).random(r)
+    sample = halton_unit(int(r), int(dim), seed)
     return low + (high - low) * sample
 
 
