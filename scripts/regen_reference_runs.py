@@ -5,7 +5,7 @@ controller on one scenario: the paper's two-link arm (faults moved into the
 window: joint 1 LOE from 0.1 s, joint 2 stuck at 2 N m from 0.2 s), the Panda
 (torque limits, friction, disturbances, joint 6 stuck from 0.15 s), plus a few
 extra cases: the semi-implicit Euler plant, measured state through the sensor
-model, and the Kinova (continuous joints, ``nq != nv``). Every recorded array
+model, runs without faults, and the Kinova (continuous joints, ``nq != nv``). Every recorded array
 (state, reference, torques, fault modes, the controller's telemetry) is kept
 at every ``STRIDE``-th sample and at the last one, in ``tests/data/reference_runs/<case>.npz``.
 
@@ -49,6 +49,9 @@ EXTRA = [
     ("2dof_substeps__rl_ppftc", "2dof", "rl_ppftc", {"simulation": {"substeps": 2}}),
     ("panda_sensors__rl_ppftc_fdi", "panda", "rl_ppftc_fdi",
      {"sensors": {"encoder_counts": 65536, "velocity_noise": 0.001, "delay_steps": 1, "seed": 4}}),
+    ("2dof_nofault__ctc", "2dof", "ctc", {"faults": []}),
+    ("panda_nofault__rl_ppftc", "panda", "rl_ppftc", {"faults": []}),
+    ("panda_nofault_euler__ctc", "panda", "ctc", {"faults": [], "simulation": {"integrator": "euler"}}),
     ("kinova__ctc", "kinova", "ctc", {}),
     ("kinova__rl_ppftc", "kinova", "rl_ppftc", {}),
 ]

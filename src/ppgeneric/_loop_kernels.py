@@ -126,3 +126,11 @@ def record(k, S, qd, rec_q, rec_v, rec_err, u, rec_u, rec_tau, D, j, rec_d):
         rec_u[k, i] = u[i]
         rec_tau[k, i] = S[TAU, i]
         rec_d[k, i] = D[3 * j, i]
+
+
+@njit(cache=True)
+def saturate_record(k, S, qd, u, lim, unlimited, rec_q, rec_v, rec_err, rec_u, rec_tau, D, j, rec_d):
+    """:func:`saturate` into the plant's torque row, then :func:`record` (no faults to apply in between)."""
+    ok = saturate(u, lim, unlimited, S[TAU])
+    record(k, S, qd, rec_q, rec_v, rec_err, u, rec_u, rec_tau, D, j, rec_d)
+    return ok

@@ -269,7 +269,7 @@ def _loop_compiled(plant, controller, reference, sensor, meas, q, v, K, control_
     Sq, Sv, Stau, Sqs, Sv2, Sv3, Sv4, Stot = (S[i] for i in (LK.Q, LK.V, LK.TAU, LK.QS, LK.V2, LK.V3, LK.V4, LK.TOT))
     ddq = data.ddq  # ABA's output, a live view into the plant's data
     aba = pin.aba
-    stage, saturate, record = LK.stage, LK.saturate, LK.record
+    stage, saturate, record, sat_record = LK.stage, LK.saturate, LK.record, LK.saturate_record
     finish = LK.rk4_finish if integrator == "rk4" else LK.euler_finish
     rk4 = integrator == "rk4"
     hh = 0.5 * h
@@ -303,12 +303,14 @@ def _loop_compiled(plant, controller, reference, sensor, meas, q, v, K, control_
         u = controller.compute(t, State(qm, vm), RefSample(qd, rvr[k], rar[k]))
         if u.__class__ is not np.ndarray or u.dtype != np.float64:
             u = np.asarray(u, dtype=float)
-        finite_u = saturate(u, lim, unlimited, Stau)
+        j0 = kb * n_sub
         if has_faults:
+            finite_u = saturate(u, lim, unlimited, Stau)
             faults.apply(t, Stau, out=Stau)
             rfm[k] = faults.mode_codes(t)
-        j0 = kb * n_sub
-        record(k, S, qd, rq, rv, rerr, u, ru, rtau, D, j0, rd)
+            record(k, S, qd, rq, rv, rerr, u, ru, rtau, D, j0, rd)
+        else:
+            finite_u = sat_record(k, S, qd, u, lim, unlimited, rq, rv, rerr, ru, rtau, D, j0, rd)
         if tel_fn is not None:
             tel = tel_fn()
             if tel:
