@@ -115,22 +115,23 @@ def saturate(u, lim, unlimited, tau):
 
 
 @njit(cache=True)
-def record(k, S, qd, rec_q, rec_v, rec_err, u, rec_u, rec_tau, D, j, rec_d):
-    """Row ``k`` of the recording: state, error ``q - q_d``, command, applied torque, disturbance."""
+def record(k, S, u, R, D, j):
+    """Sample ``k`` of the record block ``R`` (rows: q, v, q_ref, v_ref, a_ref, error, command, applied torque,
+    disturbance; q_ref, v_ref, a_ref are filled per block beforehand): the state, ``q - q_d``, ``u``, ``tau``, ``d``."""
     n = S.shape[1]
     for i in range(n):
         q = S[Q, i]
-        rec_q[k, i] = q
-        rec_v[k, i] = S[V, i]
-        rec_err[k, i] = q - qd[i]
-        rec_u[k, i] = u[i]
-        rec_tau[k, i] = S[TAU, i]
-        rec_d[k, i] = D[3 * j, i]
+        R[0, k, i] = q
+        R[1, k, i] = S[V, i]
+        R[5, k, i] = q - R[2, k, i]
+        R[6, k, i] = u[i]
+        R[7, k, i] = S[TAU, i]
+        R[8, k, i] = D[3 * j, i]
 
 
 @njit(cache=True)
-def saturate_record(k, S, qd, u, lim, unlimited, rec_q, rec_v, rec_err, rec_u, rec_tau, D, j, rec_d):
+def saturate_record(k, S, u, lim, unlimited, R, D, j):
     """:func:`saturate` into the plant's torque row, then :func:`record` (no faults to apply in between)."""
     ok = saturate(u, lim, unlimited, S[TAU])
-    record(k, S, qd, rec_q, rec_v, rec_err, u, rec_u, rec_tau, D, j, rec_d)
+    record(k, S, u, R, D, j)
     return ok

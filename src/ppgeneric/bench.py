@@ -194,14 +194,20 @@ def hand_loop(model: pin.Model, ref: SinusoidReference, q0: np.ndarray, v0: np.n
     return Q
 
 
+#: "cpu": time this process spent on a core (``time.process_time``), the figure that other jobs' load
+#: distorts least; "wall": elapsed time. Set by ``--clock``.
+CLOCK = "cpu"
+
+
 def _best(fs: dict[str, Callable[[], object]], rounds: int) -> dict[str, float]:
-    """Best wall time [s] of each callable over ``rounds`` interleaved rounds (robust to other jobs' load)."""
+    """Best time [s] of each callable over ``rounds`` interleaved rounds, on :data:`CLOCK`."""
+    clock = time.process_time if CLOCK == "cpu" else time.perf_counter
     best = {k: np.inf for k in fs}
     for _ in range(rounds):
         for k, f in fs.items():
-            t0 = time.perf_counter()
+            t0 = clock()
             f()
-            best[k] = min(best[k], time.perf_counter() - t0)
+            best[k] = min(best[k], clock() - t0)
     return best
 
 
@@ -359,10 +365,12 @@ def cold_start(rounds: int = 3) -> dict:
     walls = []
     with tempfile.TemporaryDirectory() as tmp:
         for _ in range(rounds):
-            t0 = time.perf_counter()
-            subprocess.run(cmd + ["run", str(path), "--no-html", "--out", str(Path(tmp) / "run")], check=True, capture_output=True,
-                           env={**os.environ, "PYTHONPATH": str(REPO / "src")})
-            walls.append(time.perf_counter() - t0)
+            r0, t0 = os.times(), time.perf_counter()
+            subprocess.run(cmd + ["run", str(path), "--no-html", "--out", str(Path(tmp) / "run")], check=True,
+                           capture_output=True, env={**os.environ, "PYTHONPATH": str(REPO / "src")})
+            wall, r1 = time.perf_counter() - t0, os.times()
+            cpu = (r1.children_user - r0.children_user) + (r1.children_system - r0.children_system)
+            walls.append(cpu if CLOCK == "cpu" else wall)
     return {"warm": warm, "cold_best": min(walls), "cold_median": float(np.median(walls)), "horizon": setup.horizon}
 
 
@@ -443,7 +451,8 @@ def issue13_section(quick: bool, repeat: int) -> list[str]:
     H = 2.0 if quick else 10.0
     lines = ["", "## Closed loop against a hand-written Pinocchio loop (issue 13)", "",
              f"Load average (1, 5, 15 min) when this section started: {_load()} on {os.cpu_count()} cores. "
-             "Best of interleaved rounds; ratios are robust to the machine's speed, absolute figures are not.", ""]
+             f"Times are {'CPU time of this process (time.process_time: one core, what other jobs steal least)' if CLOCK == 'cpu' else 'wall time'}, "
+             "best of interleaved rounds; ratios are robust to the machine's speed, absolute figures are not.", ""]
     lh = loop_vs_hand(H, 2 if quick else 3)
     lines += ["| loop (Panda, 7 joints, exact plant, 1 kHz ZOH, "
               f"{H:g} s) | hand loop [us/step] | `simulate` + CTC [us/step] | speed vs hand loop | target |", "|---|---|---|---|---|"]
@@ -510,6 +519,8 @@ def plot_scaling(path: Path, curve: list[tuple[int, float, float]]) -> None:
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
+    global CLOCK
+    CLOCK = getattr(args, "clock", "cpu") or "cpu"
     text, curve = run_benchmarks(quick=args.quick)
     print(text)
     if args.out:
@@ -524,8 +535,10 @@ def add_subparser(sub) -> None:
     p = sub.add_parser("bench", help="benchmark controller, plant and closed-loop steps against the bare Pinocchio calls")
     p.add_argument("--out", default=None, help="write the table as Markdown here (e.g. docs/benchmarks.md)")
     p.add_argument("--quick", action="store_true", help="fewer repetitions and shorter runs")
+    p.add_argument("--clock", choices=("cpu", "wall"), default="cpu",
+                   help="time the closed-loop comparisons on this process's CPU time (default; robust to other jobs) or wall time")
     p.set_defaults(func=cmd_bench)
 
 
 if __name__ == "__main__":  # pragma: no cover
-    sys.exit(cmd_bench(argparse.Namespace(quick="--quick" in sys.argv, out=None)))
+    sys.exit(cmd_bench(argparse.Namespace(quick="--quick" in sys.argv, out=None, clock="cpu")))

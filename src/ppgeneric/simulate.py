@@ -160,19 +160,17 @@ def simulate(
     K = int(round(horizon / control_dt))
     n_sub = int(substeps)
     h = control_dt / n_sub
-    rec = {
-        "t": np.arange(K) * control_dt,  # the same t = k dt as the loop's
-        "q": np.empty((K, nq)),
-        "v": np.empty((K, nv)),
-        "q_ref": np.empty((K, nq)),
-        "v_ref": np.empty((K, nv)),
-        "a_ref": np.empty((K, nv)),
-        "error": np.empty((K, nv)),
-        "commanded_torque": np.empty((K, nv)),
-        "applied_torque": np.empty((K, nv)),
-        "disturbance": np.empty((K, nv)),
-        "fault_mode": np.zeros((K, nv), dtype=np.int8),
-    }
+    # the float recordings of (K, nv) share one block (rows of it are contiguous (K, nv) arrays), so that
+    # the compiled loop records a sample with one kernel argument; q and q_ref have nq columns
+    packed = REC_KEYS if nq == nv else tuple(k for k in REC_KEYS if k not in ("q", "q_ref"))
+    block = np.empty((len(packed), K, nv))
+    rec = {"t": np.arange(K) * control_dt}  # the same t = k dt as the loop's
+    rec.update({key: block[i] for i, key in enumerate(packed)})
+    for key in REC_KEYS:
+        if key not in rec:
+            rec[key] = np.empty((K, nq))
+    rec["fault_mode"] = np.zeros((K, nv), dtype=np.int8)
+    rec = {key: rec[key] for key in ("t",) + REC_KEYS + ("fault_mode",)}
     plant.reset()
     meas = sensor or (lambda t, q, v: (q, v))
     qm, vm = meas(0.0, q, v)
@@ -181,7 +179,7 @@ def simulate(
     layout = controller.telemetry_layout()
     signals: dict[str, np.ndarray] = {}
     if layout is not None:
-        signals = {key: np.full((K,) + tuple(shape), np.nan) for key, shape in layout.items()}
+        signals = _telemetry_buffers(layout, K)
         controller.bind_telemetry(signals)
 
     bar = None
@@ -211,6 +209,27 @@ def simulate(
         controller_name=controller.name,
         **rec,
     )
+
+
+#: float recordings of the loop, in the order of the rows of the compiled loop's record block
+REC_KEYS = ("q", "v", "q_ref", "v_ref", "a_ref", "error", "commanded_torque", "applied_torque", "disturbance")
+
+
+def _telemetry_buffers(layout: dict[str, tuple[int, ...]], K: int) -> dict[str, np.ndarray]:
+    """NaN-filled ``(K, *shape)`` buffers per layout entry.
+
+    Entries of the same shape are consecutive rows of one ``(m, K, *shape)``
+    block, in layout order (each row a contiguous array), so that a compiled
+    controller can write a sample of all of them through one argument.
+    """
+    out: dict[str, np.ndarray] = {}
+    by_shape: dict[tuple[int, ...], list[str]] = {}
+    for key, shape in layout.items():
+        by_shape.setdefault(tuple(shape), []).append(key)
+    for shape, keys in by_shape.items():
+        block = np.full((len(keys), K) + shape, np.nan)
+        out.update({key: block[i] for i, key in enumerate(keys)})
+    return {key: out[key] for key in layout}
 
 
 _LK = None
@@ -276,8 +295,9 @@ def _loop_compiled(plant, controller, reference, sensor, meas, q, v, K, control_
     lim, unlimited = plant.torque_limit, plant._unlimited
     faults = plant.faults
     has_faults = bool(faults)
-    rq, rv, rqr, rvr, rar, rerr, ru, rtau, rd, rfm = (rec[k] for k in ("q", "v", "q_ref", "v_ref", "a_ref", "error", "commanded_torque",
-                                                                      "applied_torque", "disturbance", "fault_mode"))
+    rqr, rvr, rar, rfm = rec["q_ref"], rec["v_ref"], rec["a_ref"], rec["fault_mode"]
+    R = rec["q"].base  # the (9, K, n) record block, rows in the order of REC_KEYS
+    assert R is not None and R.shape[0] == len(REC_KEYS) and all(rec[k].base is R for k in REC_KEYS)
     D = np.empty((3 * BLOCK * n_sub, n))
     sub = np.arange(n_sub) * h
     plain = type(controller).telemetry is Controller.telemetry and "telemetry" not in vars(controller)
@@ -308,9 +328,9 @@ def _loop_compiled(plant, controller, reference, sensor, meas, q, v, K, control_
             finite_u = saturate(u, lim, unlimited, Stau)
             faults.apply(t, Stau, out=Stau)
             rfm[k] = faults.mode_codes(t)
-            record(k, S, qd, rq, rv, rerr, u, ru, rtau, D, j0, rd)
+            record(k, S, u, R, D, j0)
         else:
-            finite_u = sat_record(k, S, qd, u, lim, unlimited, rq, rv, rerr, ru, rtau, D, j0, rd)
+            finite_u = sat_record(k, S, u, lim, unlimited, R, D, j0)
         if tel_fn is not None:
             tel = tel_fn()
             if tel:

@@ -106,3 +106,22 @@ def identity(V, I, B):
         V[I[18], i] = 0.0
         B[0, i] = False
         B[1, i] = False
+
+
+@njit(cache=True)
+def record_packed(k, V, I, B, norms, T, wn):
+    """:func:`record` with the nine (K, n) signals as rows of one block ``T`` (z1, z2, alpha, envelope,
+    robust gain, index1, index2, xi_hat, clamped) and the weight norms ``wn`` (K, 6, n)."""
+    n = V.shape[1]
+    for i in range(n):
+        T[0, k, i] = V[I[10], i]
+        T[1, k, i] = V[I[11], i]
+        T[2, k, i] = V[I[12], i]
+        T[3, k, i] = V[I[13], i]
+        T[4, k, i] = V[I[14], i]
+        T[5, k, i] = V[I[15], i]
+        T[6, k, i] = V[I[16], i]
+        T[7, k, i] = V[I[8], i]
+        T[8, k, i] = 1.0 if B[0, i] else 0.0
+        for r in range(norms.shape[0]):
+            wn[k, r, i] = norms[r, i]

@@ -360,7 +360,10 @@ class RLPPFTC(Controller):
         _K.packed_adapt(V, B, self._I, P, F, W1, W2, O1, O2, self._norms)
         bufs = self._tel_bufs
         if bufs is not None:
-            _IO.record(self.telemetry_row, V, self._IO, B, self._norms, *bufs)
+            if self._tel_block is not None:
+                _IO.record_packed(self.telemetry_row, V, self._IO, B, self._norms, self._tel_block, bufs[-1])
+            else:
+                _IO.record(self.telemetry_row, V, self._IO, B, self._norms, *bufs)
         else:
             self._clamped_i8[:] = B[0]
         self._steps += 1
@@ -377,8 +380,18 @@ class RLPPFTC(Controller):
         n = self.n
         return {k: ((6, n) if k == "weight_norms" else (n,)) for k in self._TEL_KEYS}
 
+    _tel_block: np.ndarray | None = None
+
     def bind_telemetry(self, buffers: dict[str, np.ndarray] | None) -> None:
         self._tel_bufs = None if buffers is None else tuple(buffers[k] for k in self._TEL_KEYS)
+        self._tel_block = None
+        if buffers is not None:  # the nine (K, n) signals as rows of one block: one kernel argument
+            base = buffers["z1"].base
+            rows = self._TEL_KEYS[:-1]
+            if (isinstance(base, np.ndarray) and base.ndim == 3 and base.shape[0] == len(rows) and base.flags.c_contiguous
+                    and all(np.shares_memory(buffers[k], base) and buffers[k].ctypes.data == base[i].ctypes.data
+                            and buffers[k].shape == base[i].shape for i, k in enumerate(rows))):
+                self._tel_block = base
         if buffers is None:
             self._clamped_i8[:] = self._B[0]
 
