@@ -42,3 +42,40 @@ def test_compiled_diagnoser_matches_numpy(monkeypatch):
     for key in ("fdi_dead", "fdi_excited", "fdi_armed"):
         np.testing.assert_array_equal(a.signals[key], b.signals[key], err_msg=key)
     assert np.max(np.abs(a.q - b.q)) < 1e-10
+
+
+def _monitor_setup(name: str):
+    from ppgeneric.scenario import read_toml, scenario_from_dict
+
+    path = SCENARIO.parent / name
+    data = read_toml(path)
+    data["diagnosis"] = {}  # a monitoring-only diagnoser around the scenario's controller
+    if name.startswith("panda"):
+        data["faults"] = [{"joint": "panda_joint6", "mode": "stuck", "start": 1.0}]
+    return build(scenario_from_dict(data, path.parent.resolve(), name))
+
+
+def test_compiled_monitor_matches_numpy(monkeypatch):
+    """Monitor mode: on the Panda (torque limits) the diagnoser shares RL-PPFTC's M0, G0 and runs after it."""
+    for name in ("paper_2dof.toml", "panda_wrist_stuck.toml"):
+        runs = []
+        for compiled in (False, True):
+            if not compiled:
+                monkeypatch.setattr(diagnosis, "_DK", None)
+            setup = _monitor_setup(name)
+            runs.append(run_setup(setup, horizon=3.0))
+            monkeypatch.undo()
+            assert setup.controller.diagnoser._compiled is compiled
+            if compiled and name.startswith("panda"):
+                assert setup.controller._share and setup.controller.diagnoser.dyn is setup.controller.inner.dyn
+        a, b = runs
+        assert a.completed and b.completed
+        np.testing.assert_array_equal(a.q, b.q)  # a monitor does not change the run
+        da, db = a.controller_report["diagnosis"], b.controller_report["diagnosis"]
+        assert da["armed_at"] == db["armed_at"] is not None
+        assert [(d["joint"], d["t"]) for d in da["declarations"]] == [(d["joint"], d["t"]) for d in db["declarations"]]
+        for key in ("fdi_residual", "fdi_xi_hat", "fdi_offset"):
+            scale = 1.0 + np.max(np.abs(a.signals[key]))
+            assert np.max(np.abs(a.signals[key] - b.signals[key])) <= 1e-9 * scale, (name, key)
+        for key in ("fdi_dead", "fdi_excited", "fdi_armed"):
+            np.testing.assert_array_equal(a.signals[key], b.signals[key], err_msg=f"{name} {key}")

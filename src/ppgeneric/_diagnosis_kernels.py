@@ -108,3 +108,19 @@ def record(k, X, F, S, res, xi, off, dead, exc, armed):
         dead[k, i] = 1.0 if F[DEAD, i] else 0.0
         exc[k, i] = 1.0 if F[EXC, i] else 0.0
     armed[k] = S[0]
+
+
+@njit(cache=True)
+def update_record(X, F, S, G, M, C, g, v, t, clip, k, T, armed):
+    """:func:`update`, then sample ``k`` of the telemetry: ``T`` (5, K, n) rows residual, xi_hat, offset, dead,
+    excited, and ``armed`` (K,)."""
+    nnew = update(X, F, S, G, M, C, g, v, t, clip)
+    if k >= 0:
+        for i in range(X.shape[1]):
+            T[0, k, i] = X[RES, i]
+            T[1, k, i] = X[XI, i]
+            T[2, k, i] = X[OFF, i]
+            T[3, k, i] = 1.0 if F[DEAD, i] else 0.0
+            T[4, k, i] = 1.0 if F[EXC, i] else 0.0
+        armed[k] = S[0]
+    return nnew

@@ -267,36 +267,53 @@ class Diagnoser:
         self._steps += 1
         return self.estimate()
 
-    def advance(self, t: float, state: State, u_prev: np.ndarray) -> None:
-        """:meth:`update` without building the :class:`Estimate` (a monitor that only records)."""
-        if self._compiled:
-            self._update_compiled(t, state, u_prev, False)
-        else:
-            self.update(t, state, u_prev)
+    def advance(self, t: float, state: State, u_prev: np.ndarray, mass_gravity_fresh: bool = False, record_row: int = -1) -> bool:
+        """:meth:`update` without building the :class:`Estimate` (a monitor that only records).
 
-    def _update_compiled(self, t: float, state: State, u_prev: np.ndarray, estimate: bool = True) -> Estimate | None:
+        ``mass_gravity_fresh``: ``self.dyn.data`` already holds ``M0`` and ``G0`` at
+        ``state.q`` (a controller sharing this nominal dynamics computed them this
+        sample), so ``crba`` and the gravity are not evaluated again.
+        ``record_row``: also write the telemetry of this sample there (bound buffers);
+        returns whether it did (else call :meth:`record_telemetry`).
+        """
+        if self._compiled:
+            return bool(self._update_compiled(t, state, u_prev, False, mass_gravity_fresh, record_row))
+        self.update(t, state, u_prev)
+        return False
+
+    def _update_compiled(self, t: float, state: State, u_prev: np.ndarray, estimate: bool = True,
+                         mass_gravity_fresh: bool = False, record_row: int = -1) -> Estimate | bool | None:
         """:meth:`update` with the arithmetic in one kernel (the same operations, joint by joint)."""
         X, delay = self._X, self.gains.delay_steps
         if delay:
             self._commands.append(np.clip(np.asarray(u_prev, dtype=float), -self.torque_limit, self.torque_limit))
             if len(self._commands) <= delay:
-                return self.estimate() if estimate else None
+                return self.estimate() if estimate else False
             X[_DK.U] = self._commands.pop(0)
         else:
             X[_DK.U] = u_prev  # clipped in the kernel
         q, v = state.q, state.v
         m, d = self.dyn.model, self.dyn.data
         pin.computeCoriolisMatrix(m, d, q, v)
-        pin.computeGeneralizedGravity(m, d, q)
-        pin.crba(m, d, q)
-        new = _DK.update(X, self._F, self._S, self._G, d.M, d.C, d.g, np.asarray(v, dtype=float), float(t), not delay)
+        if not mass_gravity_fresh:
+            pin.computeGeneralizedGravity(m, d, q)
+            pin.crba(m, d, q)
+        T = self._tel_block
+        recorded = T is not None and record_row >= 0
+        if recorded:
+            new = _DK.update_record(X, self._F, self._S, self._G, d.M, d.C, d.g, np.asarray(v, dtype=float), float(t), not delay,
+                                    record_row, T, self._tel_bufs[5])
+        else:
+            new = _DK.update(X, self._F, self._S, self._G, d.M, d.C, d.g, np.asarray(v, dtype=float), float(t), not delay)
         if not self.armed and self._S[0]:
             self.armed, self.armed_at = True, float(self._S[3])
         if new:
             for i in np.flatnonzero(self._F[_DK.NEW]):
                 self._record_declaration(int(i), t)
         self._steps += 1
-        return self.estimate() if estimate else None
+        if new and recorded:  # a declaration changed the state after the kernel wrote the sample
+            self.record_telemetry(record_row)
+        return self.estimate() if estimate else recorded
 
     def _estimate_step(self, t: float) -> None:
         self._fit(t)
@@ -365,8 +382,17 @@ class Diagnoser:
             return None
         return {k: (() if k == "fdi_armed" else (self.n,)) for k in self.TELEMETRY_KEYS}
 
+    _tel_block: np.ndarray | None = None
+
     def bind_telemetry(self, buffers: dict[str, np.ndarray] | None) -> None:
         self._tel_bufs = None if buffers is None else tuple(buffers[k] for k in self.TELEMETRY_KEYS)
+        self._tel_block = None
+        if buffers is not None:  # the five per-joint signals as rows of one block: recorded by the update kernel
+            rows = self.TELEMETRY_KEYS[:5]
+            base = buffers[rows[0]].base
+            if (isinstance(base, np.ndarray) and base.ndim == 3 and base.shape[0] == len(rows) and base.flags.c_contiguous
+                    and all(buffers[k].ctypes.data == base[i].ctypes.data and buffers[k].shape == base[i].shape for i, k in enumerate(rows))):
+                self._tel_block = base
 
     def record_telemetry(self, row: int) -> None:
         """Write :meth:`telemetry` into row ``row`` of the bound buffers."""

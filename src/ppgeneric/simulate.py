@@ -218,18 +218,22 @@ REC_KEYS = ("q", "v", "q_ref", "v_ref", "a_ref", "error", "commanded_torque", "a
 def _telemetry_buffers(layout: dict[str, tuple[int, ...]], K: int) -> dict[str, np.ndarray]:
     """NaN-filled ``(K, *shape)`` buffers per layout entry.
 
-    Entries of the same shape are consecutive rows of one ``(m, K, *shape)``
-    block, in layout order (each row a contiguous array), so that a compiled
-    controller can write a sample of all of them through one argument.
+    Each run of consecutive entries of the same shape are the rows of one
+    ``(m, K, *shape)`` block, in layout order (each row a contiguous array), so
+    that a compiled controller can write a sample of all of them through one argument.
     """
     out: dict[str, np.ndarray] = {}
-    by_shape: dict[tuple[int, ...], list[str]] = {}
+    runs: list[tuple[tuple[int, ...], list[str]]] = []
     for key, shape in layout.items():
-        by_shape.setdefault(tuple(shape), []).append(key)
-    for shape, keys in by_shape.items():
+        shape = tuple(shape)
+        if runs and runs[-1][0] == shape:
+            runs[-1][1].append(key)
+        else:
+            runs.append((shape, [key]))
+    for shape, keys in runs:
         block = np.full((len(keys), K) + shape, np.nan)
         out.update({key: block[i] for i, key in enumerate(keys)})
-    return {key: out[key] for key in layout}
+    return out
 
 
 _LK = None

@@ -149,6 +149,7 @@ class Accommodated(Controller):
         self._dead = np.zeros(self.n, dtype=bool)
         self._swaps = []
         self._started = False
+        self._share = False
 
     def _repartition(self, t: float, dead: np.ndarray) -> None:
         self._dead = dead.copy()
@@ -160,9 +161,6 @@ class Accommodated(Controller):
 
     def compute(self, t: float, state: State, ref: RefSample) -> np.ndarray:
         if not self.accommodate:  # a monitor: the diagnosis is recorded, not used
-            if self._started:
-                self.diagnoser.advance(t, state, self._u_prev)
-            self._started = True
             return self._monitor(t, state, ref)
         if self._started:
             est = self.diagnoser.update(t, state, self._u_prev)
@@ -195,14 +193,44 @@ class Accommodated(Controller):
             self._tel = tel
         return u
 
+    def _shares_mass_gravity(self) -> bool:
+        """True when the inner controller's step leaves ``M0(q)`` and ``G0(q)`` of the measured ``q`` in its data.
+
+        RL-PPFTC's compiled step with the braking limit evaluates both (``crba``,
+        gravity) before its RNEA, which changes neither; the monitoring diagnoser
+        then shares that nominal dynamics and evaluates only the Coriolis matrix.
+        """
+        from .controller import NominalDynamics
+        from .rl_ppftc import RLPPFTC
+
+        inner = self.inner
+        return (isinstance(inner, RLPPFTC) and inner.backend == "numba" and inner._brake and type(inner.dyn) is NominalDynamics
+                and inner.dyn.flat and getattr(self.diagnoser, "_compiled", False) and inner.dyn.model is self.diagnoser.dyn.model)
+
     def _monitor(self, t: float, state: State, ref: RefSample) -> np.ndarray:
-        """The inner controller's command unchanged, the diagnosis recorded beside it."""
+        """The inner controller's command unchanged, the diagnosis recorded beside it.
+
+        The diagnoser's update at ``t`` uses the state at ``t`` and the previous
+        command only, so it may run after the inner step (and then reuse its ``M0``, ``G0``).
+        """
+        row = self.telemetry_row if self._bound else -1
+        recorded = False
+        if not self._started:
+            self._share = self._shares_mass_gravity()
+            if self._share:
+                self.diagnoser.dyn = self.inner.dyn
+        elif not self._share:
+            recorded = self.diagnoser.advance(t, state, self._u_prev, record_row=row)
         self.inner.telemetry_row = self.telemetry_row
         u = np.array(self.inner.compute(t, state, ref), dtype=float)
+        if self._started and self._share:
+            recorded = self.diagnoser.advance(t, state, self._u_prev, mass_gravity_fresh=True, record_row=row)
+        self._started = True
         self.diagnoser.command_issued(t, u)
         self._u_prev = u
         if self._bound:
-            self.diagnoser.record_telemetry(self.telemetry_row)
+            if not recorded:
+                self.diagnoser.record_telemetry(self.telemetry_row)
         else:
             tel = dict(self.inner.telemetry())
             tel.update(self.diagnoser.telemetry())

@@ -276,6 +276,8 @@ class RLPPFTC(Controller):
                             g.command_filter > 0, not tan], dtype=np.int64)
         self._IO = np.array([R[k] for k in _IO.IO_ROWS], dtype=np.int64)
         self._transform_kind = "tan" if tan else ("funnel" if isinstance(tr, ExponentialFunnel) else "identity")
+        self._brake = bool(self._F[5])
+        self._live_of = None
         self._clamped_i8 = np.zeros(n, dtype=np.int8)
         self._rows = {k: V[R[k]] for k in _K.ROWS}
         self._c1, self._c2 = self.feat1.centres, self.feat2.centres
@@ -310,18 +312,22 @@ class RLPPFTC(Controller):
         q, v = state.q, state.v
         e = rows["e"]
         model, data = dyn.model, dyn.data
+        if dyn is not self._live_of:  # views of Pinocchio's outputs in this dynamics' data (stable while it lives)
+            self._live_of, self._live = dyn, (data.g, data.M, data.tau)
+        live_g, live_M, live_tau = self._live
+        brake = self._brake
         if dyn.flat:  # inputs straight from the state, the reference and Pinocchio's live data
-            if F[5]:  # braking limit needs the nominal G0 and diag(M0)
+            if brake:  # braking limit needs the nominal G0 and diag(M0)
                 pin.computeGeneralizedGravity(model, data, q)
                 pin.crba(model, data, q)
-            _IO.load(V, self._IO, q, v, ref.q, ref.v, data.g, data.M, F[5] != 0)
+            _IO.load(V, self._IO, q, v, ref.q, ref.v, live_g, live_M, brake)
         else:
             e[:] = dyn.error(q, ref.q)
             rows["v"][:] = v
             rows["vd"][:] = ref.v
             rows["qd_t"][:] = dyn.tangent(ref.q)
             rows["q_t"][:] = dyn.tangent(q)
-            if F[5]:
+            if brake:
                 rows["gravity"][:] = dyn.gravity(q)
                 rows["m_diag"][:] = dyn.mass_diagonal(q)
         if self._steps == 0:
@@ -349,7 +355,7 @@ class RLPPFTC(Controller):
             self._track_envelope(t, e, rows["bound"], B[1])
         if type(dyn) is NominalDynamics:
             pin.rnea(model, data, q, v, rows["w"])
-            saturated = _IO.finish(V, B, self._IO, data.tau)
+            saturated = _IO.finish(V, B, self._IO, live_tau)
         else:  # e.g. the partitioned dynamics of a dead joint (accommodation)
             rows["u"][:] = dyn.inverse_dynamics(q, v, rows["w"])
             saturated = _K.finish_torque(V, B)
