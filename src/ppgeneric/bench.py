@@ -232,28 +232,56 @@ def loop_vs_hand(horizon: float = 10.0, rounds: int = 3) -> dict:
     return out
 
 
-def controller_steps(repeat: int) -> list[dict]:
-    """Every registered controller's step on the Panda (``panda_nofault``'s settings), and whether it is compiled."""
+def _compiled(c) -> bool:
+    """Whether a controller's arithmetic runs in numba kernels (a wrapper: its inner controller and diagnoser)."""
+    from .controllers.computed_torque import ComputedTorque as _CTC
+    from .controllers.computed_torque import _desired
+
+    if getattr(c, "inner", None) is not None:  # the wrapper's own accommodation logic is numpy
+        return False
+    if isinstance(c, _CTC):
+        return _desired is not None and c.dyn.flat
+    return getattr(c, "backend", "numpy") == "numba"
+
+
+def controller_steps(horizon: float = 1.0) -> list[dict]:
+    """Every registered controller's ``compute`` [us per call] inside a closed-loop run of ``panda_nofault``.
+
+    Each controller runs with its registry defaults (the scenario's controller table
+    replaced by ``kind`` alone), the call timed on :data:`CLOCK` around ``compute``.
+    """
+    from .api import run_setup
     from .controllers.registry import REGISTRY
-    from .scenario import build, load_scenario, read_toml, scenario_from_dict
+    from .scenario import build, read_toml, scenario_from_dict
 
     path = REPO / "scenarios" / "panda_nofault.toml"
     base = read_toml(path)
-    setup = build(load_scenario(path))
-    r0 = setup.reference.sample(0.0)
-    st = State(setup.q0, r0.v.copy())
-    rs = setup.reference.sample(0.5)
+    clock = time.process_time if CLOCK == "cpu" else time.perf_counter
     rows = []
     for name in sorted(REGISTRY):
-        data = {**base, "controller": {"kind": name}}
-        sc = scenario_from_dict(data, path.parent.resolve(), name)
-        c = build(sc, robot=setup.robot).controller
-        c.reset(0.0, st, 1e-3)
-        c.compute(0.0, st, r0)
-        inner = getattr(c, "inner", c)
-        compiled = getattr(inner, "backend", "numpy") == "numba"
-        rows.append({"name": name, "step": timeit(lambda: c.compute(0.5, st, rs), repeat),
-                     "compiled": compiled, "wrapped": inner is not c})
+        sc = scenario_from_dict({**base, "controller": {"kind": name}}, path.parent.resolve(), name)
+        setup = build(sc)
+        c = setup.controller
+        run_setup(setup, horizon=0.05)
+        spent = [0.0, 0]
+        compute = c.compute
+
+        def timed(t, state, ref, _f=compute, _s=spent):
+            t0 = clock()
+            u = _f(t, state, ref)
+            _s[0] += clock() - t0
+            _s[1] += 1
+            return u
+
+        c.compute = timed
+        best = np.inf
+        for _ in range(2):
+            spent[0], spent[1] = 0.0, 0
+            res = run_setup(setup, horizon=horizon)
+            best = min(best, spent[0] / max(spent[1], 1) * 1e6)
+        del c.compute
+        rows.append({"name": name, "step": best, "compiled": _compiled(c), "wrapped": hasattr(c, "inner"),
+                     "completed": res.completed})
     return rows
 
 
@@ -467,14 +495,16 @@ def issue13_section(quick: bool, repeat: int) -> list[str]:
         target = "<= 33 us, >= 30x" if k == "rl_ppftc" else ("<= 1.3x" if k == "rl_ppftc+diagnosis" else "")
         lines.append(f"| {k} | {r['us_per_step']:.1f} | {r['realtime']:.1f}x | {r['us_per_step'] / base['us_per_step']:.2f}x | {target} |")
     lines.append(f"| (hand RK4 loop, same machine, same moment) | {lh['rk4']['hand']:.1f} | {1e3 / lh['rk4']['hand']:.1f}x | | |")
-    steps = controller_steps(max(300, repeat // 2))
-    rl = next(r["step"][0] for r in steps if r["name"] == "rl_ppftc")
-    lines += ["", "Every registered controller's step on the Panda (`panda_nofault` settings, one `compute` call):", "",
+    steps = controller_steps(0.5 if quick else 1.0)
+    rl = next(r["step"] for r in steps if r["name"] == "rl_ppftc")
+    lines += ["", "Every registered controller's step on the Panda: `compute` timed inside a closed-loop run of `panda_nofault` "
+              "with the controller's registry defaults:", "",
               "| controller | step [us] | vs RL-PPFTC step | compiled path | within target (compiled or <= 1.5x) |", "|---|---|---|---|---|"]
     for r in steps:
-        ratio = r["step"][0] / rl
+        ratio = r["step"] / rl
         ok = r["compiled"] or ratio <= 1.5
-        lines.append(f"| {r['name']}{' (wrapped with diagnosis)' if r['wrapped'] else ''} | {_fmt(r['step'])} | {ratio:.2f}x | "
+        note = (" (wrapped with diagnosis)" if r["wrapped"] else "") + ("" if r["completed"] else " (run diverged)")
+        lines.append(f"| {r['name']}{note} | {r['step']:.1f} | {ratio:.2f}x | "
                      f"{'yes' if r['compiled'] else 'no'} | {'yes' if ok else '**no**'} |")
     ns = [2, 4, 7, 10, 15, 20] if quick else list(range(2, 21, 2))
     lin = linear_scaling(ns, 0.2 if quick else 0.5)
