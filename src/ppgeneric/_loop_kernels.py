@@ -37,6 +37,12 @@ def _total(S, D, j, vrow, friction, cv):
 
 
 @njit(cache=True)
+def stage_p(S, ddq, D, j, k, P):
+    """:func:`stage` with its scalars packed: ``P = [h, dt, friction (0/1), coulomb velocity]``."""
+    stage(S, ddq, D, j, k, P[0], P[1], P[2] != 0.0, P[3])
+
+
+@njit(cache=True)
 def stage(S, ddq, D, j, k, h, dt, friction, cv):
     """Prepare ABA call ``k`` (0-3) of an RK4 step from the previous one's result ``ddq``.
 
@@ -130,8 +136,10 @@ def record(k, S, u, R, D, j):
 
 
 @njit(cache=True)
-def saturate_record(k, S, u, lim, unlimited, R, D, j):
-    """:func:`saturate` into the plant's torque row, then :func:`record` (no faults to apply in between)."""
+def saturate_record(k, S, u, lim, unlimited, R, D, j, P):
+    """:func:`saturate` into the plant's torque row, :func:`record` (no faults to apply in between), then
+    stage 0 of the first plant step (``P`` as in :func:`stage_p`)."""
     ok = saturate(u, lim, unlimited, S[TAU])
     record(k, S, u, R, D, j)
+    stage(S, S[TAU], D, j, 0, P[0], P[1], P[2] != 0.0, P[3])
     return ok

@@ -292,10 +292,11 @@ def _loop_compiled(plant, controller, reference, sensor, meas, q, v, K, control_
     Sq, Sv, Stau, Sqs, Sv2, Sv3, Sv4, Stot = (S[i] for i in (LK.Q, LK.V, LK.TAU, LK.QS, LK.V2, LK.V3, LK.V4, LK.TOT))
     ddq = data.ddq  # ABA's output, a live view into the plant's data
     aba = pin.aba
-    stage, saturate, record, sat_record = LK.stage, LK.saturate, LK.record, LK.saturate_record
+    stage, saturate, record, sat_record = LK.stage_p, LK.saturate, LK.record, LK.saturate_record
     finish = LK.rk4_finish if integrator == "rk4" else LK.euler_finish
     rk4 = integrator == "rk4"
     hh = 0.5 * h
+    P = np.array([hh, h, float(friction), cv])
     lim, unlimited = plant.torque_limit, plant._unlimited
     faults = plant.faults
     has_faults = bool(faults)
@@ -333,8 +334,8 @@ def _loop_compiled(plant, controller, reference, sensor, meas, q, v, K, control_
             faults.apply(t, Stau, out=Stau)
             rfm[k] = faults.mode_codes(t)
             record(k, S, u, R, D, j0)
-        else:
-            finite_u = sat_record(k, S, u, lim, unlimited, R, D, j0)
+        else:  # also prepares the first ABA call of the step
+            finite_u = sat_record(k, S, u, lim, unlimited, R, D, j0, P)
         if tel_fn is not None:
             tel = tel_fn()
             if tel:
@@ -350,18 +351,16 @@ def _loop_compiled(plant, controller, reference, sensor, meas, q, v, K, control_
             if s:
                 Stau[:] = plant.actuate(t + s * h, u)
             j = j0 + s
+            if s or has_faults:
+                stage(S, ddq, D, j, 0, P)
+            aba(model, data, Sq, Sv, Stot)
             if rk4:
-                stage(S, ddq, D, j, 0, hh, h, friction, cv)
-                aba(model, data, Sq, Sv, Stot)
-                stage(S, ddq, D, j, 1, hh, h, friction, cv)
+                stage(S, ddq, D, j, 1, P)
                 aba(model, data, Sqs, Sv2, Stot)
-                stage(S, ddq, D, j, 2, hh, h, friction, cv)
+                stage(S, ddq, D, j, 2, P)
                 aba(model, data, Sqs, Sv3, Stot)
-                stage(S, ddq, D, j, 3, hh, h, friction, cv)
+                stage(S, ddq, D, j, 3, P)
                 aba(model, data, Sqs, Sv4, Stot)
-            else:
-                stage(S, ddq, D, j, 0, hh, h, friction, cv)
-                aba(model, data, Sq, Sv, Stot)
             ok = finish(S, ddq, h, max_speed)
         if not ok:
             divergence = _divergence_of(t + control_dt, Sq, Sv, max_speed, names)
