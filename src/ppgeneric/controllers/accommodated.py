@@ -150,9 +150,13 @@ class Accommodated(Controller):
         self._swaps = []
         self._started = False
         self._share = False
+        self._any_dead = False
+
+    _any_dead = False
 
     def _repartition(self, t: float, dead: np.ndarray) -> None:
         self._dead = dead.copy()
+        self._any_dead = bool(np.any(dead))
         if np.any(dead):
             self.inner.dyn = PartitionedDynamics(self.robot, dead)
         else:
@@ -170,9 +174,9 @@ class Accommodated(Controller):
         dead = est.dead
         if self.accommodate:
             xi = np.where(dead, 1.0, np.clip(est.xi_hat, self.xi_min, 1.0))
-            if not np.array_equal(dead, self._dead):
+            if dead.tobytes() != self._dead.tobytes():  # np.array_equal, without its overhead per sample
                 self._repartition(t, dead)
-            if np.any(dead):
+            if self._any_dead:
                 self.inner.dyn.set_passive_torque(self.diagnoser.passive_torque())
             self.inner.set_effectiveness(xi)
         self.inner.telemetry_row = self.telemetry_row
