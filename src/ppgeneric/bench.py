@@ -46,15 +46,25 @@ from .synthetic import write_chain_urdf
 REPO = Path(__file__).resolve().parents[2]
 
 
+#: "cpu": time this process spent on a core (``time.process_time``), the figure that other jobs' load
+#: distorts least; "wall": elapsed time. Set by ``--clock``.
+CLOCK = "cpu"
+
+
+def _clock() -> Callable[[], float]:
+    return time.process_time if CLOCK == "cpu" else time.perf_counter
+
+
 def timeit(f: Callable[[], object], repeat: int = 2000, rounds: int = 7) -> tuple[float, float]:
-    """Median and interquartile range of the time of one call [us], over ``rounds`` batches."""
+    """Median and interquartile range of the time of one call [us], over ``rounds`` batches, on :data:`CLOCK`."""
     f()
     per = []
+    clock = _clock()
     for _ in range(rounds):
-        t0 = time.perf_counter()
+        t0 = clock()
         for _ in range(repeat):
             f()
-        per.append((time.perf_counter() - t0) / repeat * 1e6)
+        per.append((clock() - t0) / repeat * 1e6)
     q1, med, q3 = np.percentile(per, [25, 50, 75])
     return float(med), float(q3 - q1)
 
@@ -91,11 +101,12 @@ def bench_robot(name: str, robot: Robot, repeat: int) -> dict:
     # full closed-loop step: a short run, divided by its steps
     steps = max(repeat, 500)
     runs = []
+    clock = _clock()
     for _ in range(5):
         c = RLPPFTC(robot)
-        t0 = time.perf_counter()
+        t0 = clock()
         res = simulate(plant, c, ref, ref.sample(0.0).q, ref.sample(0.0).v, steps * 1e-3)
-        runs.append((time.perf_counter() - t0) / steps * 1e6)
+        runs.append((clock() - t0) / steps * 1e6)
         if res.divergence is not None:
             out["note"] = f"the closed-loop run diverged ({res.divergence}); its step time covers {len(res.t)} of {steps} steps"
     q1, med, q3 = np.percentile(runs, [25, 50, 75])
@@ -111,9 +122,11 @@ def realtime_factor(scenario: str, horizon: float | None = None) -> tuple[float,
     sc = load_scenario(scenario)
     setup = build(sc)
     h = horizon or setup.horizon
-    t0 = time.perf_counter()
+    run_setup(setup, horizon=0.05)  # kernels loaded
+    clock = _clock()
+    t0 = clock()
     run_setup(setup, horizon=h)
-    return h / (time.perf_counter() - t0), h
+    return h / (clock() - t0), h
 
 
 def peak_memory(horizon: float = 20.0) -> dict:
@@ -194,14 +207,9 @@ def hand_loop(model: pin.Model, ref: SinusoidReference, q0: np.ndarray, v0: np.n
     return Q
 
 
-#: "cpu": time this process spent on a core (``time.process_time``), the figure that other jobs' load
-#: distorts least; "wall": elapsed time. Set by ``--clock``.
-CLOCK = "cpu"
-
-
 def _best(fs: dict[str, Callable[[], object]], rounds: int) -> dict[str, float]:
     """Best time [s] of each callable over ``rounds`` interleaved rounds, on :data:`CLOCK`."""
-    clock = time.process_time if CLOCK == "cpu" else time.perf_counter
+    clock = _clock()
     best = {k: np.inf for k in fs}
     for _ in range(rounds):
         for k, f in fs.items():
@@ -256,7 +264,7 @@ def controller_steps(horizon: float = 1.0) -> list[dict]:
 
     path = REPO / "scenarios" / "panda_nofault.toml"
     base = read_toml(path)
-    clock = time.process_time if CLOCK == "cpu" else time.perf_counter
+    clock = _clock()
     rows = []
     for name in sorted(REGISTRY):
         sc = scenario_from_dict({**base, "controller": {"kind": name}}, path.parent.resolve(), name)
@@ -354,25 +362,30 @@ def campaign_overhead(rounds: int = 3) -> list[dict]:
         robot = _cached_robot(sc)
         run_setup(build(sc, robot=robot), horizon=0.05)
         t = {k: np.inf for k in ("validate", "build", "plant_urdf", "simulate", "metrics", "serialise", "run_case")}
+        clock = _clock()
+        share = 0.0
         for _ in range(rounds):
-            t0 = time.perf_counter()
+            t0 = clock()
             sc = scenario_from_dict(data, base_dir, fname)
-            t1 = time.perf_counter()
+            t1 = clock()
             setup = build(sc, robot=_cached_robot(sc))
-            t2 = time.perf_counter()
+            t2 = clock()
             build_true_model(setup.robot, build_perturbation(sc, setup.robot))
-            t3 = time.perf_counter()
+            t3 = clock()
             res = run_setup(setup)
-            t4 = time.perf_counter()
+            t4 = clock()
             metrics = compute_metrics(res, setup.steady_from)
-            t5 = time.perf_counter()
+            t5 = clock()
             blob = pickle.dumps({"metrics": metrics}) + json.dumps(metrics, default=str).encode()
-            t6 = time.perf_counter()
+            t6 = clock()
             rec = run_case({"id": "bench", "scenario": data, "base_dir": base_dir, "success_bound": 0.05})
-            t7 = time.perf_counter()
+            t7 = clock()
+            # the worker's own phases of this round (validate, build, simulate, metrics, serialise)
+            share = max(share, (t4 - t3) / ((t2 - t0) + (t4 - t3) + (t6 - t4)))
             for k, dt in zip(t, (t1 - t0, t2 - t1, t3 - t2, t4 - t3, t5 - t4, t6 - t5, t7 - t6)):
                 t[k] = min(t[k], dt)
         t = {k: v * 1e3 for k, v in t.items()}
+        t["share"] = share
         t["bytes"] = len(blob)
         t["status"] = rec["status"]
         out.append({"case": fname, **t})
@@ -390,7 +403,7 @@ def cold_start(rounds: int = 3) -> dict:
     warm = _best({"warm": lambda: run_setup(setup)}, 2)["warm"]
     exe = Path(sys.executable).with_name("ppgeneric")
     cmd = [str(exe)] if exe.exists() else [sys.executable, "-m", "ppgeneric.cli"]
-    walls = []
+    walls, elapsed = [], []
     with tempfile.TemporaryDirectory() as tmp:
         for _ in range(rounds):
             r0, t0 = os.times(), time.perf_counter()
@@ -399,7 +412,9 @@ def cold_start(rounds: int = 3) -> dict:
             wall, r1 = time.perf_counter() - t0, os.times()
             cpu = (r1.children_user - r0.children_user) + (r1.children_system - r0.children_system)
             walls.append(cpu if CLOCK == "cpu" else wall)
-    return {"warm": warm, "cold_best": min(walls), "cold_median": float(np.median(walls)), "horizon": setup.horizon}
+            elapsed.append(wall)
+    return {"warm": warm, "cold_best": min(walls), "cold_median": float(np.median(walls)), "horizon": setup.horizon,
+            "wall_best": min(elapsed)}
 
 
 def machine() -> str:
@@ -432,7 +447,9 @@ def run_benchmarks(quick: bool = False) -> tuple[str, list[tuple[int, float, flo
         robots.append(("chain20", load_urdf_quiet(write_chain_urdf(Path(tmp) / "chain20.urdf", 20))))
         rows = [bench_robot(name, r, repeat) for name, r in robots]
     lines = [
-        f"Measured at commit `{commit()}` on {machine()}; medians ± interquartile range over batches of {repeat} calls, in microseconds.",
+        f"Measured at commit `{commit()}` on {machine()}; medians ± interquartile range over batches of {repeat} calls, in microseconds "
+        f"of {'CPU time of this process (`--clock cpu`: one core, what other jobs on a loaded machine distort least)' if CLOCK == 'cpu' else 'wall time'}; "
+        f"load average at the start {_load()}.",
         "Ratios are to the bare Pinocchio calls of the same step, timed in the same process.",
         "",
         "| robot | n | bare M+C+G | bare ABA | RL-PPFTC step | ratio to M+C+G | CTC step | plant RK4 step | ratio to 4 ABA | plant Euler | closed loop (RL-PPFTC + RK4) |",
@@ -448,7 +465,8 @@ def run_benchmarks(quick: bool = False) -> tuple[str, list[tuple[int, float, flo
     if notes:
         lines += ["", "Notes (a diverged closed-loop run stops early, so its per-step figure is not comparable):"] + notes
     rt_paper, h1 = realtime_factor(REPO / "scenarios" / "paper_2dof.toml", 4.0 if quick else None)
-    lines += ["", f"- Paper scenario (two-link, RL-PPFTC, RK4, 1 kHz), {h1:g} s simulated: **{rt_paper:.1f}x real time**."]
+    per = "CPU second" if CLOCK == "cpu" else "wall second"
+    lines += ["", f"- Paper scenario (two-link, RL-PPFTC, RK4, 1 kHz), {h1:g} s simulated: **{rt_paper:.1f}x real time** (simulated seconds per {per})."]
     panda = sorted((REPO / "scenarios").glob("panda_nofault*.toml")) or sorted((REPO / "scenarios").glob("panda*.toml"))
     panda = [p for p in panda if "campaign" not in p.name]
     if panda:
@@ -518,14 +536,41 @@ def issue13_section(quick: bool, repeat: int) -> list[str]:
               "| case | validate | build (incl. plant URDF) | plant URDF alone | simulate | metrics | serialise | `sweep.run_case` whole | simulating |",
               "|---|---|---|---|---|---|---|---|---|"]
     for c in camp:
-        share = c["simulate"] / c["run_case"]
+        share = c["share"]
         lines.append(f"| {c['case']} | {c['validate']:.1f} | {c['build']:.1f} | {c['plant_urdf']:.1f} | {c['simulate']:.1f} | "
                      f"{c['metrics']:.1f} | {c['serialise']:.2f} ({c['bytes'] / 1024:.0f} kB) | {c['run_case']:.1f} | {100 * share:.0f} % |")
-    lines += ["", "(target: >= 90 % of a worker's time simulating; `run_case` does not write files, the sweep driver does.)"]
+    lines += ["", "(target: >= 90 % of a worker's time simulating: the share is simulate / (validate + build + simulate + metrics + "
+              "serialise) within one round, best round; the plant URDF column is a second, separate build of the perturbed model, "
+              "inside `build` in a real case; `run_case` does not write files, the sweep driver does.)"]
     cs = cold_start(2 if quick else 3)
     lines += ["", f"Cold start: `ppgeneric run scenarios/paper_2dof_nofault.toml --no-html` takes {cs['cold_best']:.2f} s (best; median "
               f"{cs['cold_median']:.2f} s) for {cs['warm']:.2f} s of warm in-process simulation of its {cs['horizon']:g} s: "
-              f"**{cs['cold_best'] / cs['warm']:.2f}x** (target <= 1.6x). Load average at the end: {_load()}."]
+              f"**{cs['cold_best'] / cs['warm']:.2f}x** (target <= 1.6x); wall time of the command {cs['wall_best']:.2f} s. "
+              f"Load average at the end: {_load()}."]
+    # every target of issue 13 against what was measured above
+    rl_us = base["us_per_step"]
+    diag = rt["rl_ppftc+diagnosis"]["us_per_step"] / rl_us
+    worst = max((r for r in steps if not r["compiled"]), key=lambda r: r["step"], default=None)
+    sim_share = min(c["share"] for c in camp)
+
+    def verdict(ok: bool, miss: str) -> str:
+        return "met" if ok else f"**missed**: {miss}"
+
+    rk, eu = lh["rk4"]["hand"] / lh["rk4"]["simulate"], lh["euler"]["hand"] / lh["euler"]["simulate"]
+    cold = cs["cold_best"] / cs["warm"]
+    worst_ratio = worst["step"] / rl if worst else 0.0
+    lines += ["", "| target (issue 13) | measured here | verdict |", "|---|---|---|",
+              f"| CTC `simulate` >= 1.5x the hand loop's speed (RK4) | {rk:.2f}x | {verdict(rk >= 1.5, f'{1.5 / rk:.2f}x too slow')} |",
+              f"| Euler plant >= 1.5x the hand Euler loop | {eu:.2f}x | {verdict(eu >= 1.5, f'{1.5 / eu:.2f}x too slow')} |",
+              f"| RL-PPFTC on panda_nofault <= 33 us per step (>= 30x real time) | {rl_us:.1f} us ({1e3 / rl_us:.1f}x); hand loop here "
+              f"{lh['rk4']['hand']:.1f} us (issue's machine: 32 us) | {verdict(rl_us <= 33.0, f'{rl_us / 33.0:.2f}x over')} |",
+              f"| RL-PPFTC + diagnosis <= 1.3x RL-PPFTC | {diag:.2f}x | {verdict(diag <= 1.3, f'{diag / 1.3:.2f}x over')} |",
+              f"| every controller compiled or <= 1.5x an RL-PPFTC step | worst uncompiled: "
+              f"{worst['name'] if worst else '-'} {worst_ratio:.2f}x | {verdict(worst_ratio <= 1.5, 'the diagnosis wrappers (their accommodation logic is numpy, and the diagnoser adds its own Pinocchio calls)')} |",
+              f"| cold start <= 1.6x the warm simulation | {cold:.2f}x | {verdict(cold <= 1.6, 'imports (yourdfpy pulls trimesh and scipy), numba loading its cached kernels, writing CSV and plots')} |",
+              f"| campaign worker >= 90 % simulating (2 s cases) | {100 * sim_share:.0f} % (lowest case) | {verdict(sim_share >= 0.9, 'building the perturbed plant (URDF document round trip) and the scenario')} |",
+              f"| cost linear in n, 2..20 | R^2 = {lin['r2']:.4f}, {100 * lin['max_rel_dev']:.1f} % off the line | "
+              f"{verdict(lin['r2'] >= 0.99, 'not a straight line')} |"]
     return lines
 
 
