@@ -172,16 +172,22 @@ def test_cached_halton_points_are_scipys(tmp_path, monkeypatch):
     """The on-disk cache of the Halton points (cold start) returns exactly scipy's sequence, also when unwritable."""
     from scipy.stats import qmc
 
+    from ppgeneric import rbf
     from ppgeneric.rbf import halton_unit
 
+    monkeypatch.setattr(rbf, "_HALTON", {})  # no in-process memo: the file cache itself
     monkeypatch.setenv("PPGENERIC_CACHE_DIR", str(tmp_path / "cache"))
     want = qmc.Halton(d=5, scramble=True, seed=3).random(28)
     first = halton_unit(28, 5, 3)  # computed and written
     assert list((tmp_path / "cache").rglob("r28_d5_s3.npy"))
+    rbf._HALTON.clear()
     second = halton_unit(28, 5, 3)  # read back
     np.testing.assert_array_equal(first, want)
     np.testing.assert_array_equal(second, want)
     blocker = tmp_path / "file"
     blocker.write_text("not a folder")
     monkeypatch.setenv("PPGENERIC_CACHE_DIR", str(blocker))
+    rbf._HALTON.clear()
+    np.testing.assert_array_equal(halton_unit(28, 5, 3), want)
+    halton_unit(28, 5, 3)[0, 0] = 7.0  # callers get a copy: the memo stays scipy's
     np.testing.assert_array_equal(halton_unit(28, 5, 3), want)

@@ -23,6 +23,9 @@ def _halton_cache_dir() -> Path:
     return Path(base) / "halton"
 
 
+_HALTON: dict[tuple[int, int, int], np.ndarray] = {}  # per process: a campaign worker builds many controllers
+
+
 def halton_unit(r: int, dim: int, seed: int) -> np.ndarray:
     """``r`` points (r, dim) of scipy's seeded scrambled Halton sequence in ``[0, 1)^dim``.
 
@@ -32,6 +35,14 @@ def halton_unit(r: int, dim: int, seed: int) -> np.ndarray:
     written atomically the first time; where the cache cannot be written, they
     are computed every time. ``tests/test_rbf.py`` checks the cached points are scipy's.
     """
+    key = (r, dim, int(seed))
+    if key not in _HALTON:
+        _HALTON[key] = _halton_unit(r, dim, int(seed))
+        _HALTON[key].setflags(write=False)
+    return _HALTON[key].copy()
+
+
+def _halton_unit(r: int, dim: int, seed: int) -> np.ndarray:
     import scipy
 
     path = _halton_cache_dir() / f"scipy-{scipy.__version__}" / f"r{r}_d{dim}_s{seed}.npy"
