@@ -316,7 +316,7 @@ def test_a_study_whose_every_run_failed_still_gets_a_complete_report(tmp_path):
         warnings.simplefilter("ignore", UserWarning)  # matplotlib on empty axes
         out = run_study(st, out=tmp_path / "report", workers=1, progress=False)
     text = (out / "report.md").read_text()
-    assert "FAILED: ValueError" in text and "funnel" in text
+    assert "FAILED: ScenarioError" in text and "funnel" in text  # the funnel refusal names the joint (a ScenarioError, a ValueError)
     summary = json.loads((out / "study.json").read_text())
     assert summary["failed"] == summary["runs"] == 2
     for rel in {x for x in re.findall(r"\]\(([^)\s]+)\)", text) if not re.match(r"^[a-z]+://", x)}:

@@ -46,15 +46,25 @@ from .synthetic import write_chain_urdf
 REPO = Path(__file__).resolve().parents[2]
 
 
+#: "cpu": time this process spent on a core (``time.process_time``), the figure that other jobs' load
+#: distorts least; "wall": elapsed time. Set by ``--clock``.
+CLOCK = "cpu"
+
+
+def _clock() -> Callable[[], float]:
+    return time.process_time if CLOCK == "cpu" else time.perf_counter
+
+
 def timeit(f: Callable[[], object], repeat: int = 2000, rounds: int = 7) -> tuple[float, float]:
-    """Median and interquartile range of the time of one call [us], over ``rounds`` batches."""
+    """Median and interquartile range of the time of one call [us], over ``rounds`` batches, on :data:`CLOCK`."""
     f()
     per = []
+    clock = _clock()
     for _ in range(rounds):
-        t0 = time.perf_counter()
+        t0 = clock()
         for _ in range(repeat):
             f()
-        per.append((time.perf_counter() - t0) / repeat * 1e6)
+        per.append((clock() - t0) / repeat * 1e6)
     q1, med, q3 = np.percentile(per, [25, 50, 75])
     return float(med), float(q3 - q1)
 
@@ -91,11 +101,12 @@ def bench_robot(name: str, robot: Robot, repeat: int) -> dict:
     # full closed-loop step: a short run, divided by its steps
     steps = max(repeat, 500)
     runs = []
+    clock = _clock()
     for _ in range(5):
         c = RLPPFTC(robot)
-        t0 = time.perf_counter()
+        t0 = clock()
         res = simulate(plant, c, ref, ref.sample(0.0).q, ref.sample(0.0).v, steps * 1e-3)
-        runs.append((time.perf_counter() - t0) / steps * 1e6)
+        runs.append((clock() - t0) / steps * 1e6)
         if res.divergence is not None:
             out["note"] = f"the closed-loop run diverged ({res.divergence}); its step time covers {len(res.t)} of {steps} steps"
     q1, med, q3 = np.percentile(runs, [25, 50, 75])
@@ -111,9 +122,11 @@ def realtime_factor(scenario: str, horizon: float | None = None) -> tuple[float,
     sc = load_scenario(scenario)
     setup = build(sc)
     h = horizon or setup.horizon
-    t0 = time.perf_counter()
+    run_setup(setup, horizon=0.05)  # kernels loaded
+    clock = _clock()
+    t0 = clock()
     run_setup(setup, horizon=h)
-    return h / (time.perf_counter() - t0), h
+    return h / (clock() - t0), h
 
 
 def peak_memory(horizon: float = 20.0) -> dict:
@@ -156,6 +169,254 @@ def load_urdf_quiet(path: Path, armature: float = 0.05) -> Robot:
     return robot
 
 
+def hand_loop(model: pin.Model, ref: SinusoidReference, q0: np.ndarray, v0: np.ndarray, K: int, dt: float, integrator: str,
+              kp: np.ndarray, kd: np.ndarray) -> np.ndarray:
+    """The minimal hand-written Pinocchio loop of issue 13: computed torque, ZOH, exact plant; returns q (K, nq).
+
+    Per step: the reference (one sinusoid per joint, in numpy), ``u = crba @ a +
+    coriolis @ v + gravity``, then four ``aba`` calls with ``q + h v`` (RK4) or
+    one (semi-implicit Euler). It records only ``q``.
+    """
+    data = model.createData()
+    q, v = q0.copy(), v0.copy()
+    A, w, p, home = ref._A[:, 0], ref._w[:, 0], ref._p[:, 0], ref.home
+    Aw, Aw2 = A * w, A * w * w
+    Q = np.empty((K, model.nq))
+    h = 0.5 * dt
+    rk4 = integrator == "rk4"
+    crba, cor, grav, aba = pin.crba, pin.computeCoriolisMatrix, pin.computeGeneralizedGravity, pin.aba
+    for k in range(K):
+        ph = w * (k * dt) + p
+        c = np.cos(ph)
+        a = -Aw2 * c - kd * (v + Aw * np.sin(ph)) - kp * (q - home - A * c)
+        u = crba(model, data, q) @ a + cor(model, data, q, v) @ v + grav(model, data, q)
+        Q[k] = q
+        if rk4:
+            a1 = aba(model, data, q, v, u)
+            v2 = v + h * a1
+            a2 = aba(model, data, q + h * v, v2, u)
+            v3 = v + h * a2
+            a3 = aba(model, data, q + h * v2, v3, u)
+            v4 = v + dt * a3
+            a4 = aba(model, data, q + dt * v3, v4, u)
+            q = q + (dt / 6.0) * (v + 2.0 * (v2 + v3) + v4)
+            v = v + (dt / 6.0) * (a1 + 2.0 * (a2 + a3) + a4)
+        else:
+            v = v + dt * aba(model, data, q, v, u)
+            q = q + dt * v
+    return Q
+
+
+def _best(fs: dict[str, Callable[[], object]], rounds: int) -> dict[str, float]:
+    """Best time [s] of each callable over ``rounds`` interleaved rounds, on :data:`CLOCK`."""
+    clock = _clock()
+    best = {k: np.inf for k in fs}
+    for _ in range(rounds):
+        for k, f in fs.items():
+            t0 = clock()
+            f()
+            best[k] = min(best[k], clock() - t0)
+    return best
+
+
+def loop_vs_hand(horizon: float = 10.0, rounds: int = 3) -> dict:
+    """CTC ``simulate`` against the hand-written loop, Panda, exact plant, RK4 and Euler [us per step]."""
+    robot = load_robot("panda", None)
+    _, ref = _home_and_reference(robot)
+    r0 = ref.sample(0.0)
+    K = int(round(horizon / 1e-3))
+    omega = 10.0
+    kp, kd = np.full(robot.nv, omega**2), np.full(robot.nv, 2 * omega)
+    plant = Plant(robot)  # exact: the nominal model, no disturbance, no friction, no fault
+    out = {"horizon": horizon, "K": K}
+    for integ in ("rk4", "euler"):
+        ctc = ComputedTorque(robot, omega)
+        simulate(plant, ctc, ref, r0.q, r0.v, 0.05, integrator=integ)  # kernels loaded
+        best = _best({
+            "hand": lambda: hand_loop(robot.model, ref, r0.q, r0.v, K, 1e-3, integ, kp, kd),
+            "simulate": lambda: simulate(plant, ctc, ref, r0.q, r0.v, horizon, integrator=integ),
+        }, rounds)
+        out[integ] = {k: v / K * 1e6 for k, v in best.items()}
+    return out
+
+
+def _compiled(c) -> bool:
+    """Whether a controller's arithmetic runs in numba kernels (a wrapper: its inner controller and diagnoser)."""
+    from .controllers.computed_torque import ComputedTorque as _CTC
+    from .controllers.computed_torque import _desired
+
+    if getattr(c, "inner", None) is not None:  # the wrapper's own accommodation logic is numpy
+        return False
+    if isinstance(c, _CTC):
+        return _desired is not None and c.dyn.flat
+    return getattr(c, "backend", "numpy") == "numba"
+
+
+def controller_steps(horizon: float = 1.0) -> list[dict]:
+    """Every registered controller's ``compute`` [us per call] inside a closed-loop run of ``panda_nofault``.
+
+    Each controller runs with its registry defaults (the scenario's controller table
+    replaced by ``kind`` alone), the call timed on :data:`CLOCK` around ``compute``.
+    """
+    from .api import run_setup
+    from .controllers.registry import REGISTRY
+    from .scenario import build, read_toml, scenario_from_dict
+
+    path = REPO / "scenarios" / "panda_nofault.toml"
+    base = read_toml(path)
+    clock = _clock()
+    rows = []
+    for name in sorted(REGISTRY):
+        sc = scenario_from_dict({**base, "controller": {"kind": name}}, path.parent.resolve(), name)
+        setup = build(sc)
+        c = setup.controller
+        run_setup(setup, horizon=0.05)
+        spent = [0.0, 0]
+        compute = c.compute
+
+        def timed(t, state, ref, _f=compute, _s=spent):
+            t0 = clock()
+            u = _f(t, state, ref)
+            _s[0] += clock() - t0
+            _s[1] += 1
+            return u
+
+        c.compute = timed
+        best = np.inf
+        for _ in range(2):
+            spent[0], spent[1] = 0.0, 0
+            res = run_setup(setup, horizon=horizon)
+            best = min(best, spent[0] / max(spent[1], 1) * 1e6)
+        del c.compute
+        rows.append({"name": name, "step": best, "compiled": _compiled(c), "wrapped": hasattr(c, "inner"),
+                     "completed": res.completed})
+    return rows
+
+
+def realtime_runs(horizon: float, rounds: int = 2) -> dict:
+    """Real-time factor and per-step cost of RL-PPFTC on ``panda_nofault``, with and without diagnosis."""
+    from .api import run_setup
+    from .scenario import build, read_toml, scenario_from_dict
+
+    path = REPO / "scenarios" / "panda_nofault.toml"
+    base = read_toml(path)
+    variants = {
+        "rl_ppftc": base,
+        "rl_ppftc+diagnosis": {**base, "diagnosis": {}},
+        "rl_ppftc_fdi": {**base, "controller": {k: v for k, v in base["controller"].items() if k != "preset"} | {"kind": "rl_ppftc_fdi"}},
+    }
+    setups = {k: build(scenario_from_dict(d, path.parent.resolve(), k)) for k, d in variants.items()}
+    for s in setups.values():
+        run_setup(s, horizon=0.05)
+    best = _best({k: (lambda s=s: run_setup(s, horizon=horizon)) for k, s in setups.items()}, rounds)
+    K = int(round(horizon / 1e-3))
+    return {k: {"us_per_step": v / K * 1e6, "realtime": horizon / v} for k, v in best.items()}
+
+
+def linear_scaling(ns: list[int], horizon: float = 0.5) -> dict:
+    """Closed-loop step (RL-PPFTC + RK4) [us] on synthetic chains, and its straight-line fit."""
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for n in ns:
+            robot = load_urdf_quiet(write_chain_urdf(Path(tmp) / f"chain{n}.urdf", n))
+            plant = Plant(robot, Perturbation(random_size=0.1, seed=0))
+            _, ref = _home_and_reference(robot)
+            r0 = ref.sample(0.0)
+            simulate(plant, RLPPFTC(robot), ref, r0.q, r0.v, 0.02)
+            K = int(round(horizon / 1e-3))
+            best = _best({"run": lambda: simulate(plant, RLPPFTC(robot), ref, r0.q, r0.v, horizon)}, 3)["run"]
+            m, d = robot.model, robot.model.createData()
+            q, v = r0.q, np.full(n, 0.1)
+            aba = timeit(lambda: pin.aba(m, d, q, v, q), 300)[0]
+            rows.append((n, best / K * 1e6, aba))
+    n, c = np.array([r[0] for r in rows], float), np.array([r[1] for r in rows])
+    slope, icpt = np.polyfit(n, c, 1)
+    fit = slope * n + icpt
+    r2 = 1 - np.sum((c - fit) ** 2) / np.sum((c - c.mean()) ** 2)
+    return {"rows": rows, "slope": float(slope), "intercept": float(icpt), "r2": float(r2),
+            "max_rel_dev": float(np.max(np.abs(c - fit) / fit))}
+
+
+def campaign_overhead(rounds: int = 3) -> list[dict]:
+    """Where a campaign worker's time goes on a 2 s case [ms]: build, plant URDF, simulation, metrics, serialisation.
+
+    Measured through the existing pieces (``scenario_from_dict``, ``scenario.build``,
+    ``scenario.run_setup``, ``metrics.compute_metrics``, the campaign engine's ``execute_case``),
+    not a rewrite of them.
+    """
+    import json
+    import pickle
+
+    from .campaigns.engine import Case, _cached_robot, execute_case
+    from .metrics import compute_metrics
+    from .plant import build_true_model
+    from .scenario import build, build_perturbation, read_toml, run_setup, scenario_from_dict
+
+    out = []
+    for fname in ("paper_2dof.toml", "panda_shoulder_loe.toml"):
+        path = REPO / "scenarios" / fname
+        data = read_toml(path)
+        data["simulation"]["horizon"] = 2.0
+        base_dir = str(path.parent.resolve())
+        sc = scenario_from_dict(data, base_dir, fname)
+        robot = _cached_robot(sc)
+        run_setup(build(sc, robot=robot), horizon=0.05)
+        t = {k: np.inf for k in ("validate", "build", "plant_urdf", "simulate", "metrics", "serialise", "run_case")}
+        clock = _clock()
+        share = 0.0
+        for _ in range(rounds):
+            t0 = clock()
+            sc = scenario_from_dict(data, base_dir, fname)
+            t1 = clock()
+            setup = build(sc, robot=_cached_robot(sc))
+            t2 = clock()
+            build_true_model(setup.robot, build_perturbation(sc, setup.robot))
+            t3 = clock()
+            res = run_setup(setup)
+            t4 = clock()
+            metrics = compute_metrics(res, setup.steady_from)
+            t5 = clock()
+            blob = pickle.dumps({"metrics": metrics}) + json.dumps(metrics, default=str).encode()
+            t6 = clock()
+            rec = execute_case(Case(id="0" * 16, scenario=data, labels={}, base_dir=base_dir))
+            t7 = clock()
+            # the worker's own phases of this round (validate, build, simulate, metrics, serialise)
+            share = max(share, (t4 - t3) / ((t2 - t0) + (t4 - t3) + (t6 - t4)))
+            for k, dt in zip(t, (t1 - t0, t2 - t1, t3 - t2, t4 - t3, t5 - t4, t6 - t5, t7 - t6)):
+                t[k] = min(t[k], dt)
+        t = {k: v * 1e3 for k, v in t.items()}
+        t["share"] = share
+        t["bytes"] = len(blob)
+        t["status"] = rec.status
+        out.append({"case": fname, **t})
+    return out
+
+
+def cold_start(rounds: int = 3) -> dict:
+    """Whole ``ppgeneric run scenarios/paper_2dof_nofault.toml --no-html`` command against the warm in-process simulation [s]."""
+    from .api import run_setup
+    from .scenario import build, load_scenario
+
+    path = REPO / "scenarios" / "paper_2dof_nofault.toml"
+    setup = build(load_scenario(path))
+    run_setup(setup, horizon=0.05)
+    warm = _best({"warm": lambda: run_setup(setup)}, 2)["warm"]
+    exe = Path(sys.executable).with_name("ppgeneric")
+    cmd = [str(exe)] if exe.exists() else [sys.executable, "-m", "ppgeneric.cli"]
+    walls, elapsed = [], []
+    with tempfile.TemporaryDirectory() as tmp:
+        for _ in range(rounds):
+            r0, t0 = os.times(), time.perf_counter()
+            subprocess.run(cmd + ["run", str(path), "--no-html", "--out", str(Path(tmp) / "run")], check=True,
+                           capture_output=True, env={**os.environ, "PYTHONPATH": str(REPO / "src")})
+            wall, r1 = time.perf_counter() - t0, os.times()
+            cpu = (r1.children_user - r0.children_user) + (r1.children_system - r0.children_system)
+            walls.append(cpu if CLOCK == "cpu" else wall)
+            elapsed.append(wall)
+    return {"warm": warm, "cold_best": min(walls), "cold_median": float(np.median(walls)), "horizon": setup.horizon,
+            "wall_best": min(elapsed)}
+
+
 def machine() -> str:
     cpu = platform.processor() or platform.machine()
     try:
@@ -186,7 +447,9 @@ def run_benchmarks(quick: bool = False) -> tuple[str, list[tuple[int, float, flo
         robots.append(("chain20", load_urdf_quiet(write_chain_urdf(Path(tmp) / "chain20.urdf", 20))))
         rows = [bench_robot(name, r, repeat) for name, r in robots]
     lines = [
-        f"Measured at commit `{commit()}` on {machine()}; medians ± interquartile range over batches of {repeat} calls, in microseconds.",
+        f"Measured at commit `{commit()}` on {machine()}; medians ± interquartile range over batches of {repeat} calls, in microseconds "
+        f"of {'CPU time of this process (`--clock cpu`: one core, what other jobs on a loaded machine distort least)' if CLOCK == 'cpu' else 'wall time'}; "
+        f"load average at the start {_load()}.",
         "Ratios are to the bare Pinocchio calls of the same step, timed in the same process.",
         "",
         "| robot | n | bare M+C+G | bare ABA | RL-PPFTC step | ratio to M+C+G | CTC step | plant RK4 step | ratio to 4 ABA | plant Euler | closed loop (RL-PPFTC + RK4) |",
@@ -202,7 +465,8 @@ def run_benchmarks(quick: bool = False) -> tuple[str, list[tuple[int, float, flo
     if notes:
         lines += ["", "Notes (a diverged closed-loop run stops early, so its per-step figure is not comparable):"] + notes
     rt_paper, h1 = realtime_factor(REPO / "scenarios" / "paper_2dof.toml", 4.0 if quick else None)
-    lines += ["", f"- Paper scenario (two-link, RL-PPFTC, RK4, 1 kHz), {h1:g} s simulated: **{rt_paper:.1f}x real time**."]
+    per = "CPU second" if CLOCK == "cpu" else "wall second"
+    lines += ["", f"- Paper scenario (two-link, RL-PPFTC, RK4, 1 kHz), {h1:g} s simulated: **{rt_paper:.1f}x real time** (simulated seconds per {per})."]
     panda = sorted((REPO / "scenarios").glob("panda_nofault*.toml")) or sorted((REPO / "scenarios").glob("panda*.toml"))
     panda = [p for p in panda if "campaign" not in p.name]
     if panda:
@@ -213,11 +477,101 @@ def run_benchmarks(quick: bool = False) -> tuple[str, list[tuple[int, float, flo
         f"- Peak traced memory of a {mem['samples'] / 1000:g} s run at 1 kHz with full recording: {mem['peak_MB']:.1f} MB, "
         f"for {mem['stored_MB']:.1f} MB of recorded arrays (the rest is the model, the controller and the interpreter's working set)."
     )
+    lines += issue13_section(quick, repeat)
     ns = [2, 4, 7, 10, 15, 20] if not quick else [2, 7, 20]
     curve = scaling(ns, repeat)
     lines += ["", "Closed-loop step (RL-PPFTC + RK4) on synthetic chains:", "", "| n | closed-loop step [us] | bare M+C+G [us] |", "|---|---|---|"]
     lines += [f"| {n} | {c:.1f} | {b:.1f} |" for n, c, b in curve]
     return "\n".join(lines) + "\n", curve
+
+
+def _load() -> str:
+    try:
+        return ", ".join(f"{x:.2f}" for x in os.getloadavg())
+    except OSError:  # pragma: no cover
+        return "unknown"
+
+
+def issue13_section(quick: bool, repeat: int) -> list[str]:
+    """The ratios of issue 13, all measured in this process: best of interleaved rounds."""
+    H = 2.0 if quick else 10.0
+    lines = ["", "## Closed loop against a hand-written Pinocchio loop (issue 13)", "",
+             f"Load average (1, 5, 15 min) when this section started: {_load()} on {os.cpu_count()} cores. "
+             f"Times are {'CPU time of this process (time.process_time: one core, what other jobs steal least)' if CLOCK == 'cpu' else 'wall time'}, "
+             "best of interleaved rounds; ratios are robust to the machine's speed, absolute figures are not.", ""]
+    lh = loop_vs_hand(H, 2 if quick else 3)
+    lines += ["| loop (Panda, 7 joints, exact plant, 1 kHz ZOH, "
+              f"{H:g} s) | hand loop [us/step] | `simulate` + CTC [us/step] | speed vs hand loop | target |", "|---|---|---|---|---|"]
+    for integ, label in (("rk4", "RK4 (4 ABA per step)"), ("euler", "semi-implicit Euler (1 ABA)")):
+        r = lh[integ]
+        lines.append(f"| {label} | {r['hand']:.1f} | {r['simulate']:.1f} | **{r['hand'] / r['simulate']:.2f}x** | >= 1.5x |")
+    rt = realtime_runs(H, 2)
+    base = rt["rl_ppftc"]
+    lines += ["", f"| RL-PPFTC on `panda_nofault` ({H:g} s) | us per control step, all in | real-time factor | vs RL-PPFTC | target |",
+              "|---|---|---|---|---|"]
+    for k, r in rt.items():
+        target = "<= 33 us, >= 30x" if k == "rl_ppftc" else ("<= 1.3x" if k == "rl_ppftc+diagnosis" else "")
+        lines.append(f"| {k} | {r['us_per_step']:.1f} | {r['realtime']:.1f}x | {r['us_per_step'] / base['us_per_step']:.2f}x | {target} |")
+    lines.append(f"| (hand RK4 loop, same machine, same moment) | {lh['rk4']['hand']:.1f} | {1e3 / lh['rk4']['hand']:.1f}x | | |")
+    steps = controller_steps(0.5 if quick else 1.0)
+    rl = next(r["step"] for r in steps if r["name"] == "rl_ppftc")
+    lines += ["", "Every registered controller's step on the Panda: `compute` timed inside a closed-loop run of `panda_nofault` "
+              "with the controller's registry defaults:", "",
+              "| controller | step [us] | vs RL-PPFTC step | compiled path | within target (compiled or <= 1.5x) |", "|---|---|---|---|---|"]
+    for r in steps:
+        ratio = r["step"] / rl
+        ok = r["compiled"] or ratio <= 1.5
+        note = (" (wrapped with diagnosis)" if r["wrapped"] else "") + ("" if r["completed"] else " (run diverged)")
+        lines.append(f"| {r['name']}{note} | {r['step']:.1f} | {ratio:.2f}x | "
+                     f"{'yes' if r['compiled'] else 'no'} | {'yes' if ok else '**no**'} |")
+    ns = [2, 4, 7, 10, 15, 20] if quick else list(range(2, 21, 2))
+    lin = linear_scaling(ns, 0.2 if quick else 0.5)
+    lines += ["", "Cost against n (synthetic chains, RL-PPFTC + RK4 closed loop, whole `simulate`):", "",
+              "| n | closed-loop step [us] | one ABA [us] |", "|---|---|---|"]
+    lines += [f"| {n} | {c:.1f} | {a:.2f} |" for n, c, a in lin["rows"]]
+    lines += ["", f"Straight-line fit: {lin['slope']:.2f} us per joint + {lin['intercept']:.1f} us, R^2 = {lin['r2']:.4f}, "
+              f"largest deviation from the line {100 * lin['max_rel_dev']:.1f} %."]
+    camp = campaign_overhead(2 if quick else 3)
+    lines += ["", "Campaign worker, one 2 s case (best of rounds) [ms]: where the time goes outside the simulation:", "",
+              "| case | validate | build (incl. plant URDF) | plant URDF alone | simulate | metrics | serialise | `engine.execute_case` whole | simulating |",
+              "|---|---|---|---|---|---|---|---|---|"]
+    for c in camp:
+        share = c["share"]
+        lines.append(f"| {c['case']} | {c['validate']:.1f} | {c['build']:.1f} | {c['plant_urdf']:.1f} | {c['simulate']:.1f} | "
+                     f"{c['metrics']:.1f} | {c['serialise']:.2f} ({c['bytes'] / 1024:.0f} kB) | {c['run_case']:.1f} | {100 * share:.0f} % |")
+    lines += ["", "(target: >= 90 % of a worker's time simulating: the share is simulate / (validate + build + simulate + metrics + "
+              "serialise) within one round, best round; the plant URDF column is a second, separate build of the perturbed model, "
+              "inside `build` in a real case; `execute_case` does not write files, the driver does.)"]
+    cs = cold_start(2 if quick else 3)
+    lines += ["", f"Cold start: `ppgeneric run scenarios/paper_2dof_nofault.toml --no-html` takes {cs['cold_best']:.2f} s (best; median "
+              f"{cs['cold_median']:.2f} s) for {cs['warm']:.2f} s of warm in-process simulation of its {cs['horizon']:g} s: "
+              f"**{cs['cold_best'] / cs['warm']:.2f}x** (target <= 1.6x); wall time of the command {cs['wall_best']:.2f} s. "
+              f"Load average at the end: {_load()}."]
+    # every target of issue 13 against what was measured above
+    rl_us = base["us_per_step"]
+    diag = rt["rl_ppftc+diagnosis"]["us_per_step"] / rl_us
+    worst = max((r for r in steps if not r["compiled"]), key=lambda r: r["step"], default=None)
+    sim_share = min(c["share"] for c in camp)
+
+    def verdict(ok: bool, miss: str) -> str:
+        return "met" if ok else f"**missed**: {miss}"
+
+    rk, eu = lh["rk4"]["hand"] / lh["rk4"]["simulate"], lh["euler"]["hand"] / lh["euler"]["simulate"]
+    cold = cs["cold_best"] / cs["warm"]
+    worst_ratio = worst["step"] / rl if worst else 0.0
+    lines += ["", "| target (issue 13) | measured here | verdict |", "|---|---|---|",
+              f"| CTC `simulate` >= 1.5x the hand loop's speed (RK4) | {rk:.2f}x | {verdict(rk >= 1.5, f'{1.5 / rk:.2f}x too slow')} |",
+              f"| Euler plant >= 1.5x the hand Euler loop | {eu:.2f}x | {verdict(eu >= 1.5, f'{1.5 / eu:.2f}x too slow')} |",
+              f"| RL-PPFTC on panda_nofault <= 33 us per step (>= 30x real time) | {rl_us:.1f} us ({1e3 / rl_us:.1f}x); hand loop here "
+              f"{lh['rk4']['hand']:.1f} us (issue's machine: 32 us) | {verdict(rl_us <= 33.0, f'{rl_us / 33.0:.2f}x over')} |",
+              f"| RL-PPFTC + diagnosis <= 1.3x RL-PPFTC | {diag:.2f}x | {verdict(diag <= 1.3, f'{diag / 1.3:.2f}x over')} |",
+              f"| every controller compiled or <= 1.5x an RL-PPFTC step | worst uncompiled: "
+              f"{worst['name'] if worst else '-'} {worst_ratio:.2f}x | {verdict(worst_ratio <= 1.5, 'the diagnosis wrappers (their accommodation logic is numpy, and the diagnoser adds its own Pinocchio calls)')} |",
+              f"| cold start <= 1.6x the warm simulation | {cold:.2f}x | {verdict(cold <= 1.6, 'imports (yourdfpy pulls trimesh and scipy), numba loading its cached kernels, writing CSV and plots')} |",
+              f"| campaign worker >= 90 % simulating (2 s cases) | {100 * sim_share:.0f} % (lowest case) | {verdict(sim_share >= 0.9, 'building the perturbed plant (URDF document round trip) and the scenario')} |",
+              f"| cost linear in n, 2..20 | R^2 = {lin['r2']:.4f}, {100 * lin['max_rel_dev']:.1f} % off the line | "
+              f"{verdict(lin['r2'] >= 0.99, 'not a straight line')} |"]
+    return lines
 
 
 def plot_scaling(path: Path, curve: list[tuple[int, float, float]]) -> None:
@@ -240,6 +594,8 @@ def plot_scaling(path: Path, curve: list[tuple[int, float, float]]) -> None:
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
+    global CLOCK
+    CLOCK = getattr(args, "clock", "cpu") or "cpu"
     text, curve = run_benchmarks(quick=args.quick)
     print(text)
     if args.out:
@@ -254,8 +610,10 @@ def add_subparser(sub) -> None:
     p = sub.add_parser("bench", help="benchmark controller, plant and closed-loop steps against the bare Pinocchio calls")
     p.add_argument("--out", default=None, help="write the table as Markdown here (e.g. docs/benchmarks.md)")
     p.add_argument("--quick", action="store_true", help="fewer repetitions and shorter runs")
+    p.add_argument("--clock", choices=("cpu", "wall"), default="cpu",
+                   help="time the closed-loop comparisons on this process's CPU time (default; robust to other jobs) or wall time")
     p.set_defaults(func=cmd_bench)
 
 
 if __name__ == "__main__":  # pragma: no cover
-    sys.exit(cmd_bench(argparse.Namespace(quick="--quick" in sys.argv, out=None)))
+    sys.exit(cmd_bench(argparse.Namespace(quick="--quick" in sys.argv, out=None, clock="cpu")))

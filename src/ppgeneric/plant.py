@@ -437,6 +437,15 @@ class Plant:
                 out.append((names[i], x, float(self.stop_lower[k]), float(self.stop_upper[k])))
         return out
 
+    @property
+    def has_stops(self) -> bool:
+        """Some joint has hard stops (finite URDF limits, ``hard_stops`` on)."""
+        return self._has_stops
+
+    def beyond_stops(self, q: np.ndarray) -> bool:
+        """Some joint strictly beyond a stop (or a NaN): a free step ending here must be redone with the stops."""
+        return self._beyond(q)
+
     def _beyond(self, q: np.ndarray) -> bool:
         """Some joint strictly beyond a stop (or a NaN): the cheap test of every step."""
         return not ((self._q_lower <= q).all() and (q <= self._q_upper).all())
@@ -583,6 +592,20 @@ class Plant:
                     gb *= 0.5
                 side = 1
         return s, k, np.array(qs, dtype=float), np.array(vs, dtype=float)
+
+    def compiled_step_supported(self) -> bool:
+        """True when :func:`~ppgeneric.simulate.simulate` may run this plant's step in compiled kernels.
+
+        The kernels (``_loop_kernels``) do exactly the free step's arithmetic for
+        revolute/prismatic arms (``q + h v``); a step that ends beyond a stop, or one
+        with a jammed joint, is redone by :meth:`step` (the same test :meth:`step`
+        makes); any other plant uses :meth:`step` throughout.
+        A subclass (or an instance) that replaces :meth:`step`, :meth:`acceleration`,
+        :meth:`actuate` or :meth:`saturate` gets :meth:`step`.
+        """
+        cls, mine = type(self), vars(self)
+        hooks = ("step", "acceleration", "actuate", "saturate", "friction")
+        return self.flat and all(getattr(cls, k) is getattr(Plant, k) and k not in mine for k in hooks)
 
     # ---------------------------------------------------------------- energy
     def energy(self, q: np.ndarray, v: np.ndarray) -> float:

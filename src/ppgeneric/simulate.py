@@ -20,7 +20,7 @@ import pinocchio as pin
 
 from .dynamics import State, is_flat
 from .plant import INTEGRATORS, Plant
-from .reference import Reference
+from .reference import RefSample, Reference
 
 if TYPE_CHECKING:  # the loop duck-types its controller; the type is for readers
     from .controllers.controller import Controller
@@ -181,31 +181,32 @@ def simulate(
     if max_speed is None:
         vl = plant.robot.velocity_limit
         max_speed = np.where(vl > 0, np.maximum(50.0, 20.0 * vl), 1e3)
-    max_speed = np.broadcast_to(np.asarray(max_speed, dtype=float), (nv,))
+    max_speed = np.ascontiguousarray(np.broadcast_to(np.asarray(max_speed, dtype=float), (nv,)))
 
     K = int(round(horizon / control_dt))
     n_sub = int(substeps)
     h = control_dt / n_sub
-    rec = {
-        "t": np.empty(K),
-        "q": np.empty((K, nq)),
-        "v": np.empty((K, nv)),
-        "q_ref": np.empty((K, nq)),
-        "v_ref": np.empty((K, nv)),
-        "a_ref": np.empty((K, nv)),
-        "error": np.empty((K, nv)),
-        "commanded_torque": np.empty((K, nv)),
-        "applied_torque": np.empty((K, nv)),
-        "disturbance": np.empty((K, nv)),
-        "fault_mode": np.zeros((K, nv), dtype=np.int8),
-    }
-    signals: dict[str, np.ndarray] = {}
+    # the float recordings of (K, nv) share one block (rows of it are contiguous (K, nv) arrays), so that
+    # the compiled loop records a sample with one kernel argument; q and q_ref have nq columns
+    packed = REC_KEYS if nq == nv else tuple(k for k in REC_KEYS if k not in ("q", "q_ref"))
+    block = np.empty((len(packed), K, nv))
+    rec = {"t": np.arange(K) * control_dt}  # the same t = k dt as the loop's
+    rec.update({key: block[i] for i, key in enumerate(packed)})
+    for key in REC_KEYS:
+        if key not in rec:
+            rec[key] = np.empty((K, nq))
+    rec["fault_mode"] = np.zeros((K, nv), dtype=np.int8)
+    rec = {key: rec[key] for key in ("t",) + REC_KEYS + ("fault_mode",)}
     plant.reset()
     meas = sensor or (lambda t, q, v: (q, v))
     qm, vm = meas(0.0, q, v)
     controller.reset(0.0, State(qm, vm), control_dt)
-    has_faults = bool(plant.faults)
-    flat = is_flat(model)
+    # telemetry: written by the controller into buffers it is handed, or copied from its dict
+    layout = controller.telemetry_layout() if hasattr(controller, "telemetry_layout") else None  # duck-typed controllers copy
+    signals: dict[str, np.ndarray] = {}
+    if layout is not None:
+        signals = _telemetry_buffers(layout, K)
+        controller.bind_telemetry(signals)
 
     bar = None
     callback = progress if callable(progress) else None
@@ -213,61 +214,13 @@ def simulate(
         from tqdm.auto import tqdm
 
         bar = tqdm(total=K, unit="step", desc=f"{controller.name}", leave=False, mininterval=0.5)
-    divergence: Divergence | None = None
-    k_done = 0
-    for k in range(K):
-        t = k * control_dt
-        ref = reference.sample(t)
-        qm, vm = meas(t, q, v)
-        try:
-            u = controller.compute(t, State(qm, vm), ref)
-        except ArithmeticError as exc:  # e.g. a compiled kernel dividing by an envelope gain that underflowed to 0
-            err = np.abs(q - ref.q) if flat else np.abs(pin.difference(model, ref.q, q))
-            j = int(np.argmax(np.where(np.isfinite(err), err, np.inf)))
-            divergence = Divergence(t, names[j], f"the controller failed on this state ({type(exc).__name__}: {exc})")
-            break
-        tau = plant.actuate(t, u)
-        d_now = plant.disturbance(t)
-        rec["t"][k] = t
-        rec["q"][k] = q
-        rec["v"][k] = v
-        rec["q_ref"][k] = ref.q
-        rec["v_ref"][k] = ref.v
-        rec["a_ref"][k] = ref.a
-        rec["error"][k] = q - ref.q if flat else pin.difference(model, ref.q, q)
-        rec["commanded_torque"][k] = u
-        rec["applied_torque"][k] = tau
-        rec["disturbance"][k] = d_now
-        if has_faults:
-            rec["fault_mode"][k] = plant.faults.mode_codes(t)
-        tel = controller.telemetry()
-        if tel:
-            if not signals:
-                signals = {key: np.full((K,) + np.shape(val), np.nan) for key, val in tel.items()}
-            for key, val in tel.items():
-                signals[key][k] = val
-        k_done = k + 1
-        if not math.isfinite(float(u.sum())):
-            bad_u = np.flatnonzero(~np.isfinite(u))
-            j = int(bad_u[0]) if bad_u.size else int(np.argmax(np.abs(u)))
-            divergence = Divergence(t, names[j], "the controller's command is NaN or inf", "non-finite")
-            break
-        for s in range(n_sub):
-            ts = t + s * h
-            if s:
-                tau = plant.actuate(ts, u)
-            q, v = plant.step(ts, q, v, tau, h, integrator)
-        if not (np.abs(v) <= max_speed).all() or not math.isfinite(float(q.sum())):
-            bad = ~np.isfinite(v) | (np.abs(v) > max_speed)
-            j = int(np.flatnonzero(bad)[0]) if np.any(bad) else 0
-            finite = bool(np.isfinite(v[j]) and np.all(np.isfinite(q)))
-            reason = f"runaway velocity {v[j]:.3g} rad/s (limit {max_speed[j]:.3g})" if finite else "state became NaN or inf"
-            divergence = Divergence(t + control_dt, names[j], reason, "controller" if finite else "non-finite")
-            break
-        if bar is not None and k % 200 == 0:
-            bar.update(200 if k else 1)
-        if callback is not None and k % 1000 == 0:
-            callback(k)
+    loop = _loop_compiled if plant.compiled_step_supported() and _kernels() is not None else _loop_generic
+    try:
+        k_done, divergence, signals = loop(plant, controller, reference, sensor, meas, q, v, K, control_dt, n_sub, h,
+                                           integrator, max_speed, rec, signals, layout is not None, bar, callback)
+    finally:
+        if layout is not None:
+            controller.bind_telemetry(None)
     if bar is not None:
         bar.close()
 
@@ -282,3 +235,242 @@ def simulate(
         controller_name=controller.name,
         **rec,
     )
+
+
+#: float recordings of the loop, in the order of the rows of the compiled loop's record block
+REC_KEYS = ("q", "v", "q_ref", "v_ref", "a_ref", "error", "commanded_torque", "applied_torque", "disturbance")
+
+
+def _telemetry_buffers(layout: dict[str, tuple[int, ...]], K: int) -> dict[str, np.ndarray]:
+    """NaN-filled ``(K, *shape)`` buffers per layout entry.
+
+    Each run of consecutive entries of the same shape are the rows of one
+    ``(m, K, *shape)`` block, in layout order (each row a contiguous array), so
+    that a compiled controller can write a sample of all of them through one argument.
+    """
+    out: dict[str, np.ndarray] = {}
+    runs: list[tuple[tuple[int, ...], list[str]]] = []
+    for key, shape in layout.items():
+        shape = tuple(shape)
+        if runs and runs[-1][0] == shape:
+            runs[-1][1].append(key)
+        else:
+            runs.append((shape, [key]))
+    for shape, keys in runs:
+        block = np.full((len(keys), K) + shape, np.nan)
+        out.update({key: block[i] for i, key in enumerate(keys)})
+    return out
+
+
+_LK = None
+
+
+def _kernels():
+    """The compiled loop kernels, or ``None`` if numba is unavailable (then the numpy loop runs)."""
+    global _LK
+    if _LK is None:
+        try:
+            from . import _loop_kernels
+
+            _LK = _loop_kernels
+        except ImportError:  # pragma: no cover - numba missing
+            _LK = False
+    return _LK or None
+
+
+def _divergence_of(t: float, q: np.ndarray, v: np.ndarray, max_speed: np.ndarray, names: list[str]) -> Divergence:
+    bad = ~np.isfinite(v) | (np.abs(v) > max_speed)
+    j = int(np.flatnonzero(bad)[0]) if np.any(bad) else (int(np.flatnonzero(~np.isfinite(q))[0]) if not np.all(np.isfinite(q)) else 0)
+    finite = bool(np.isfinite(v[j]) and np.all(np.isfinite(q)))
+    reason = f"runaway velocity {v[j]:.3g} rad/s (limit {max_speed[j]:.3g})" if finite else "state became NaN or inf"
+    return Divergence(t, names[j], reason, "controller" if finite else "non-finite")
+
+
+def _command_divergence(t: float, u: np.ndarray, names: list[str]) -> Divergence:
+    bad_u = np.flatnonzero(~np.isfinite(u))
+    j = int(bad_u[0]) if bad_u.size else int(np.argmax(np.abs(u)))
+    return Divergence(t, names[j], "the controller's command is NaN or inf", "non-finite")
+
+
+def _compute_divergence(t: float, q: np.ndarray, q_ref: np.ndarray, exc: ArithmeticError, names: list[str], model, flat: bool) -> Divergence:
+    """The controller raised on this state (e.g. a compiled kernel dividing by an envelope gain that underflowed to 0)."""
+    err = np.abs(q - q_ref) if flat else np.abs(pin.difference(model, q_ref, q))
+    j = int(np.argmax(np.where(np.isfinite(err), err, np.inf)))
+    return Divergence(t, names[j], f"the controller failed on this state ({type(exc).__name__}: {exc})")
+
+
+#: control samples per block of reference and disturbance evaluated at once
+BLOCK = 256
+
+
+def _loop_compiled(plant, controller, reference, sensor, meas, q, v, K, control_dt, n_sub, h, integrator, max_speed, rec, signals,
+                   handed, bar, callback):
+    """The closed loop with the plant's vector arithmetic in compiled kernels (revolute/prismatic arms).
+
+    The same operations as :func:`_loop_generic` and :meth:`Plant.step`, in the same order: the
+    reference and the disturbance are evaluated per block of samples in one vectorised call each,
+    the RK4 combinations between the four ABA calls and the recording run in numba.
+    """
+    LK = _kernels()
+    model, data = plant.model, plant.data
+    n = model.nv
+    names = plant.robot.joint_names
+    S = np.zeros((LK.ROWS, n))
+    S[LK.Q], S[LK.V] = q, v
+    S[LK.VISC], S[LK.COUL] = plant.viscous, plant.coulomb
+    friction, cv = plant._has_friction, plant.coulomb_velocity
+    Sq, Sv, Stau, Sqs, Sv2, Sv3, Sv4, Stot = (S[i] for i in (LK.Q, LK.V, LK.TAU, LK.QS, LK.V2, LK.V3, LK.V4, LK.TOT))
+    ddq = data.ddq  # ABA's output, a live view into the plant's data
+    aba = pin.aba
+    stage, saturate, record, sat_record = LK.stage_p, LK.saturate, LK.record, LK.saturate_record
+    finish = LK.rk4_finish if integrator == "rk4" else LK.euler_finish
+    rk4 = integrator == "rk4"
+    hh = 0.5 * h
+    P = np.array([hh, h, float(friction), cv])
+    lim, unlimited = plant.torque_limit, plant._unlimited
+    faults = plant.faults
+    has_faults = bool(faults)
+    rqr, rvr, rar, rfm = rec["q_ref"], rec["v_ref"], rec["a_ref"], rec["fault_mode"]
+    R = rec["q"].base  # the (9, K, n) record block, rows in the order of REC_KEYS
+    assert R is not None and R.shape[0] == len(REC_KEYS) and all(rec[k].base is R for k in REC_KEYS)
+    D = np.empty((3 * BLOCK * n_sub, n))
+    sub = np.arange(n_sub) * h
+    plain = getattr(type(controller).telemetry, "records_nothing", False) and "telemetry" not in vars(controller)
+    tel_fn = None if (handed or plain) else controller.telemetry  # the base class records nothing
+    divergence = None
+    stops = plant.has_stops  # the free step is kept unless it ends beyond a stop (exactly as Plant.step decides)
+    locking = has_faults and faults.has_locking
+    k_done = 0
+    for k in range(K):
+        kb = k % BLOCK
+        if kb == 0:
+            k1 = min(k + BLOCK, K)
+            ts = rec["t"][k:k1]
+            reference.sample_into(ts, rqr[k:k1], rvr[k:k1], rar[k:k1])
+            tp = (ts[:, None] + sub[None, :]).ravel()  # t + s h, as in the per-step loop
+            grid = np.stack([tp, tp + hh, tp + h], axis=1).ravel()
+            D[: len(grid)] = plant.disturbance.many(grid)
+        t = k * control_dt
+        qd = rqr[k]
+        if sensor is not None:
+            qm, vm = meas(t, Sq.copy(), Sv.copy())
+        else:
+            qm, vm = Sq.copy(), Sv.copy()
+        controller.telemetry_row = k
+        try:
+            u = controller.compute(t, State(qm, vm), RefSample(qd, rvr[k], rar[k]))
+        except ArithmeticError as exc:
+            divergence = _compute_divergence(t, Sq, qd, exc, names, model, True)
+            break
+        if u.__class__ is not np.ndarray or u.dtype != np.float64:
+            u = np.asarray(u, dtype=float)
+        j0 = kb * n_sub
+        if has_faults:
+            finite_u = saturate(u, lim, unlimited, Stau)
+            faults.apply(t, Stau, out=Stau)
+            rfm[k] = faults.mode_codes(t)
+            record(k, S, u, R, D, j0)
+        else:  # also prepares the first ABA call of the step
+            finite_u = sat_record(k, S, u, lim, unlimited, R, D, j0, P)
+        if tel_fn is not None:
+            tel = tel_fn()
+            if tel:
+                if not signals:
+                    signals = {key: np.full((K,) + np.shape(val), np.nan) for key, val in tel.items()}
+                for key, val in tel.items():
+                    signals[key][k] = val
+        k_done = k + 1
+        if not finite_u:
+            divergence = _command_divergence(t, u, names)
+            break
+        for s in range(n_sub):
+            ts = t + s * h
+            if s:
+                Stau[:] = plant.actuate(ts, u)
+            if locking and faults.locked_joints(ts).size:  # a jammed joint: the plant's constrained step
+                Sq[:], Sv[:] = plant.step(ts, Sq.copy(), Sv.copy(), Stau.copy(), h, integrator)
+                ok = bool((np.abs(Sv) <= max_speed).all() and np.isfinite(Sq).all())
+                continue
+            if stops:
+                q0, v0 = Sq.copy(), Sv.copy()
+            j = j0 + s
+            if s or has_faults:
+                stage(S, ddq, D, j, 0, P)
+            aba(model, data, Sq, Sv, Stot)
+            if rk4:
+                stage(S, ddq, D, j, 1, P)
+                aba(model, data, Sqs, Sv2, Stot)
+                stage(S, ddq, D, j, 2, P)
+                aba(model, data, Sqs, Sv3, Stot)
+                stage(S, ddq, D, j, 3, P)
+                aba(model, data, Sqs, Sv4, Stot)
+            ok = finish(S, ddq, h, max_speed)
+            if stops and plant.beyond_stops(Sq):  # a stop was reached (or is rested on): redo with the stops, as Plant.step
+                Sq[:], Sv[:] = plant.step(ts, q0, v0, Stau.copy(), h, integrator)
+                ok = bool((np.abs(Sv) <= max_speed).all() and np.isfinite(Sq).all())
+        if not ok:
+            divergence = _divergence_of(t + control_dt, Sq, Sv, max_speed, names)
+            break
+        if bar is not None and k % 200 == 0:
+            bar.update(200 if k else 1)
+        if callback is not None and k % 1000 == 0:
+            callback(k)
+    return k_done, divergence, signals
+
+
+def _loop_generic(plant, controller, reference, sensor, meas, q, v, K, control_dt, n_sub, h, integrator, max_speed, rec, signals,
+                  handed, bar, callback):
+    """The closed loop in numpy, for any plant (``pin.integrate`` / ``pin.difference`` where ``nq != nv``)."""
+    model = plant.model
+    names = plant.robot.joint_names
+    flat = is_flat(model)
+    has_faults = bool(plant.faults)
+    divergence: Divergence | None = None
+    k_done = 0
+    for k in range(K):
+        t = k * control_dt
+        ref = reference.sample(t)
+        qm, vm = meas(t, q, v)
+        controller.telemetry_row = k
+        try:
+            u = controller.compute(t, State(qm, vm), ref)
+        except ArithmeticError as exc:
+            divergence = _compute_divergence(t, q, ref.q, exc, names, model, flat)
+            break
+        tau = plant.actuate(t, u)
+        d_now = plant.disturbance(t)
+        rec["q"][k] = q
+        rec["v"][k] = v
+        rec["q_ref"][k] = ref.q
+        rec["v_ref"][k] = ref.v
+        rec["a_ref"][k] = ref.a
+        rec["error"][k] = q - ref.q if flat else pin.difference(model, ref.q, q)
+        rec["commanded_torque"][k] = u
+        rec["applied_torque"][k] = tau
+        rec["disturbance"][k] = d_now
+        if has_faults:
+            rec["fault_mode"][k] = plant.faults.mode_codes(t)
+        if not handed:
+            tel = controller.telemetry()
+            if tel:
+                if not signals:
+                    signals = {key: np.full((K,) + np.shape(val), np.nan) for key, val in tel.items()}
+                for key, val in tel.items():
+                    signals[key][k] = val
+        k_done = k + 1
+        if not math.isfinite(float(u.sum())):
+            divergence = _command_divergence(t, u, names)
+            break
+        for s in range(n_sub):
+            ts = t + s * h
+            if s:
+                tau = plant.actuate(ts, u)
+            q, v = plant.step(ts, q, v, tau, h, integrator)
+        if not (np.abs(v) <= max_speed).all() or not math.isfinite(float(q.sum())):
+            divergence = _divergence_of(t + control_dt, q, v, max_speed, names)
+            break
+        if bar is not None and k % 200 == 0:
+            bar.update(200 if k else 1)
+        if callback is not None and k % 1000 == 0:
+            callback(k)
+    return k_done, divergence, signals

@@ -149,9 +149,14 @@ class Accommodated(Controller):
         self._dead = np.zeros(self.n, dtype=bool)
         self._swaps = []
         self._started = False
+        self._share = False
+        self._any_dead = False
+
+    _any_dead = False
 
     def _repartition(self, t: float, dead: np.ndarray) -> None:
         self._dead = dead.copy()
+        self._any_dead = bool(np.any(dead))
         if np.any(dead):
             self.inner.dyn = PartitionedDynamics(self.robot, dead)
         else:
@@ -159,19 +164,22 @@ class Accommodated(Controller):
         self._swaps.append({"t": float(t), "dead": [self.robot.joint_names[i] for i in np.flatnonzero(dead)]})
 
     def compute(self, t: float, state: State, ref: RefSample) -> np.ndarray:
+        if not self.accommodate:  # a monitor: the diagnosis is recorded, not used
+            return self._monitor(t, state, ref)
         if self._started:
             est = self.diagnoser.update(t, state, self._u_prev)
         else:  # the first sample: nothing applied yet
             est = self.diagnoser.estimate()
             self._started = True
         dead = est.dead
-        xi = np.where(dead, 1.0, np.clip(est.xi_hat, self.xi_min, 1.0))
         if self.accommodate:
-            if not np.array_equal(dead, self._dead):
+            xi = np.where(dead, 1.0, np.clip(est.xi_hat, self.xi_min, 1.0))
+            if dead.tobytes() != self._dead.tobytes():  # np.array_equal, without its overhead per sample
                 self._repartition(t, dead)
-            if np.any(dead):
+            if self._any_dead:
                 self.inner.dyn.set_passive_torque(self.diagnoser.passive_torque())
             self.inner.set_effectiveness(xi)
+        self.inner.telemetry_row = self.telemetry_row
         u = np.array(self.inner.compute(t, state, ref), dtype=float)
         if self.accommodate:
             if self.offset_compensation:
@@ -181,13 +189,78 @@ class Accommodated(Controller):
             u[dead] = 0.0
         self.diagnoser.command_issued(t, u)
         self._u_prev = u
-        tel = dict(self.inner.telemetry())
-        tel.update(self.diagnoser.telemetry())
-        self._tel = tel
+        if self._bound:
+            self.diagnoser.record_telemetry(self.telemetry_row)
+        else:
+            tel = dict(self.inner.telemetry())
+            tel.update(self.diagnoser.telemetry())
+            self._tel = tel
+        return u
+
+    def _shares_mass_gravity(self) -> bool:
+        """True when the inner controller's step leaves ``M0(q)`` and ``G0(q)`` of the measured ``q`` in its data.
+
+        RL-PPFTC's compiled step with the braking limit evaluates both (``crba``,
+        gravity) before its RNEA, which changes neither; the monitoring diagnoser
+        then shares that nominal dynamics and evaluates only the Coriolis matrix.
+        """
+        from .controller import NominalDynamics
+        from .rl_ppftc import RLPPFTC
+
+        inner = self.inner
+        return (isinstance(inner, RLPPFTC) and inner.backend == "numba" and inner._brake and type(inner.dyn) is NominalDynamics
+                and inner.dyn.flat and getattr(self.diagnoser, "_compiled", False) and inner.dyn.model is self.diagnoser.dyn.model)
+
+    def _monitor(self, t: float, state: State, ref: RefSample) -> np.ndarray:
+        """The inner controller's command unchanged, the diagnosis recorded beside it.
+
+        The diagnoser's update at ``t`` uses the state at ``t`` and the previous
+        command only, so it may run after the inner step (and then reuse its ``M0``, ``G0``).
+        """
+        row = self.telemetry_row if self._bound else -1
+        recorded = False
+        if not self._started:
+            self._share = self._shares_mass_gravity()
+            if self._share:
+                self.diagnoser.dyn = self.inner.dyn
+        elif not self._share:
+            recorded = self.diagnoser.advance(t, state, self._u_prev, record_row=row)
+        self.inner.telemetry_row = self.telemetry_row
+        u = np.array(self.inner.compute(t, state, ref), dtype=float)
+        if self._started and self._share:
+            recorded = self.diagnoser.advance(t, state, self._u_prev, mass_gravity_fresh=True, record_row=row)
+        self._started = True
+        self.diagnoser.command_issued(t, u)
+        self._u_prev = u
+        if self._bound:
+            if not recorded:
+                self.diagnoser.record_telemetry(self.telemetry_row)
+        else:
+            tel = dict(self.inner.telemetry())
+            tel.update(self.diagnoser.telemetry())
+            self._tel = tel
         return u
 
     def telemetry(self) -> dict[str, np.ndarray]:
         return self._tel
+
+    _bound = False
+
+    def telemetry_layout(self) -> dict[str, tuple[int, ...]] | None:
+        inner, diag = self.inner.telemetry_layout(), getattr(self.diagnoser, "telemetry_layout", lambda: None)()
+        if inner is None or diag is None:
+            return None
+        return {**inner, **diag}
+
+    def bind_telemetry(self, buffers: dict[str, np.ndarray] | None) -> None:
+        self._bound = buffers is not None
+        if buffers is None:
+            self.inner.bind_telemetry(None)
+            self.diagnoser.bind_telemetry(None)
+            return
+        keys = set(self.diagnoser.telemetry_layout())
+        self.inner.bind_telemetry({k: v for k, v in buffers.items() if k not in keys})
+        self.diagnoser.bind_telemetry({k: v for k, v in buffers.items() if k in keys})
 
     def report(self) -> dict:
         out = dict(self.inner.report())
