@@ -111,17 +111,15 @@ class PredefinedTimeAngle:
         value += self.aleph_inf
         np.multiply(gap, -self.kappa * sk1 / self.T_d, out=derivative)
 
-    def value(self, t: float) -> np.ndarray:
-        if t >= self.T_d:
-            return np.broadcast_to(self.aleph_inf, np.shape(self.aleph_inf)).astype(float)
-        s = (self.T_d - max(t, 0.0)) / self.T_d
+    def value(self, t: float | np.ndarray) -> np.ndarray:
+        """``aleph`` at ``t`` [s]; ``t`` may be per joint (time since each joint's envelope started)."""
+        s = np.clip((self.T_d - np.maximum(t, 0.0)) / self.T_d, 0.0, 1.0)
         return (HALF_PI - self.aleph_inf) * s**self.kappa + self.aleph_inf
 
-    def derivative(self, t: float) -> np.ndarray:
-        if t >= self.T_d:
-            return np.zeros(np.shape(self.aleph_inf))
-        s = (self.T_d - max(t, 0.0)) / self.T_d
-        return -self.kappa * (HALF_PI - self.aleph_inf) * s ** (self.kappa - 1) / self.T_d
+    def derivative(self, t: float | np.ndarray) -> np.ndarray:
+        """``aleph'`` at ``t`` [rad/s] (0 from ``T_d`` on); ``t`` may be per joint."""
+        s = np.clip((self.T_d - np.maximum(t, 0.0)) / self.T_d, 0.0, 1.0)
+        return -self.kappa * (HALF_PI - self.aleph_inf) * s ** (self.kappa - 1) / self.T_d + 0.0 * self.aleph_inf
 
 
 class PredefinedTimeTan(Transformation):
@@ -133,25 +131,46 @@ class PredefinedTimeTan(Transformation):
         aleph_inf: steady angle [rad] (scalar or per joint).
         kappa: shape exponent (> 1).
         clamp_fraction: fraction of the envelope ``|e|`` is clamped to (spec: 0.9).
+
+    Each joint's envelope runs from its own start time ``t0`` (0 unless
+    :meth:`rearm` restarted it): ``aleph_i(t - t0_i)``. The envelope starts
+    at ``aleph = pi/2`` (unbounded), so a restarted envelope is valid for any
+    error (paper, section III: no restriction on the initial error) and
+    reaches ``tan(aleph_inf)`` again ``T_d`` later.
     """
 
     def __init__(self, n: int, T_d: float, aleph_inf: float | np.ndarray = 0.78, kappa: float = 2.0, clamp_fraction: float = 0.9) -> None:
         self.n = n
         self.angle = PredefinedTimeAngle(T_d, np.broadcast_to(np.asarray(aleph_inf, float), (n,)).copy(), kappa)
         self.clamp_fraction = _check_fraction(clamp_fraction)
+        self.t0 = np.zeros(n)
+
+    def rearm(self, joints: np.ndarray, t: float) -> None:
+        """Restart the envelope of ``joints`` (boolean mask or indices) at time ``t`` [s]."""
+        self.t0[joints] = float(t)
+
+    def reset(self) -> None:
+        """Every envelope back to its start at t = 0."""
+        self.t0[:] = 0.0
+
+    def nominal_envelope(self, t: float) -> np.ndarray:
+        """The envelope as prescribed from t = 0, ignoring restarts [rad or m]."""
+        a = self.angle.value(np.full(self.n, float(t)))
+        with np.errstate(over="ignore"):
+            return np.where(a >= HALF_PI - 1e-15, np.inf, np.tan(a))
 
     @property
     def T_d(self) -> float:
         return self.angle.T_d
 
     def envelope(self, t: float) -> np.ndarray:
-        a = self.angle.value(t)
+        a = self.angle.value(t - self.t0)
         with np.errstate(over="ignore"):
             return np.where(a >= HALF_PI - 1e-15, np.inf, np.tan(a))
 
     def __call__(self, t: float, e: np.ndarray) -> Transformed:
-        al = self.angle.value(t)
-        dal = self.angle.derivative(t)
+        al = self.angle.value(t - self.t0)
+        dal = self.angle.derivative(t - self.t0)
         bound = self.envelope(t)
         ae = np.abs(e)
         violated = ae >= bound
@@ -168,7 +187,7 @@ class PredefinedTimeTan(Transformation):
 
     def inverse(self, t: float, z1: np.ndarray) -> np.ndarray:
         """``e`` from ``z1`` (for tests and plots)."""
-        al = self.angle.value(t)
+        al = self.angle.value(t - self.t0)
         return np.tan(np.arctan(z1) * al / HALF_PI)
 
 

@@ -279,7 +279,7 @@ def adapt(
 
 ROWS = ("e", "v", "vd", "qd_t", "q_t", "al", "dal", "vlim", "a_brake", "alpha_f", "z1", "varpi", "h", "bound",
         "alpha_raw", "alpha", "z2", "s", "w", "u", "phi", "index1", "index2", "dphi",
-        "aleph_inf", "gravity", "m_diag", "u_lim", "xi_hat")
+        "aleph_inf", "gravity", "m_diag", "u_lim", "xi_hat", "t0")
 R = {name: k for k, name in enumerate(ROWS)}
 
 
@@ -288,13 +288,14 @@ def packed_pre(V, B, P, F, W1, W2, C1, C2, X1, X2, Om1, Om2):
     """Envelope angle, braking limit, then :func:`pre_torque`; returns the number of joints at their envelope."""
     n = V.shape[1]
     t, T_d, kappa = P[16], P[17], P[18]
-    for i in range(n):  # aleph(t), aleph'(t) (paper eq. 6)
+    for i in range(n):  # aleph(t - t0_i), aleph'(t - t0_i) (paper eq. 6; t0_i: the joint's envelope start)
         ainf = V[24, i]
-        if t >= T_d:
+        ti = t - V[29, i]
+        if ti >= T_d:
             V[5, i] = ainf
             V[6, i] = 0.0
         else:
-            sg = (T_d - max(t, 0.0)) / T_d
+            sg = (T_d - max(ti, 0.0)) / T_d
             sk1 = sg ** (kappa - 1.0)
             V[5, i] = (HALF_PI - ainf) * sk1 * sg + ainf
             V[6, i] = -kappa * (HALF_PI - ainf) * sk1 / T_d

@@ -87,6 +87,14 @@ class RLPPFTCGains:
             within its error, with ``a_b = braking_margin (limit - |G0|) / M0_ii``
             (the arm cannot brake harder than its actuators allow).
         braking_margin: fraction of the available deceleration planned with.
+        rearm: where a joint's error reaches ``clamp_fraction`` of its envelope,
+            restart that joint's predefined-time envelope from the current error
+            instead of clamping (the envelope starts unbounded, so the restarted
+            one is valid for any error, and it is back at ``tan(aleph_inf)``
+            ``T_d`` later). A clamped error freezes ``z1`` at a point where
+            ``varpi`` is largest: the desired acceleration of a faulty joint then
+            demands, through the off-diagonal terms of ``M0``, torques its
+            lighter neighbours do not have, and they leave their envelopes too.
         torque_scaling: where the command exceeds the torque limits, scale the
             desired acceleration (keeping its direction in joint space) so that
             ``M0 w + C0 v + G0`` fits, instead of letting the plant clip each
@@ -123,6 +131,7 @@ class RLPPFTCGains:
     braking_limit: bool = True
     braking_margin: float = 0.5
     torque_scaling: bool = False
+    rearm: bool = True
 
     def __post_init__(self) -> None:
         positive = ("k1", "k2", "mu", "gamma_u1", "gamma_u2", "gamma_a", "gamma_c", "gamma_phi", "epsilon", "width", "centre_box")
@@ -142,7 +151,8 @@ class RLPPFTCGains:
 
 #: The paper's own choices where the spec departs from it.
 PAPER_SWITCHES = dict(
-    robust_fn="sign", robust_gain="scalar", velocity_saturation=False, anti_windup=False, braking_limit=False, torque_scaling=False
+    robust_fn="sign", robust_gain="scalar", velocity_saturation=False, anti_windup=False, braking_limit=False, torque_scaling=False,
+    rearm=False,
 )
 
 
@@ -237,6 +247,10 @@ class RLPPFTC(Controller):
         self._torque_sat_steps = np.zeros(n, dtype=int)
         self._steps = 0
         self._t_last = 0.0
+        self._rearms: list[dict] = []
+        self._can_rearm = self.gains.rearm and isinstance(self.transformation, PredefinedTimeTan)
+        if isinstance(self.transformation, PredefinedTimeTan):
+            self.transformation.reset()
         if self.backend == "numba":
             self._alloc_buffers()
 
@@ -257,6 +271,8 @@ class RLPPFTC(Controller):
         V[R["aleph_inf"]] = self.transformation.angle.aleph_inf
         V[R["u_lim"]] = self.torque_limit
         V[R["xi_hat"]] = self.xi_hat
+        V[R["t0"]] = self.transformation.t0
+        self.transformation.t0 = V[R["t0"]]  # one array: a restart in either path is seen by both
         self.phi, self.index1, self.index2 = V[R["phi"]], V[R["index1"]], V[R["index2"]]
         self._clamped_samples, self._alpha_sat_steps, self._torque_sat_steps = self._I
         self._X1, self._X2 = np.zeros((n, 4)), np.zeros((n, 5))
@@ -324,6 +340,9 @@ class RLPPFTC(Controller):
         F[6] = filt and self._steps > 0
         W1, W2, c1, c2, X1, X2, O1, O2 = self._W1, self._W2, self.feat1.centres, self.feat2.centres, self._X1, self._X2, self._Om1, self._Om2
         n_viol = _K.packed_pre(V, B, P, F, W1, W2, c1, c2, X1, X2, O1, O2)
+        if self._can_rearm and B[0].any():
+            self._rearm(t, e, B[0].copy())
+            n_viol = _K.packed_pre(V, B, P, F, W1, W2, c1, c2, X1, X2, O1, O2)
         if filt and self._steps == 0:  # the filter starts at the first virtual velocity
             rows["alpha_f"][:] = rows["alpha"]
             F[6] = 1
@@ -349,6 +368,9 @@ class RLPPFTC(Controller):
         if self._steps == 0:
             self.transformation.check_initial(e)
         tr = self.transformation(t, e)
+        if self._can_rearm and np.any(tr.clamped):
+            self._rearm(t, e, tr.clamped)
+            tr = self.transformation(t, e)
         z1, varpi, h = tr.z1, tr.varpi, tr.h
         self._track_envelope(t, e, tr.bound, tr.violated)
         self._clamped_samples += tr.clamped
@@ -457,6 +479,14 @@ class RLPPFTC(Controller):
         }
         return u
 
+    def _rearm(self, t: float, e: np.ndarray, joints: np.ndarray) -> None:
+        """Restart the envelope of ``joints`` at ``t`` (gains ``rearm``) and record it."""
+        self.transformation.rearm(joints, t)
+        names = self.robot.joint_names
+        for i in np.flatnonzero(joints):
+            if len(self._rearms) < 1000:
+                self._rearms.append({"joint": names[i], "t": float(t), "error": float(e[i])})
+
     def _fit_scale(self, b: np.ndarray, c: np.ndarray) -> float:
         """Largest ``s`` in [0, 1] with ``|c + s b| <= limit`` for every joint that can fit."""
         lim = self.torque_limit
@@ -503,6 +533,7 @@ class RLPPFTC(Controller):
                 "episodes": self._episodes,
                 "clamped_samples": dict(zip(names, self._clamped_samples.tolist())),
                 "clamp_fraction": self.transformation.clamp_fraction,
+                "rearms": list(self._rearms),
             },
             "saturation": {
                 "alpha_saturated_s": dict(zip(names, (self._alpha_sat_steps * self.dt).tolist())),
