@@ -113,7 +113,8 @@ def test_arm_scenarios_say_what_the_issue_asks(arm):
     assert sc.plant.torque_limit == "urdf"
     assert sc.plant.perturbation.random_size > 0
     assert sc.reference.terms and len(sc.reference.waypoints) >= 2  # sinusoids and quintic moves
-    assert sc.controller.kind == "rl_ppftc" and sc.controller.params()["gains"]  # gains in the file
+    # issue 11: the recommended controller on its own defaults, no per-arm controller numbers in the file
+    assert sc.controller.kind == "rl_ppftc_fdi" and sc.controller.params() == {}
 
 
 # ---------------------------------------------------------------------------

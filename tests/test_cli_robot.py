@@ -20,7 +20,7 @@ def test_run_robot_urdf_prints_and_saves_its_assumptions(tmp_path, capsys):
     assumptions = json.loads((out / "assumptions.json").read_text())
     assert assumptions["joints"] == ["joint1", "joint2"] and assumptions["source"] == str(TWO_LINK_URDF.resolve())
     metrics = json.loads((out / "metrics.json").read_text())
-    assert metrics["completed"] and metrics["controller"] == "rl_ppftc"
+    assert metrics["completed"] and metrics["controller"] == "rl_ppftc_fdi"  # issue 11: the recommended controller
     assert metrics["simulated_time"] == pytest.approx(1.0)
     scenario = json.loads((out / "scenario.json").read_text())
     assert scenario["reference"]["home"] == assumptions["home"]

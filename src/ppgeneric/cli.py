@@ -83,13 +83,13 @@ def cmd_run_robot(args: argparse.Namespace) -> int:
     the derived scenario as ``scenario.json`` (as for every run) and as
     ``scenario.toml``, a scenario file to edit and run again.
     """
-    from .defaults import derive_scenario
+    from .defaults import RECOMMENDED_CONTROLLER, derive_scenario
     from .io import atomic_write_json, atomic_write_text
 
     if args.scenario is not None:
         raise PPGenericError(f"give a scenario ({args.scenario!r}) or --robot ({args.robot!r}), not both")
     horizon = args.horizon if args.horizon is not None else 10.0
-    derived = derive_scenario(args.robot, controller=args.controller or "rl_ppftc", horizon=horizon, T_d=min(2.0, 0.5 * horizon))
+    derived = derive_scenario(args.robot, controller=args.controller or RECOMMENDED_CONTROLLER, horizon=horizon, T_d=min(2.0, 0.5 * horizon))
     out = Path(args.out) if args.out else Path("results") / derived.scenario.name
     print(derived.summary())
     out.mkdir(parents=True, exist_ok=True)
@@ -120,7 +120,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("scenario", nargs="?", default=None, help=f"scenario TOML (default: scenarios/{PAPER_SCENARIO})")
     r.add_argument("--robot", metavar="ARM", help="no scenario: a URDF path or example-robot-data name; a scenario is derived "
                    "from the model (default reference, perturbation, controller), what it assumed is printed and saved")
-    r.add_argument("--controller", metavar="KIND", help="controller of a --robot run (default: rl_ppftc)")
+    r.add_argument("--controller", metavar="KIND", help="controller of a --robot run (default: rl_ppftc_fdi, the recommended fault-tolerant controller)")
     r.add_argument("--out", help="results folder (default: results/<scenario name>)")
     r.add_argument("--horizon", type=float, help="override the simulated time [s]")
     r.add_argument("--no-progress", action="store_true", help="no progress bar")

@@ -465,15 +465,16 @@ def _fmt(x) -> str:
     return "[" + ", ".join("-" if v is None else f"{v:.3g}" for v in x) + "]"
 
 
-#: Default controller parameters per kind for a derived scenario (see docs/arms.md).
-#: RL-PPFTC / PPC: a steady envelope of tan(0.2) = 0.2 rad, clamping at 70 % of it, and the
-#: desired acceleration scaled as a whole where it exceeds the torque limits (as in the arm scenarios).
+#: Default controller parameters per kind for a derived scenario (see docs/arms.md). The RL-PPFTC
+#: family runs on its own defaults (registry preset "default": envelope tan(0.2) = 0.2 rad,
+#: restarted at 70 % of it, torque scaling): nothing per arm.
 CONTROLLER_DEFAULTS: dict[str, dict] = {
-    "rl_ppftc": {"aleph_inf": 0.2, "kappa": 2.0, "clamp_fraction": 0.7, "gains": {"torque_scaling": True}},
-    "ppc": {"aleph_inf": 0.2, "kappa": 2.0, "clamp_fraction": 0.7, "gains": {"torque_scaling": True}},
     "ctc": {"omega": 10.0},
     "pdg": {"omega": 10.0},
 }
+
+#: The recommended fault-tolerant controller, the default of ``ppgeneric run --robot`` (issue 11).
+RECOMMENDED_CONTROLLER = "rl_ppftc_fdi"
 
 
 def _is_file(source: str | os.PathLike) -> bool:
@@ -515,7 +516,7 @@ def _usable_perturbation(robot: Robot, size: float, seed: int, warnings: list[st
 
 def derive_scenario(
     source: str | os.PathLike,
-    controller: str = "rl_ppftc",
+    controller: str = RECOMMENDED_CONTROLLER,
     horizon: float = 10.0,
     T_d: float = 2.0,
     gravity: float = 9.81,
@@ -641,7 +642,7 @@ def derive_scenario(
         "effort_limits": eff_info,
         "torque_limit": limits.tolist(),
         "plant": plant_note,
-        "controller": ctrl | {"note": "gains not rescaled per arm: RL-PPFTC and CTC multiply by M0, PD+G by diag M0 (docs/arms.md)"},
+        "controller": ctrl | {"note": "one set of defaults for every arm, nothing rescaled per arm: RL-PPFTC and CTC multiply by M0, PD+G by diag M0 (docs/arms.md)"},
         "simulation": {"horizon": horizon, "T_d": T_d, "gravity": gravity},
         "units": units,
         "warnings": warnings,

@@ -119,6 +119,9 @@ class Accommodated(Controller):
         xi_min: float = 0.05,
         offset_compensation: bool = False,
         name: str | None = None,
+        residual_compensation: bool = False,
+        effectiveness_division: bool = True,
+        track_gate: float | None = None,
     ) -> None:
         super().__init__(inner.robot, inner.torque_limit)
         if not 0 < xi_min <= 1:
@@ -128,6 +131,11 @@ class Accommodated(Controller):
         self.accommodate = bool(accommodate)
         self.xi_min = float(xi_min)
         self.offset_compensation = bool(offset_compensation)
+        self.residual_compensation = bool(residual_compensation)
+        self.effectiveness_division = bool(effectiveness_division)
+        if track_gate is not None and not track_gate > 0:
+            raise ValueError(f"track_gate must be > 0 (a fraction of the envelope), got {track_gate}")
+        self.track_gate = track_gate
         self.name = name or (f"{inner.name}_fdi" if accommodate else f"{inner.name}+diagnosis")
         self._inner_divides = _handles_effectiveness(inner)
         self._nominal_dyn = inner.dyn
@@ -158,7 +166,18 @@ class Accommodated(Controller):
             self.inner.dyn = self._nominal_dyn
         self._swaps.append({"t": float(t), "dead": [self.robot.joint_names[i] for i in np.flatnonzero(dead)]})
 
+    def _off_track(self, t: float, state: State, ref: RefSample) -> np.ndarray | None:
+        """Joints whose error exceeds ``track_gate`` times the inner controller's envelope (None: no gate)."""
+        tr = getattr(self.inner, "transformation", None)
+        if self.track_gate is None or tr is None:
+            return None
+        e = self._nominal_dyn.error(state.q, ref.q)
+        bound = tr.nominal_envelope(t) if hasattr(tr, "nominal_envelope") else tr.envelope(t)  # not a restarted one
+        return np.abs(e) > self.track_gate * bound
+
     def compute(self, t: float, state: State, ref: RefSample) -> np.ndarray:
+        if self.track_gate is not None:
+            self.diagnoser.set_off_track(self._off_track(t, state, ref))
         if self._started:
             est = self.diagnoser.update(t, state, self._u_prev)
         else:  # the first sample: nothing applied yet
@@ -166,6 +185,8 @@ class Accommodated(Controller):
             self._started = True
         dead = est.dead
         xi = np.where(dead, 1.0, np.clip(est.xi_hat, self.xi_min, 1.0))
+        if not self.effectiveness_division:
+            xi = np.ones(self.n)
         if self.accommodate:
             if not np.array_equal(dead, self._dead):
                 self._repartition(t, dead)
@@ -176,6 +197,10 @@ class Accommodated(Controller):
         if self.accommodate:
             if self.offset_compensation:
                 u = u - np.where(dead, 0.0, est.offset) / (1.0 if not self._inner_divides else xi)
+            if self.residual_compensation:
+                # disturbance observer: the momentum residual is the torque the nominal model cannot
+                # explain, (xi - 1) u + gamma + d + model error, low-passed at K_O; cancel it
+                u = u - np.where(dead, 0.0, est.residual)
             if not self._inner_divides:
                 u = u / xi
             u[dead] = 0.0
@@ -197,6 +222,7 @@ class Accommodated(Controller):
             "inner": self.inner.name,
             "effectiveness_division": "inner controller" if self._inner_divides else "wrapper",
             "offset_compensation": self.offset_compensation,
+            "residual_compensation": self.residual_compensation,
             "repartitions": self._swaps,
         }
         if self.oracle:
@@ -227,21 +253,60 @@ class DiagnosisParams(BaseModel):
     xi_leak: float = DiagnoserGains.xi_leak
     dead_threshold: float = DiagnoserGains.dead_threshold
     dwell: float = DiagnoserGains.dwell
+    dead_test: str | None = Field(default=None, description="'sensitivity' or 'xi'; default: set by the controller's preset")
+    window: float = DiagnoserGains.window
+    significance: float = DiagnoserGains.significance
+    estimator: str = DiagnoserGains.estimator
     delay_steps: int | Literal["sensor"] = "sensor"
 
-    def gains(self, ctx: dict) -> DiagnoserGains:
+    def gains(self, ctx: dict, preset: str | None = None) -> DiagnoserGains:
         d = self.model_dump()
+        if d["dead_test"] is None:
+            d["dead_test"] = FDI_PRESETS.get(preset, FDI_PRESETS["spec"])["dead_test"]
         if d["delay_steps"] == "sensor":
             d["delay_steps"] = int(ctx.get("measurement_delay_steps", 0))
         return DiagnoserGains(**d)
 
 
+#: How RL-PPFTC + diagnosis + accommodation uses the diagnosis, per RL-PPFTC preset (issue 11,
+#: docs/controller.md). ``"default"``, the design that holds on every arm: the momentum residual is
+#: cancelled as a disturbance estimate (in torque, so the same on a 0.001 and a 2 kg m^2 joint),
+#: no division by xi_hat (the residual already covers a loss of effectiveness), a joint declared dead
+#: only by the sensitivity test and only while it is off track (|e| > track_gate x envelope).
+#: ``"spec"`` / ``"paper"`` (the paper's two-link scenarios, spec section 10): xi_hat divides the
+#: torque, dead when xi_hat < dead_threshold.
+FDI_PRESETS: dict[str, dict] = {
+    "default": dict(residual_compensation=True, effectiveness_division=False, track_gate=0.5, dead_test="sensitivity"),
+    "spec": dict(residual_compensation=False, effectiveness_division=True, track_gate=None, dead_test="xi"),
+    "paper": dict(residual_compensation=False, effectiveness_division=True, track_gate=None, dead_test="xi"),
+}
+
+
 class AccommodationParams(BaseModel):
-    """How the diagnosis is used: ``xi_min`` and the optional offset compensation."""
+    """How the diagnosis is used; unset fields come from :data:`FDI_PRESETS` for the controller's preset.
+
+    ``residual_compensation``: subtract the momentum residual (a disturbance observer);
+    ``effectiveness_division``: divide the torque by ``xi_hat``; ``track_gate``: a joint
+    may be declared dead only while ``|e| > track_gate x`` its envelope (``"off"``: no gate).
+    """
 
     model_config = ConfigDict(extra="forbid")
     xi_min: float = 0.05
     offset_compensation: bool = False
+    residual_compensation: bool | None = None
+    effectiveness_division: bool | None = None
+    track_gate: float | Literal["off"] | None = None
+
+    def resolved(self, preset: str | None) -> dict:
+        """The fields with the preset's defaults filled in (``track_gate`` None = no gate)."""
+        base = FDI_PRESETS.get(preset, FDI_PRESETS["spec"])
+        d = self.model_dump()
+        for k in ("residual_compensation", "effectiveness_division", "track_gate"):
+            if d[k] is None:
+                d[k] = base[k]
+        if d["track_gate"] == "off":
+            d["track_gate"] = None
+        return d
 
 
 class OracleFault(BaseModel):
@@ -266,7 +331,7 @@ def _diagnosis_params(p: Any, ctx: dict) -> DiagnosisParams:
 
 
 def _make_diagnoser(robot: Robot, p: Any, ctx: dict, inner: Controller) -> Diagnoser:
-    return Diagnoser(robot, _diagnosis_params(p, ctx).gains(ctx), torque_limit=inner.torque_limit)
+    return Diagnoser(robot, _diagnosis_params(p, ctx).gains(ctx, getattr(p, "preset", None)), torque_limit=inner.torque_limit)
 
 
 def attach_diagnosis(controller: Controller, robot: Robot, params: DiagnosisParams | None, ctx: dict) -> Controller:
@@ -305,8 +370,11 @@ def _register() -> None:
 
     def rl_ppftc_fdi(robot: Robot, p: RLPPFTCFDIParams, ctx: dict) -> Controller:
         inner = rl_ppftc_inner(robot, p, ctx)
-        return Accommodated(inner, _make_diagnoser(robot, p, ctx, inner), xi_min=p.accommodation.xi_min,
-                            offset_compensation=p.accommodation.offset_compensation, name="rl_ppftc_fdi")
+        a = p.accommodation.resolved(p.preset)
+        return Accommodated(inner, _make_diagnoser(robot, p, ctx, inner), xi_min=a["xi_min"],
+                            offset_compensation=a["offset_compensation"], name="rl_ppftc_fdi",
+                            residual_compensation=a["residual_compensation"],
+                            effectiveness_division=a["effectiveness_division"], track_gate=a["track_gate"])
 
     def rl_ppftc_oracle(robot: Robot, p: RLPPFTCOracleParams, ctx: dict) -> Controller:
         if p.faults == "scenario":

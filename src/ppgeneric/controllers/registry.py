@@ -20,7 +20,7 @@ from .pd_gravity import PDGravity
 from .ppc import PPC
 from .ppftc import PPFTC, PPFTC_GAINS
 from .rl_nn import RLNN
-from .rl_ppftc import PAPER_SWITCHES, RLPPFTC, RLPPFTCGains
+from .rl_ppftc import PAPER_SWITCHES, SPEC_SWITCHES, RLPPFTC, RLPPFTCGains
 
 
 class _Params(BaseModel):
@@ -58,14 +58,28 @@ class FTCParams(_Params):
     epsilon: float = 0.05
 
 
-class RLPPFTCParams(_Params):
-    """RL-PPFTC: envelope, presets, gains (any field of :class:`RLPPFTCGains`)."""
+#: Envelope defaults per preset: ``aleph_inf`` [rad] and ``clamp_fraction``. ``"default"`` is the
+#: one set that holds on every arm (docs/arms.md): a steady envelope of tan(0.2) = 0.2 rad, the
+#: envelope restarted where the error reaches 70 % of it; ``"spec"`` and ``"paper"``: the paper's
+#: tan(0.78) = 0.99 rad, clamped at 90 %.
+PRESET_ENVELOPE = {"default": (0.2, 0.7), "spec": (0.78, 0.9), "paper": (0.78, 0.9)}
 
-    preset: str = "spec"
+
+class RLPPFTCParams(_Params):
+    """RL-PPFTC: envelope, presets, gains (any field of :class:`RLPPFTCGains`).
+
+    ``preset``: ``"default"`` (:class:`RLPPFTCGains` as defined, the envelope of
+    :data:`PRESET_ENVELOPE`), ``"spec"`` (the spec's choices: clamped error, no
+    torque scaling) or ``"paper"`` (the paper's: also scalar ``sign`` robust
+    term, no saturation handling). Unset ``aleph_inf`` / ``clamp_fraction``
+    come from the preset.
+    """
+
+    preset: str = "default"
     T_d: float | None = Field(default=None, description="prescribed time [s]; default the scenario's T_d")
-    aleph_inf: FloatOrList = 0.78
+    aleph_inf: FloatOrList | None = None
     kappa: float = 2.0
-    clamp_fraction: float = 0.9
+    clamp_fraction: float | None = None
     effectiveness_belief: FloatOrList | None = None
     xi_min: float = 0.05
     velocity_limit: FloatOrList | None = None
@@ -74,8 +88,8 @@ class RLPPFTCParams(_Params):
     @field_validator("preset")
     @classmethod
     def _preset(cls, v: str) -> str:
-        if v not in ("spec", "paper"):
-            raise ValueError(f"preset must be 'spec' or 'paper', got {v!r}")
+        if v not in PRESET_ENVELOPE:
+            raise ValueError(f"preset must be one of {', '.join(PRESET_ENVELOPE)}, got {v!r}")
         return v
 
     @field_validator("gains")
@@ -126,7 +140,7 @@ def _arr(x):
 
 
 def rl_ppftc_gains(p: RLPPFTCParams, **overrides: Any) -> RLPPFTCGains:
-    base = dict(PAPER_SWITCHES) if p.preset == "paper" else {}
+    base = dict(PAPER_SWITCHES) if p.preset == "paper" else dict(SPEC_SWITCHES) if p.preset == "spec" else {}
     base.update(overrides)
     base.update(p.gains)
     return RLPPFTCGains(**base)
@@ -148,8 +162,14 @@ def _family_kwargs(p: RLPPFTCParams, ctx: dict) -> dict:
     )
 
 
+def _envelope(p: RLPPFTCParams) -> tuple:
+    a, c = PRESET_ENVELOPE[p.preset]
+    return (a if p.aleph_inf is None else p.aleph_inf), (c if p.clamp_fraction is None else p.clamp_fraction)
+
+
 def _envelope_kwargs(p: RLPPFTCParams, ctx: dict) -> dict:
-    return dict(T_d=p.T_d if p.T_d is not None else ctx["T_d"], aleph_inf=_arr(p.aleph_inf), kappa=p.kappa, clamp_fraction=p.clamp_fraction)
+    a, c = _envelope(p)
+    return dict(T_d=p.T_d if p.T_d is not None else ctx["T_d"], aleph_inf=_arr(a), kappa=p.kappa, clamp_fraction=c)
 
 
 def _rl_ppftc(robot: Robot, p: RLPPFTCParams, ctx: dict) -> Controller:
@@ -161,8 +181,9 @@ def _ppc(robot: Robot, p: RLPPFTCParams, ctx: dict) -> Controller:
 
 
 def _ppftc(robot: Robot, p: PPFTCParams, ctx: dict) -> Controller:
-    return PPFTC(robot, gains=rl_ppftc_gains(p, **PPFTC_GAINS), rho0=_arr(p.rho0), rate=p.rate, aleph_inf=_arr(p.aleph_inf),
-                 clamp_fraction=p.clamp_fraction, **_family_kwargs(p, ctx))
+    a, c = _envelope(p)
+    return PPFTC(robot, gains=rl_ppftc_gains(p, **PPFTC_GAINS), rho0=_arr(p.rho0), rate=p.rate, aleph_inf=_arr(a),
+                 clamp_fraction=c, **_family_kwargs(p, ctx))
 
 
 def _rl_nn(robot: Robot, p: RLPPFTCParams, ctx: dict) -> Controller:

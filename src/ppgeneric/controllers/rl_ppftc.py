@@ -130,7 +130,7 @@ class RLPPFTCGains:
     anti_windup: bool = True
     braking_limit: bool = True
     braking_margin: float = 0.5
-    torque_scaling: bool = False
+    torque_scaling: bool = True
     rearm: bool = True
 
     def __post_init__(self) -> None:
@@ -148,6 +148,10 @@ class RLPPFTCGains:
         if self.robust_gain not in ("per_joint", "scalar"):
             raise ValueError(f"robust_gain must be 'per_joint' or 'scalar', got {self.robust_gain!r}")
 
+
+#: The spec document's choices (``preset = "spec"``) where today's defaults depart from them:
+#: the error clamped at its envelope and each joint's torque clipped by the plant.
+SPEC_SWITCHES = dict(torque_scaling=False, rearm=False)
 
 #: The paper's own choices where the spec departs from it.
 PAPER_SWITCHES = dict(
