@@ -87,6 +87,28 @@ def _fault(mode: str, joint: str, effort: float, t0: float) -> list[dict]:
     raise ValueError(f"unknown mode {mode!r}")
 
 
+def _torque_feasible(der, mode: str, j, effort: np.ndarray):
+    """A necessary condition only (None: not decided here): can the faulty joint still give the torque
+    the reference needs on the nominal model, max_t |tau_ref,j|? LOE: xi x limit; bias b: |tau_ref - b| <= limit.
+    Stuck and outage need the feasibility oracle (the healthy joints must carry the dead one)."""
+    if j is None:
+        return True
+    if mode.startswith("loe") or mode.startswith("bias"):
+        from ppgeneric.defaults import reference_torques
+
+        key = ("tau", id(der))
+        if key not in _cache:
+            r = der.assumptions["reference"]
+            _cache[key] = reference_torques(der.robot, np.asarray(der.assumptions["home"]), np.asarray(r["amplitude"]),
+                                            np.asarray(r["omega"]), der.scenario.simulation.horizon)
+        tau = _cache[key][:, j]
+        if mode.startswith("loe"):
+            return bool(np.abs(tau).max() < float(mode[3:]) * effort[j])
+        b = float(mode[4:]) * effort[j]
+        return bool(np.abs(tau - b).max() < effort[j])
+    return None
+
+
 def _set(d: dict, dotted: str, value) -> None:
     keys = dotted.split(".")
     for k in keys[:-1]:
@@ -127,13 +149,18 @@ def run_case(case: dict) -> dict:
         dead = [names[j]] if case["mode"] in ("stuck", "outage", "jammed") else []
         starts = [f["start"] for f in data["faults"]]
         rec = recovery(result, starts, T_d, env, dead)
+        row["torque_feasible"] = _torque_feasible(der, case["mode"], j, effort)
         row.update(diverged=rec.diverged, ratio=rec.excursion_ratio, recovered=rec.recovered, worst=rec.worst_joint,
                    worst_t=rec.worst_time, t_end=float(result.t[-1]) if len(result.t) else 0.0)
         rep = result.controller_report or {}
         diag = rep.get("diagnosis")
         if diag is not None:
-            decl = diag.get("declarations", diag.get("dead", []))
-            row["declared"] = decl
+            decl = diag.get("declarations", [])
+            row["declared"] = [(d["joint"], round(d["t"], 4)) for d in decl]
+            if dead:
+                mine = [d["t"] for d in decl if d["joint"] == dead[0]]
+                row["declared_after"] = (min(mine) - case["fault_at"]) if mine else None
+            row["false_declarations"] = [d["joint"] for d in decl if d["joint"] not in dead]
         row["episodes"] = rep.get("envelope", {}).get("violations")
         wn = rep.get("final_weight_norms")
         if wn:
@@ -165,6 +192,17 @@ def cases(args) -> list[dict]:
                     out.append(dict(arm=arm, mode=mode, joint=j, seed=seed, controller=args.controller, horizon=args.horizon,
                                     fault_at=args.fault_at, set=sets))
     return out
+
+
+def table_feasible(rows: list[dict]) -> str:
+    """Per mode: recovered among the cases the necessary torque condition does not rule out."""
+    out = []
+    for m in dict.fromkeys(r["mode"] for r in rows):
+        rs = [r for r in rows if r["mode"] == m]
+        ok = [r for r in rs if r.get("torque_feasible") is not False]
+        out.append(f"{m}: {sum(r['recovered'] for r in ok)}/{len(ok)} recovered, ratio<=5 in {sum(r['ratio'] <= 5 for r in ok)}/{len(ok)}"
+                   f" ({len(rs) - len(ok)} ruled out: the joint lacks the torque)")
+    return "\n".join(out)
 
 
 def table(rows: list[dict]) -> str:
@@ -212,6 +250,19 @@ def main(argv=None) -> int:
     else:
         rows = [run_case(c) for c in todo]
     print(table(rows))
+    print(table_feasible(rows))
+    diag = [r for r in rows if "false_declarations" in r]
+    if diag:
+        ff = [r for r in diag if r["mode"] == "none"]
+        print(f"diagnosis: fault-free runs with a false declaration: {sum(bool(r['false_declarations']) for r in ff)}/{len(ff)}; "
+              f"faulty runs declaring a healthy joint dead: {sum(bool(r['false_declarations']) for r in diag if r['mode'] != 'none')}"
+              f"/{sum(r['mode'] != 'none' for r in diag)}")
+        dead = [r for r in diag if r["mode"] in ("stuck", "outage", "jammed")]
+        if dead:
+            lat = [r.get("declared_after") for r in dead]
+            ok = sum(x is not None and x <= 0.5 for x in lat)
+            print(f"  dead joints declared within 0.5 s: {ok}/{len(dead)}; never declared: {sum(x is None for x in lat)}; "
+                  f"latencies [s] median {np.median([x for x in lat if x is not None]) if any(x is not None for x in lat) else float('nan'):.3f}")
     bad = [r for r in rows if not r["recovered"]]
     for r in bad[:40]:
         print("  FAIL", {k: (round(v, 3) if isinstance(v, float) else v) for k, v in r.items() if k not in ("controller",)})

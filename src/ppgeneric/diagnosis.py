@@ -105,11 +105,13 @@ class DiagnoserGains:
             last ``window`` seconds, its command moved significantly (more than
             ``excitation + significance`` times the joint's own residual noise)
             and the torque the observed motion implies (``u_f + r``) moved by
-            less than ``dead_threshold`` times that, for ``dwell`` seconds (and
+            less than ``dead_sensitivity`` times that, for ``dwell`` seconds (and
             the joint is off track, if the wrapping controller says so);
             ``"xi"``: ``xi_hat`` below ``dead_threshold`` for ``dwell`` (the
             paper-preset scenarios).
         window: [s] of the sensitivity test.
+        dead_sensitivity: the implied torque must move by less than this
+            fraction of the command's move [-] (a 20 % effectiveness is not dead).
         significance: command move, in units of the joint's residual noise, that counts [-].
         estimator: ``"gradient"`` (default): the normalised gradient above; ``"rls"``: the fit ``r = (xi - 1) u_f + b`` by
             recursive least squares with forgetting, its gain estimate used (and
@@ -143,10 +145,13 @@ class DiagnoserGains:
     dead_test: str = "sensitivity"
     window: float = 0.1
     significance: float = 3.0
+    dead_sensitivity: float = 0.05
 
     def __post_init__(self) -> None:
         if self.dead_test not in ("sensitivity", "xi"):
             raise ValueError(f"diagnoser dead_test must be 'sensitivity' or 'xi', got {self.dead_test!r}")
+        if not 0 < self.dead_sensitivity < 1:
+            raise ValueError(f"diagnoser dead_sensitivity must be in (0, 1), got {self.dead_sensitivity}")
         if not (self.window > 0 and self.significance > 0):
             raise ValueError(f"diagnoser window and significance must be > 0, got {self.window}, {self.significance}")
         if self.estimator not in ("rls", "gradient"):
@@ -400,7 +405,7 @@ class Diagnoser:
         moved = np.abs(du) > g.excitation + g.significance * noise
         with np.errstate(divide="ignore", invalid="ignore"):
             self.sensitivity = np.where(moved, np.abs(dtau) / np.abs(du), self.sensitivity)
-        suspect = moved & (np.abs(dtau) < g.dead_threshold * np.abs(du))
+        suspect = moved & (np.abs(dtau) < g.dead_sensitivity * np.abs(du))
         # remembered for one window: the command may saturate (and stop moving) before the joint is off track;
         # a significant move that the torque did follow clears the suspicion
         self._suspect_age = np.where(suspect, 0.0, np.where(moved, np.inf, self._suspect_age + self.dt))

@@ -199,8 +199,10 @@ class Accommodated(Controller):
                 u = u - np.where(dead, 0.0, est.offset) / (1.0 if not self._inner_divides else xi)
             if self.residual_compensation:
                 # disturbance observer: the momentum residual is the torque the nominal model cannot
-                # explain, (xi - 1) u + gamma + d + model error, low-passed at K_O; cancel it
-                u = u - np.where(dead, 0.0, est.residual)
+                # explain, (xi - 1) u + gamma + d + model error, low-passed at K_O; cancel what the
+                # effectiveness estimate does not already explain (all of it when xi_hat is not used)
+                comp = est.residual - (xi - 1.0) * self.diagnoser.u_filtered if self.effectiveness_division else est.residual
+                u = u - np.where(dead, 0.0, comp) / (xi if self.effectiveness_division else 1.0)
             if not self._inner_divides:
                 u = u / xi
             u[dead] = 0.0
@@ -256,6 +258,7 @@ class DiagnosisParams(BaseModel):
     dead_test: str | None = Field(default=None, description="'sensitivity' or 'xi'; default: set by the controller's preset")
     window: float = DiagnoserGains.window
     significance: float = DiagnoserGains.significance
+    dead_sensitivity: float = DiagnoserGains.dead_sensitivity
     estimator: str = DiagnoserGains.estimator
     delay_steps: int | Literal["sensor"] = "sensor"
 
@@ -269,14 +272,14 @@ class DiagnosisParams(BaseModel):
 
 
 #: How RL-PPFTC + diagnosis + accommodation uses the diagnosis, per RL-PPFTC preset (issue 11,
-#: docs/controller.md). ``"default"``, the design that holds on every arm: the momentum residual is
-#: cancelled as a disturbance estimate (in torque, so the same on a 0.001 and a 2 kg m^2 joint),
-#: no division by xi_hat (the residual already covers a loss of effectiveness), a joint declared dead
-#: only by the sensitivity test and only while it is off track (|e| > track_gate x envelope).
+#: docs/controller.md). ``"default"``, the design that holds on every arm: the torque is divided by
+#: xi_hat and the part of the momentum residual that xi_hat does not explain is cancelled as a
+#: disturbance estimate (in torque, so the same on a 0.001 and a 2 kg m^2 joint); a joint is declared
+#: dead only by the sensitivity test and only while it is off track (|e| > track_gate x envelope).
 #: ``"spec"`` / ``"paper"`` (the paper's two-link scenarios, spec section 10): xi_hat divides the
 #: torque, dead when xi_hat < dead_threshold.
 FDI_PRESETS: dict[str, dict] = {
-    "default": dict(residual_compensation=True, effectiveness_division=False, track_gate=0.5, dead_test="sensitivity"),
+    "default": dict(residual_compensation=True, effectiveness_division=True, track_gate=0.5, dead_test="sensitivity"),
     "spec": dict(residual_compensation=False, effectiveness_division=True, track_gate=None, dead_test="xi"),
     "paper": dict(residual_compensation=False, effectiveness_division=True, track_gate=None, dead_test="xi"),
 }

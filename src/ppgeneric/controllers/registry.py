@@ -147,10 +147,17 @@ def rl_ppftc_gains(p: RLPPFTCParams, **overrides: Any) -> RLPPFTCGains:
 
 
 class PPFTCParams(RLPPFTCParams):
-    """PPFTC: the RL-PPFTC parameters plus the funnel's ``rho0`` and ``rate``."""
+    """PPFTC: the RL-PPFTC parameters plus the funnel's ``rho0`` and ``rate`` (a paper baseline: preset ``spec``)."""
 
+    preset: str = "spec"
     rho0: FloatOrList = 2.1
     rate: float = 3.9
+
+
+class RLNNParams(RLPPFTCParams):
+    """RL-NN: the RL-PPFTC parameters (no envelope is used; a paper baseline: preset ``spec``)."""
+
+    preset: str = "spec"
 
 
 def _family_kwargs(p: RLPPFTCParams, ctx: dict) -> dict:
@@ -193,7 +200,7 @@ def _rl_nn(robot: Robot, p: RLPPFTCParams, ctx: dict) -> Controller:
 register("rl_ppftc", RLPPFTCParams, _rl_ppftc, "RL-PPFTC (spec sections 3-7): predefined-time envelope, identifier-critic-actor, robust fault term")
 register("ppc", RLPPFTCParams, _ppc, "PPC: predefined-time envelope + identifiers, no actor-critic, no robust fault term")
 register("ppftc", PPFTCParams, _ppftc, "PPFTC: classic exponential funnel + identifiers + robust fault term, no actor-critic")
-register("rl_nn", RLPPFTCParams, _rl_nn, "RL-NN: identifier-critic-actor backstepping on the raw error, no envelope, no robust term")
+register("rl_nn", RLNNParams, _rl_nn, "RL-NN: identifier-critic-actor backstepping on the raw error, no envelope, no robust term")
 register("ftc", FTCParams, lambda r, p, ctx: FTC(r, **p.model_dump(), torque_limit=ctx.get("torque_limit")),
          "FTC: adaptive fixed-time sliding-mode fault-tolerant control, no envelope")
 register("ctc", CTCParams, lambda r, p, ctx: ComputedTorque(r, _arr(p.omega), torque_limit=ctx.get("torque_limit")),
