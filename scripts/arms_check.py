@@ -239,7 +239,21 @@ def main(argv=None) -> int:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--set", action="append", help="scenario override KEY=JSON, e.g. controller.gains.k1=20")
     ap.add_argument("--json", help="write every row to this file")
+    ap.add_argument("--compare", nargs=2, metavar=("BEFORE.json", "AFTER.json"),
+                    help="print both tables over the cases the two files share (no run)")
     args = ap.parse_args(argv)
+    if args.compare:
+        rows = [json.loads(Path(f).read_text()) for f in args.compare]
+        key = lambda r: (r["arm"], r["mode"], r["joint"], r["seed"])  # noqa: E731
+        shared = set(map(key, rows[0])) & set(map(key, rows[1]))
+        for f, rs in zip(args.compare, rows):
+            rs = [r for r in rs if key(r) in shared]
+            for r in rs:
+                r["ratio"] = float(r["ratio"])
+            print(f"{f}: {len(rs)} cases, recovered {sum(r['recovered'] for r in rs)}, diverged {sum(r['diverged'] for r in rs)}")
+            print(table(rs))
+            print()
+        return 0
     todo = cases(args)
     print(f"{len(todo)} cases, controller {args.controller}, horizon {args.horizon:g} s, fault at {args.fault_at:g} s, "
           f"seeds {args.seeds}, {args.workers} workers; load {os.getloadavg()[0]:.2f}", flush=True)

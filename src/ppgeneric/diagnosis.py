@@ -113,14 +113,8 @@ class DiagnoserGains:
         dead_sensitivity: the implied torque must move by less than this
             fraction of the command's move [-] (a 20 % effectiveness is not dead).
         significance: command move, in units of the joint's residual noise, that counts [-].
-        estimator: ``"gradient"`` (default): the normalised gradient above; ``"rls"``: the fit ``r = (xi - 1) u_f + b`` by
-            recursive least squares with forgetting, its gain estimate used (and
-            a joint declared dead) only while it is determined: its standard
-            error, from the joint's own residual noise, below ``determined``.
-        forgetting: memory [s] of the least-squares fit.
-        determined: largest standard error of ``xi_hat`` [-] for the estimate to be used.
         noise_time: time constant [s] of each joint's residual-noise estimate
-            (RMS of the fit error).
+            (how much ``r`` moves over a window while the joint tracks).
 
     """
 
@@ -138,9 +132,6 @@ class DiagnoserGains:
     dead_threshold: float = 0.1
     dwell: float = 0.05
     delay_steps: int = 0
-    estimator: str = "gradient"
-    forgetting: float = 0.1
-    determined: float = 0.05
     noise_time: float = 1.0
     dead_test: str = "sensitivity"
     window: float = 0.1
@@ -154,11 +145,8 @@ class DiagnoserGains:
             raise ValueError(f"diagnoser dead_sensitivity must be in (0, 1), got {self.dead_sensitivity}")
         if not (self.window > 0 and self.significance > 0):
             raise ValueError(f"diagnoser window and significance must be > 0, got {self.window}, {self.significance}")
-        if self.estimator not in ("rls", "gradient"):
-            raise ValueError(f"diagnoser estimator must be 'rls' or 'gradient', got {self.estimator!r}")
-        for name in ("forgetting", "determined", "noise_time"):
-            if not getattr(self, name) > 0:
-                raise ValueError(f"diagnoser {name} must be > 0, got {getattr(self, name)}")
+        if not self.noise_time > 0:
+            raise ValueError(f"diagnoser noise_time must be > 0, got {self.noise_time}")
         for name in ("observer_gain", "gamma_xi", "gamma_calibration", "excitation"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"diagnoser {name} must be > 0, got {getattr(self, name)}")
@@ -243,8 +231,6 @@ class Diagnoser:
         self._commands: list[np.ndarray] = []
         self._steps = 0
         self._declarations: list[dict] = []
-        self._P = np.zeros((n, 2, 2))
-        self._theta = np.zeros(n)
         self.off_track: np.ndarray | None = None
         m = max(int(round(self.gains.window / self.dt)), 1)
         self._hist_u = np.zeros((m, n))
@@ -254,8 +240,6 @@ class Diagnoser:
         self._noise_dr2 = np.zeros(n)
         self._suspect_age = np.full(n, np.inf)
         self.sensitivity = np.ones(n)
-        self._noise2 = np.zeros(n)
-        self.std_xi = np.full(n, np.inf)
 
     def _beta(self, state: State) -> np.ndarray:
         """``C0(q, v)^T v - G0(q)`` [N m]."""
@@ -308,10 +292,6 @@ class Diagnoser:
             elapsed = t - self.t0
             if (elapsed >= g.calibration and self._quiet >= g.quiet_time - 1e-12) or elapsed >= g.calibration_max:
                 self.armed, self.armed_at = True, float(t)
-                self._arm_rls()
-            return
-        if g.estimator == "rls":
-            self._fit_rls()
             return
         live = ~self.dead
         self.excited = (np.abs(uf) >= g.excitation) & live
@@ -321,58 +301,6 @@ class Diagnoser:
         # a dead joint's offset is all there is to estimate: it follows the residual fast
         self.offset = self.offset + dt * np.where(live, g.gamma_b, g.gamma_calibration) * eps
         self.xi_hat = np.clip(1.0 + theta, 0.0, 1.0)
-
-    def _arm_rls(self) -> None:
-        """Start the least-squares fit at ``(xi - 1, b) = (0, b_hat)`` with a prior worth ``u_e`` for ``forgetting`` seconds."""
-        g = self.gains
-        self._P[:] = 0.0
-        self._P[:, 0, 0] = self.dt / (g.forgetting * g.excitation**2)
-        self._P[:, 1, 1] = self.dt / g.forgetting
-        self._noise2 = (np.abs(self._eps_lp) + g.quiet_band) ** 2
-
-    def _fit_rls(self) -> None:
-        """One step of the per-joint least-squares fit of ``r = theta u_f + b`` (forgetting factor).
-
-        The standard error of ``theta = xi - 1`` is ``sigma sqrt(P_00)``, with
-        ``sigma`` the joint's own residual noise (RMS of the fit error): the
-        estimate is used, and a joint may be declared dead, only while that
-        error is below ``determined``; otherwise ``xi_hat`` holds its last
-        determined value. A bias the controller holds with a steady command
-        leaves the gain undetermined instead of reading as a dead joint.
-        """
-        g, dt = self.gains, self.dt
-        lam = np.exp(-dt / g.forgetting)
-        uf = self.u_filtered
-        live = ~self.dead
-        P = self._P
-        theta = self._theta
-        eps = self.residual - (theta * uf + self.offset)  # dead joints: theta = -1, the command drops out
-        # phi = (u_f, 1); P phi, gain, update (vectorised over joints)
-        Pp0 = P[:, 0, 0] * uf + P[:, 0, 1]
-        Pp1 = P[:, 1, 0] * uf + P[:, 1, 1]
-        den = lam + uf * Pp0 + Pp1
-        k0, k1 = Pp0 / den, Pp1 / den
-        theta = theta + k0 * eps
-        offset = self.offset + k1 * eps
-        P00 = (P[:, 0, 0] - k0 * Pp0) / lam
-        P01 = (P[:, 0, 1] - k0 * Pp1) / lam
-        P11 = (P[:, 1, 1] - k1 * Pp1) / lam
-        # bound the covariance along unexcited directions (no blow-up without excitation)
-        cap = np.minimum(1.0, np.minimum(1.0 / (g.excitation**2 * np.maximum(P00, 1e-300)), 1.0 / np.maximum(P11, 1e-300)))
-        P00, P01, P11 = P00 * cap, P01 * cap, P11 * cap
-        self._P[:, 0, 0], self._P[:, 0, 1], self._P[:, 1, 0], self._P[:, 1, 1] = P00, P01, P01, P11
-        err = self.residual - (theta * uf + offset)
-        a = dt / g.noise_time
-        self._noise2 = self._noise2 + a * (err * err - self._noise2)
-        sigma = np.sqrt(self._noise2) + 1e-3 * g.quiet_band
-        self.std_xi = sigma * np.sqrt(np.maximum(P00, 0.0))
-        theta = np.clip(theta, -1.0, 0.5)  # xi in [0, 1.5] inside the fit; the output is projected on [0, 1]
-        self._theta = np.where(live, theta, -1.0)
-        self.excited = live & (self.std_xi < g.determined)
-        xi = np.where(self.excited, np.clip(1.0 + theta, 0.0, 1.0), self.xi_hat)
-        self.xi_hat = np.where(live, xi, 0.0)
-        # a dead joint's offset is all there is to estimate: it follows the residual fast
-        self.offset = np.where(live, offset, self.offset + dt * g.gamma_calibration * eps)
 
     def set_off_track(self, off_track: np.ndarray | None) -> None:
         """Which joints are failing to track (told by the controller that wraps the diagnoser).

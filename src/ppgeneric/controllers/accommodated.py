@@ -259,7 +259,6 @@ class DiagnosisParams(BaseModel):
     window: float = DiagnoserGains.window
     significance: float = DiagnoserGains.significance
     dead_sensitivity: float = DiagnoserGains.dead_sensitivity
-    estimator: str = DiagnoserGains.estimator
     delay_steps: int | Literal["sensor"] = "sensor"
 
     def gains(self, ctx: dict, preset: str | None = None) -> DiagnoserGains:

@@ -1,0 +1,71 @@
+"""The dead-joint test of the recommended controller (issue 11): sensitivity, gated by tracking.
+
+Before issue 11 the diagnoser declared a joint dead once xi_hat < 0.1: on the
+Panda, fault-free, it declared joint 1 dead (a command that cancels a slowly
+varying disturbance reads, in closed loop, like a dead actuator), and a 2 N m
+bias on joint 7 was read as a dead joint too.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from conftest import REPO
+from ppgeneric.api import run_setup
+from ppgeneric.controllers.controller import State
+from ppgeneric.diagnosis import Diagnoser, DiagnoserGains
+from ppgeneric.scenario import build, load_scenario
+
+
+def _panda(faults, horizon=3.5):
+    sc = load_scenario(REPO / "scenarios" / "panda_nofault.toml")
+    sc = sc.model_copy(update={"simulation": sc.simulation.model_copy(update={"horizon": horizon}),
+                               "faults": [type(sc).model_fields["faults"].annotation.__args__[0](**f) for f in faults]})
+    setup = build(sc)
+    return run_setup(setup), setup
+
+
+def test_panda_fault_free_and_with_a_bias_declares_nothing_and_stays_inside():
+    for faults in ([], [dict(joint="panda_joint7", mode="bias", start=2.0, value=2.0)]):
+        result, setup = _panda(faults)
+        assert result.completed
+        assert result.controller_report["diagnosis"]["declarations"] == [], faults
+        env = np.tan(setup.controller.inner.transformation.angle.aleph_inf)
+        late = result.t >= 1.0
+        if faults:
+            late &= ~((result.t >= 2.0) & (result.t < 3.0))  # one T_d after the fault
+        assert np.all(np.abs(result.error[late]) < env), faults
+
+
+def test_panda_outage_is_declared_within_half_a_second():
+    result, _ = _panda([dict(joint="panda_joint4", mode="outage", start=2.0)], horizon=3.0)
+    decl = result.controller_report["diagnosis"]["declarations"]
+    assert [d["joint"] for d in decl] == ["panda_joint4"]
+    assert 2.0 < decl[0]["t"] <= 2.5
+
+
+def _fed(d, steps, command, off_track=None, q=np.array([0.3, 0.2])):
+    """Hold the arm still while the command ramps: the implied torque does not follow (a dead actuator)."""
+    for k in range(1, steps):
+        d.set_off_track(off_track)
+        d.update(k * 1e-3, State(q, np.zeros(2)), command(k))
+
+
+@pytest.mark.parametrize("gate, declared", [(None, True), (np.array([False, False]), False), (np.array([False, True]), True)])
+def test_a_joint_that_tracks_is_never_declared_dead(two_link, gate, declared):
+    d = Diagnoser(two_link, DiagnoserGains(calibration=0.0, calibration_max=0.0))
+    q = np.array([0.3, 0.2])
+    d.reset(0.0, State(q, np.zeros(2)), 1e-3)
+    G = d.dyn.gravity(q)
+    # joint 2's command steps up by 20 N m (a loop fighting a dead joint) while the arm does not move at
+    # all: its torque is not applied
+    _fed(d, 900, lambda k: G + np.array([0.0, 20.0 if k > 500 else 0.0]), gate, q)
+    assert bool(d.dead[1]) is declared
+    assert not d.dead[0]
+
+
+def test_sensitivity_parameters_are_checked():
+    for bad in (dict(dead_sensitivity=0.0), dict(window=0.0), dict(dead_test="guess"), dict(noise_time=0.0)):
+        with pytest.raises(ValueError):
+            DiagnoserGains(**bad)
