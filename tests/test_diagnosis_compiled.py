@@ -52,6 +52,7 @@ def _monitor_setup(name: str):
     data["diagnosis"] = {}  # a monitoring-only diagnoser around the scenario's controller
     if name.startswith("panda"):
         data["faults"] = [{"joint": "panda_joint6", "mode": "stuck", "start": 1.0}]
+        data["controller"] = {"kind": "rl_ppftc"}  # the arm scenarios now run rl_ppftc_fdi: monitor plain RL-PPFTC here
     return build(scenario_from_dict(data, path.parent.resolve(), name))
 
 

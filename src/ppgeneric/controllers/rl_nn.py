@@ -31,9 +31,15 @@ class RLNN(RLPPFTC):
 # --------------------------------------------------------------------------- registration
 
 
-def _rl_nn(robot: Robot, p: RLPPFTCParams, ctx: dict) -> RLNN:
+class RLNNParams(RLPPFTCParams):
+    """RL-NN: the RL-PPFTC parameters (no envelope is used; a paper baseline: preset ``spec``)."""
+
+    preset: str = "spec"
+
+
+def _rl_nn(robot: Robot, p: RLNNParams, ctx: dict) -> RLNN:
     return RLNN(robot, gains=rl_ppftc_gains(p), **_family_kwargs(p, ctx))
 
 
-register("rl_nn", RLPPFTCParams, _rl_nn, "RL-NN: identifier-critic-actor backstepping on the raw error, no envelope, no robust term",
+register("rl_nn", RLNNParams, _rl_nn, "RL-NN: identifier-critic-actor backstepping on the raw error, no envelope, no robust term",
          display="RL-NN")

@@ -93,6 +93,14 @@ class RLPPFTCGains:
             within its error, with ``a_b = braking_margin (limit - |G0|) / M0_ii``
             (the arm cannot brake harder than its actuators allow).
         braking_margin: fraction of the available deceleration planned with.
+        rearm: where a joint's error reaches ``clamp_fraction`` of its envelope,
+            restart that joint's predefined-time envelope from the current error
+            instead of clamping (the envelope starts unbounded, so the restarted
+            one is valid for any error, and it is back at ``tan(aleph_inf)``
+            ``T_d`` later). A clamped error freezes ``z1`` at a point where
+            ``varpi`` is largest: the desired acceleration of a faulty joint then
+            demands, through the off-diagonal terms of ``M0``, torques its
+            lighter neighbours do not have, and they leave their envelopes too.
         torque_scaling: where the command exceeds the torque limits, scale the
             desired acceleration (keeping its direction in joint space) so that
             ``M0 w + C0 v + G0`` fits, instead of letting the plant clip each
@@ -128,7 +136,8 @@ class RLPPFTCGains:
     anti_windup: bool = True
     braking_limit: bool = True
     braking_margin: float = 0.5
-    torque_scaling: bool = False
+    torque_scaling: bool = True
+    rearm: bool = True
 
     def __post_init__(self) -> None:
         positive = ("k1", "k2", "mu", "gamma_u1", "gamma_u2", "gamma_a", "gamma_c", "gamma_phi", "epsilon", "width", "centre_box")
@@ -146,9 +155,14 @@ class RLPPFTCGains:
             raise ValueError(f"robust_gain must be 'per_joint' or 'scalar', got {self.robust_gain!r}")
 
 
+#: The spec document's choices (``preset = "spec"``) where today's defaults depart from them:
+#: the error clamped at its envelope and each joint's torque clipped by the plant.
+SPEC_SWITCHES = dict(torque_scaling=False, rearm=False)
+
 #: The paper's own choices where the spec departs from it.
 PAPER_SWITCHES = dict(
-    robust_fn="sign", robust_gain="scalar", velocity_saturation=False, anti_windup=False, braking_limit=False, torque_scaling=False
+    robust_fn="sign", robust_gain="scalar", velocity_saturation=False, anti_windup=False, braking_limit=False, torque_scaling=False,
+    rearm=False,
 )
 
 
@@ -245,6 +259,10 @@ class RLPPFTC(Controller):
         self._torque_sat_steps = np.zeros(n, dtype=int)
         self._steps = 0
         self._t_last = 0.0
+        self._rearms: list[dict] = []
+        self._can_rearm = self.gains.rearm and isinstance(self.transformation, PredefinedTimeTan)
+        if isinstance(self.transformation, PredefinedTimeTan):
+            self.transformation.reset()
         if self.backend == "numba":
             self._alloc_buffers()
 
@@ -268,6 +286,9 @@ class RLPPFTC(Controller):
             V[R["aleph_inf"]] = tr.angle.aleph_inf
         V[R["u_lim"]] = self.torque_limit
         V[R["xi_hat"]] = self.xi_hat
+        if hasattr(tr, "t0"):  # the predefined-time envelope's per-joint start (the funnel and the identity have none)
+            V[R["t0"]] = tr.t0
+            tr.t0 = V[R["t0"]]  # one array: a restart in either path is seen by both
         self.phi, self.index1, self.index2 = V[R["phi"]], V[R["index1"]], V[R["index2"]]
         self._clamped_samples, self._alpha_sat_steps, self._torque_sat_steps = self._I
         self._X1, self._X2 = np.zeros((n, 4)), np.zeros((n, 5))
@@ -358,6 +379,9 @@ class RLPPFTC(Controller):
         F[6] = filt and self._steps > 0
         W1, W2, c1, c2, X1, X2, O1, O2 = self._W1, self._W2, self._c1, self._c2, self._X1, self._X2, self._Om1, self._Om2
         n_viol = _K.packed_pre(V, B, P, F, W1, W2, c1, c2, X1, X2, O1, O2)
+        if self._can_rearm and B[0].any():
+            self._rearm(t, e, B[0].copy())
+            n_viol = _K.packed_pre(V, B, P, F, W1, W2, c1, c2, X1, X2, O1, O2)
         if filt and self._steps == 0:  # the filter starts at the first virtual velocity
             rows["alpha_f"][:] = rows["alpha"]
             F[6] = 1
@@ -420,6 +444,9 @@ class RLPPFTC(Controller):
         if self._steps == 0:
             self.transformation.check_initial(e)
         tr = self.transformation(t, e)
+        if self._can_rearm and np.any(tr.clamped):
+            self._rearm(t, e, tr.clamped)
+            tr = self.transformation(t, e)
         z1, varpi, h = tr.z1, tr.varpi, tr.h
         self._track_envelope(t, e, tr.bound, tr.violated)
         self._clamped_samples += tr.clamped
@@ -529,6 +556,14 @@ class RLPPFTC(Controller):
         }
         return u
 
+    def _rearm(self, t: float, e: np.ndarray, joints: np.ndarray) -> None:
+        """Restart the envelope of ``joints`` at ``t`` (gains ``rearm``) and record it."""
+        self.transformation.rearm(joints, t)
+        names = self.robot.joint_names
+        for i in np.flatnonzero(joints):
+            if len(self._rearms) < 1000:
+                self._rearms.append({"joint": names[i], "t": float(t), "error": float(e[i])})
+
     def _fit_scale(self, b: np.ndarray, c: np.ndarray) -> float:
         """Largest ``s`` in [0, 1] with ``|c + s b| <= limit`` for every joint that can fit."""
         lim = self.torque_limit
@@ -575,6 +610,7 @@ class RLPPFTC(Controller):
                 "episodes": self._episodes,
                 "clamped_samples": dict(zip(names, self._clamped_samples.tolist())),
                 "clamp_fraction": self.transformation.clamp_fraction,
+                "rearms": list(self._rearms),
             },
             "saturation": {
                 "alpha_saturated_s": dict(zip(names, (self._alpha_sat_steps * self.dt).tolist())),
@@ -595,14 +631,28 @@ _GAIN_FIELDS = {f.name for f in fields(RLPPFTCGains)}
 MAX_RBF_CENTRES = 1_000
 
 
-class RLPPFTCParams(Params):
-    """RL-PPFTC: envelope, presets, gains (any field of :class:`RLPPFTCGains`)."""
+#: Envelope defaults per preset: ``aleph_inf`` [rad] and ``clamp_fraction``. ``"default"`` is the
+#: one set that holds on every arm (docs/arms.md): a steady envelope of tan(0.2) = 0.2 rad, the
+#: envelope restarted where the error reaches 70 % of it; ``"spec"`` and ``"paper"``: the paper's
+#: tan(0.78) = 0.99 rad, clamped at 90 %.
+PRESET_ENVELOPE = {"default": (0.2, 0.7), "spec": (0.78, 0.9), "paper": (0.78, 0.9)}
 
-    preset: str = "spec"
+
+class RLPPFTCParams(Params):
+    """RL-PPFTC: envelope, presets, gains (any field of :class:`RLPPFTCGains`).
+
+    ``preset``: ``"default"`` (:class:`RLPPFTCGains` as defined, the envelope of
+    :data:`PRESET_ENVELOPE`), ``"spec"`` (the spec's choices: clamped error, no
+    torque scaling) or ``"paper"`` (the paper's: also scalar ``sign`` robust
+    term, no saturation handling). Unset ``aleph_inf`` / ``clamp_fraction``
+    come from the preset.
+    """
+
+    preset: str = "default"
     T_d: float | None = Field(default=None, description="prescribed time [s]; default the scenario's T_d")
-    aleph_inf: FloatOrList = 0.78
+    aleph_inf: FloatOrList | None = None
     kappa: float = 2.0
-    clamp_fraction: float = 0.9
+    clamp_fraction: float | None = None
     effectiveness_belief: FloatOrList | None = None
     xi_min: float = 0.05
     velocity_limit: FloatOrList | None = None
@@ -611,8 +661,8 @@ class RLPPFTCParams(Params):
     @field_validator("preset")
     @classmethod
     def _preset(cls, v: str) -> str:
-        if v not in ("spec", "paper"):
-            raise ValueError(f"preset must be 'spec' or 'paper', got {v!r}")
+        if v not in PRESET_ENVELOPE:
+            raise ValueError(f"preset must be one of {', '.join(PRESET_ENVELOPE)}, got {v!r}")
         return v
 
     @field_validator("gains")
@@ -644,7 +694,7 @@ class RLPPFTCParams(Params):
 
 
 def rl_ppftc_gains(p: RLPPFTCParams, **overrides: Any) -> RLPPFTCGains:
-    base = dict(PAPER_SWITCHES) if p.preset == "paper" else {}
+    base = dict(PAPER_SWITCHES) if p.preset == "paper" else dict(SPEC_SWITCHES) if p.preset == "spec" else {}
     base.update(overrides)
     base.update(p.gains)
     return RLPPFTCGains(**base)
@@ -659,17 +709,24 @@ def _family_kwargs(p: RLPPFTCParams, ctx: dict) -> dict:
     )
 
 
+def _envelope(p: RLPPFTCParams) -> tuple:
+    """``(aleph_inf, clamp_fraction)``: the table's, else the preset's (:data:`PRESET_ENVELOPE`)."""
+    a, c = PRESET_ENVELOPE[p.preset]
+    return (a if p.aleph_inf is None else p.aleph_inf), (c if p.clamp_fraction is None else p.clamp_fraction)
+
+
 def _envelope_kwargs(p: RLPPFTCParams, ctx: dict) -> dict:
-    return dict(T_d=p.T_d if p.T_d is not None else ctx["T_d"], aleph_inf=_arr(p.aleph_inf), kappa=p.kappa, clamp_fraction=p.clamp_fraction)
+    a, c = _envelope(p)
+    return dict(T_d=p.T_d if p.T_d is not None else ctx["T_d"], aleph_inf=_arr(a), kappa=p.kappa, clamp_fraction=c)
 
 
 def _rl_ppftc(robot: Robot, p: RLPPFTCParams, ctx: dict) -> Controller:
     return RLPPFTC(robot, gains=rl_ppftc_gains(p), **_envelope_kwargs(p, ctx), **_family_kwargs(p, ctx))
 
 
-#: ``run --robot`` defaults: a steady envelope of tan(0.2) = 0.2 rad, clamping at 70 % of it, and the
-#: desired acceleration scaled as a whole where it exceeds the torque limits (as in the arm scenarios).
-ROBOT_DEFAULTS = {"aleph_inf": 0.2, "kappa": 2.0, "clamp_fraction": 0.7, "gains": {"torque_scaling": True}}
+#: ``run --robot`` defaults: none beyond the kind; the RL-PPFTC family runs on its own defaults
+#: (preset "default": envelope tan(0.2) = 0.2 rad, restarted at 70 % of it, torque scaling), nothing per arm.
+ROBOT_DEFAULTS: dict = {}
 
 register("rl_ppftc", RLPPFTCParams, _rl_ppftc,
          "RL-PPFTC (spec sections 3-7): predefined-time envelope, identifier-critic-actor, robust fault term",

@@ -108,6 +108,20 @@ class DiagnoserGains:
         dwell: time [s] ``xi_hat`` must stay below the threshold before the declaration.
         delay_steps: known measurement delay [control periods]: the measured
             state is paired with the command that was applied when it was sampled.
+        dead_test: ``"sensitivity"`` (default): a joint is dead when, over the
+            last ``window`` seconds, its command moved significantly (more than
+            ``excitation + significance`` times the joint's own residual noise)
+            and the torque the observed motion implies (``u_f + r``) moved by
+            less than ``dead_sensitivity`` times that, for ``dwell`` seconds (and
+            the joint is off track, if the wrapping controller says so);
+            ``"xi"``: ``xi_hat`` below ``dead_threshold`` for ``dwell`` (the
+            paper-preset scenarios).
+        window: [s] of the sensitivity test.
+        dead_sensitivity: the implied torque must move by less than this
+            fraction of the command's move [-] (a 20 % effectiveness is not dead).
+        significance: command move, in units of the joint's residual noise, that counts [-].
+        noise_time: time constant [s] of each joint's residual-noise estimate
+            (how much ``r`` moves over a window while the joint tracks).
 
     """
 
@@ -125,8 +139,21 @@ class DiagnoserGains:
     dead_threshold: float = 0.1
     dwell: float = 0.05
     delay_steps: int = 0
+    noise_time: float = 1.0
+    dead_test: str = "sensitivity"
+    window: float = 0.1
+    significance: float = 3.0
+    dead_sensitivity: float = 0.05
 
     def __post_init__(self) -> None:
+        if self.dead_test not in ("sensitivity", "xi"):
+            raise ValueError(f"diagnoser dead_test must be 'sensitivity' or 'xi', got {self.dead_test!r}")
+        if not 0 < self.dead_sensitivity < 1:
+            raise ValueError(f"diagnoser dead_sensitivity must be in (0, 1), got {self.dead_sensitivity}")
+        if not (self.window > 0 and self.significance > 0):
+            raise ValueError(f"diagnoser window and significance must be > 0, got {self.window}, {self.significance}")
+        if not self.noise_time > 0:
+            raise ValueError(f"diagnoser noise_time must be > 0, got {self.noise_time}")
         for name in ("observer_gain", "gamma_xi", "gamma_calibration", "excitation"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"diagnoser {name} must be > 0, got {getattr(self, name)}")
@@ -211,9 +238,20 @@ class Diagnoser:
         self._commands: list[np.ndarray] = []
         self._steps = 0
         self._declarations: list[dict] = []
+        self.off_track: np.ndarray | None = None
+        m = max(int(round(self.gains.window / self.dt)), 1)
+        self._hist_u = np.zeros((m, n))
+        self._hist_tau = np.zeros((m, n))
+        self._hist_k = 0
+        self._hist_full = False
+        self._noise_dr2 = np.zeros(n)
+        self._suspect_age = np.full(n, np.inf)
+        self.sensitivity = np.ones(n)
         self._tel_bufs: tuple | None = None
         #: the momentum observer itself (not a subclass such as the oracle) runs in compiled kernels
-        self._compiled = _DK is not None and type(self) is Diagnoser
+        # (the kernels implement the xi_hat declaration test; the sensitivity test and the
+        # tracking gate run in numpy)
+        self._compiled = _DK is not None and type(self) is Diagnoser and self.gains.dead_test == "xi"
         if self._compiled:
             self._pack()
 
@@ -344,9 +382,60 @@ class Diagnoser:
         self.offset = self.offset + dt * np.where(live, g.gamma_b, g.gamma_calibration) * eps
         self.xi_hat = np.clip(1.0 + theta, 0.0, 1.0)
 
+    def disable_compiled(self) -> None:
+        """Run the numpy update from now on (the kernels know no tracking gate); call before a run."""
+        self._compiled = False
+
+    def set_off_track(self, off_track: np.ndarray | None) -> None:
+        """Which joints are failing to track (told by the controller that wraps the diagnoser).
+
+        While set, a joint is declared dead only while it is also off track: a
+        command that cancels a slowly varying disturbance reads, in closed loop,
+        exactly like a dead actuator (the residual is minus the command), but a
+        joint that tracks needs no accommodation. ``None``: no such gate.
+        """
+        self.off_track = None if off_track is None else np.asarray(off_track, dtype=bool)
+
+    def _sensitivity_step(self) -> np.ndarray:
+        """Update the window of ``u_f`` and ``u_f + r``; return the joints that look dead now."""
+        g = self.gains
+        tau = self.u_filtered + self.residual  # the torque the observed motion implies (nominal model)
+        k = self._hist_k
+        du = self.u_filtered - self._hist_u[k]
+        dtau = tau - self._hist_tau[k]
+        self._hist_u[k], self._hist_tau[k] = self.u_filtered, tau
+        self._hist_k = (k + 1) % len(self._hist_u)
+        if self._hist_k == 0:
+            self._hist_full = True
+        dr = dtau - du
+        a = self.dt / g.noise_time
+        if not (self._hist_full and self.armed):
+            if self._hist_full:
+                self._noise_dr2 = self._noise_dr2 + a * (dr * dr - self._noise_dr2)
+            return np.zeros(self.n, dtype=bool)
+        noise = np.sqrt(self._noise_dr2)
+        moved = np.abs(du) > g.excitation + g.significance * noise
+        with np.errstate(divide="ignore", invalid="ignore"):
+            self.sensitivity = np.where(moved, np.abs(dtau) / np.abs(du), self.sensitivity)
+        suspect = moved & (np.abs(dtau) < g.dead_sensitivity * np.abs(du))
+        # remembered for one window: the command may saturate (and stop moving) before the joint is off track;
+        # a significant move that the torque did follow clears the suspicion
+        self._suspect_age = np.where(suspect, 0.0, np.where(moved, np.inf, self._suspect_age + self.dt))
+        suspect = self._suspect_age < g.window
+        # the joint's own residual noise: how much r moves over a window while nothing is suspect
+        calm = ~suspect if self.off_track is None else ~suspect & ~self.off_track
+        cap = (g.excitation + g.significance * noise) ** 2  # one outlier does not make the joint noisy
+        self._noise_dr2 = np.where(calm, self._noise_dr2 + a * (np.minimum(dr * dr, cap) - self._noise_dr2), self._noise_dr2)
+        return suspect
+
     def _declare(self, t: float) -> None:
         g = self.gains
-        below = (self.xi_hat < g.dead_threshold) & ~self.dead
+        if g.dead_test == "sensitivity":
+            below = self._sensitivity_step() & ~self.dead
+        else:
+            below = (self.xi_hat < g.dead_threshold) & ~self.dead
+        if self.off_track is not None:
+            below &= self.off_track
         self._below = np.where(below, self._below + self.dt, 0.0)
         new = below & (self._below >= g.dwell - 1e-12)
         for i in np.flatnonzero(new):
@@ -405,6 +494,8 @@ class Diagnoser:
             "fdi_offset": self.offset.copy(),
             "fdi_dead": self.dead.astype(np.int8),
             "fdi_excited": self.excited.astype(np.int8),
+            "fdi_sensitivity": np.minimum(self.sensitivity, 1e3),
+            "fdi_noise": np.sqrt(self._noise_dr2),
             "fdi_armed": np.int8(self.armed),
         }
 

@@ -466,7 +466,12 @@ def _fmt(x) -> str:
     return "[" + ", ".join("-" if v is None else f"{v:.3g}" for v in x) + "]"
 
 
-#: Default controller parameters per kind for a derived scenario (see docs/arms.md).
+#: The recommended fault-tolerant controller, the default of ``ppgeneric run --robot`` (issue 11).
+#: Every controller's own ``run --robot`` defaults come from its registration (nothing per arm:
+#: the RL-PPFTC family runs on its preset "default").
+RECOMMENDED_CONTROLLER = "rl_ppftc_fdi"
+
+
 def _is_file(source: str | os.PathLike) -> bool:
     s = str(source)
     return s.lower().endswith(".urdf") or os.path.sep in s or Path(s).is_file()
@@ -506,7 +511,7 @@ def _usable_perturbation(robot: Robot, size: float, seed: int, warnings: list[st
 
 def derive_scenario(
     source: str | os.PathLike,
-    controller: str = "rl_ppftc",
+    controller: str = RECOMMENDED_CONTROLLER,
     horizon: float = 10.0,
     T_d: float = 2.0,
     gravity: float = 9.81,
@@ -639,7 +644,7 @@ def derive_scenario(
         "effort_limits": eff_info,
         "torque_limit": limits.tolist(),
         "plant": plant_note,
-        "controller": ctrl | {"note": "gains not rescaled per arm: RL-PPFTC and CTC multiply by M0, PD+G by diag M0 (docs/arms.md)"},
+        "controller": ctrl | {"note": "one set of defaults for every arm, nothing rescaled per arm: RL-PPFTC and CTC multiply by M0, PD+G by diag M0 (docs/arms.md)"},
         "simulation": {"horizon": horizon, "T_d": T_d, "gravity": gravity},
         "units": units,
         "warnings": warnings,
