@@ -60,7 +60,7 @@ FINISHED = ("ok", "diverged", "failed")
 #: Per-case assessors run on every completed simulation: ``"module:function"`` names, each called as
 #: ``f(setup, result, metrics) -> dict`` with any of :data:`ASSESSMENT_FIELDS`. This is the one hook
 #: for issue 11 (``ppgeneric.feasibility.assess``, ``ppgeneric.recovery``); names travel to the workers.
-DEFAULT_ASSESSORS: tuple[str, ...] = ()
+DEFAULT_ASSESSORS: tuple[str, ...] = ("ppgeneric.campaigns.assessors:feasibility", "ppgeneric.campaigns.assessors:recovery")
 
 #: Optional per-case results of the assessors, written to records and results tables (empty when not computed).
 ASSESSMENT_FIELDS = ("feasible", "feasibility_margin", "recovered", "excursion_ratio")

@@ -1,0 +1,52 @@
+"""The per-case assessors of every campaign (issue 11): is the task feasible, and did the run recover?
+
+Both judge a case against the same *task envelope* whatever controller ran it, so
+that controllers are compared on one bound: ``tan(aleph_inf)`` of the case's
+controller table, else of its preset (RL-PPFTC's preset ``default``: 0.2 rad), else
+of RL-PPFTC's default preset for controllers that have no envelope (CTC, PD+G, FTC).
+
+* :func:`feasibility` runs :func:`ppgeneric.feasibility.assess_setup`: the torque the
+  healthy joints need along the reference against what their actuators can still
+  give, and the labelled ORACLE (partitioned computed torque on the true plant, told
+  the faults) in closed loop.
+* :func:`recovery` scores the run itself (:func:`ppgeneric.recovery.recovery`): every
+  healthy joint inside the envelope on ``t >= T_d`` except one ``T_d`` after each
+  fault start; dead joints (stuck, outage, jammed) are left out.
+
+Assessors see the true plant and the fault schedule: they are evaluation, never
+control.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..controllers.rl_ppftc import PRESET_ENVELOPE
+from ..feasibility import assess_setup
+from ..recovery import recovery as recovery_of
+
+
+def task_envelope(setup) -> np.ndarray:
+    """The envelope a case is judged by, per joint [rad or m]."""
+    table = setup.scenario.controller.params()
+    a = table.get("aleph_inf")
+    if a is None:
+        a = PRESET_ENVELOPE.get(table.get("preset", "default"), PRESET_ENVELOPE["default"])[0]
+    return np.broadcast_to(np.tan(np.asarray(a, dtype=float)), (setup.robot.nv,)).copy()
+
+
+def feasibility(setup, result, metrics) -> dict:
+    """``feasible`` and ``feasibility_margin`` of the case's task (see :mod:`ppgeneric.feasibility`)."""
+    f = assess_setup(setup, envelope=task_envelope(setup))
+    return {"feasible": bool(f.feasible), "feasibility_margin": float(f.margin)}
+
+
+def recovery(setup, result, metrics) -> dict:
+    """``recovered`` and ``excursion_ratio`` of the run (healthy joints, outside one T_d after each fault start)."""
+    starts = sorted({float(f.start) for f in setup.plant.faults.faults})
+    dead = [d.joint for d in metrics.loss_of_actuation]
+    r = recovery_of(result, starts, float(setup.scenario.simulation.T_d), task_envelope(setup), dead)
+    return {"recovered": bool(r.recovered), "excursion_ratio": float(r.excursion_ratio)}
+
+
+__all__ = ["feasibility", "recovery", "task_envelope"]
