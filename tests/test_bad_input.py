@@ -20,7 +20,7 @@ from ppgeneric.controllers.rl_ppftc import MAX_RBF_CENTRES
 from ppgeneric.errors import URDFError
 from ppgeneric.model import load_urdf, read_urdf_document
 from ppgeneric.plant import LinkPerturbation, Perturbation, perturb_document
-from ppgeneric.scenario import fields
+from ppgeneric import fields
 from ppgeneric.scenario.toml import dumps
 
 ONE_JOINT = """<?xml version="1.0"?>

@@ -37,11 +37,7 @@ from typing import Iterable, Sequence
 
 import numpy as np
 
-MODES = ("normal", "bias", "stuck", "outage", "loe", "jammed")
-TOTAL_LOSS = ("stuck", "outage", "jammed")
-#: modes that lock the joint itself (a constraint in the plant), not its torque
-LOCKING = ("jammed",)
-MODE_CODE = {m: i for i, m in enumerate(MODES)}
+from .fault_modes import LOCKING, MODE_CODE, MODES, TOTAL_LOSS  # noqa: E402,F401  (the catalogue of modes; re-exported)
 
 
 @dataclass(frozen=True)

@@ -43,13 +43,14 @@ import numpy as np
 import pinocchio as pin
 
 from .controllers.controller import Controller, State
+from .fault_modes import LOCKING, PASSIVE
 from .faults import MODES, Fault, FaultSchedule
 from .plant import Plant
 from .reference import Reference, RefSample
 
 #: fault modes after which a joint is dead (no usable actuation)
-PASSIVE_MODES = ("stuck", "outage")
-LOCKED_MODES = ("jammed",)
+PASSIVE_MODES = PASSIVE  # dead joints the dynamics still move (stuck, outage)
+LOCKED_MODES = LOCKING  # dead joints held where they are (jammed)
 
 
 # ---------------------------------------------------------------------------

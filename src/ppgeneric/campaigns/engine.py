@@ -49,7 +49,7 @@ from pydantic import AfterValidator, ValidationError
 from .. import __version__
 from ..errors import ScenarioError
 from ..metrics import Metrics
-from ..scenario.fields import (
+from ..fields import (
     StrictModel,  # the one strict base of every input file (no unknown keys, no NaN/inf)
 )
 from ..storage import atomic_path, atomic_write_json

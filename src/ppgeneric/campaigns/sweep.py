@@ -83,7 +83,7 @@ from pydantic import Field, ValidationError, field_validator, model_validator
 from ..errors import ScenarioError
 from ..faults import MODES, TOTAL_LOSS
 from . import engine
-from ..scenario.fields import MAX_CAMPAIGN_CASES, NonNegativeInt
+from ..fields import MAX_CAMPAIGN_CASES, NonNegativeInt
 from .engine import Case, StrictModel, case_id, urdf_of
 
 FAULT_MODES = tuple(m for m in MODES if m != "normal")

@@ -33,6 +33,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from ..diagnosis.residual import Diagnoser, DiagnoserGains, OracleDiagnoser
+from ..fault_modes import FaultSpec
 from ..model import Robot
 from ..reference import RefSample
 from .computed_torque import ComputedTorque
@@ -384,18 +385,8 @@ class AccommodationParams(BaseModel):
         return d
 
 
-class OracleFault(BaseModel):
-    """One fault the oracle is told (the fields of a scenario's ``[[faults]]``)."""
-
-    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
-    joint: str
-    mode: str
-    start: float
-    end: float | None = None
-    effectiveness: float = 1.0
-    value: float | None = None
-    amplitude: float = 0.0
-    omega: float = 0.0
+#: One fault the ORACLE is told: the fields of a scenario's ``[[faults]]`` entry.
+OracleFault = FaultSpec
 
 
 def _diagnosis_params(p: Any, ctx: dict) -> DiagnosisParams:

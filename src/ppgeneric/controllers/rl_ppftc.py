@@ -627,7 +627,7 @@ class RLPPFTC(Controller):
 
 _GAIN_FIELDS = {f.name for f in fields(RLPPFTCGains)}
 
-#: Centres of one RBF network at most (``r1``, ``r2``); the same cap as ``ppgeneric.scenario.fields.MAX_RBF_CENTRES``.
+#: Centres of one RBF network at most (``r1``, ``r2``); the same cap as ``ppgeneric.fields.MAX_RBF_CENTRES``.
 MAX_RBF_CENTRES = 1_000
 
 

@@ -70,10 +70,10 @@ from dataclasses import asdict, dataclass
 from typing import NamedTuple, Sequence
 
 import numpy as np
-
 import pinocchio as pin
 
 from ..dynamics import NominalDynamics, State
+from ..fault_modes import TOTAL_LOSS
 from ..model import Robot
 
 try:  # the compiled update is optional: the numpy code below is the reference
@@ -516,7 +516,7 @@ class Diagnoser:
 # The labelled oracle
 # ---------------------------------------------------------------------------
 
-TOTAL_LOSS_MODES = ("stuck", "outage", "jammed")
+TOTAL_LOSS_MODES = TOTAL_LOSS
 
 
 class OracleDiagnoser(Diagnoser):

@@ -10,12 +10,13 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from ..fault_modes import FAULT_MODES  # noqa: E402
 from ..faults import MODES  # noqa: E402
 from ..metrics import joint_positions  # noqa: E402
 from ..simulate import SimulationResult  # noqa: E402
 from ..storage import atomic_path  # noqa: E402
 
-FAULT_COLOURS = {"bias": "#f5c542", "stuck": "#e05050", "outage": "#808080", "loe": "#f08a3c", "jammed": "#7a3cc0"}
+FAULT_COLOURS = {m: f.colour for m, f in FAULT_MODES.items() if m != "normal"}
 
 
 def _save(fig, path: Path) -> None:

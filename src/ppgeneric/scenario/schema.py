@@ -41,13 +41,9 @@ from ..disturbances import (
     ZeroDisturbance,
 )
 from ..errors import JointNotFound, PPGenericError, ScenarioError
-from ..faults import MODES, Fault, FaultSchedule, intermittent_faults
-from ..model import Robot, load_robot
-from ..plant import LinkPerturbation, Perturbation, Plant
-from ..reference import CombinedReference, QuinticReference, Reference, SinusoidReference, paper_reference
-from ..sensors import Sensor
-from ..simulate import SimulationResult, simulate
-from .fields import (
+from ..fault_modes import FaultSpec, check_mode
+from ..faults import Fault, FaultSchedule, intermittent_faults
+from ..fields import (
     MAX_CONTROL_SAMPLES,
     MAX_DELAY_STEPS,
     MAX_FAULT_EVENTS,
@@ -61,13 +57,18 @@ from .fields import (
     StrictInt,
     StrictModel,
 )
+from ..model import Robot, load_robot
+from ..plant import LinkPerturbation, Perturbation, Plant
+from ..reference import CombinedReference, QuinticReference, Reference, SinusoidReference, paper_reference
+from ..sensors import Sensor
+from ..simulate import SimulationResult, simulate
 
 #: Largest magnitude of an initial joint velocity [rad/s or m/s].
 MAX_JOINT_SPEED = 1e4
 #: Largest angular frequency of a reference term [rad/s].
 MAX_REFERENCE_OMEGA = 1e4
 
-_Model = StrictModel  # every section: unknown keys refused, no NaN/inf (scenario/fields.py)
+_Model = StrictModel  # every section: unknown keys refused, no NaN/inf (fields.py)
 
 
 def _positions(v, what: str = "joint positions"):
@@ -81,9 +82,7 @@ def _positions(v, what: str = "joint positions"):
 
 
 def _fault_mode(v: str) -> str:
-    if v not in MODES or v == "normal":
-        raise ValueError(f"unknown fault mode {v!r}; valid: {', '.join(m for m in MODES if m != 'normal')}")
-    return v
+    return check_mode(v)
 
 
 # --------------------------------------------------------------------------- sections
@@ -200,32 +199,8 @@ class DisturbanceSection(_Model):
         return self
 
 
-class FaultSection(_Model):
-    joint: str
-    mode: str
-    start: FiniteFloat
-    end: FiniteFloat | None = None
-    effectiveness: FiniteFloat = 1.0
-    value: FiniteFloat | None = None
-    amplitude: FiniteFloat = 0.0
-    omega: FiniteFloat = 0.0
-
-    @field_validator("mode")
-    @classmethod
-    def _mode(cls, v: str) -> str:
-        return _fault_mode(v)
-
-    @model_validator(mode="after")
-    def _check(self):
-        if self.start < 0:
-            raise ValueError(f"fault start must be >= 0 s, got {self.start}")
-        if self.end is not None and self.end <= self.start:
-            raise ValueError(f"fault end ({self.end} s) must be after its start ({self.start} s)")
-        if self.mode == "loe" and not 0 < self.effectiveness < 1:
-            raise ValueError(f"loe effectiveness must be in (0, 1), got {self.effectiveness}")
-        if self.mode == "bias" and self.value is None and self.amplitude == 0:
-            raise ValueError("a bias fault needs 'value' or 'amplitude' [N m]")
-        return self
+class FaultSection(FaultSpec):
+    """One ``[[faults]]`` entry (:class:`ppgeneric.fault_modes.FaultSpec`)."""
 
 
 class IntermittentSection(_Model):
