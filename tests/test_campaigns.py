@@ -75,7 +75,9 @@ def test_metrics_round_trip_the_metrics_json_structure():
 def test_case_record_round_trips_and_keeps_unknown_fields():
     rec = execute_case(_case(_short(), controller="ctc"), SWEEP_JOB)
     assert rec.status == "ok" and isinstance(rec.metrics, Metrics) and rec.ran
-    assert rec.summary["success"] in (True, False) and rec.feasible is None
+    assert rec.summary["success"] in (True, False)
+    assert rec.feasible in (True, False) and rec.recovered in (True, False)  # every case is assessed (issue 11)
+    assert rec.assessment_error is None
     d = rec.to_dict()
     assert d["axes"] == {"controller": "ctc"} and {"feasible", "feasibility_margin", "recovered", "excursion_ratio"} <= set(d)
     d["something_else"] = 1
@@ -148,8 +150,8 @@ def test_sweep_table_has_the_assessment_columns_and_the_report_splits_feasible_c
     res = run_sweep(sweep, out, workers=1, progress=False, log=lambda *a: None)
     table = pd.read_csv(out / "results.csv")
     for k in ("feasible", "feasibility_margin", "recovered", "excursion_ratio"):
-        assert k in table and table[k].isna().all()  # empty when not computed
-    assert "Feasible and infeasible" not in (out / "report" / "report.md").read_text()
+        assert k in table and table[k].notna().all()  # every case is assessed by the default assessors (issue 11)
+    assert table["feasible"].all()  # unlimited torque on the paper arm: every fault-free task is feasible
     store = RecordStore(out / "cases")
     for k, c in enumerate(res.expansion.cases):  # what an assessor would have written
         rec = store.read(c.id)
