@@ -115,10 +115,31 @@ class FaultGrid(StrictModel):
     """Fault axis: every mode x joint x start time (plus one fault-free case for ``normal``)."""
 
     modes: list[str] | Literal["all"] = "all"
-    joints: list[str] | Literal["all"] = "all"
+    joints: list[str] | Literal["all", "first_middle_last"] = Field(
+        default="all", description='joint names, "all", or "first_middle_last" (joints 1, n // 2 + 1 and n of each robot)')
     starts: list[float] = Field(default_factory=lambda: [1.0])
     duration: Annotated[float | None, engine.positive(" s")] = Field(default=None, description="fault length [s]; default permanent")
-    params: dict[str, dict[str, float]] = Field(default_factory=dict)
+    params: dict[str, dict[str, float] | list[dict[str, float]]] = Field(
+        default_factory=dict, description="per mode: one table of parameters, or a list of tables (one case per table)")
+    intermittent: list[dict[str, Any]] = Field(
+        default_factory=list,
+        description="intermittent faults, each one case per joint: {mode, rate, mean_duration, start_after, seed, <params>}",
+    )
+
+    @field_validator("intermittent")
+    @classmethod
+    def _intermittent(cls, v):
+        allowed = {"mode", "rate", "mean_duration", "start_after", "seed", "effectiveness", "value", "effort_fraction", "amplitude", "omega",
+                   "label"}
+        for k, f in enumerate(v):
+            extra = sorted(set(f) - allowed)
+            if extra:
+                raise ValueError(f"entry {k}: unknown key(s) {extra}; valid: {', '.join(sorted(allowed))}")
+            if f.get("mode") not in FAULT_MODES:
+                raise ValueError(f"entry {k}: mode must be one of {', '.join(FAULT_MODES)}, got {f.get('mode')!r}")
+            if "value" in f and "effort_fraction" in f:
+                raise ValueError(f"entry {k}: give value [N m] or effort_fraction, not both")
+        return v
 
     @field_validator("modes")
     @classmethod
@@ -144,18 +165,34 @@ class FaultGrid(StrictModel):
         bad = sorted(set(v) - set(FAULT_MODES))
         if bad:
             raise ValueError(f"parameters for unknown mode(s) {bad}; valid: {', '.join(FAULT_MODES)}")
-        allowed = {"effectiveness", "value", "amplitude", "omega"}
-        for mode, p in v.items():
-            extra = sorted(set(p) - allowed)
-            if extra:
-                raise ValueError(f"{mode}: unknown fault parameter(s) {extra}; valid: {', '.join(sorted(allowed))}")
+        allowed = {"effectiveness", "value", "amplitude", "omega", "effort_fraction"}
+        for mode, tables in v.items():
+            if isinstance(tables, list) and not tables:
+                raise ValueError(f"{mode}: an empty list of parameter tables")
+            for p in tables if isinstance(tables, list) else [tables]:
+                extra = sorted(set(p) - allowed)
+                if extra:
+                    raise ValueError(f"{mode}: unknown fault parameter(s) {extra}; valid: {', '.join(sorted(allowed))}")
+                if "effort_fraction" in p and "value" in p:
+                    raise ValueError(f"{mode}: give value [N m] or effort_fraction (of the joint's effort limit), not both")
+                if "effort_fraction" in p and mode != "bias":
+                    raise ValueError(f"{mode}: effort_fraction is a bias parameter (value = fraction x the joint's effort limit)")
         return v
 
     def mode_list(self) -> list[str]:
         return list(MODES) if self.modes == "all" else list(self.modes)
 
-    def params_of(self, mode: str) -> dict[str, float]:
-        return {**DEFAULT_FAULT_PARAMS.get(mode, {}), **self.params.get(mode, {})}
+    def params_of(self, mode: str) -> list[dict[str, float]]:
+        """The parameter tables of ``mode`` (one case each), defaults filled."""
+        given = self.params.get(mode, {})
+        tables = given if isinstance(given, list) else [given]
+        out = []
+        for t in tables:
+            d = {**DEFAULT_FAULT_PARAMS.get(mode, {}), **t}
+            if "effort_fraction" in d:
+                d.pop("value", None)
+            out.append(d)
+        return out
 
 
 class Grid(StrictModel):
@@ -252,7 +289,56 @@ class Sweep(StrictModel):
 
     name: str = Field(description="the sweep's name (default output folder results/sweeps/<name>)")
     description: str = ""
-    base: str = Field(description="base scenario TOML, relative to the sweep file")
+    base: str | None = Field(default=None, description="base scenario TOML, relative to the sweep file")
+    base_robot: str | list[str] | None = Field(
+        default=None,
+        description="instead of base: the --robot defaults of a robot (example-robot-data name, URDF path, \"chain:N:SEED\"), "
+                    "or a list of them (a robot axis)")
+    base_robot_options: dict[str, Any] = Field(
+        default_factory=dict, description="options of derive_scenario for base_robot: horizon, T_d, perturbation, seed, controller")
+
+    @field_validator("base_robot")
+    @classmethod
+    def _base_robot(cls, v):
+        from .robot_base import check_entry
+
+        if v is None:
+            return v
+        entries = [v] if isinstance(v, str) else v
+        if not entries:
+            raise ValueError("needs at least one robot")
+        for e in entries:
+            check_entry(e)
+        dup = sorted({e for e in entries if entries.count(e) > 1})
+        if dup:
+            raise ValueError(f"robot(s) {dup} listed more than once")
+        return v
+
+    @field_validator("base_robot_options")
+    @classmethod
+    def _robot_options(cls, v):
+        allowed = {"horizon", "T_d", "perturbation", "seed", "controller", "gravity", "criterion"}
+        extra = sorted(set(v) - allowed)
+        if extra:
+            raise ValueError(f"unknown option(s) {extra}; valid: {', '.join(sorted(allowed))}")
+        return v
+
+    @model_validator(mode="after")
+    def _one_base(self):
+        if self.base is None and self.base_robot is None:
+            raise ValueError("base: required key is missing: give exactly one of base = \"scenario.toml\" (a scenario file) and "
+                             "base_robot = \"ur5\" (the --robot defaults of a robot, a URDF path, \"chain:N:SEED\", or a list of them)")
+        if self.base is not None and self.base_robot is not None:
+            raise ValueError("give exactly one of base (a scenario file) and base_robot (the --robot defaults), not both")
+        if self.base is not None and self.base_robot_options:
+            raise ValueError("base_robot_options applies to base_robot only (base is a scenario file: use [override])")
+        return self
+
+    def robots(self) -> list[str]:
+        """The ``base_robot`` entries (empty for a ``base`` file)."""
+        if self.base_robot is None:
+            return []
+        return [self.base_robot] if isinstance(self.base_robot, str) else list(self.base_robot)
 
     @field_validator("name")
     @classmethod
@@ -268,9 +354,18 @@ class Sweep(StrictModel):
     base_dir: str = "."
 
     @property
-    def base_path(self) -> Path:
+    def base_path(self) -> Path | None:
+        """The base scenario file (``None`` for ``base_robot``)."""
+        if self.base is None:
+            return None
         p = Path(self.base)
         return p if p.is_absolute() else Path(self.base_dir) / p
+
+    def base_label(self) -> str:
+        """The base as a string: the scenario file's path, or ``base_robot = [...]``."""
+        if self.base is not None:
+            return str(self.base_path.resolve())
+        return "base_robot = " + ", ".join(self.robots()) + (f" with {self.base_robot_options}" if self.base_robot_options else "")
 
 
 def sweep_from_dict(data: dict, base_dir: str | Path = ".", where: str = "") -> Sweep:
@@ -349,24 +444,68 @@ def _controller_entries(grid: Grid, base_ctrl: dict) -> list[tuple[str, dict]]:
     return out
 
 
-def _fault_entries(fg: FaultGrid | None, joint_names: list[str]) -> list[tuple[dict, list[dict]]]:
+def _level(params: dict) -> str | None:
+    """A fault's level as a label: ``effectiveness=0.5``, ``effort_fraction=0.1``, ``value=2`` (``None`` without parameters)."""
+    keys = [k for k in ("effectiveness", "effort_fraction", "value") if k in params]
+    return ",".join(f"{k}={params[k]:g}" for k in keys) or None
+
+
+def _resolve_effort(params: dict, joint: str, limits: dict[str, float] | None, where: str) -> dict:
+    """``effort_fraction`` -> ``value`` = fraction x the joint's effort limit [N m]."""
+    if "effort_fraction" not in params:
+        return params
+    out = dict(params)
+    frac = float(out.pop("effort_fraction"))
+    lim = None if limits is None else limits.get(joint)
+    if lim is None or not math.isfinite(lim) or lim <= 0:
+        raise ScenarioError(f"{where}: effort_fraction needs the effort limit of joint {joint!r}, but the base scenario has "
+                            f"no finite torque limit for it (plant.torque_limit = \"none\"?); give value [N m] instead")
+    out["value"] = frac * float(lim)
+    return out
+
+
+def _fault_entries(fg: FaultGrid | None, joint_names: list[str],
+                   limits: dict[str, float] | None = None) -> list[tuple[dict, list[dict] | None, list[dict] | None]]:
+    """``(axes, faults, intermittent_faults)`` of every fault case (``None``: keep the base's)."""
     if fg is None:
-        return [({"fault_mode": "base", "fault_joint": None, "fault_start": None}, None)]  # type: ignore[list-item]
-    joints = joint_names if fg.joints == "all" else fg.joints
+        return [({"fault_mode": "base", "fault_joint": None, "fault_start": None}, None, None)]
+    if fg.joints == "all":
+        joints = list(joint_names)
+    elif fg.joints == "first_middle_last":
+        n = len(joint_names)
+        joints = [joint_names[i] for i in sorted({0, n // 2, n - 1})]
+    else:
+        joints = fg.joints
     bad = [j for j in joints if j not in joint_names]
     if bad:
         raise ScenarioError(f"grid.faults.joints: unknown joint(s) {bad}; the robot's joints are: {', '.join(joint_names)}")
-    out: list[tuple[dict, list[dict]]] = []
+    variants = any(isinstance(v, list) for v in fg.params.values()) or bool(fg.intermittent) or any(
+        "effort_fraction" in t for m in fg.params for t in fg.params_of(m))
+    out: list[tuple[dict, list[dict] | None, list[dict] | None]] = []
     for mode in fg.mode_list():
         if mode == "normal":
-            out.append(({"fault_mode": "normal", "fault_joint": None, "fault_start": None}, []))
+            axes = {"fault_mode": "normal", "fault_joint": None, "fault_start": None}
+            out.append(((axes | {"fault_level": None}) if variants else axes, [], [] if fg.intermittent else None))
             continue
+        for params in fg.params_of(mode):
+            for j in joints:
+                for s in fg.starts:
+                    f = {"joint": j, "mode": mode, "start": float(s), **_resolve_effort(params, j, limits, f"grid.faults.params.{mode}")}
+                    if fg.duration is not None:
+                        f["end"] = float(s) + fg.duration
+                    axes = {"fault_mode": mode, "fault_joint": j, "fault_start": float(s)}
+                    if variants:
+                        axes["fault_level"] = _level(params)
+                    out.append((axes, [f], [] if fg.intermittent else None))
+    for k, spec in enumerate(fg.intermittent):
+        spec = dict(spec)
+        label = spec.pop("label", None)
         for j in joints:
-            for s in fg.starts:
-                f = {"joint": j, "mode": mode, "start": float(s), **fg.params_of(mode)}
-                if fg.duration is not None:
-                    f["end"] = float(s) + fg.duration
-                out.append(({"fault_mode": mode, "fault_joint": j, "fault_start": float(s)}, [f]))
+            f = {"joint": j, **_resolve_effort(spec, j, limits, f"grid.faults.intermittent[{k}]")}
+            start = float(f.get("start_after", 0.0))
+            axes = {"fault_mode": f"intermittent_{f['mode']}", "fault_joint": j, "fault_start": start,
+                    "fault_level": label or _level(spec)}
+            out.append((axes, [], [f]))
     return out
 
 
@@ -397,15 +536,7 @@ def _apply_random(d: dict, draw: dict) -> None:
             f["seed"] = draw["intermittent_seed"] + k
 
 
-def expand(sweep: Sweep) -> Expansion:
-    """All cases of a sweep, in run order (sample, fault, T_d, initial condition, controller).
-
-    Raises :class:`ScenarioError` for problems of the sweep itself (missing or
-    invalid base scenario, unknown joints, random axes with nothing to seed);
-    a generated scenario that does not validate becomes a case that will fail.
-    """
-    from ..scenario.schema import build_robot, scenario_from_dict, scenario_to_dict
-
+def _file_base(sweep: Sweep) -> tuple[str | None, dict, str, str]:
     path = sweep.base_path
     if not path.is_file():
         raise ScenarioError(f"base scenario not found: {path} (base = {sweep.base!r}, relative to {sweep.base_dir})")
@@ -413,44 +544,103 @@ def expand(sweep: Sweep) -> Expansion:
         base_raw = tomllib.loads(path.read_text())
     except tomllib.TOMLDecodeError as e:
         raise ScenarioError(f"base scenario {path} is not valid TOML: {e}") from None
-    base_dir = str(path.parent.resolve())
+    return None, base_raw, str(path.parent.resolve()), path.name
+
+
+def _bases(sweep: Sweep) -> list[tuple[str | None, dict, str, str]]:
+    """``(robot label or None, raw base dict, base folder, description)`` of every base of the sweep."""
+    if sweep.base is not None:
+        return [_file_base(sweep)]
+    from .robot_base import derive_base
+
+    out = []
+    for entry in sweep.robots():
+        rb = derive_base(entry, sweep.base_dir, sweep.base_robot_options)
+        out.append((rb.label, rb.data, rb.base_dir, f"the --robot defaults of {entry}"))
+    return out
+
+
+def expand(sweep: Sweep) -> Expansion:
+    """All cases of a sweep, in run order (robot, sample, fault, T_d, initial condition, controller).
+
+    Raises :class:`ScenarioError` for problems of the sweep itself (missing or
+    invalid base scenario, unknown joints, random axes with nothing to seed);
+    a generated scenario that does not validate becomes a case that will fail.
+    """
+    cases: list[Case] = []
+    texts: dict[str, bytes] = {}
+    seen: set[str] = set()
+    duplicates = 0
+    sizes: dict[str, int] = {}
+    bases = _bases(sweep)
+    for robot_label, base_raw, base_dir, base_name in bases:
+        n_dup, sz = _expand_base(sweep, robot_label, base_raw, base_dir, base_name, cases, texts, seen)
+        duplicates += n_dup
+        for k, v in sz.items():
+            sizes[k] = max(sizes.get(k, 0), v)
+        if len(cases) > MAX_CAMPAIGN_CASES:
+            raise ScenarioError(f"the sweep expands to more than {MAX_CAMPAIGN_CASES:,} cases; at most {MAX_CAMPAIGN_CASES:,} per sweep file: split it")
+    if sweep.base_robot is not None:
+        sizes = {"robots": len(bases), **{("faults (largest robot)" if k == "faults" else k): v for k, v in sizes.items()}}
+    return Expansion(sweep, cases, sizes, duplicates, texts)
+
+
+def _expand_base(sweep: Sweep, robot_label: str | None, base_raw: dict, base_dir: str, base_name: str,
+                 cases: list[Case], texts: dict[str, bytes], seen: set[str]) -> tuple[int, dict[str, int]]:
+    from ..scenario.schema import build_robot, scenario_from_dict, scenario_to_dict, torque_limit_of
+
+    where = f"{base_name} with the sweep's [override]"
     base = _deep_merge(base_raw, sweep.override)
-    base_sc = scenario_from_dict(base, base_dir, f"{path} with the sweep's [override]")
+    base_sc = scenario_from_dict(base, base_dir, where)
     robot = build_robot(base_sc)
     r = sweep.random
     if r.disturbance_seed and not any(d.kind == "noise" for d in base_sc.disturbance):
         raise ScenarioError("random.disturbance_seed: the base scenario has no disturbance of kind = \"noise\" to seed")
-    if r.intermittent_seed and not base_sc.intermittent_faults:
+    fg = sweep.grid.faults
+    if r.intermittent_seed and not base_sc.intermittent_faults and not (fg is not None and fg.intermittent):
         raise ScenarioError("random.intermittent_seed: the base scenario has no [[intermittent_faults]] to seed")
     base = scenario_to_dict(base_sc)  # defaults filled: every case is the complete scenario
+    lim = torque_limit_of(base_sc, robot)
+    if lim is None:  # "urdf": the URDF's effort limits, as the plant uses them
+        lim = robot.effort_limit
+    limits = None if lim is None else {n: float(x) for n, x in zip(robot.joint_names, np.broadcast_to(lim, (robot.nv,)))}
 
     controllers = _controller_entries(sweep.grid, base["controller"])
-    faults = _fault_entries(sweep.grid.faults, robot.joint_names)
+    prefix = f"{robot_label}: " if robot_label is not None else ""
+    try:
+        faults = _fault_entries(fg, robot.joint_names, limits)
+    except ScenarioError as e:
+        raise ScenarioError(prefix + str(e)) from None
     tds = sweep.grid.T_d or [None]
     inits = sweep.grid.initial or [None]
     count = r.samples * len(faults) * len(tds) * len(inits) * len(controllers)
-    if count > MAX_CAMPAIGN_CASES:
-        raise ScenarioError(f"the sweep expands to {count:,} cases (samples x faults x T_d x initial x controllers); "
+    if count + len(cases) > MAX_CAMPAIGN_CASES:
+        raise ScenarioError(f"the sweep expands to {count + len(cases):,} cases (robots x samples x faults x T_d x initial x controllers); "
                             f"at most {MAX_CAMPAIGN_CASES:,} per sweep file: split it")
     draws = [_random_draws(r, k) for k in range(r.samples)]
     urdf_path, urdf_sha = urdf_of(base, base_dir)
-    texts = {urdf_sha: urdf_path.read_bytes()} if urdf_path is not None and urdf_sha else {}
+    if urdf_path is not None and urdf_sha:
+        texts[urdf_sha] = urdf_path.read_bytes()
 
-    cases: list[Case] = []
-    seen: set[str] = set()
     duplicates = 0
     for draw in draws:
-        for fault_axes, fault_list in faults:
+        for fault_axes, fault_list, intermittent_list in faults:
             for td in tds:
                 for ki, init in enumerate(inits):
                     for label, ctrl in controllers:
                         d = copy.deepcopy(base)
                         fault_s = fault_axes["fault_mode"] + (f"@{fault_axes['fault_joint']}:{fault_axes['fault_start']:g}s" if fault_axes["fault_joint"] else "")
-                        d["name"] = f"{sweep.name}:{label}:{fault_s}"
-                        d["description"] = f"case of sweep {sweep.name!r} on {path.name}: controller {label}, fault {fault_s}, sample {draw['sample']}"
+                        if fault_axes.get("fault_level"):
+                            fault_s += f"[{fault_axes['fault_level']}]"
+                        robot_s = f"{robot_label}:" if robot_label is not None else ""
+                        d["name"] = f"{sweep.name}:{robot_s}{label}:{fault_s}"
+                        d["description"] = (f"case of sweep {sweep.name!r} on {base_name}: controller {label}, fault {fault_s}, "
+                                            f"sample {draw['sample']}")
                         d["controller"] = copy.deepcopy(ctrl)
                         if fault_list is not None:
                             d["faults"] = copy.deepcopy(fault_list)
+                        if intermittent_list is not None:
+                            d["intermittent_faults"] = copy.deepcopy(intermittent_list)
                         if td is not None:
                             d["simulation"]["T_d"] = float(td)
                             d["metrics"]["steady_from"] = float(td)
@@ -473,17 +663,18 @@ def expand(sweep: Sweep) -> Expansion:
                             continue
                         seen.add(cid)
                         axes = {
+                            **({"robot": robot_label} if robot_label is not None else {}),
                             "controller": label,
                             "controller_kind": ctrl["kind"],
                             **fault_axes,
-                            "fault_class": fault_class(fault_axes["fault_mode"]),
+                            "fault_class": fault_class(fault_axes["fault_mode"].removeprefix("intermittent_")),
                             "T_d": float(d["simulation"]["T_d"]) if isinstance(d.get("simulation"), dict) else td,
                             "initial": init_label if init_label is not None else "base",
                             **draw,
                         }
                         cases.append(Case(cid, d, axes, base_dir, urdf_sha, invalid, {"success_bound": sweep.success.value()}))
     sizes = {"controllers": len(controllers), "faults": len(faults), "T_d": len(tds), "initial conditions": len(inits), "random samples": len(draws)}
-    return Expansion(sweep, cases, sizes, duplicates, texts)
+    return duplicates, sizes
 
 
 __all__ = ["DEFAULT_FAULT_PARAMS", "Expansion", "FaultGrid", "Grid", "RandomAxes", "Sweep", "expand", "fault_class", "load_sweep",

@@ -47,6 +47,23 @@ def success_of(t: np.ndarray, error: np.ndarray, T_d: float, bound: float, joint
     return {"max_error": m, "ratio": m / bound}
 
 
+def declarations(result) -> dict:
+    """The diagnosis layer's dead-joint declarations of a run (controllers with accommodation; empty otherwise).
+
+    ``declared_dead``: the joints ever declared dead (``;``-joined, ``""`` if none);
+    ``first_declaration_s``: the time of the first declaration [s] (NaN if none).
+    """
+    rep = getattr(result, "controller_report", None) or {}
+    acc = rep.get("accommodation") if isinstance(rep, dict) else None
+    if not isinstance(acc, dict):
+        return {}
+    swaps = [s for s in acc.get("repartitions", []) if s.get("dead")]
+    names: list[str] = []
+    for s in swaps:
+        names += [n for n in s["dead"] if n not in names]
+    return {"declared_dead": ";".join(names), "first_declaration_s": float(swaps[0]["t"]) if swaps else float("nan")}
+
+
 def _summary(case: Case, rec: CaseRecord, result) -> dict:
     """The record's flat values: Table V (:func:`summarize`) and the success check against the sweep's bound."""
     if rec.metrics is None or result is None:
@@ -57,7 +74,7 @@ def _summary(case: Case, rec: CaseRecord, result) -> dict:
     s_all = success_of(result.t, result.error, T_d, bound, list(range(result.n)))
     s_act = success_of(result.t, result.error, T_d, bound, actuated)
     ok = result.completed
-    return summarize(rec.metrics) | {
+    return summarize(rec.metrics) | declarations(result) | {
         "success_bound": bound,
         "steady_max_error": s_all["max_error"],
         "steady_envelope_ratio": s_all["ratio"],
@@ -163,7 +180,7 @@ def _write_sweep_json(out: Path, exp: Expansion, sweep_file: str | None) -> None
         "description": sw.description,
         "sweep_file": sweep_file,
         "sweep": sw.model_dump(mode="json", exclude={"base_dir"}),
-        "base_scenario": str(sw.base_path.resolve()),
+        "base_scenario": sw.base_label(),
         "count": len(exp.cases),
         "axis_sizes": exp.axis_sizes,
         "success_bound": sw.success.value(),

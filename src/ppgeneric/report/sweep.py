@@ -27,7 +27,7 @@ from ..campaigns.sweep import Sweep
 from ..campaigns.sweep_runs import SweepRun, case_dir, execute_sweep, store_of, write_case_toml
 from ..storage import atomic_path, atomic_write_text
 
-AXES = ["controller", "controller_kind", "fault_mode", "fault_class", "fault_joint", "fault_start", "T_d", "initial", "sample",
+AXES = ["robot", "controller", "controller_kind", "fault_mode", "fault_class", "fault_joint", "fault_level", "fault_start", "T_d", "initial", "sample",
         "perturbation_seed", "perturbation_size", "disturbance_seed", "intermittent_seed"]
 FAULT_CLASS_ORDER = ["none", "PLOE", "TLOE", "base"]
 
