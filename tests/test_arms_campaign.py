@@ -1,0 +1,165 @@
+"""The arms fault campaign (issue 11): sweeps on the --robot defaults, and a CI subset through the sweep machinery.
+
+The subset: 2 arms (the UR5 and a seeded random 3-link chain) x no fault and a bias of
+twice the joint's effort limit on the first, middle and last joint, 1 plant seed, 4 s
+horizons, through ``run_sweep`` (Dask, the same assessors and table as the full campaign).
+It asserts structure and outcomes that physics decides, not stored numbers: every record
+has ``feasible`` and ``recovered``; fault-free runs on the defaults recover; a bias that
+the actuator cannot cancel (twice its limit) on a joint that carries load is infeasible.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+from ppgeneric.campaigns.robot_base import chain_file
+from ppgeneric.campaigns.sweep import expand, load_sweep, sweep_from_dict
+from ppgeneric.errors import ScenarioError
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(autouse=True)
+def _cache(tmp_path, monkeypatch):
+    monkeypatch.setenv("PPGENERIC_CACHE", str(tmp_path / "cache"))
+
+
+def _sweep(tmp_path, **kw) -> dict:
+    d = {"name": "arms_ci", "base_robot": ["chain:3:1"], "base_robot_options": {"horizon": 4.0, "T_d": 1.0}}
+    d.update(kw)
+    return d
+
+
+# --------------------------------------------------------------------------- the sweep file format
+
+
+def test_base_and_base_robot_exactly_one(tmp_path):
+    with pytest.raises(ScenarioError, match="base: required key is missing.*base_robot"):
+        sweep_from_dict({"name": "x"})
+    with pytest.raises(ScenarioError, match="exactly one of base.*not both"):
+        sweep_from_dict({"name": "x", "base": "a.toml", "base_robot": "ur5"})
+    with pytest.raises(ScenarioError, match="base_robot_options applies to base_robot only"):
+        sweep_from_dict({"name": "x", "base": "a.toml", "base_robot_options": {"horizon": 3.0}})
+    with pytest.raises(ScenarioError, match=r"unknown option.*'speed'.*valid:.*horizon"):
+        sweep_from_dict({"name": "x", "base_robot": "ur5", "base_robot_options": {"speed": 3.0}})
+
+
+@pytest.mark.parametrize("entry, msg", [("chain:6", "chain:N:SEED"), ("chain:0:1", "N >= 1"), ("chainx", "chain:N:SEED")])
+def test_bad_chain_entries_are_refused(entry, msg):
+    with pytest.raises(ScenarioError, match=msg):
+        sweep_from_dict({"name": "x", "base_robot": [entry]})
+
+
+def test_duplicate_robot_and_unknown_robot_and_missing_urdf(tmp_path):
+    with pytest.raises(ScenarioError, match="more than once"):
+        sweep_from_dict({"name": "x", "base_robot": ["ur5", "ur5"]})
+    with pytest.raises(ScenarioError, match="base_robot 'no_such_arm'.*valid: an example-robot-data name"):
+        expand(sweep_from_dict({"name": "x", "base_robot": "no_such_arm"}, tmp_path))
+    with pytest.raises(ScenarioError, match="URDF file not found.*missing.urdf"):
+        expand(sweep_from_dict({"name": "x", "base_robot": "missing.urdf"}, tmp_path))
+
+
+def test_chain_file_is_content_addressed_and_case_ids_do_not_depend_on_the_cache(tmp_path, monkeypatch):
+    p1 = chain_file(3, 1, tmp_path / "a")
+    p2 = chain_file(3, 1, tmp_path / "b")
+    assert p1.name == p2.name and p1.read_text() == p2.read_text()
+    assert chain_file(3, 2, tmp_path / "a").name != p1.name  # another seed, another file
+    sw = _sweep(tmp_path, grid={"faults": {"modes": ["normal"]}})
+    monkeypatch.setenv("PPGENERIC_CACHE", str(tmp_path / "c1"))
+    ids1 = [c.id for c in expand(sweep_from_dict(sw, tmp_path)).cases]
+    monkeypatch.setenv("PPGENERIC_CACHE", str(tmp_path / "c2"))
+    exp2 = expand(sweep_from_dict(sw, tmp_path))
+    assert ids1 == [c.id for c in exp2.cases] and len(ids1) == 1
+    c = exp2.cases[0]
+    assert not Path(c.scenario["robot"]["source"]).is_absolute() and Path(c.base_dir, c.scenario["robot"]["source"]).is_file()
+    assert c.axes["robot"] == "chain:3:1" and c.scenario["controller"]["kind"] == "rl_ppftc_fdi"  # the --robot default
+
+
+def test_urdf_path_base_robot(tmp_path):
+    src = chain_file(3, 4, tmp_path / "cache2")
+    (tmp_path / "arm.urdf").write_text(src.read_text())
+    exp = expand(sweep_from_dict({"name": "x", "base_robot": "arm.urdf", "base_robot_options": {"horizon": 3.0},
+                                  "grid": {"faults": {"modes": ["normal"]}}}, tmp_path))
+    assert exp.cases[0].scenario["robot"]["source"] == "arm.urdf" and exp.cases[0].invalid is None
+
+
+def test_bias_effort_fraction_levels_and_intermittent_cases(tmp_path):
+    from ppgeneric.scenario.schema import build_robot, scenario_from_dict
+
+    sw = _sweep(tmp_path, grid={"faults": {
+        "modes": ["normal", "loe", "bias"], "joints": "first_middle_last", "starts": [1.5],
+        "params": {"loe": [{"effectiveness": 0.5}, {"effectiveness": 0.2}], "bias": [{"effort_fraction": 0.1}, {"effort_fraction": 0.3}]},
+        "intermittent": [{"mode": "outage", "rate": 0.5, "mean_duration": 0.3, "start_after": 1.5, "seed": 3, "label": "io"}]}})
+    exp = expand(sweep_from_dict(sw, tmp_path))
+    assert len(exp.cases) == 1 + 3 * 4 + 3  # chain of 3: first, middle, last = all three joints
+    assert all(c.invalid is None for c in exp.cases)
+    c0 = exp.cases[0]
+    robot = build_robot(scenario_from_dict(c0.scenario, c0.base_dir))
+    limit = dict(zip(robot.joint_names, robot.effort_limit))
+    bias = [c for c in exp.cases if c.axes["fault_mode"] == "bias"]
+    assert {c.axes["fault_level"] for c in bias} == {"effort_fraction=0.1", "effort_fraction=0.3"}
+    for c in bias:
+        (f,) = c.scenario["faults"]
+        frac = float(c.axes["fault_level"].split("=")[1])
+        assert math.isclose(f["value"], frac * limit[f["joint"]], rel_tol=1e-12)
+    loe = {(c.axes["fault_joint"], c.scenario["faults"][0]["effectiveness"]) for c in exp.cases if c.axes["fault_mode"] == "loe"}
+    assert len(loe) == 6
+    inter = [c for c in exp.cases if c.axes["fault_mode"] == "intermittent_outage"]
+    assert len(inter) == 3 and all(c.scenario["faults"] == [] and len(c.scenario["intermittent_faults"]) == 1 for c in inter)
+    assert all(c.axes["fault_level"] == "io" and c.axes["fault_class"] == "TLOE" for c in inter)
+    assert all(c.scenario.get("intermittent_faults", []) == [] for c in exp.cases if c.axes["fault_mode"] != "intermittent_outage")
+
+
+def test_effort_fraction_errors(tmp_path):
+    with pytest.raises(ScenarioError, match="effort_fraction is a bias parameter"):
+        sweep_from_dict(_sweep(tmp_path, grid={"faults": {"modes": ["loe"], "params": {"loe": {"effort_fraction": 0.1}}}}))
+    with pytest.raises(ScenarioError, match="value.*or effort_fraction.*not both"):
+        sweep_from_dict(_sweep(tmp_path, grid={"faults": {"modes": ["bias"], "params": {"bias": {"effort_fraction": 0.1, "value": 1.0}}}}))
+    sw = _sweep(tmp_path, override={"plant": {"torque_limit": "none"}},
+                grid={"faults": {"modes": ["bias"], "params": {"bias": {"effort_fraction": 0.1}}}})
+    with pytest.raises(ScenarioError, match="chain:3:1: .*effort_fraction needs the effort limit of joint 'j1'"):
+        expand(sweep_from_dict(sw, tmp_path))
+
+
+def test_the_shipped_campaign_files_expand():
+    full = load_sweep(ROOT / "scenarios" / "arms_fault_campaign.toml")
+    quick = load_sweep(ROOT / "scenarios" / "arms_fault_campaign_quick.toml")
+    assert full.robots() == quick.robots() and {"ur5", "panda", "kinova", "z1", "xarm7"} <= set(full.robots())
+    assert {"chain:3:1", "chain:6:1", "chain:10:1"} <= set(full.robots())
+    assert full.grid.faults.joints == "all" and quick.grid.faults.joints == "first_middle_last"
+
+
+# --------------------------------------------------------------------------- the CI subset, run
+
+
+def test_ci_subset_runs_through_the_sweep_machinery(tmp_path):
+    from ppgeneric.report.arms import summarize_arms
+    from ppgeneric.report.sweep import run_sweep
+
+    sw = sweep_from_dict({
+        "name": "arms_ci", "base_robot": ["ur5", "chain:3:1"], "base_robot_options": {"horizon": 4.0, "T_d": 1.0},
+        "grid": {"faults": {"modes": ["normal", "bias"], "joints": "first_middle_last", "starts": [1.5],
+                            "params": {"bias": {"effort_fraction": 2.0}}}},
+    }, tmp_path)
+    run = run_sweep(sw, tmp_path / "out", workers=2, progress=False)
+    t = pd.read_csv(tmp_path / "out" / "results.csv")
+    assert len(t) == 2 * (1 + 3) and set(t["robot"]) == {"ur5", "chain:3:1"}
+    assert set(t["status"]) <= {"ok", "diverged", "failed"} and (t["status"] != "failed").all(), t[["status", "error"]]
+    for k in ("feasible", "feasibility_margin", "recovered", "excursion_ratio", "declared_dead", "first_declaration_s"):
+        assert k in t and (k in ("declared_dead", "first_declaration_s") or t[k].notna().all()), k
+    free = t[t["fault_mode"] == "normal"]
+    assert len(free) == 2 and free["feasible"].astype(bool).all()
+    assert free["recovered"].astype(bool).all(), free[["robot", "excursion_ratio"]]  # the defaults hold fault-free
+    # a bias of twice the effort limit cannot be cancelled: on a joint that carries load the task is infeasible
+    bias = t[t["fault_mode"] == "bias"]
+    assert (~bias["feasible"].astype(bool)).any(), bias[["robot", "fault_joint", "feasibility_margin"]]
+    assert (bias.loc[~bias["feasible"].astype(bool), "feasibility_margin"] < 0).all()
+    s = summarize_arms(tmp_path / "out")
+    md = s.markdown()
+    assert "## Infeasible cases" in md and len(s.infeasible) == int((~t["feasible"].astype(bool)).sum())
+    assert s.targets[1]["measured"].startswith("2/2")  # fault-free row counts both arms
+    assert run.out == tmp_path / "out"
