@@ -32,6 +32,29 @@ axes to vary::
     [success]                             # "error inside the envelope after T_d"
     aleph_inf = 0.78                      # bound tan(aleph_inf) [rad] on t >= T_d
 
+Instead of ``base``, ``base_robot`` takes the base from the ``ppgeneric run --robot``
+defaults (:func:`ppgeneric.scenario.derive.derive_scenario`, the recommended
+controller): an example-robot-data name, a URDF path (relative to the sweep file),
+``"chain:N:SEED"`` (a seeded random chain, :mod:`.robot_base`), or a list of them,
+which makes ``robot`` an axis; ``[base_robot_options]`` are derive_scenario's
+options (``horizon``, ``T_d``, ``perturbation``, ``seed``, ...). Exactly one of
+``base`` and ``base_robot``. Fault parameters may be one table per mode or a list
+of tables (one case per table, the ``fault_level`` axis); a bias may be given as
+``effort_fraction`` of each joint's effort limit (resolved per joint at expansion);
+``grid.faults.joints = "first_middle_last"`` picks joints 1, n // 2 + 1 and n of
+each robot; ``[[grid.faults.intermittent]]`` tables (``mode``, ``rate``,
+``mean_duration``, ``start_after``, ``seed``, parameters, ``label``) add one case per
+joint with that ``[[intermittent_faults]]`` entry (fault mode ``intermittent_<mode>``)::
+
+    name = "arms"
+    base_robot = ["ur5", "panda", "chain:6:1"]
+    base_robot_options = { horizon = 8.0 }
+
+    [grid.faults]
+    modes = ["normal", "loe", "bias"]
+    params.loe = [{ effectiveness = 0.5 }, { effectiveness = 0.2 }]
+    params.bias = { effort_fraction = 0.1 }
+
 Axis semantics: a controller entry is a registered name (that controller with
 its registry defaults), ``"base"`` (the base scenario's controller table), or
 a table ``{kind = ..., label = ..., <params>}`` (a gain set); ``"all"`` means
