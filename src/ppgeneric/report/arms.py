@@ -25,6 +25,9 @@ DEAD_MODES = ("stuck", "outage", "jammed")
 TARGET_RECOVERED = 0.98
 TARGET_EXCURSION = 5.0
 TARGET_DECLARATION_S = 0.5
+#: rl_ppftc_fdi's default dead test is gated by tracking: a joint may be declared dead only while
+#: |e| > track_gate (0.5) x its envelope (tan 0.2 rad for the default preset), about 0.1 rad
+OFF_TRACK = 0.1
 
 
 def _bool(s: pd.Series) -> pd.Series:
@@ -88,7 +91,9 @@ class ArmsSummary:
                   f"- dead-joint faults (stuck, outage, jammed; permanent): {d['dead']} cases; the faulty joint declared in "
                   f"{d['declared_right']}, within {TARGET_DECLARATION_S:g} s of the fault in {d['within']}; "
                   f"latency median {d['latency_median']}, max {d['latency_max']} s",
-                  "", _md(d["per_mode"])]
+                  "", f"rl_ppftc_fdi's default dead test is gated by tracking (a joint may be declared dead only while |e| > 0.5 x "
+                  f"its envelope, about {OFF_TRACK:g} rad): a dead joint that stays near its reference is not declared, by design. "
+                  "The faulty joint's largest |e| on t >= T_d is steady_MAE[joint] of results.csv.", "", _md(d["per_mode"])]
         return "\n".join(L) + "\n"
 
 
@@ -193,10 +198,13 @@ def summarize_arms(results: str | Path | pd.DataFrame) -> ArmsSummary:
         lat = (pd.to_numeric(dead["first_declaration_s"], errors="coerce") - pd.to_numeric(dead["fault_start"], errors="coerce"))[right] if len(dead) else pd.Series(dtype=float)
         within = int((lat <= TARGET_DECLARATION_S).sum())
         pm = []
+        own = dead.apply(lambda r: pd.to_numeric(r.get(f"steady_MAE[{r['fault_joint']}]"), errors="coerce"), axis=1) if len(dead) else pd.Series(dtype=float)
         for m, g in dead.groupby("fault_mode"):
             rg = right[g.index]
             lg = lat.reindex(g.index).dropna()
-            pm.append({"mode": m, "cases": len(g), "declared (right joint)": int(rg.sum()),
+            off = own[g.index] > OFF_TRACK
+            pm.append({"mode": m, "cases": len(g), f"faulty joint max abs(e) > {OFF_TRACK:g}": int(off.sum()),
+                       "declared (right joint)": int(rg.sum()), "declared when off track": int((rg & off).sum()),
                        f"within {TARGET_DECLARATION_S:g} s": int((lg <= TARGET_DECLARATION_S).sum()),
                        "latency median [s]": float(lg.median()) if len(lg) else float("nan"),
                        "latency max [s]": float(lg.max()) if len(lg) else float("nan")})
