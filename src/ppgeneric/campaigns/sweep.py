@@ -104,22 +104,17 @@ import tomllib
 from pydantic import Field, ValidationError, field_validator, model_validator
 
 from ..errors import ScenarioError
+from ..fault_modes import FAULT_MODES as MODE_CATALOGUE
 from ..faults import MODES, TOTAL_LOSS
-from . import engine
 from ..fields import MAX_CAMPAIGN_CASES, NonNegativeInt
+from . import engine
 from .engine import Case, StrictModel, case_id, urdf_of
 
 FAULT_MODES = tuple(m for m in MODES if m != "normal")
 
 #: fault parameters used when a sweep file does not give them: the paper's 70 % effectiveness,
 #: a 2 N m bias, a stuck actuator holding the command it had when the fault started
-DEFAULT_FAULT_PARAMS: dict[str, dict[str, float]] = {
-    "loe": {"effectiveness": 0.7},
-    "bias": {"value": 2.0},
-    "stuck": {},
-    "outage": {},
-    "jammed": {},
-}
+DEFAULT_FAULT_PARAMS: dict[str, dict[str, float]] = {m: dict(f.sweep_params) for m, f in MODE_CATALOGUE.items() if m != "normal"}
 
 
 def fault_class(mode: str | None) -> str:
