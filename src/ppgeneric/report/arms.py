@@ -183,8 +183,8 @@ def summarize_arms(results: str | Path | pd.DataFrame) -> ArmsSummary:
         x = g["excursion_ratio"].to_numpy(float)
         if not len(x):
             continue
-        ex_rows.append({"robot": key, "n": len(x), "median": float(np.median(x)), "p90": float(np.quantile(x, 0.9)),
-                        "p98": float(np.quantile(x, 0.98)), "max": float(np.max(x)), "<= 1": int((x <= 1).sum()),
+        ex_rows.append({"robot": key, "n": len(x), "median": float(np.median(x)), "p90": float(np.quantile(x, 0.9, method="inverted_cdf")),
+                        "p98": float(np.quantile(x, 0.98, method="inverted_cdf")), "max": float(np.max(x)), "<= 1": int((x <= 1).sum()),
                         "(1, 2]": int(((x > 1) & (x <= 2)).sum()), "(2, 5]": int(((x > 2) & (x <= 5)).sum()), "> 5": int((x > 5).sum())})
     excursion = pd.DataFrame(ex_rows)
 
