@@ -300,10 +300,12 @@ def realtime_runs(horizon: float, rounds: int = 2) -> dict:
 
     path = REPO / "scenarios" / "panda_nofault.toml"
     base = read_toml(path)
+    # the scenario's own controller is the recommended rl_ppftc_fdi: each variant names its controller
+    plain = {k: v for k, v in base["controller"].items() if k not in ("preset", "kind")}
     variants = {
-        "rl_ppftc": base,
-        "rl_ppftc+diagnosis": {**base, "diagnosis": {}},
-        "rl_ppftc_fdi": {**base, "controller": {k: v for k, v in base["controller"].items() if k != "preset"} | {"kind": "rl_ppftc_fdi"}},
+        "rl_ppftc": {**base, "controller": plain | {"kind": "rl_ppftc"}},
+        "rl_ppftc+diagnosis": {**base, "controller": plain | {"kind": "rl_ppftc"}, "diagnosis": {}},
+        "rl_ppftc_fdi": {**base, "controller": plain | {"kind": "rl_ppftc_fdi"}},
     }
     setups = {k: build(scenario_from_dict(d, path.parent.resolve(), k)) for k, d in variants.items()}
     for s in setups.values():
