@@ -38,6 +38,15 @@ def is_flat(model: pin.Model) -> bool:
     return bool(np.all(pin.neutral(model) == 0.0))
 
 
+def torque_limits(robot: Robot, torque_limit: np.ndarray | float | None = None) -> np.ndarray:
+    """Actuator limits [N m] (nv,): ``torque_limit`` broadcast, or the URDF's efforts (missing ones infinite)."""
+    if torque_limit is None:
+        lim = robot.effort_limit.copy()
+        lim[(lim <= 0) | ~np.isfinite(lim)] = np.inf
+        return lim
+    return np.broadcast_to(np.asarray(torque_limit, dtype=float), (robot.nv,)).copy()
+
+
 def tangent_error(model: pin.Model, q: np.ndarray, q_ref: np.ndarray) -> np.ndarray:
     """Position error ``q - q_ref`` in the tangent space (nv,) [rad or m], via ``pin.difference``.
 

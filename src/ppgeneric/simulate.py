@@ -286,6 +286,11 @@ def _divergence_of(t: float, q: np.ndarray, v: np.ndarray, max_speed: np.ndarray
     return Divergence(t, names[j], reason, "controller" if finite else "non-finite")
 
 
+def _within(q: np.ndarray, v: np.ndarray, max_speed: np.ndarray) -> bool:
+    """No runaway velocity and a finite state (the divergence test of a step)."""
+    return bool((np.abs(v) <= max_speed).all() and np.isfinite(q).all())
+
+
 def _command_divergence(t: float, u: np.ndarray, names: list[str]) -> Divergence:
     bad_u = np.flatnonzero(~np.isfinite(u))
     j = int(bad_u[0]) if bad_u.size else int(np.argmax(np.abs(u)))
@@ -389,7 +394,7 @@ def _loop_compiled(plant, controller, reference, sensor, meas, q, v, K, control_
                 Stau[:] = plant.actuate(ts, u)
             if locking and faults.locked_joints(ts).size:  # a jammed joint: the plant's constrained step
                 Sq[:], Sv[:] = plant.step(ts, Sq.copy(), Sv.copy(), Stau.copy(), h, integrator)
-                ok = bool((np.abs(Sv) <= max_speed).all() and np.isfinite(Sq).all())
+                ok = _within(Sq, Sv, max_speed)
                 continue
             if stops:
                 q0, v0 = Sq.copy(), Sv.copy()
@@ -407,7 +412,7 @@ def _loop_compiled(plant, controller, reference, sensor, meas, q, v, K, control_
             ok = finish(S, ddq, h, max_speed)
             if stops and plant.beyond_stops(Sq):  # a stop was reached (or is rested on): redo with the stops, as Plant.step
                 Sq[:], Sv[:] = plant.step(ts, q0, v0, Stau.copy(), h, integrator)
-                ok = bool((np.abs(Sv) <= max_speed).all() and np.isfinite(Sq).all())
+                ok = _within(Sq, Sv, max_speed)
         if not ok:
             divergence = _divergence_of(t + control_dt, Sq, Sv, max_speed, names)
             break

@@ -12,7 +12,7 @@ from abc import ABC, abstractmethod
 
 import numpy as np
 
-from ..dynamics import NominalDynamics, State, is_flat  # noqa: F401  (re-exported: the controller API)
+from ..dynamics import NominalDynamics, State, is_flat, torque_limits  # noqa: F401  (re-exported: the controller API)
 from ..model import Robot
 from ..reference import RefSample
 
@@ -37,12 +37,7 @@ class Controller(ABC):
         self.robot = robot
         self.n = robot.nv
         self.dyn = NominalDynamics(robot)
-        if torque_limit is None:
-            lim = robot.effort_limit.copy()
-            lim[(lim <= 0) | ~np.isfinite(lim)] = np.inf
-        else:
-            lim = np.broadcast_to(np.asarray(torque_limit, dtype=float), (self.n,)).copy()
-        self.torque_limit = lim
+        self.torque_limit = torque_limits(robot, torque_limit)
         self.dt = 1e-3
 
     def reset(self, t0: float, state: State, dt: float) -> None:

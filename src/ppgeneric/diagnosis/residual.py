@@ -72,7 +72,7 @@ from typing import NamedTuple, Sequence
 import numpy as np
 import pinocchio as pin
 
-from ..dynamics import NominalDynamics, State
+from ..dynamics import NominalDynamics, State, torque_limits
 from ..fault_modes import TOTAL_LOSS
 from ..model import Robot
 
@@ -207,12 +207,7 @@ class Diagnoser:
         self.n = robot.nv
         self.gains = gains or DiagnoserGains()
         self.dyn = NominalDynamics(robot)
-        if torque_limit is None:
-            lim = robot.effort_limit.copy()
-            lim[(lim <= 0) | ~np.isfinite(lim)] = np.inf
-        else:
-            lim = np.broadcast_to(np.asarray(torque_limit, dtype=float), (self.n,)).copy()
-        self.torque_limit = lim
+        self.torque_limit = torque_limits(robot, torque_limit)
         self.reset(0.0, State(self.dyn.neutral, np.zeros(self.n)), 1e-3)
 
     # ------------------------------------------------------------------ run
