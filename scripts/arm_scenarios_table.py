@@ -5,8 +5,11 @@ lost joints, samples outside the envelope after T_d, and the diagnoser's declara
 Run from the repository root: python scripts/arm_scenarios_table.py
 """
 import warnings
+
 warnings.simplefilter("ignore")
 from concurrent.futures import ProcessPoolExecutor
+
+
 def one(name):
     from ppgeneric.api import run
     m = run(f"scenarios/{name}.toml").metrics

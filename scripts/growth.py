@@ -77,7 +77,7 @@ def cases(horizon: float) -> list[tuple[str, str, str, object]]:
 def measure(sc, repeat: int) -> dict:
     from ppgeneric.api import run_setup
     from ppgeneric.report.results import compute_metrics
-    from ppgeneric.scenario.schema import build
+    from ppgeneric.scenario.assembly import build
 
     run_setup(build(sc), horizon=0.05)  # warm-up: compiled (numba) kernels, caches
     best = None

@@ -28,7 +28,8 @@ import numpy as np
 
 from ppgeneric.api import run_setup
 from ppgeneric.report.results import compute_metrics
-from ppgeneric.scenario.schema import build, load_scenario, scenario_from_dict, scenario_to_dict
+from ppgeneric.scenario.assembly import build
+from ppgeneric.scenario.schema import load_scenario, scenario_from_dict, scenario_to_dict
 
 REPO = Path(__file__).resolve().parents[1]
 BASE = REPO / "scenarios" / "paper_2dof_accommodated.toml"

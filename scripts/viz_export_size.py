@@ -28,8 +28,8 @@ import numpy as np
 import pinocchio as pin
 import umsgpack
 
-from ppgeneric.faults import MODE_CODE
 from ppgeneric.model import load_robot
+from ppgeneric.sim.faults import MODE_CODE
 from ppgeneric.viz import export_static_html
 
 REPO = Path(__file__).resolve().parents[1]

@@ -19,7 +19,8 @@ from ppgeneric.controllers.registry import REGISTRY
 from ppgeneric.controllers.rl_ppftc import RLPPFTC
 from ppgeneric.diagnosis.residual import Diagnoser
 from ppgeneric.reference import RefSample
-from ppgeneric.scenario.schema import build, load_scenario, scenario_from_dict, scenario_to_dict
+from ppgeneric.scenario.assembly import build
+from ppgeneric.scenario.schema import load_scenario, scenario_from_dict, scenario_to_dict
 
 CONTROLLERS = Path(__file__).resolve().parents[1] / "src" / "ppgeneric" / "controllers"
 
@@ -166,8 +167,8 @@ def test_monitor_only_passes_the_command_unchanged(two_link):
 # Controllers never see the plant or its fault schedule
 # ---------------------------------------------------------------------------
 
-FORBIDDEN = ("ppgeneric.plant", "ppgeneric.faults", "ppgeneric.perturb", "ppgeneric.sensors", "ppgeneric.fdi_evaluation",
-             "ppgeneric.report.diagnosis_plots", "ppgeneric.simulate")
+FORBIDDEN = ("ppgeneric.sim.plant", "ppgeneric.sim.faults", "ppgeneric.perturb", "ppgeneric.sim.sensors", "ppgeneric.fdi_evaluation",
+             "ppgeneric.report.diagnosis_plots", "ppgeneric.sim.loop")
 
 
 def _imports(path: Path, package: str) -> set[str]:

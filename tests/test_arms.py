@@ -20,7 +20,8 @@ import tomllib
 from conftest import REPO
 from ppgeneric.api import run_setup
 from ppgeneric.report.results import save_results
-from ppgeneric.scenario.schema import build, build_robot, load_scenario, scenario_to_dict
+from ppgeneric.scenario.assembly import build, build_robot
+from ppgeneric.scenario.schema import load_scenario, scenario_to_dict
 
 SCENARIOS = REPO / "scenarios"
 SITUATIONS = ("nofault", "shoulder_loe", "elbow_bias", "wrist_stuck")

@@ -88,7 +88,8 @@ def test_urdf_path_base_robot(tmp_path):
 
 
 def test_bias_effort_fraction_levels_and_intermittent_cases(tmp_path):
-    from ppgeneric.scenario.schema import build_robot, scenario_from_dict
+    from ppgeneric.scenario.assembly import build_robot
+    from ppgeneric.scenario.schema import scenario_from_dict
 
     sw = _sweep(tmp_path, grid={"faults": {
         "modes": ["normal", "loe", "bias"], "joints": "first_middle_last", "starts": [1.5],

@@ -8,20 +8,20 @@ from __future__ import annotations
 
 import copy
 import json
-import tomllib
 from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import REPO, SCENARIOS, TWO_LINK_URDF
+import tomllib
 
+from conftest import REPO, SCENARIOS, TWO_LINK_URDF
+from ppgeneric import fields
 from ppgeneric.cli.main import main
 from ppgeneric.controllers.rl_ppftc import MAX_RBF_CENTRES
 from ppgeneric.errors import URDFError
 from ppgeneric.model import load_urdf, read_urdf_document
-from ppgeneric.plant import LinkPerturbation, Perturbation, perturb_document
-from ppgeneric import fields
 from ppgeneric.scenario.toml import dumps
+from ppgeneric.sim.plant import LinkPerturbation, Perturbation, perturb_document
 
 ONE_JOINT = """<?xml version="1.0"?>
 <robot name="one_joint">
@@ -273,9 +273,9 @@ class _Scripted:
     (lambda k: np.array([1e300, 0.0]), "NaN or inf"),  # the plant's state overflows
 ])
 def test_non_finite_command_or_state_is_a_recorded_divergence(two_link, command, reason):
-    from ppgeneric.plant import Plant
     from ppgeneric.reference import paper_reference
-    from ppgeneric.simulate import simulate
+    from ppgeneric.sim.loop import simulate
+    from ppgeneric.sim.plant import Plant
 
     ref = paper_reference(two_link.model)
     r0 = ref.sample(0.0)
@@ -291,9 +291,9 @@ def test_non_finite_command_or_state_is_a_recorded_divergence(two_link, command,
 
 def test_huge_initial_state_via_the_api_is_a_divergence_not_a_zero_division(two_link):
     from ppgeneric.controllers.rl_ppftc import RLPPFTC
-    from ppgeneric.plant import Plant
     from ppgeneric.reference import paper_reference
-    from ppgeneric.simulate import simulate
+    from ppgeneric.sim.loop import simulate
+    from ppgeneric.sim.plant import Plant
 
     # with its hard stops the plant refuses such a start up front, naming the joint (a clean error)
     with pytest.raises(ValueError, match="joint1.*outside its stops"):

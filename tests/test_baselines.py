@@ -13,8 +13,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from conftest import TWO_LINK_URDF
 
+from conftest import TWO_LINK_URDF
 from ppgeneric.api import build, run, run_setup
 from ppgeneric.controllers import FTC, PPC, PPFTC, RLNN, ComputedTorque, PDGravity, State
 from ppgeneric.model import load_robot

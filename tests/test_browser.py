@@ -26,8 +26,8 @@ import numpy as np
 import pytest
 import umsgpack
 
-from ppgeneric.faults import MODE_CODE
 from ppgeneric.model import load_robot
+from ppgeneric.sim.faults import MODE_CODE
 from ppgeneric.viz import ROOT, export_static_html
 
 pytestmark = pytest.mark.browser

@@ -8,9 +8,9 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin
 import pytest
-from conftest import REPO, SCENARIOS
 
 import ppgeneric.report.plots
+from conftest import REPO, SCENARIOS
 from ppgeneric.cli.main import main
 
 PAPER = SCENARIOS / "paper_2dof.toml"

@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 
 from conftest import REPO
-from ppgeneric.plant import Plant
 from ppgeneric.scenario import build, read_toml, run_setup, scenario_from_dict
+from ppgeneric.sim.plant import Plant
 
 
 def _run(name: str, faults: list[dict], compiled: bool, monkeypatch, horizon: float = 2.5):

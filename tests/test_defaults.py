@@ -10,11 +10,11 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from ppgeneric.scenario import derive as D
 from ppgeneric.api import run
-from ppgeneric.storage import atomic_write_json
 from ppgeneric.model import load_urdf
-from ppgeneric.scenario.schema import build
+from ppgeneric.scenario import derive as D
+from ppgeneric.scenario.assembly import build
+from ppgeneric.storage import atomic_write_json
 
 # ---------------------------------------------------------------------------
 # Synthetic arms: a serial chain along +x, joints about -y (a positive angle lifts)

@@ -18,12 +18,13 @@ from ppgeneric.controllers.accommodated import Accommodated
 from ppgeneric.controllers.computed_torque import ComputedTorque
 from ppgeneric.controllers.controller import State
 from ppgeneric.diagnosis.residual import Diagnoser, DiagnoserGains, OracleDiagnoser
-from ppgeneric.faults import Fault, FaultSchedule
-from ppgeneric.plant import Plant
 from ppgeneric.reference import SinusoidReference, paper_reference
-from ppgeneric.scenario.schema import build, load_scenario, scenario_from_dict
-from ppgeneric.sensors import Sensor
-from ppgeneric.simulate import simulate
+from ppgeneric.scenario.assembly import build
+from ppgeneric.scenario.schema import load_scenario, scenario_from_dict
+from ppgeneric.sim.faults import Fault, FaultSchedule
+from ppgeneric.sim.loop import simulate
+from ppgeneric.sim.plant import Plant
+from ppgeneric.sim.sensors import Sensor
 
 K_O = DiagnoserGains().observer_gain
 

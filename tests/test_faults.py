@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from ppgeneric.faults import MODE_CODE, MODES, Fault, FaultSchedule, intermittent_faults
-from ppgeneric.plant import Plant
+from ppgeneric.sim.faults import MODE_CODE, MODES, Fault, FaultSchedule, intermittent_faults
+from ppgeneric.sim.plant import Plant
 
 U = np.array([7.0, -4.0, 2.5])  # a command for a three-joint arm [N m]
 TIMES = np.linspace(0.0, 10.0, 1001)

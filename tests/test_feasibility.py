@@ -5,20 +5,20 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 import pytest
-from test_model import closed_form_C, closed_form_G, closed_form_M
 
-from ppgeneric.faults import Fault, FaultSchedule
 from ppgeneric.feasibility import Feasibility, OracleComputedTorque, assess, assess_setup, torque_requirement
-from ppgeneric.plant import Perturbation, Plant
 from ppgeneric.reference import paper_reference
-from ppgeneric.simulate import simulate
+from ppgeneric.sim.faults import Fault, FaultSchedule
+from ppgeneric.sim.loop import simulate
+from ppgeneric.sim.plant import Perturbation, Plant
+from test_model import closed_form_C, closed_form_G, closed_form_M
 
 ENV, T_D = 0.05, 2.0
 
 
 def _plant(robot, faults=(), perturbed=True, **kw):
     """The perturbed plant: +-20 % inertials, friction and the paper's disturbance (which the oracle is told)."""
-    from ppgeneric.disturbances import PaperDisturbance
+    from ppgeneric.sim.disturbances import PaperDisturbance
 
     if perturbed:
         pert, dist = Perturbation(random_size=0.2, seed=1, viscous=0.1, coulomb=0.05), PaperDisturbance()
@@ -134,7 +134,6 @@ def test_reference_outside_the_stops_is_infeasible(two_link):
 
 def test_assess_setup_on_paper_scenario():
     from conftest import SCENARIOS
-
     from ppgeneric.scenario import build, load_scenario
 
     sc = load_scenario(SCENARIOS / "paper_2dof.toml")  # joint 1 LOE 0.7, joint 2 stuck at 2 N m, unlimited torque

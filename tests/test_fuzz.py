@@ -30,11 +30,12 @@ import math
 import os
 import signal
 import tempfile
-import tomllib
 from pathlib import Path
 
 import numpy as np
 import pytest
+import tomllib
+
 from conftest import REPO, SCENARIOS
 
 hypothesis = pytest.importorskip("hypothesis")

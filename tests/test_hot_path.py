@@ -15,9 +15,9 @@ import pytest
 
 from ppgeneric.controllers import RLPPFTC, ComputedTorque
 from ppgeneric.model import load_robot
-from ppgeneric.plant import Perturbation, Plant
 from ppgeneric.reference import SinusoidReference
-from ppgeneric.simulate import simulate
+from ppgeneric.sim.loop import simulate
+from ppgeneric.sim.plant import Perturbation, Plant
 
 COUNTED = ("crba", "computeCoriolisMatrix", "computeGeneralizedGravity", "rnea", "nonLinearEffects", "aba",
            "integrate", "difference", "computeAllTerms", "forwardKinematics")

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 import pytest
-from conftest import PANDA_FINGERS, TABLE_II, TWO_LINK_URDF, random_configuration, symmetric_mass
 
+from conftest import PANDA_FINGERS, TABLE_II, TWO_LINK_URDF, random_configuration, symmetric_mass
 from ppgeneric.dynamics import tangent_error
 from ppgeneric.errors import FloatingBaseError, JointNotFound, URDFError
 from ppgeneric.model import PAPER_GRAVITY, default_locked_joints, load_robot, lock_joints

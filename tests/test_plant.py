@@ -5,13 +5,13 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 import pytest
-from conftest import TABLE_II, random_configuration, simulate_free, symmetric_mass
 
-from ppgeneric.disturbances import ConstantDisturbance
+from conftest import TABLE_II, random_configuration, simulate_free, symmetric_mass
 from ppgeneric.errors import InvalidInertia, JointNotFound
-from ppgeneric.faults import Fault, FaultSchedule
 from ppgeneric.model import lock_joints
-from ppgeneric.plant import LinkPerturbation, Perturbation, Plant, check_inertia
+from ppgeneric.sim.disturbances import ConstantDisturbance
+from ppgeneric.sim.faults import Fault, FaultSchedule
+from ppgeneric.sim.plant import LinkPerturbation, Perturbation, Plant, check_inertia
 
 Q_PAPER = np.array([-1.6, 0.8])  # an initial posture of the paper's Figs. 3-4 [rad]
 

@@ -11,12 +11,12 @@ import numpy as np
 import pytest
 
 from ppgeneric.controllers import RLPPFTC, RLPPFTCGains
-from ppgeneric.disturbances import PaperDisturbance
-from ppgeneric.faults import Fault, FaultSchedule
 from ppgeneric.performance import PredefinedTimeTan
-from ppgeneric.plant import Perturbation, Plant
 from ppgeneric.reference import paper_reference
-from ppgeneric.simulate import simulate
+from ppgeneric.sim.disturbances import PaperDisturbance
+from ppgeneric.sim.faults import Fault, FaultSchedule
+from ppgeneric.sim.loop import simulate
+from ppgeneric.sim.plant import Perturbation, Plant
 
 
 def test_a_restarted_envelope_is_unbounded_then_shrinks_back_in_T_d():

@@ -12,16 +12,16 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 import pytest
-from conftest import SCENARIOS
 
+from conftest import SCENARIOS
 from ppgeneric.api import run
 from ppgeneric.controllers import rl_ppftc
 from ppgeneric.controllers.controller import State
 from ppgeneric.controllers.rl_ppftc import RLPPFTC, RLPPFTCGains
-from ppgeneric.plant import Perturbation, Plant
 from ppgeneric.reference import SinusoidReference, paper_reference
 from ppgeneric.scenario.schema import PerturbationSection, load_scenario
-from ppgeneric.simulate import simulate
+from ppgeneric.sim.loop import simulate
+from ppgeneric.sim.plant import Perturbation, Plant
 
 HALF_PI = np.pi / 2
 #: both implementations of the step: the numpy reference and the compiled kernels (the default when numba is present)

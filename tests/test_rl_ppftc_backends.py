@@ -7,12 +7,12 @@ import pinocchio as pin
 import pytest
 
 from ppgeneric.controllers import RLPPFTC, RLPPFTCGains
-from ppgeneric.disturbances import PaperDisturbance
-from ppgeneric.faults import Fault, FaultSchedule
 from ppgeneric.model import load_robot
-from ppgeneric.plant import Perturbation, Plant
 from ppgeneric.reference import SinusoidReference, paper_reference
-from ppgeneric.simulate import simulate
+from ppgeneric.sim.disturbances import PaperDisturbance
+from ppgeneric.sim.faults import Fault, FaultSchedule
+from ppgeneric.sim.loop import simulate
+from ppgeneric.sim.plant import Perturbation, Plant
 
 OPTIONS = [
     ({}, np.inf),

@@ -18,9 +18,9 @@ import pytest
 from ppgeneric.controllers import rl_ppftc
 from ppgeneric.controllers.controller import State
 from ppgeneric.controllers.rl_ppftc import RLPPFTC, RLPPFTCGains
-from ppgeneric.plant import Plant
 from ppgeneric.reference import RefSample, SinusoidReference
-from ppgeneric.simulate import simulate
+from ppgeneric.sim.loop import simulate
+from ppgeneric.sim.plant import Plant
 
 BACKENDS = ["numpy", pytest.param("numba", marks=pytest.mark.skipif(not rl_ppftc._HAVE_NUMBA, reason="numba missing"))]
 

@@ -4,14 +4,15 @@ from __future__ import annotations
 
 import copy
 import json
-import tomllib
 from pathlib import Path
 
 import pytest
-from conftest import REPO, SCENARIOS
+import tomllib
 
+from conftest import REPO, SCENARIOS
 from ppgeneric.errors import PPGenericError, ScenarioError
-from ppgeneric.scenario.schema import build, load_scenario, scenario_from_dict, scenario_to_dict
+from ppgeneric.scenario.assembly import build
+from ppgeneric.scenario.schema import load_scenario, scenario_from_dict, scenario_to_dict
 
 PAPER = SCENARIOS / "paper_2dof.toml"
 

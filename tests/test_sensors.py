@@ -11,8 +11,9 @@ import pytest
 from conftest import FunctionController
 from ppgeneric.api import run_setup
 from ppgeneric.errors import ScenarioError
-from ppgeneric.scenario.schema import build, scenario_from_dict
-from ppgeneric.sensors import Sensor
+from ppgeneric.scenario.assembly import build
+from ppgeneric.scenario.schema import scenario_from_dict
+from ppgeneric.sim.sensors import Sensor
 
 SCENARIO = {
     "robot": {"source": "../urdf/two_link.urdf", "locked_joints": [], "gravity": 9.8},

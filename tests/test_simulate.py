@@ -5,16 +5,16 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 import pytest
-from conftest import FunctionController
 
+from conftest import FunctionController
 from ppgeneric.controllers.computed_torque import ComputedTorque
 from ppgeneric.controllers.pd_gravity import PDGravity
-from ppgeneric.disturbances import Disturbance, PaperDisturbance
-from ppgeneric.faults import MODE_CODE, Fault, FaultSchedule
 from ppgeneric.metrics import tracking_metrics
-from ppgeneric.plant import Perturbation, Plant
 from ppgeneric.reference import SinusoidReference, paper_reference
-from ppgeneric.simulate import simulate
+from ppgeneric.sim.disturbances import Disturbance, PaperDisturbance
+from ppgeneric.sim.faults import MODE_CODE, Fault, FaultSchedule
+from ppgeneric.sim.loop import simulate
+from ppgeneric.sim.plant import Perturbation, Plant
 
 DT = 1e-3
 

@@ -16,10 +16,10 @@ import pytest
 
 from conftest import TWO_LINK_URDF, symmetric_mass
 from ppgeneric.controllers.computed_torque import ComputedTorque
-from ppgeneric.faults import Fault, FaultSchedule
 from ppgeneric.model import load_robot
-from ppgeneric.plant import Perturbation, Plant, stop_joints
-from ppgeneric.simulate import simulate
+from ppgeneric.sim.faults import Fault, FaultSchedule
+from ppgeneric.sim.loop import simulate
+from ppgeneric.sim.plant import Perturbation, Plant, stop_joints
 from ppgeneric.synthetic import write_chain_urdf
 
 DT = 1e-3

@@ -7,7 +7,7 @@ import pinocchio as pin
 import pytest
 
 from ppgeneric.model import load_urdf
-from ppgeneric.plant import check_inertia
+from ppgeneric.sim.plant import check_inertia
 from ppgeneric.synthetic import random_chain, write_random_chain
 
 

@@ -22,8 +22,8 @@ import pytest
 import umsgpack
 
 from ppgeneric.errors import JointNotFound, VisualizerError
-from ppgeneric.faults import MODE_CODE
 from ppgeneric.model import load_robot
+from ppgeneric.sim.faults import MODE_CODE
 from ppgeneric.viz import FAULT_COLOR, GHOST_COLOR, ROOT, export_static_html, live_viewer, replay
 
 TWO_LINK = Path(__file__).resolve().parents[1] / "urdf" / "two_link.urdf"

@@ -12,17 +12,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from .report.results import compute_metrics, save_results
-from .scenario.schema import (
-    Scenario,
-    Setup,
-    build,
-    load_scenario,
-    run_setup,
-    scenario_from_dict,
-    scenario_to_dict,
-    with_horizon,
-)
-from .simulate import SimulationResult
+from .scenario.assembly import Setup, build, run_setup
+from .scenario.schema import Scenario, load_scenario, scenario_from_dict, scenario_to_dict, with_horizon
+from .sim.loop import SimulationResult
 
 
 @dataclass

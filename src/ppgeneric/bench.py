@@ -37,9 +37,9 @@ import pinocchio as pin
 from .controllers import RLPPFTC, ComputedTorque
 from .controllers.controller import State
 from .model import Robot, load_robot
-from .plant import Perturbation, Plant
 from .reference import SinusoidReference
-from .simulate import simulate
+from .sim.loop import simulate
+from .sim.plant import Perturbation, Plant
 from .storage import atomic_path, atomic_write_text
 from .synthetic import write_chain_urdf
 
@@ -117,7 +117,8 @@ def bench_robot(name: str, robot: Robot, repeat: int) -> dict:
 def realtime_factor(scenario: str, horizon: float | None = None) -> tuple[float, float]:
     """(simulated seconds per wall second, simulated seconds) of a scenario file."""
     from .api import run_setup
-    from .scenario.schema import build, load_scenario
+    from .scenario.assembly import build
+    from .scenario.schema import load_scenario
 
     sc = load_scenario(scenario)
     setup = build(sc)
@@ -132,7 +133,8 @@ def realtime_factor(scenario: str, horizon: float | None = None) -> tuple[float,
 def peak_memory(horizon: float = 20.0) -> dict:
     """Peak traced memory [MB] of a 20 s, 1 kHz two-link run with full recording, vs the bytes stored."""
     from .api import run_setup
-    from .scenario.schema import build, load_scenario
+    from .scenario.assembly import build
+    from .scenario.schema import load_scenario
 
     setup = build(load_scenario(REPO / "scenarios" / "paper_2dof.toml"))
     tracemalloc.start()
@@ -342,7 +344,7 @@ def linear_scaling(ns: list[int], horizon: float = 0.5) -> dict:
 def campaign_overhead(rounds: int = 3) -> list[dict]:
     """Where a campaign worker's time goes on a 2 s case [ms]: build, plant URDF, simulation, metrics, serialisation.
 
-    Measured through the existing pieces (``scenario_from_dict``, ``scenario.build``,
+    Measured through the existing pieces (``scenario_from_dict``, ``scenario.assembly``,
     ``scenario.run_setup``, ``metrics.compute_metrics``, the campaign engine's ``execute_case``),
     not a rewrite of them.
     """
@@ -351,8 +353,8 @@ def campaign_overhead(rounds: int = 3) -> list[dict]:
 
     from .campaigns.engine import Case, _cached_robot, execute_case
     from .metrics import compute_metrics
-    from .plant import build_true_model
     from .scenario import build, build_perturbation, read_toml, run_setup, scenario_from_dict
+    from .sim.plant import build_true_model
 
     out = []
     for fname in ("paper_2dof.toml", "panda_shoulder_loe.toml"):

@@ -1,11 +1,11 @@
 """What ppgeneric knows about each actuator fault mode, in one place.
 
 Every module that must know a mode's meaning asks here: the plant's fault
-model (:mod:`ppgeneric.faults`), the scenario schema (one ``[[faults]]`` entry is
+model (:mod:`ppgeneric.sim.faults`), the scenario schema (one ``[[faults]]`` entry is
 a :class:`FaultSpec`), the labelled ORACLE controller that is told the faults,
 the feasibility oracle, the diagnosis evaluation, the plots (colours) and the
 sweep files (default parameters). Adding a mode means adding one
-:class:`FaultMode` here and its effect in :mod:`ppgeneric.faults` (and, for a
+:class:`FaultMode` here and its effect in :mod:`ppgeneric.sim.faults` (and, for a
 lock, in the plant).
 
 This is a description of the modes, not a fault schedule: controllers may

@@ -2,7 +2,7 @@
 
 The diagnoser's estimates are controller signals (``fdi_xi_hat``,
 ``fdi_offset``, ``fdi_residual``, ``fdi_dead``); the truth comes from the
-plant's :class:`~ppgeneric.faults.FaultSchedule`: the effectiveness
+plant's :class:`~ppgeneric.sim.faults.FaultSchedule`: the effectiveness
 ``xi zeta`` (0 under a total loss), whether the joint has lost actuation,
 and the additive torque ``gamma`` of a bias or stuck actuator. The offset a
 diagnoser sees also holds the disturbance ``d`` and the nominal model's
@@ -14,8 +14,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from .faults import TOTAL_LOSS, FaultSchedule
-from .simulate import SimulationResult
+from .sim.faults import TOTAL_LOSS, FaultSchedule
+from .sim.loop import SimulationResult
 
 #: Signals an accommodated or monitored controller records.
 FDI_SIGNALS = ("fdi_residual", "fdi_xi_hat", "fdi_offset", "fdi_dead")

@@ -44,9 +44,9 @@ import pinocchio as pin
 
 from .controllers.controller import Controller, State
 from .fault_modes import LOCKING, PASSIVE
-from .faults import MODES, Fault, FaultSchedule
-from .plant import Plant
 from .reference import Reference, RefSample
+from .sim.faults import MODES, Fault, FaultSchedule
+from .sim.plant import Plant
 
 #: fault modes after which a joint is dead (no usable actuation)
 PASSIVE_MODES = PASSIVE  # dead joints the dynamics still move (stuck, outage)
@@ -506,7 +506,7 @@ def assess(
     """
     import time
 
-    from .simulate import simulate
+    from .sim.loop import simulate
 
     names = plant.robot.joint_names
     n = plant.n

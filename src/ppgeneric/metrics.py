@@ -14,7 +14,7 @@ from typing import TYPE_CHECKING, Any, Sequence
 import numpy as np
 
 if TYPE_CHECKING:
-    from .simulate import SimulationResult
+    from .sim.loop import SimulationResult
 
 
 def error_stats(te: np.ndarray) -> dict[str, float]:
@@ -335,7 +335,7 @@ class Metrics:
 
 def loss_of_actuation(result: "SimulationResult") -> list[LossOfActuation]:
     """Joints whose actuator was stuck, out or jammed, from when to when (from the recorded fault modes)."""
-    from .faults import MODES, TOTAL_LOSS
+    from .sim.faults import MODES, TOTAL_LOSS
 
     out = []
     fm = result.fault_mode
@@ -352,7 +352,7 @@ def loss_of_actuation(result: "SimulationResult") -> list[LossOfActuation]:
 def compute_metrics(result: "SimulationResult", steady_from: float, faults=None) -> dict:
     """Everything ``metrics.json`` holds, from a result (:meth:`Metrics.of` as the file's dict).
 
-    ``faults``: the plant's :class:`~ppgeneric.faults.FaultSchedule`; with it, a
+    ``faults``: the plant's :class:`~ppgeneric.sim.faults.FaultSchedule`; with it, a
     run that recorded a fault diagnoser gets its estimates scored against the
     truth (``diagnosis``).
     """

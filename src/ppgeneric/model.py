@@ -26,6 +26,7 @@ import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Sequence
+
 import numpy as np
 import pinocchio as pin
 import yourdfpy

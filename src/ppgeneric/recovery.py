@@ -80,7 +80,7 @@ def recovery(
     """Recovery of a run (see the module docstring).
 
     Args:
-        result: a :class:`~ppgeneric.simulate.SimulationResult` (uses ``t``,
+        result: a :class:`~ppgeneric.sim.loop.SimulationResult` (uses ``t``,
             ``error``, ``joint_names``, ``divergence``).
         fault_starts: start time of each fault [s].
         T_d: prescribed time [s]: start of the evaluation and length of the

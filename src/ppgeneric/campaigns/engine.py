@@ -48,10 +48,10 @@ from pydantic import AfterValidator, ValidationError
 
 from .. import __version__
 from ..errors import ScenarioError
-from ..metrics import Metrics
 from ..fields import (
     StrictModel,  # the one strict base of every input file (no unknown keys, no NaN/inf)
 )
+from ..metrics import Metrics
 from ..storage import atomic_path, atomic_write_json
 
 #: statuses of a finished case (not run again on resume); "lost" (the worker died) is retried
@@ -311,7 +311,7 @@ _ROBOT_CACHE: dict[tuple, Any] = {}
 
 def _cached_robot(sc) -> Any:
     """Return the nominal robot of a scenario, loaded once per worker process (a copy per case)."""
-    from ..scenario.schema import build_robot, resolve_robot_source
+    from ..scenario.assembly import build_robot, resolve_robot_source
 
     key = (resolve_robot_source(sc), str(sc.robot.locked_joints), tuple(sorted(sc.robot.locked_positions.items())), sc.robot.gravity)
     if key not in _ROBOT_CACHE:
@@ -348,7 +348,8 @@ def execute_case(case: Case, job: Job = Job(), shared: dict | None = None) -> Ca
 
     ``shared``: ``{sha256: URDF bytes}`` for workers where the case's URDF path does not exist.
     """
-    from ..scenario.schema import build, run_setup, scenario_from_dict
+    from ..scenario.assembly import build, run_setup
+    from ..scenario.schema import scenario_from_dict
 
     t0, c0 = time.perf_counter(), time.process_time()
     rec = CaseRecord(id=case.id, labels=case.labels, host=socket.gethostname(), pid=os.getpid(),

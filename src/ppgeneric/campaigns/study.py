@@ -66,10 +66,10 @@ from pydantic import AfterValidator, Field, ValidationError, field_validator, mo
 
 from ..controllers.registry import REGISTRY, controller_names
 from ..errors import ScenarioError
+from ..scenario.assembly import build_robot
 from ..scenario.schema import (
     FaultSection,
     Scenario,
-    build_robot,
     load_scenario,
     read_toml,
     scenario_from_dict,

@@ -105,8 +105,8 @@ from pydantic import Field, ValidationError, field_validator, model_validator
 
 from ..errors import ScenarioError
 from ..fault_modes import FAULT_MODES as MODE_CATALOGUE
-from ..faults import MODES, TOTAL_LOSS
 from ..fields import MAX_CAMPAIGN_CASES, NonNegativeInt
+from ..sim.faults import MODES, TOTAL_LOSS
 from . import engine
 from .engine import Case, StrictModel, case_id, urdf_of
 
@@ -118,7 +118,7 @@ DEFAULT_FAULT_PARAMS: dict[str, dict[str, float]] = {m: dict(f.sweep_params) for
 
 
 def fault_class(mode: str | None) -> str:
-    """``none``, ``PLOE`` (loe, bias) or ``TLOE`` (stuck, outage, jammed), as in :mod:`ppgeneric.faults`."""
+    """``none``, ``PLOE`` (loe, bias) or ``TLOE`` (stuck, outage, jammed), as in :mod:`ppgeneric.sim.faults`."""
     if mode in (None, "normal", "none"):
         return "none"
     if mode == "base":
@@ -605,7 +605,8 @@ def expand(sweep: Sweep) -> Expansion:
 
 def _expand_base(sweep: Sweep, robot_label: str | None, base_raw: dict, base_dir: str, base_name: str,
                  cases: list[Case], texts: dict[str, bytes], seen: set[str]) -> tuple[int, dict[str, int]]:
-    from ..scenario.schema import build_robot, scenario_from_dict, scenario_to_dict, torque_limit_of
+    from ..scenario.assembly import build_robot, torque_limit_of
+    from ..scenario.schema import scenario_from_dict, scenario_to_dict
 
     where = f"{base_name} with the sweep's [override]"
     base = _deep_merge(base_raw, sweep.override)

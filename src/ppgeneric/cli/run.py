@@ -15,6 +15,7 @@ from pathlib import Path
 from ..errors import PPGenericError
 from ..scenario.locate import PAPER_SCENARIO, find_scenario
 
+
 def _print_summary(metrics: dict, out: Path) -> None:
     def row(label: str, m: dict) -> str:
         return f"  {label:<28} RMSE {m['RMSE']:.4g}  ME {m['ME']:.4g}  SD {m['SD']:.4g}  MAE {m['MAE']:.4g}"

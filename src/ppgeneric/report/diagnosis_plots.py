@@ -17,9 +17,9 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from ..faults import FaultSchedule  # noqa: E402
 from ..fdi_evaluation import has_diagnosis, true_fault_signals  # noqa: E402
-from ..simulate import SimulationResult  # noqa: E402
+from ..sim.faults import FaultSchedule  # noqa: E402
+from ..sim.loop import SimulationResult  # noqa: E402
 from .plots import _save, _shade_faults  # noqa: E402
 
 

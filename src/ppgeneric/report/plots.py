@@ -11,9 +11,9 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from ..fault_modes import FAULT_MODES  # noqa: E402
-from ..faults import MODES  # noqa: E402
 from ..metrics import joint_positions  # noqa: E402
-from ..simulate import SimulationResult  # noqa: E402
+from ..sim.faults import MODES  # noqa: E402
+from ..sim.loop import SimulationResult  # noqa: E402
 from ..storage import atomic_path  # noqa: E402
 
 FAULT_COLOURS = {m: f.colour for m, f in FAULT_MODES.items() if m != "normal"}

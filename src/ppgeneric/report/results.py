@@ -31,7 +31,7 @@ import numpy as np
 from ..fdi_evaluation import has_diagnosis, true_fault_signals
 from ..metrics import Metrics, compute_metrics
 from ..metrics import loss_of_actuation as _loss_of_actuation
-from ..simulate import SimulationResult
+from ..sim.loop import SimulationResult
 from ..storage import atomic_path, atomic_savez, atomic_write_json, atomic_write_text, load_timeseries  # noqa: F401 (re-exported)
 
 

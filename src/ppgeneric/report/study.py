@@ -172,7 +172,7 @@ class _View:
         for o in self.out.values():
             if o.ran:
                 return o.analysis.joint_names
-        from ..scenario.schema import build_robot
+        from ..scenario.assembly import build_robot
 
         return list(build_robot(self.study.base).joint_names)  # no run ran: the base robot's joints, every figure keeps its panels
 
@@ -416,7 +416,7 @@ def table_v_markdown(v: _View, cases: list[Case], window: str, paper: bool) -> s
 
 
 def _settings_section(v: _View, wall_s: float, workers: int) -> list[str]:
-    from ..scenario.schema import build
+    from ..scenario.assembly import build
 
     plan, st = v.plan, v.study
     base = st.base

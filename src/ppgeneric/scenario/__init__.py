@@ -1,7 +1,7 @@
-"""Scenario files: the validated schema, building a run from it, deriving one for any arm, TOML.
+"""Scenario files: what a file may say (``schema``), the objects built from it (``assembly``: ``build``), deriving one for any arm (``derive``), TOML.
 
-``ppgeneric.scenario`` re-exports the schema's public names (the import path the docs
-use), lazily: ``ppgeneric.scenario.locate`` (finding a file) does not pay for
+``ppgeneric.scenario`` re-exports the public names of ``schema`` and ``assembly`` (the import
+path the docs use), lazily: ``ppgeneric.scenario.locate`` (finding a file) does not pay for
 importing every controller.
 """
 
@@ -41,8 +41,15 @@ __all__ = [
     "scenario_to_dict",
 ]
 
+_BUILD = {"Setup", "resolve_robot_source", "build_robot", "build_reference", "build_disturbance", "build_faults",
+          "build_perturbation", "torque_limit_of", "build", "run_setup"}
+
 
 def __getattr__(name: str) -> Any:
+    if name in _BUILD:
+        from . import assembly
+
+        return getattr(assembly, name)
     if name in __all__:
         from . import schema
 

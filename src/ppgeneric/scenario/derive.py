@@ -496,7 +496,7 @@ def _usable_perturbation(robot: Robot, size: float, seed: int, warnings: list[st
     then the plant is the nominal model and a warning says why.
     """
     from ..errors import InvalidInertia
-    from ..plant import Perturbation, perturb_document
+    from ..sim.plant import Perturbation, perturb_document
 
     rest = "no friction, no disturbance, no fault"
     if size > 0:

@@ -444,7 +444,8 @@ def start_viewer(robot, port: int | None = None) -> ViewerSession:
 
 def open_viewer(scenario, port: int | None = None):
     """Return ``(scenario, session)``: the scenario's (object or TOML path) robot in a new viewer."""
-    from ..scenario.schema import Scenario, build_robot, load_scenario
+    from ..scenario.assembly import build_robot
+    from ..scenario.schema import Scenario, load_scenario
 
     sc = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
     return sc, start_viewer(build_robot(sc), port)

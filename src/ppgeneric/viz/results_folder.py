@@ -27,7 +27,8 @@ def _robot_search_dirs(results_dir: Path, base_dir: str | None) -> list[Path]:
 
 def scenario_of(results_dir: str | Path):
     """Return the :class:`~ppgeneric.scenario.Scenario` of a results folder, its robot source resolved."""
-    from ..scenario.schema import resolve_robot_source, scenario_from_dict
+    from ..scenario.assembly import resolve_robot_source
+    from ..scenario.schema import scenario_from_dict
 
     d = Path(results_dir)
     path = d / "scenario.json"
@@ -54,7 +55,7 @@ def scenario_of(results_dir: str | Path):
 
 def load_run(results_dir: str | Path):
     """Return ``(robot, arrays)`` of a results folder: the robot rebuilt from its scenario, and ``timeseries.npz``."""
-    from ..scenario.schema import build_robot
+    from ..scenario.assembly import build_robot
 
     d = Path(results_dir)
     if not d.is_dir():

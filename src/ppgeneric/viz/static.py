@@ -82,7 +82,7 @@ def export_static_html(
         q: (K, nq) configurations [rad or m].
         path: the HTML file to write (written atomically; parent folders created).
         q_ref: (K, nq) reference configurations, drawn as a transparent green ghost.
-        fault_mode: (K, nv) fault mode codes (:data:`ppgeneric.faults.MODES`);
+        fault_mode: (K, nv) fault mode codes (:data:`ppgeneric.sim.faults.MODES`);
             the links of a joint are red while any of its codes is non-zero.
         fps: animation frames per second of run time [1/s]; the run is
             subsampled to the samples nearest to ``t0 + k / fps`` plus the last.

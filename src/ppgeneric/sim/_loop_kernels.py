@@ -2,10 +2,10 @@
 
 The plant's RK4 and semi-implicit Euler steps for revolute/prismatic arms
 (``q + h v`` is ``pin.integrate`` there), and the per-sample recording of
-:func:`ppgeneric.simulate.simulate`. Pinocchio's ABA stays a Pinocchio call
+:func:`ppgeneric.sim.loop.simulate`. Pinocchio's ABA stays a Pinocchio call
 between the kernels; the kernels only combine vectors, element by element, in
 the same order of operations as the numpy expressions of
-:meth:`ppgeneric.plant.Plant.step` they replace (no fastmath), so the
+:meth:`ppgeneric.sim.plant.Plant.step` they replace (no fastmath), so the
 trajectories are the numpy path's (``tests/test_reference_runs.py``).
 
 Packed plant buffer ``S`` (rows, n), rows:
