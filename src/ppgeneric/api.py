@@ -45,6 +45,19 @@ def write_animation(path: Path, result: SimulationResult, robot=None) -> Path | 
         return None
 
 
+def task_metrics_of(setup: Setup, result: SimulationResult) -> dict:
+    """The ``task`` and ``recovered_task`` entries of a run whose reference is a task-space path (else ``{}``)."""
+    from .task.metrics import task_metrics
+    from .task.reference import TaskReference
+
+    ref = setup.reference
+    if not isinstance(ref, TaskReference) or not len(result.t):
+        return {}
+    lost = (result.controller_report or {}).get("task_reconfiguration", {}).get("lost_directions", {})
+    starts = [f.start for f in setup.plant.faults.faults]
+    return task_metrics(setup.robot.model, ref.frame, ref.path, result.t, result.q, setup.steady_from, starts, lost_directions=lost)
+
+
 def run(
     scenario: Scenario | str | os.PathLike,
     out: str | os.PathLike | None = None,
@@ -68,9 +81,9 @@ def run(
         recorded = {**scenario_to_dict(sc), "base_dir": str(Path(sc.base_dir).resolve())}  # relative robot paths resolve from any cwd
         animation = (lambda path: write_animation(path, result, setup.robot)) if html else None
         metrics = save_results(out, result, setup.steady_from, recorded, setup.plant.urdf_xml, plots=plots, model=setup.robot.model,
-                               animation=animation, faults=setup.plant.faults)
+                               animation=animation, faults=setup.plant.faults, extra_metrics=task_metrics_of(setup, result))
         return Run(setup, result, metrics, Path(out))
-    return Run(setup, result, compute_metrics(result, setup.steady_from, setup.plant.faults))
+    return Run(setup, result, {**compute_metrics(result, setup.steady_from, setup.plant.faults), **task_metrics_of(setup, result)})
 
 
-__all__ = ["Run", "build", "load_scenario", "run", "run_setup", "scenario_from_dict", "scenario_to_dict", "write_animation"]
+__all__ = ["Run", "build", "task_metrics_of", "load_scenario", "run", "run_setup", "scenario_from_dict", "scenario_to_dict", "write_animation"]

@@ -10,6 +10,10 @@ animation as a self-contained page instead (no server).
 
 In a terminal, the viewer stays up after playing (Enter plays again, ``q``
 quits); otherwise (scripts, CI) it plays once and stops its server.
+The page is served on 127.0.0.1 (this machine only) unless ``--host``
+names another address (``0.0.0.0`` for remote viewing). SIGINT, SIGTERM,
+SIGHUP or the end of input stop every server the command started (and a
+server whose parent dies anyhow, SIGKILL included, sees its stdin close and exits).
 A server that cannot start (e.g. ``--port`` in use) is a
 :class:`~ppgeneric.errors.VisualizerError`: exit code 2 with the reason.
 
@@ -32,11 +36,11 @@ def _is_interactive() -> bool:
     return live.is_terminal()
 
 
-def run_and_view(scenario, viz: bool = False, port: int | None = None, report=None, **run_kwargs):
+def run_and_view(scenario, viz: bool = False, port: int | None = None, report=None, host: str = live.DEFAULT_HOST, **run_kwargs):
     """``run --viz``: :func:`ppgeneric.viz.run_and_view` with :func:`ppgeneric.api.run` and this terminal."""
     from ..api import run
 
-    return live.run_and_view(scenario, run, viz, port, report, interactive=_is_interactive(), **run_kwargs)
+    return live.run_and_view(scenario, run, viz, port, report, interactive=_is_interactive(), host=host, **run_kwargs)
 
 
 # --------------------------------------------------------------------------- the command
@@ -58,11 +62,12 @@ def cmd_replay(args: argparse.Namespace) -> int:
             raise PPGenericError(f"cannot export {args.results_dir}: {e}") from None
         print(f"wrote {out} ({out.stat().st_size / 1e6:.1f} MB; opens offline in a browser)")
         return 0
-    session = live.start_viewer(robot, args.port)
-    try:
-        live.play_interactively(session, *run, speed=args.speed, fps=args.fps, ask_first=True, interactive=_is_interactive())
-    finally:
-        session.close()
+    with live.stop_on_signals():  # SIGTERM, SIGHUP as Ctrl-C: the server below is stopped whatever ends this process
+        session = live.start_viewer(robot, args.port, args.host)
+        try:
+            live.play_interactively(session, *run, speed=args.speed, fps=args.fps, ask_first=True, interactive=_is_interactive())
+        finally:
+            session.close()
     return 0
 
 
@@ -77,6 +82,9 @@ def add_subparser(subparsers) -> None:
     s.add_argument("results_dir", help="a results folder written by `ppgeneric run` (scenario.json, timeseries.npz)")
     s.add_argument("--speed", type=float, default=1.0, help="playback rate: 1 is real time, 2 twice as fast (default 1)")
     s.add_argument("--port", type=int, metavar="N", help="web port of the viewer (default: the first free one from 7000)")
+    s.add_argument("--host", default=live.DEFAULT_HOST, metavar="ADDR",
+                   help="address the viewer's page is served on (default 127.0.0.1: this machine only; 0.0.0.0 or :: "
+                        "to view it from another machine, which anyone on the network can then open)")
     s.add_argument("--html", metavar="OUT", help="write a self-contained HTML animation to OUT instead (no server)")
     s.add_argument("--fps", type=float, default=30.0, help="frames per second of run time shown (default 30)")
     s.set_defaults(func=cmd_replay)

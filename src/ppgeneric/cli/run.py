@@ -46,7 +46,7 @@ def run_and_view(scenario, args: argparse.Namespace, report, **run_kwargs):
     from .replay import run_and_view as run_viewed
 
     return run_viewed(scenario, getattr(args, "viz", False), getattr(args, "viz_port", None), report,
-                      html=not getattr(args, "no_html", False), **run_kwargs)
+                      host=getattr(args, "viz_host", "127.0.0.1"), html=not getattr(args, "no_html", False), **run_kwargs)
 
 
 def cmd_run_robot(args: argparse.Namespace) -> int:
@@ -112,4 +112,6 @@ def add_subparser(sub) -> None:
                    help="show the run in the browser (meshcat: the robot, a transparent ghost at the reference, "
                         "faulty links red) as it is replayed at real time right after simulating; prints the URL to open")
     r.add_argument("--viz-port", type=int, metavar="N", help="web port of the --viz viewer (default: the first free one from 7000)")
+    r.add_argument("--viz-host", default="127.0.0.1", metavar="ADDR",
+                   help="address the --viz viewer's page is served on (default 127.0.0.1; 0.0.0.0 for remote viewing)")
     r.set_defaults(func=cmd_run)

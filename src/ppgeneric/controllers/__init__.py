@@ -6,6 +6,7 @@ kinds (``*_fdi``, the labelled ORACLE) come with :mod:`.accommodated`.
 """
 
 from . import accommodated  # noqa: F401  (registers rl_ppftc_fdi, rl_ppftc_oracle, ctc_fdi)
+from . import task_reconfig  # noqa: F401  (registers task_reconfig, task_reconfig_oracle; after accommodated)
 from .computed_torque import ComputedTorque
 from .controller import Controller, NominalDynamics, State
 from .ftc import FTC

@@ -81,8 +81,12 @@ def save_results(
     model=None,
     animation: Callable[[Path], object] | None = None,
     faults=None,
+    extra_metrics: dict | None = None,
 ) -> dict:
     """Write a results folder (atomically, ``metrics.json`` last) and return the metrics.
+
+    ``extra_metrics``: more top-level entries of ``metrics.json`` (e.g. the ``task`` section of a
+    task-space reference, :func:`ppgeneric.task.metrics.task_metrics`).
 
     ``animation``: writes ``animation.html`` given its path (the caller's choice of
     viewer: :func:`ppgeneric.api.run` passes the meshcat export); without it a stale
@@ -102,6 +106,7 @@ def save_results(
     atomic_savez(out / "timeseries.npz", joint_names=np.array(result.joint_names), dt=np.array(result.dt), **result.arrays(), **true_arrays)
     write_timeseries_csv(out / "timeseries.csv", result, truth)
     metrics = compute_metrics(result, steady_from, faults)
+    metrics.update(extra_metrics or {})
     if plots:
         from .plots import plot_all
 

@@ -95,6 +95,8 @@ def build_reference(sc: Scenario, robot: Robot) -> Reference:
     neutral = pin.neutral(robot.model)
     home_t = _vec(r.home if r.home is not None else 0.0, n, "reference.home")
     home = pin.integrate(robot.model, neutral, home_t)
+    if r.kind == "task":
+        return build_task_reference(sc, robot, home)
     if r.kind == "paper":
         if n != 2:
             raise ScenarioError(f"reference.kind = 'paper' is the two-link reference; this robot has {n} joints")
@@ -110,6 +112,19 @@ def build_reference(sc: Scenario, robot: Robot) -> Reference:
             raise ScenarioError(f"reference.waypoints: each waypoint needs {n} values, got {wp.shape[1]}")
         parts.append(QuinticReference(robot.model, home, wp, np.asarray(r.durations)))
     return parts[0] if len(parts) == 1 else CombinedReference(robot.model, home, parts)
+
+
+def build_task_reference(sc: Scenario, robot: Robot, home: np.ndarray) -> Reference:
+    """The joint reference of a ``kind = "task"`` reference: pink's IK along the path, solved before the run."""
+    from ..task.ik import IKOptions, frame_id
+    from ..task.reference import TaskReference
+    from .task_section import build_task_path
+
+    section = sc.reference.task
+    assert section is not None
+    fid, name = frame_id(robot.model, section.frame)
+    path = build_task_path(section, robot.model, home, fid)
+    return TaskReference.solve(robot.model, home, path, name, sc.simulation.horizon, IKOptions(rate=section.ik_rate))
 
 
 def build_disturbance(sc: Scenario, n: int) -> Disturbance:
@@ -216,7 +231,8 @@ def build(sc: Scenario, robot: Robot | None = None) -> Setup:
     _check_initial(sc, robot, q0, v0)
     spec = REGISTRY[sc.controller.kind]
     params = spec.params.model_validate(sc.controller.params())
-    ctx = {"T_d": sc.simulation.T_d, "torque_limit": lim, "home": reference.home}
+    ctx = {"T_d": sc.simulation.T_d, "torque_limit": lim, "home": reference.home, "horizon": sc.simulation.horizon,
+           "task": reference if sc.reference.kind == "task" else None}
     sensor = None
     if sc.sensors is not None:
         s_ = sc.sensors

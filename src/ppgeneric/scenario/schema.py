@@ -43,6 +43,7 @@ from ..fields import (
     StrictInt,
     StrictModel,
 )
+from .task_section import TaskSection
 
 #: Largest magnitude of an initial joint velocity [rad/s or m/s].
 MAX_JOINT_SPEED = 1e4
@@ -240,8 +241,9 @@ class TermSection(_Model):
 
 
 class ReferenceSection(_Model):
-    kind: Literal["paper", "sinusoid", "quintic"] = "sinusoid"
+    kind: Literal["paper", "sinusoid", "quintic", "task"] = "sinusoid"
     home: FloatList | None = None
+    task: TaskSection | None = Field(default=None, description="kind = 'task': a frame's path in task space (scenario/task_section.py)")
     offset: FloatList | None = None
     terms: list[TermSection] = Field(default_factory=list)
     waypoints: list[FloatList] = Field(default_factory=list)
@@ -256,6 +258,10 @@ class ReferenceSection(_Model):
     def _check(self):
         if self.durations and any(d < 1e-3 for d in self.durations):
             raise ValueError(f"every quintic duration must be > 0 s (at least 1 ms), got {self.durations}")
+        if (self.kind == "task") != (self.task is not None):
+            raise ValueError("kind = 'task' goes with a [reference.task] table (and the table only with kind = 'task')")
+        if self.kind == "task" and (self.terms or self.waypoints or self.offset is not None):
+            raise ValueError("a task reference is the IK's output alone: no joint terms, waypoints or offset beside it")
         if self.kind == "quintic" and len(self.waypoints) < 2:
             raise ValueError("a quintic reference needs at least 2 waypoints")
         if self.waypoints and len(self.durations) != len(self.waypoints) - 1:

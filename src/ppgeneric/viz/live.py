@@ -37,13 +37,36 @@ log = logging.getLogger(__name__)
 #: Default seconds to wait for a meshcat server to start or answer.
 DEFAULT_TIMEOUT = 10.0
 
+#: Default address the viewer's web page is served on: this machine only (``--host`` for remote viewing).
+DEFAULT_HOST = "127.0.0.1"
+
+# The meshcat server, as a subprocess. Its web server listens on `host` only (meshcat's own
+# listens on every interface); its ZeroMQ socket, which controls the scene, on 127.0.0.1 always.
+# It exits when its stdin reaches end of file: when the process that started it ends, however it
+# ends (SIGKILL included), the pipe closes and the server goes with it.
 _SERVER_SCRIPT = """
-import sys
+import os, sys, threading
 from meshcat.servers.zmqserver import ZMQWebSocketBridge
 port = None if sys.argv[1] == "-" else int(sys.argv[1])
-bridge = ZMQWebSocketBridge(port=port)
+host = sys.argv[2]
+
+def _watch_parent():
+    sys.stdin.buffer.read()
+    os._exit(0)
+
+threading.Thread(target=_watch_parent, daemon=True).start()
+
+class Bridge(ZMQWebSocketBridge):
+    def make_app(self):
+        app = super().make_app()
+        listen = app.listen
+        app.listen = lambda port, **kw: listen(port, address=host, **kw)
+        return app
+
+bridge = Bridge(port=port, host="127.0.0.1")
+shown = "[" + host + "]" if ":" in host else host
 print("zmq_url=" + bridge.zmq_url, flush=True)
-print("web_url=" + bridge.web_url, flush=True)
+print("web_url=" + bridge.web_url.replace("//127.0.0.1:", "//" + shown + ":", 1), flush=True)
 try:
     bridge.run()
 except KeyboardInterrupt:
@@ -52,6 +75,11 @@ except KeyboardInterrupt:
 
 
 def _stop_process(proc: subprocess.Popen | None, logs: Sequence[str] = ()) -> None:
+    if proc is not None and proc.stdin is not None:
+        try:
+            proc.stdin.close()
+        except OSError:
+            pass
     if proc is not None and proc.poll() is None:
         proc.terminate()
         try:
@@ -66,8 +94,10 @@ def _stop_process(proc: subprocess.Popen | None, logs: Sequence[str] = ()) -> No
             pass
 
 
-def _start_server(port: int | None, timeout: float) -> tuple[subprocess.Popen, str, str, list[str]]:
-    """Start a meshcat server; (process, zmq_url, web_url, log files) or VisualizerError."""
+def _start_server(port: int | None, timeout: float, host: str = DEFAULT_HOST) -> tuple[subprocess.Popen, str, str, list[str]]:
+    """Start a meshcat server serving its page on ``host``; (process, zmq_url, web_url, log files) or VisualizerError."""
+    if not isinstance(host, str) or not host or any(c.isspace() for c in host):
+        raise VisualizerError(f"--host must be an address such as 127.0.0.1, 0.0.0.0 or ::, got {host!r}")
     meshcat = _meshcat()
     out_fd, out_path = tempfile.mkstemp(prefix="ppgeneric-meshcat-", suffix=".out")
     err_fd, err_path = tempfile.mkstemp(prefix="ppgeneric-meshcat-", suffix=".err")
@@ -76,8 +106,8 @@ def _start_server(port: int | None, timeout: float) -> tuple[subprocess.Popen, s
     env["PYTHONPATH"] = os.pathsep.join(p for p in (meshcat_root, env.get("PYTHONPATH", "")) if p)
     try:
         proc = subprocess.Popen(
-            [sys.executable, "-u", "-c", _SERVER_SCRIPT, "-" if port is None else str(int(port))],
-            stdin=subprocess.DEVNULL,
+            [sys.executable, "-u", "-c", _SERVER_SCRIPT, "-" if port is None else str(int(port)), host],
+            stdin=subprocess.PIPE,
             stdout=out_fd,
             stderr=err_fd,
             env=env,
@@ -96,7 +126,7 @@ def _start_server(port: int | None, timeout: float) -> tuple[subprocess.Popen, s
             err = Path(err_path).read_text(errors="replace").strip().splitlines()
             _stop_process(proc, logs)
             reason = err[-1] if err else f"exit code {proc.returncode}"
-            where = f"on port {port}" if port is not None else "on a free port"
+            where = f"on {host} port {port}" if port is not None else f"on a free port of {host}"
             raise VisualizerError(f"the meshcat server could not start {where}: {reason}")
         if time.monotonic() > deadline:
             _stop_process(proc, logs)
@@ -153,6 +183,9 @@ class ViewerSession:
         port: web port for the new server (``None``: the first free one from 7000).
         timeout: seconds to wait for the server to start or answer any request.
         open: open the viewer in the default web browser.
+        host: address the new server's web page listens on (default 127.0.0.1: this machine
+            only; ``0.0.0.0`` or ``::`` for viewing from other machines). Its ZeroMQ control
+            socket listens on 127.0.0.1 whatever ``host`` is.
 
     Raises:
         VisualizerError: the server could not start (e.g. ``port`` in use) or
@@ -167,6 +200,7 @@ class ViewerSession:
         port: int | None = None,
         timeout: float = DEFAULT_TIMEOUT,
         open: bool = False,
+        host: str = DEFAULT_HOST,
     ) -> None:
         import zmq
 
@@ -181,7 +215,7 @@ class ViewerSession:
         self._logs: list[str] = []
         self._closed = False
         if zmq_url is None:
-            self.server_proc, zmq_url, web_url, self._logs = _start_server(port, self.timeout)
+            self.server_proc, zmq_url, web_url, self._logs = _start_server(port, self.timeout, host)
         self._finalizer = weakref.finalize(self, _stop_process, self.server_proc, list(self._logs))
         self.window = _window_class()(zmq_url, self.timeout)
         self.window.server_proc = self.server_proc
@@ -427,6 +461,41 @@ def _tangent_indices(robot, joint_ids: Iterable[int]) -> list[int]:
 # ---------------------------------------------------------------------------
 
 
+class _Stopped(KeyboardInterrupt):
+    """A termination signal, raised in the main thread so that every ``finally`` (and server) is closed."""
+
+
+def stop_on_signals():
+    """Context manager: SIGTERM and SIGHUP raise :class:`KeyboardInterrupt` (as SIGINT does) while it is active.
+
+    Python's default SIGTERM ends the process without unwinding, leaving a server it
+    started behind; raised as an exception, the caller's ``finally`` stops it.
+    """
+    import contextlib
+    import signal
+    import threading
+
+    @contextlib.contextmanager
+    def guard():
+        if threading.current_thread() is not threading.main_thread():
+            yield
+            return
+        def handler(signum, frame):
+            raise _Stopped(f"signal {signal.Signals(signum).name}")
+
+        old = {}
+        for sig in (signal.SIGTERM, getattr(signal, "SIGHUP", None)):
+            if sig is not None:
+                old[sig] = signal.signal(sig, handler)
+        try:
+            yield
+        finally:
+            for sig, h in old.items():
+                signal.signal(sig, h)
+
+    return guard()
+
+
 def is_terminal() -> bool:
     """Whether stdin and stdout are a terminal (then a replay asks before playing again)."""
     try:
@@ -435,20 +504,20 @@ def is_terminal() -> bool:
         return False
 
 
-def start_viewer(robot, port: int | None = None) -> ViewerSession:
-    """Start a :class:`ViewerSession` for ``robot`` and print the URL to open."""
-    session = live_viewer(robot, port=port)
+def start_viewer(robot, port: int | None = None, host: str = DEFAULT_HOST) -> ViewerSession:
+    """Start a :class:`ViewerSession` for ``robot`` (its page on ``host``) and print the URL to open."""
+    session = live_viewer(robot, port=port, host=host)
     print(f"meshcat viewer: {session.url}  (open it in a browser)", flush=True)
     return session
 
 
-def open_viewer(scenario, port: int | None = None):
+def open_viewer(scenario, port: int | None = None, host: str = DEFAULT_HOST):
     """Return ``(scenario, session)``: the scenario's (object or TOML path) robot in a new viewer."""
     from ..scenario.assembly import build_robot
     from ..scenario.schema import Scenario, load_scenario
 
     sc = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
-    return sc, start_viewer(build_robot(sc), port)
+    return sc, start_viewer(build_robot(sc), port, host)
 
 
 def run_and_view(
@@ -458,9 +527,10 @@ def run_and_view(
     port: int | None = None,
     report: Callable | None = None,
     interactive: bool | None = None,
+    host: str = DEFAULT_HOST,
     **run_kwargs,
 ):
-    """``run(scenario, **run_kwargs)``, then ``report(result)``; with ``viz``, live in the browser.
+    """``run(scenario, **run_kwargs)``, then ``report(result)``; with ``viz``, live in the browser (page on ``host``).
 
     ``run`` simulates and writes the results (:func:`ppgeneric.api.run`; the
     viz layer does not import the API). With ``viz`` the viewer starts before
@@ -474,15 +544,16 @@ def run_and_view(
         if report is not None:
             report(r)
         return r
-    sc, session = open_viewer(scenario, port)
-    try:
-        r = run(sc, robot=session.robot, **run_kwargs)
-        if report is not None:
-            report(r)
-        res = r.result
-        play_interactively(session, res.t, res.q, res.q_ref, res.fault_mode, interactive=interactive)
-    finally:
-        session.close()
+    with stop_on_signals():
+        sc, session = open_viewer(scenario, port, host)
+        try:
+            r = run(sc, robot=session.robot, **run_kwargs)
+            if report is not None:
+                report(r)
+            res = r.result
+            play_interactively(session, res.t, res.q, res.q_ref, res.fault_mode, interactive=interactive)
+        finally:
+            session.close()
     return r
 
 
@@ -517,7 +588,9 @@ def play_interactively(
             print("done: the page's Open Controls > Animations has a time slider")
             if _quit(input(prompt)):
                 return
-    except (KeyboardInterrupt, EOFError):
+    except _Stopped:
+        raise  # SIGTERM or SIGHUP: the caller stops its servers and the process ends
+    except (KeyboardInterrupt, EOFError):  # Ctrl-C, or the end of input: stop playing
         print()
 
 
@@ -526,7 +599,9 @@ def _quit(answer: str) -> bool:
 
 
 __all__ = [
+    "DEFAULT_HOST",
     "DEFAULT_TIMEOUT",
+    "stop_on_signals",
     "ViewerSession",
     "is_terminal",
     "live_viewer",

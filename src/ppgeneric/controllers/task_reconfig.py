@@ -1,0 +1,202 @@
+"""Reconfiguration for a task-space reference: the IK solved again without a joint the diagnoser declares dead.
+
+``task_reconfig`` wraps the recommended controller (``rl_ppftc_fdi``: RL-PPFTC +
+diagnosis + accommodation) of a scenario whose reference is a task-space path
+(``[reference] kind = "task"``). While every joint is healthy the inner
+controller tracks the scenario's joint reference (the IK of the path,
+computed before the run) unchanged. When the inner controller's own
+diagnoser declares a joint dead (the same declaration that swaps its
+dynamics to the partitioned one), this wrapper solves pink's IK again from
+that moment to the end of the run with that joint held at its measured
+position (a locked joint, or a dead one resting where it is), blending over
+``blend`` seconds from where the reference was onto the path, and hands the
+inner controller that joint reference instead.
+
+If the reduced arm cannot hold every task direction (a 6-joint arm that
+loses a joint; a singular reduced arm), the IK tracks the path in the
+least-squares sense within the joint limits, and the report names the lost
+directions and from when (``controller_report.task_reconfiguration``).
+
+``task_reconfig_oracle`` is the labelled ORACLE: told the faults (copied from
+the scenario), it reconfigures at each total-loss fault's start instead of
+waiting for the diagnoser; it bounds what the diagnosis could achieve.
+
+Solving the remaining path takes a moment once per declaration (about 1 s
+of CPU for 8 s of path at 200 knots/s); it is done inside the control step,
+as an offline replan would be on a real arm.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Literal
+
+import numpy as np
+import pinocchio as pin
+from pydantic import Field
+
+from ..dynamics import State
+from ..fault_modes import TOTAL_LOSS
+from ..model import Robot
+from ..reference import RefSample
+from .controller import Controller
+
+#: Seconds over which the new reference moves from the old one onto the path.
+DEFAULT_BLEND = 0.5
+
+
+class TaskReconfigured(Controller):
+    """A controller whose joint reference is re-solved by the IK when a joint is declared dead.
+
+    Args:
+        inner: the controller to wrap; its ``diagnoser.estimate().dead`` is read after every step
+            (an :class:`~ppgeneric.controllers.accommodated.Accommodated` controller).
+        task: the scenario's :class:`~ppgeneric.task.reference.TaskReference`.
+        horizon: end of the run [s] (the new IK is solved up to it).
+        blend: [s] from the old reference onto the path after a reconfiguration.
+        told: (ORACLE only) ``[(joint index, start [s])]`` of the total-loss faults.
+        name: report name.
+    """
+
+    def __init__(self, inner: Controller, task: Any, horizon: float, blend: float = DEFAULT_BLEND,
+                 told: list[tuple[int, float]] | None = None, name: str = "task_reconfig") -> None:
+        super().__init__(inner.robot, inner.torque_limit)
+        if task is None:
+            raise ValueError(f"{name} needs a task-space reference ([reference] kind = \"task\"); this scenario's reference is joint space")
+        if not blend > 0:
+            raise ValueError(f"blend must be > 0 s, got {blend}")
+        self.inner = inner
+        self.task = task
+        self.horizon = float(horizon)
+        self.blend = float(blend)
+        self.told = None if told is None else sorted(told, key=lambda x: x[1])
+        self.name = name
+        self.display = name
+        self._fixed = np.zeros(self.n, dtype=bool)
+        self._ref = None
+        self._events: list[dict] = []
+
+    @property
+    def oracle(self) -> bool:
+        return self.told is not None
+
+    def reset(self, t0: float, state: State, dt: float) -> None:
+        super().reset(t0, state, dt)
+        self.inner.reset(t0, state, dt)
+        self._fixed = np.zeros(self.n, dtype=bool)
+        self._ref = None
+        self._events = []
+
+    def _declared(self, t: float) -> np.ndarray:
+        if self.told is not None:
+            dead = np.zeros(self.n, dtype=bool)
+            for j, start in self.told:
+                if t >= start - 1e-12:
+                    dead[j] = True
+            return dead
+        diag = getattr(self.inner, "diagnoser", None)
+        if diag is None:
+            return self._fixed
+        return np.asarray(diag.estimate().dead, dtype=bool)
+
+    def _reconfigure(self, t: float, state: State, ref: RefSample, fixed: np.ndarray) -> None:
+        from ..task.ik import solve_path
+        from ..task.reference import TaskReference
+
+        task = self.task
+        model = task.model
+        # start where the reference is, the fixed joints where they are measured
+        d_ref = pin.difference(model, task.home, ref.q)
+        d_meas = pin.difference(model, task.home, state.q)
+        d0 = np.where(fixed, d_meas, d_ref)
+        q_start = pin.integrate(model, task.home, d0)
+        idx = tuple(int(i) for i in np.flatnonzero(fixed))
+        end = max(self.horizon, t + 2.0 / task.options.rate)
+        sol = solve_path(model, task.frame, task.path, task.home, end, task.options, t_start=t, q_start=q_start, fixed=idx,
+                         blend=self.blend, strict=False)
+        sol.delta[:] = sol.delta - sol.delta[0] + d0  # unwrapped offsets from the start's
+        self._ref = TaskReference(model, task.home, task.path, task.frame, sol, task.options)
+        settled = sol.t >= t + self.blend
+        self._events.append({
+            "t": float(t),
+            "fixed": [self.robot.joint_names[i] for i in idx],
+            "fixed_at": [float(d0[i]) for i in idx],
+            "lost_directions": dict(sol.lost),
+            "ik_position_error_max_m": float(np.max(sol.position_error[settled])) if settled.any() else float("nan"),
+            "ik_orientation_error_max_rad": float(np.max(sol.orientation_error[settled])) if settled.any() else float("nan"),
+            "source": "ORACLE (told the fault)" if self.oracle else "diagnoser",
+        })
+
+    def compute(self, t: float, state: State, ref: RefSample) -> np.ndarray:
+        dead = self._declared(t)
+        if np.any(dead & ~self._fixed):
+            self._fixed = self._fixed | dead
+            self._reconfigure(t, state, ref if self._ref is None else self._ref.sample(t), self._fixed)
+        if self._ref is not None:
+            ref = self._ref.sample(t)
+        self.inner.telemetry_row = self.telemetry_row
+        return self.inner.compute(t, state, ref)
+
+    # telemetry and report: the inner controller's, plus the reconfigurations
+    def telemetry(self) -> dict[str, np.ndarray]:
+        return self.inner.telemetry()
+
+    def telemetry_layout(self):
+        return self.inner.telemetry_layout()
+
+    def bind_telemetry(self, buffers) -> None:
+        self.inner.bind_telemetry(buffers)
+
+    def set_effectiveness(self, xi_hat: np.ndarray) -> None:
+        self.inner.set_effectiveness(xi_hat)
+
+    def report(self) -> dict:
+        out = dict(self.inner.report())
+        lost: dict[str, float] = {}
+        for e in self._events:
+            for d, when in e["lost_directions"].items():
+                lost.setdefault(d, when)
+        out["task_reconfiguration"] = {"oracle": self.oracle, "blend_s": self.blend, "events": list(self._events),
+                                       "lost_directions": lost}
+        return out
+
+
+def _register() -> None:
+    from . import registry as reg
+    from .accommodated import ORACLE_LABEL
+
+    class TaskReconfigParams(dict.__getitem__(reg.REGISTRY, "rl_ppftc_fdi").params):  # type: ignore[misc]
+        """The recommended controller's parameters plus the reconfiguration's ``blend`` [s]."""
+
+        blend: float = Field(default=DEFAULT_BLEND, gt=0, le=10.0)
+
+    class TaskReconfigOracleParams(TaskReconfigParams):
+        """As ``task_reconfig``, told the faults (``"scenario"``: copied from the scenario's ``[[faults]]``)."""
+
+        faults: list[dict] | Literal["scenario"] = "scenario"
+
+    def _inner(robot: Robot, p: Any, ctx: dict) -> Controller:
+        spec = reg.REGISTRY["rl_ppftc_fdi"]
+        keep = set(spec.params.model_fields)
+        return spec.factory(robot, spec.params.model_validate(p.model_dump(include=keep)), ctx)
+
+    def task_reconfig(robot: Robot, p: TaskReconfigParams, ctx: dict) -> Controller:
+        return TaskReconfigured(_inner(robot, p, ctx), ctx.get("task"), ctx.get("horizon", np.inf), p.blend)
+
+    def task_reconfig_oracle(robot: Robot, p: TaskReconfigOracleParams, ctx: dict) -> Controller:
+        if p.faults == "scenario":
+            raise ValueError("task_reconfig_oracle: faults = 'scenario' but the scenario builder did not copy the scenario's faults")
+        names = robot.joint_names
+        told = [(names.index(f["joint"]), float(f["start"])) for f in p.faults if f["mode"] in TOTAL_LOSS]
+        return TaskReconfigured(_inner(robot, p, ctx), ctx.get("task"), ctx.get("horizon", np.inf), p.blend, told=told,
+                                name="task_reconfig_oracle")
+
+    reg.register("task_reconfig", TaskReconfigParams, task_reconfig,
+                 "RL-PPFTC + diagnosis + accommodation, the task-space IK solved again without a joint declared dead",
+                 display="RL-PPFTC+FDI+task reconfiguration")
+    reg.register("task_reconfig_oracle", TaskReconfigOracleParams, task_reconfig_oracle,
+                 f"task_reconfig, {ORACLE_LABEL}: reconfigures at the fault's start", display="task reconfiguration ORACLE")
+
+
+_register()
+
+__all__ = ["DEFAULT_BLEND", "TaskReconfigured"]

@@ -1,0 +1,304 @@
+"""Joint references from a task-space path: differential inverse kinematics with pink, checked before the run.
+
+:func:`solve_path` marches pink's QP-based differential IK (:func:`pink.solve_ik`,
+a ``FrameTask`` for the frame plus a light ``PostureTask`` that resolves the
+redundancy towards the home posture, with the model's joint position and
+velocity limits) along a :class:`~ppgeneric.task.path.TaskPath` at
+``rate`` [Hz]. The frame task's gain is 1 and its target at step ``k`` is the
+path at ``t_{k+1}``: each QP step lands on the next path point up to the
+linearisation error, so the knots reproduce the path (the test checks it
+by forward kinematics).
+
+Before the march the IK converges from the home posture onto the path's
+start (many small steps, like a robot moving to the start before the task).
+A path the arm cannot follow raises :class:`TaskPathError` naming the first
+time it fails and why: out of reach, a joint at its position or velocity
+limit, or a singular frame Jacobian.
+
+Joints can be held fixed (``fixed``: tangent indices held at their value in
+``q_start``): the reduced arm that reconfiguration solves for after a joint
+locks. Then the directions the reduced arm cannot move in are reported as
+lost (:func:`lost_directions`), and the rest tracked in the least-squares sense.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import pinocchio as pin
+
+from ..errors import ScenarioError
+from .path import TaskPath
+
+#: Names of the six task directions (world frame): translations, then rotations.
+DIRECTIONS = ("x", "y", "z", "rx", "ry", "rz")
+
+
+class TaskPathError(ScenarioError):
+    """A task path the arm cannot follow: the first time it fails [s] and the reason."""
+
+    def __init__(self, t: float, reason: str, frame: str = "") -> None:
+        self.t = float(t)
+        self.reason = reason
+        where = f" of frame {frame!r}" if frame else ""
+        super().__init__(f"reference.task: the path{where} cannot be followed at t = {t:.3f} s: {reason}")
+
+
+@dataclass
+class IKOptions:
+    """Settings of the path IK (one set for every arm).
+
+    Attributes:
+        rate: knots per second [Hz] (the joint reference is a C2 cubic spline through them).
+        posture_cost: weight of the posture task (redundancy resolution) [cost] / [rad].
+        position_tolerance: largest frame position error at a knot [m] before the path is refused.
+        orientation_tolerance: largest frame orientation error at a knot [rad] (pose paths).
+        singular_threshold: smallest singular value of the frame Jacobian (translational rows in [m/rad],
+            rotational rows dimensionless) below which a knot is singular.
+        limit_margin: a joint this close to a position limit [rad or m] counts as at the limit.
+        start_iterations: most IK steps to converge from home onto the path's start.
+        solver: the qpsolvers backend.
+    """
+
+    rate: float = 200.0
+    posture_cost: float = 1e-3
+    position_tolerance: float = 2e-4
+    orientation_tolerance: float = 2e-3
+    singular_threshold: float = 2e-3
+    limit_margin: float = 1e-3
+    start_iterations: int = 3000
+    solver: str = "daqp"
+
+
+@dataclass
+class PathSolution:
+    """Knots of the joint reference along a path.
+
+    Attributes:
+        t: (K,) knot times [s].
+        q: (K, nq) configurations.
+        delta: (K, nv) tangent offsets about ``home`` (unwrapped: ``delta_{k+1} = delta_k + v_k dt``).
+        position_error: (K,) frame position error at each knot [m].
+        orientation_error: (K,) frame orientation error at each knot [rad] (zeros for a position path).
+        sigma_min: (K,) smallest singular value of the (moving joints') task Jacobian.
+        lost: task directions the reduced arm cannot move in, with the first time each is lost
+            (``{"x": 4.0, ...}``; empty when the arm holds every direction of the task).
+        fixed: tangent indices held fixed.
+    """
+
+    t: np.ndarray
+    q: np.ndarray
+    delta: np.ndarray
+    position_error: np.ndarray
+    orientation_error: np.ndarray
+    sigma_min: np.ndarray
+    lost: dict[str, float] = field(default_factory=dict)
+    fixed: tuple[int, ...] = ()
+
+
+def frame_id(model: pin.Model, frame: str | None) -> tuple[int, str]:
+    """``(id, name)`` of ``frame`` (``None``: the frame of the last link, the body of the last joint)."""
+    if frame is None:
+        last = model.njoints - 1
+        # the last body frame attached to the last joint
+        ids = [i for i, f in enumerate(model.frames) if f.parentJoint == last and f.type == pin.FrameType.BODY]
+        if not ids:
+            ids = [i for i, f in enumerate(model.frames) if f.parentJoint == last]
+        fid = ids[-1]
+        return fid, model.frames[fid].name
+    if not model.existFrame(frame):
+        names = [f.name for f in model.frames if f.type in (pin.FrameType.BODY, pin.FrameType.OP_FRAME, pin.FrameType.FIXED_JOINT)]
+        raise ScenarioError(f"reference.task.frame: no frame {frame!r} in the robot; valid: {', '.join(names)}")
+    return model.getFrameId(frame), frame
+
+
+def frame_errors(model: pin.Model, fid: int, qs: np.ndarray, p_target: np.ndarray, R_target: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+    """Position error [m] and orientation error [rad] (angle of ``R_target^T R``) of frame ``fid`` at configurations ``qs``."""
+    data = model.createData()
+    pe = np.empty(len(qs))
+    oe = np.zeros(len(qs))
+    for k, q in enumerate(qs):
+        pin.forwardKinematics(model, data, q)
+        M = pin.updateFramePlacement(model, data, fid)
+        pe[k] = np.linalg.norm(M.translation - p_target[k])
+        if R_target is not None:
+            oe[k] = np.linalg.norm(pin.log3(R_target.T @ M.rotation))
+    return pe, oe
+
+
+def _task_jacobian(model, data, q, fid, moving, orientation):
+    J = pin.computeFrameJacobian(model, data, q, fid, pin.LOCAL_WORLD_ALIGNED)
+    J = J if orientation else J[:3]
+    return J[:, moving]
+
+
+def lost_directions(J: np.ndarray, threshold: float) -> list[str]:
+    """Task directions a Jacobian (3 or 6 rows, world-aligned) cannot move in: the world axes its small singular vectors point along."""
+    U, s, _ = np.linalg.svd(J, full_matrices=True)
+    rows = J.shape[0]
+    s_full = np.concatenate([s, np.zeros(rows - len(s))])
+    weak = U[:, s_full < threshold]
+    if weak.shape[1] == 0:
+        return []
+    out = []
+    for c in range(weak.shape[1]):
+        col = weak[:, c]
+        out.append(DIRECTIONS[int(np.argmax(np.abs(col)))])
+    return sorted(set(out), key=DIRECTIONS.index)
+
+
+def _reason(model, robot_names, q, v, fid, p_target, moving, orientation, opts, data) -> str:
+    """Why the frame could not reach its target at a knot: reach, limits or singularity."""
+    lo, hi = model.lowerPositionLimit, model.upperPositionLimit
+    reasons = []
+    pin.forwardKinematics(model, data, q)
+    M = pin.updateFramePlacement(model, data, fid)
+    err = np.linalg.norm(M.translation - p_target)
+    reasons.append(f"the frame is {err * 1e3:.2f} mm from its target {np.round(p_target, 4).tolist()} m")
+    base = data.oMi[1].translation
+    reach = sum(np.linalg.norm(model.jointPlacements[j].translation) for j in range(2, model.njoints)) + np.linalg.norm(
+        model.frames[fid].placement.translation)
+    if np.linalg.norm(p_target - base) > reach:
+        reasons.append(f"out of reach (target {np.linalg.norm(p_target - base):.3f} m from the first joint, reach {reach:.3f} m)")
+    for j in range(1, model.njoints):
+        jm = model.joints[j]
+        if jm.nq != 1 or not np.isfinite(lo[jm.idx_q]) or not np.isfinite(hi[jm.idx_q]):
+            continue
+        x = q[jm.idx_q]
+        if x <= lo[jm.idx_q] + opts.limit_margin or x >= hi[jm.idx_q] - opts.limit_margin:
+            reasons.append(f"joint {model.names[j]} at its position limit ({x:.4f} in [{lo[jm.idx_q]:.4f}, {hi[jm.idx_q]:.4f}])")
+        vl = model.velocityLimit[jm.idx_v]
+        if np.isfinite(vl) and vl > 0 and abs(v[jm.idx_v]) >= 0.99 * vl:
+            reasons.append(f"joint {model.names[j]} at its velocity limit ({v[jm.idx_v]:.3f} of +-{vl:.3f})")
+    J = _task_jacobian(model, data, q, fid, moving, orientation)
+    smin = np.linalg.svd(J, compute_uv=False).min() if J.shape[1] >= J.shape[0] else 0.0
+    if smin < opts.singular_threshold:
+        reasons.append(f"singular (smallest singular value of the frame Jacobian {smin:.2e} < {opts.singular_threshold:g})")
+    return "; ".join(reasons)
+
+
+def solve_path(
+    model: pin.Model,
+    frame: str | None,
+    path: TaskPath,
+    home: np.ndarray,
+    horizon: float,
+    opts: IKOptions | None = None,
+    t_start: float = 0.0,
+    q_start: np.ndarray | None = None,
+    fixed: tuple[int, ...] = (),
+    blend: float = 0.0,
+    strict: bool = True,
+) -> PathSolution:
+    """Joint knots along ``path`` from ``t_start`` to ``horizon`` [s] at ``opts.rate``.
+
+    Args:
+        model: the nominal Pinocchio model.
+        frame: the frame that follows the path (``None``: the last link).
+        path: the target.
+        home: posture target of the redundancy (nq).
+        horizon: last time [s].
+        q_start: configuration to start from (default ``home``, then converged onto the path's start).
+        fixed: tangent indices held at their ``q_start`` value (a locked joint).
+        blend: [s] with ``q_start`` given, move from the frame's pose at ``q_start`` onto the path over
+            this time (smoothstep) instead of converging before ``t_start``.
+        strict: raise :class:`TaskPathError` where the frame misses the path; ``False``: least squares,
+            the misses and the lost directions recorded.
+    """
+    import pink
+    from pink.limits import ConfigurationLimit, VelocityLimit
+    from pink.tasks import FrameTask, PostureTask
+
+    opts = opts or IKOptions()
+    fid, fname = frame_id(model, frame)
+    orientation = path.has_orientation
+    fixed = tuple(sorted(set(int(i) for i in fixed)))
+    work = model.copy()
+    # a fixed joint: its velocity limit 0 (pink's velocity limit keeps it in place)
+    vlim = np.array(work.velocityLimit, dtype=float)
+    vlim[~np.isfinite(vlim) | (vlim <= 0)] = 10.0  # a URDF without velocity limits: 10 rad/s
+    for i in fixed:
+        vlim[i] = 0.0
+    work.velocityLimit = vlim
+    moving = [i for i in range(model.nv) if i not in fixed]
+    q0 = np.array(home if q_start is None else q_start, dtype=float)
+    for i in fixed:  # pink's limits need the fixed joint inside its (zero-width) range: keep its position limit as is
+        pass
+    data = work.createData()
+    config = pink.Configuration(work, data, q0)
+    task = FrameTask(fname, position_cost=1.0, orientation_cost=1.0 if orientation else 0.0, lm_damping=1e-6, gain=1.0)
+    posture = PostureTask(cost=opts.posture_cost)
+    posture.set_target(np.array(home, dtype=float))
+    limits = [ConfigurationLimit(work), VelocityLimit(work)]
+    dt = 1.0 / opts.rate
+    R = path.rotation
+
+    def target(p):
+        rot = R if R is not None else config.get_transform_frame_to_world(fname).rotation
+        return pin.SE3(rot, np.asarray(p, dtype=float))
+
+    def step(p, dt_):
+        task.set_target(target(p))
+        v = pink.solve_ik(config, [task, posture], dt_, solver=opts.solver, limits=limits, safety_break=False)
+        v = np.asarray(v, dtype=float)
+        v[list(fixed)] = 0.0
+        config.integrate_inplace(v, dt_)
+        return v
+
+    n_knots = int(np.floor((horizon - t_start) * opts.rate + 1e-9)) + 1
+    ts = t_start + np.arange(n_knots) * dt
+    if ts[-1] < horizon - 1e-12:
+        ts = np.append(ts, horizon)
+    p_path, _ = path.positions(ts)
+    M0 = config.get_transform_frame_to_world(fname).copy()
+    if q_start is None or blend <= 0:
+        # converge onto the path's start before t_start
+        for _ in range(opts.start_iterations):
+            step(p_path[0], dt)
+            pe, oe = frame_errors(work, fid, [config.q], p_path[:1], R)
+            if pe[0] < 0.05 * opts.position_tolerance and oe[0] < 0.05 * opts.orientation_tolerance:
+                break
+        else:
+            if strict:
+                v = np.zeros(model.nv)
+                raise TaskPathError(t_start, "the start of the path is not reached from the home posture: "
+                                    + _reason(work, None, config.q, v, fid, p_path[0], moving, orientation, opts, data), fname)
+        targets = p_path
+    else:
+        # blend from the frame's pose at q_start onto the path (smoothstep over `blend` s)
+        x = np.clip((ts - t_start) / blend, 0.0, 1.0)
+        s = (10 * x**3 - 15 * x**4 + 6 * x**5)[:, None]
+        targets = (1 - s) * M0.translation + s * p_path
+    qs = np.empty((len(ts), model.nq))
+    delta = np.empty((len(ts), model.nv))
+    qs[0] = config.q
+    delta[0] = pin.difference(model, home, config.q)
+    vs = np.zeros((len(ts), model.nv))
+    for k in range(len(ts) - 1):
+        h = ts[k + 1] - ts[k]
+        vs[k] = step(targets[k + 1], h)
+        qs[k + 1] = config.q
+        delta[k + 1] = delta[k] + vs[k] * h
+    pe, oe = frame_errors(work, fid, qs, targets, R)
+    smin = np.empty(len(ts))
+    lost: dict[str, float] = {}
+    for k in range(len(ts)):
+        J = _task_jacobian(work, data, qs[k], fid, moving, orientation)
+        s_ = np.linalg.svd(J, compute_uv=False)
+        smin[k] = s_.min() if J.shape[1] >= J.shape[0] else 0.0
+        if smin[k] < opts.singular_threshold:
+            for d in lost_directions(J, opts.singular_threshold):
+                lost.setdefault(d, float(ts[k]))
+    if strict:
+        bad = np.flatnonzero((pe > opts.position_tolerance) | (oe > opts.orientation_tolerance) | (smin < opts.singular_threshold))
+        if bad.size:
+            k = int(bad[0])
+            why = _reason(work, None, qs[k], vs[max(k - 1, 0)], fid, targets[k], moving, orientation, opts, data)
+            if oe[k] > opts.orientation_tolerance:
+                why += f"; orientation {oe[k]:.4f} rad from its target"
+            raise TaskPathError(ts[k], why, fname)
+    return PathSolution(ts, qs, delta, pe, oe, smin, lost, fixed)
+
+
+__all__ = ["DIRECTIONS", "IKOptions", "PathSolution", "TaskPathError", "frame_errors", "frame_id", "lost_directions", "solve_path"]
