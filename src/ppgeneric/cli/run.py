@@ -38,7 +38,42 @@ def _print_summary(metrics: dict, out: Path) -> None:
     env = metrics.get("envelope")
     if env:
         print(f"  samples outside the envelope: whole run {env['whole']['samples_outside']}, steady window {env['steady']['samples_outside']}")
+    _print_task(metrics)
     print(f"results: {out}")
+
+
+def _print_task(metrics: dict) -> None:
+    """The frame's task-space error (runs with a task-space reference): steady window, before and after each fault."""
+    task = metrics.get("task")
+    if not task:
+        return
+
+    def row(label: str, w: dict) -> str:
+        p, o = w["position"], w.get("orientation")
+        txt = f"  {label:<36} position RMSE {p['RMSE'] * 1e3:.3f} mm  max {p['max'] * 1e3:.3f} mm"
+        if o:
+            txt += f"   orientation RMSE {o['RMSE']:.4f} rad  max {o['max']:.4f} rad"
+        return txt
+
+    print(f"task-space error of frame {task['frame']!r} ({task['path']}):")
+    steady = task["steady"]
+    faults = task["post_fault"]
+    if faults:
+        first = faults[0]["fault_start"]
+        before = task.get("before_fault")
+        if before:
+            print(row(f"before the fault ({before['from']:g} s to {first:g} s)", before))
+    else:
+        print(row(f"steady window (t >= {steady['from']:g} s)", steady))
+    for w in faults:
+        s = w["fault_start"]
+        print(row(f"after the fault at {s:g} s", w["after_fault"]))
+        print(row(f"from {w['after_settle']['from']:g} s (1 s after it)", w["after_settle"]))
+    for d, when in task.get("lost_directions", {}).items():
+        print(f"  task direction {d} lost from {when:.3f} s (the reduced arm cannot move the frame that way)")
+    rec = metrics.get("recovered_task") or {}
+    if rec.get("recovered") is not None:
+        print(f"  recovered_task: {rec['recovered']} ({rec['rule']})")
 
 
 def run_and_view(scenario, args: argparse.Namespace, report, **run_kwargs):

@@ -127,6 +127,11 @@ def frame_errors(model: pin.Model, fid: int, qs: np.ndarray, p_target: np.ndarra
     return pe, oe
 
 
+def _rotation(model, data, fid, q):
+    pin.forwardKinematics(model, data, q)
+    return pin.updateFramePlacement(model, data, fid).rotation
+
+
 def _task_jacobian(model, data, q, fid, moving, orientation):
     J = pin.computeFrameJacobian(model, data, q, fid, pin.LOCAL_WORLD_ALIGNED)
     J = J if orientation else J[:3]
@@ -175,6 +180,8 @@ def _reason(model, robot_names, q, v, fid, p_target, moving, orientation, opts, 
     smin = np.linalg.svd(J, compute_uv=False).min() if J.shape[1] >= J.shape[0] else 0.0
     if smin < opts.singular_threshold:
         reasons.append(f"singular (smallest singular value of the frame Jacobian {smin:.2e} < {opts.singular_threshold:g})")
+    else:
+        reasons.append(f"smallest singular value of the frame Jacobian {smin:.3g}")
     return "; ".join(reasons)
 
 
@@ -211,38 +218,45 @@ def solve_path(
     from pink.tasks import FrameTask, PostureTask
 
     opts = opts or IKOptions()
-    fid, fname = frame_id(model, frame)
+    _, fname = frame_id(model, frame)
     orientation = path.has_orientation
     fixed = tuple(sorted(set(int(i) for i in fixed)))
-    work = model.copy()
-    # a fixed joint: its velocity limit 0 (pink's velocity limit keeps it in place)
+    q_full0 = np.array(home if q_start is None else q_start, dtype=float)
+    home = np.asarray(home, dtype=float)
+    # the arm the IK moves: the model with the fixed joints locked at their q_start value (pinocchio's reduced model)
+    lock_ids = sorted({j for j in range(1, model.njoints) for i in fixed if model.joints[j].idx_v <= i < model.joints[j].idx_v + model.joints[j].nv})
+    work = pin.buildReducedModel(model, lock_ids, q_full0) if lock_ids else model.copy()
+    # where each of work's joints sits in the full model's q and v
+    q_map, v_map = [], []
+    for j in range(1, work.njoints):
+        jf = model.getJointId(work.names[j])
+        q_map += list(range(model.joints[jf].idx_q, model.joints[jf].idx_q + model.joints[jf].nq))
+        v_map += list(range(model.joints[jf].idx_v, model.joints[jf].idx_v + model.joints[jf].nv))
+    q_map_a, v_map_a = np.array(q_map, dtype=int), np.array(v_map, dtype=int)
     vlim = np.array(work.velocityLimit, dtype=float)
     vlim[~np.isfinite(vlim) | (vlim <= 0)] = 10.0  # a URDF without velocity limits: 10 rad/s
-    for i in fixed:
-        vlim[i] = 0.0
     work.velocityLimit = vlim
-    moving = [i for i in range(model.nv) if i not in fixed]
-    q0 = np.array(home if q_start is None else q_start, dtype=float)
-    for i in fixed:  # pink's limits need the fixed joint inside its (zero-width) range: keep its position limit as is
-        pass
+    moving = list(range(work.nv))
+    q0 = q_full0[q_map_a]
+    fid = work.getFrameId(fname)
     data = work.createData()
     config = pink.Configuration(work, data, q0)
     task = FrameTask(fname, position_cost=1.0, orientation_cost=1.0 if orientation else 0.0, lm_damping=1e-6, gain=1.0)
     posture = PostureTask(cost=opts.posture_cost)
-    posture.set_target(np.array(home, dtype=float))
+    posture.set_target(home[q_map_a])
     limits = [ConfigurationLimit(work), VelocityLimit(work)]
     dt = 1.0 / opts.rate
     R = path.rotation
 
-    def target(p):
-        rot = R if R is not None else config.get_transform_frame_to_world(fname).rotation
+    def target(p, rot=None):
+        if rot is None:
+            rot = R if R is not None else config.get_transform_frame_to_world(fname).rotation
         return pin.SE3(rot, np.asarray(p, dtype=float))
 
-    def step(p, dt_):
-        task.set_target(target(p))
+    def step(p, dt_, rot=None):
+        task.set_target(target(p, rot))
         v = pink.solve_ik(config, [task, posture], dt_, solver=opts.solver, limits=limits, safety_break=False)
         v = np.asarray(v, dtype=float)
-        v[list(fixed)] = 0.0
         config.integrate_inplace(v, dt_)
         return v
 
@@ -252,6 +266,7 @@ def solve_path(
         ts = np.append(ts, horizon)
     p_path, _ = path.positions(ts)
     M0 = config.get_transform_frame_to_world(fname).copy()
+    rotations = None
     if q_start is None or blend <= 0:
         # converge onto the path's start before t_start
         for _ in range(opts.start_iterations):
@@ -270,17 +285,20 @@ def solve_path(
         x = np.clip((ts - t_start) / blend, 0.0, 1.0)
         s = (10 * x**3 - 15 * x**4 + 6 * x**5)[:, None]
         targets = (1 - s) * M0.translation + s * p_path
-    qs = np.empty((len(ts), model.nq))
-    delta = np.empty((len(ts), model.nv))
+        if R is not None:  # and the orientation, along the geodesic from the start's
+            w = pin.log3(M0.rotation.T @ R)
+            rotations = [M0.rotation @ pin.exp3(float(sk) * w) for sk in s[:, 0]]
+    qs = np.empty((len(ts), work.nq))
+    vs = np.zeros((len(ts), work.nv))
     qs[0] = config.q
-    delta[0] = pin.difference(model, home, config.q)
-    vs = np.zeros((len(ts), model.nv))
     for k in range(len(ts) - 1):
-        h = ts[k + 1] - ts[k]
-        vs[k] = step(targets[k + 1], h)
+        vs[k] = step(targets[k + 1], ts[k + 1] - ts[k], None if rotations is None else rotations[k + 1])
         qs[k + 1] = config.q
-        delta[k + 1] = delta[k] + vs[k] * h
-    pe, oe = frame_errors(work, fid, qs, targets, R)
+    if rotations is None:
+        pe, oe = frame_errors(work, fid, qs, targets, R)
+    else:
+        pe, oe = frame_errors(work, fid, qs, targets, None)
+        oe = np.array([np.linalg.norm(pin.log3(rotations[k].T @ _rotation(work, data, fid, qs[k]))) for k in range(len(ts))])
     smin = np.empty(len(ts))
     lost: dict[str, float] = {}
     for k in range(len(ts)):
@@ -298,7 +316,15 @@ def solve_path(
             if oe[k] > opts.orientation_tolerance:
                 why += f"; orientation {oe[k]:.4f} rad from its target"
             raise TaskPathError(ts[k], why, fname)
-    return PathSolution(ts, qs, delta, pe, oe, smin, lost, fixed)
+    # back to the full model: the fixed joints where q_start has them
+    q_full = np.repeat(q_full0[None], len(ts), axis=0)
+    q_full[:, q_map_a] = qs
+    delta = np.repeat(pin.difference(model, home, q_full0)[None], len(ts), axis=0)
+    d0 = pin.difference(model, home, q_full[0])
+    delta[0] = d0
+    steps = vs[:-1] * np.diff(ts)[:, None]  # unwrapped: delta_{k+1} = delta_k + v_k dt
+    delta[1:, v_map_a] = d0[v_map_a] + np.cumsum(steps, axis=0)
+    return PathSolution(ts, q_full, delta, pe, oe, smin, lost, fixed)
 
 
 __all__ = ["DIRECTIONS", "IKOptions", "PathSolution", "TaskPathError", "frame_errors", "frame_id", "lost_directions", "solve_path"]

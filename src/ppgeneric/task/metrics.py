@@ -88,6 +88,7 @@ def task_metrics(model: pin.Model, frame: str, path: TaskPath, t: np.ndarray, q:
         "orientation_tracked": path.has_orientation,
         "whole": window(0.0),
         "steady": window(steady_from),
+        "before_fault": window(steady_from, starts[0]) if starts and starts[0] > steady_from else None,
         "post_fault": post,
         "lost_directions": dict(lost_directions or {}),
     }
