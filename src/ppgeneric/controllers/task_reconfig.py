@@ -96,7 +96,10 @@ class TaskReconfigured(Controller):
         diag = getattr(self.inner, "diagnoser", None)
         if diag is None:
             return self._fixed
-        return np.asarray(diag.estimate().dead, dtype=bool)
+        est = diag.estimate()
+        dead = np.asarray(est.dead, dtype=bool)
+        locked = getattr(est, "locked", None)  # a diagnoser that also declares locked (jammed) joints
+        return dead | np.asarray(locked, dtype=bool) if locked is not None else dead
 
     def _reconfigure(self, t: float, state: State, ref: RefSample, fixed: np.ndarray) -> None:
         from ..task.ik import solve_path

@@ -64,13 +64,21 @@ def task_metrics(model: pin.Model, frame: str, path: TaskPath, t: np.ndarray, q:
     """The ``task`` and ``recovered_task`` entries of ``metrics.json`` (see the module's docstring)."""
     fid = model.getFrameId(frame)
     t = np.asarray(t, dtype=float)
-    pe, oe, _ = task_errors(model, fid, path, t, q)
+    pe, oe, p = task_errors(model, fid, path, t, q)
+    axis_err = np.abs(p - path.positions(t)[0])  # |x - x_d|, |y - y_d|, |z - z_d| [m]
+    lost_axes = [i for i, a in enumerate("xyz") if a in (lost_directions or {})]
+    kept_axes = [i for i in range(3) if i not in lost_axes]
+    kept_err = np.linalg.norm(axis_err[:, kept_axes], axis=1) if kept_axes else np.zeros(len(t))
     eps = 1e-12
 
     def window(lo: float, hi: float = np.inf) -> dict:
         m = (t >= lo - eps) & (t < hi - eps)
-        return {"from": float(lo), "until": None if not np.isfinite(hi) else float(hi), "position": stats(pe[m]),
-                "orientation": stats(oe[m]) if path.has_orientation else None}
+        w = {"from": float(lo), "until": None if not np.isfinite(hi) else float(hi), "position": stats(pe[m]),
+             "orientation": stats(oe[m]) if path.has_orientation else None,
+             "position_per_axis_RMSE": {a: stats(axis_err[m, i])["RMSE"] for i, a in enumerate("xyz")}}
+        if lost_axes:  # the error along the world axes the reduced arm still holds
+            w["position_kept_directions"] = {"axes": "".join("xyz"[i] for i in kept_axes), **stats(kept_err[m])}
+        return w
 
     starts = sorted(set(float(s) for s in fault_starts if s < t[-1] + eps)) if len(t) else []
     post = []

@@ -1,0 +1,106 @@
+"""The task-space sweep of docs/task_space.md: one joint jammed at 4 s, every joint, on the Panda and the UR5.
+
+For each case it runs the recommended controller with joint-space accommodation alone
+(``rl_ppftc_fdi``), the task reconfiguration driven by its diagnoser (``task_reconfig``)
+and the labelled ORACLE (``task_reconfig_oracle``, told the fault), and writes one JSON
+line per run to OUT/records.jsonl (rerunning skips the runs already there), then the
+plots of path and trace of chosen cases. Small on purpose (2 cores shared): a shortened
+horizon (``--horizon``, default 8 s: 4 s before the fault, 4 s after).
+
+    python scripts/task_space_sweep.py --out docs/task_space [--workers 2] [--horizon 8]
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import json
+import time
+import tomllib
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+ARMS = {"panda": ("panda_task_circle.toml", [f"panda_joint{i}" for i in range(1, 8)]),
+        "ur5": ("ur5_task_circle.toml", ["shoulder_pan_joint", "shoulder_lift_joint", "elbow_joint", "wrist_1_joint",
+                                         "wrist_2_joint", "wrist_3_joint"])}
+CONTROLLERS = ("rl_ppftc_fdi", "task_reconfig", "task_reconfig_oracle")
+
+
+def one(job: dict) -> dict:
+    from ppgeneric.api import run
+    from ppgeneric.scenario.schema import scenario_from_dict
+
+    data = tomllib.loads((ROOT / "scenarios" / ARMS[job["arm"]][0]).read_text())
+    data = copy.deepcopy(data)
+    data["simulation"]["horizon"] = job["horizon"]
+    data["faults"] = [] if job["joint"] is None else [{"joint": job["joint"], "mode": job["mode"], "start": 4.0}]
+    data["controller"] = {"kind": job["controller"]}
+    sc = scenario_from_dict(data, ROOT / "scenarios")
+    t0 = time.perf_counter()
+    r = run(sc, plots=False, html=False)
+    wall = time.perf_counter() - t0
+    m = r.metrics
+    rec = {k: job[k] for k in ("arm", "joint", "mode", "controller", "horizon")}
+    rec.update(wall_s=wall, completed=m["completed"], task=m["task"], recovered_task=m["recovered_task"],
+               reconfiguration=m["controller_report"].get("task_reconfiguration"),
+               declarations=m["controller_report"].get("diagnosis", {}).get("declarations"))
+    if job.get("trace"):
+        import numpy as np
+
+        from ppgeneric.task.metrics import frame_trace
+
+        ref = r.setup.reference
+        p, _ = frame_trace(r.setup.robot.model, ref.frame_id, r.result.q)
+        p_d, _ = ref.path.positions(r.result.t)
+        out = Path(job["trace"])
+        out.parent.mkdir(parents=True, exist_ok=True)
+        np.savez_compressed(out, t=r.result.t, p=p, p_d=p_d)
+    return rec
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--out", default="docs/task_space")
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--horizon", type=float, default=8.0)
+    ap.add_argument("--arms", default="panda,ur5")
+    ap.add_argument("--controllers", default=",".join(CONTROLLERS))
+    ap.add_argument("--mode", default="jammed")
+    args = ap.parse_args()
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    rec_path = out / "records.jsonl"
+    done = set()
+    if rec_path.exists():
+        for line in rec_path.read_text().splitlines():
+            r = json.loads(line)
+            done.add((r["arm"], r["joint"], r["mode"], r["controller"], r["horizon"]))
+    jobs = []
+    for arm in args.arms.split(","):
+        joints = ARMS[arm][1]
+        jobs.append({"arm": arm, "joint": None, "mode": "none", "controller": "rl_ppftc_fdi", "horizon": args.horizon,
+                     "trace": str(out / "traces" / f"{arm}_nofault.npz")})
+        for j in joints:
+            for c in args.controllers.split(","):
+                if arm != "panda" and c == "task_reconfig" and args.mode == "jammed":
+                    continue  # the diagnoser declares no jam (the Panda's runs show it): the same run as rl_ppftc_fdi
+                jobs.append({"arm": arm, "joint": j, "mode": args.mode, "controller": c, "horizon": args.horizon,
+                             "trace": str(out / "traces" / f"{arm}_{j}_{args.mode}_{c}.npz")})
+    jobs = [j for j in jobs if (j["arm"], j["joint"], j["mode"], j["controller"], j["horizon"]) not in done]
+    print(f"{len(jobs)} runs on {args.workers} workers", flush=True)
+    t0 = time.perf_counter()
+    with ProcessPoolExecutor(args.workers) as ex:
+        for rec in ex.map(one, jobs):
+            with rec_path.open("a") as f:
+                f.write(json.dumps(rec) + "\n")
+            pf = rec["task"]["post_fault"]
+            pos = pf[0]["after_settle"]["position"]["RMSE"] if pf else rec["task"]["steady"]["position"]["RMSE"]
+            print(f"{time.perf_counter() - t0:7.1f} s  {rec['arm']:6} {str(rec['joint']):20} {rec['controller']:22} "
+                  f"pos RMSE {pos * 1e3:8.3f} mm  lost {(rec['reconfiguration'] or {}).get('lost_directions')}  ({rec['wall_s']:.0f} s)",
+                  flush=True)
+    print(f"wall {time.perf_counter() - t0:.0f} s")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,181 @@
+"""``ppgeneric replay`` as a server one can trust: bound to 127.0.0.1 unless ``--host`` says otherwise,
+and every meshcat server it started gone after SIGTERM, SIGINT, SIGHUP, SIGKILL or the end of input.
+
+Each test starts the real command in a subprocess, finds the meshcat server it started (a child
+process) and the ports that server listens on (from the kernel's socket tables), ends the command,
+and checks that the server process is gone and no socket listens on those ports any more.
+No traffic leaves the machine: the only connections are to 127.0.0.1.
+"""
+
+from __future__ import annotations
+
+import os
+import pty
+import re
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import psutil
+import pytest
+
+from conftest import SCENARIOS
+from ppgeneric.cli.main import main
+
+PAPER = SCENARIOS / "paper_2dof.toml"
+
+
+@pytest.fixture(scope="module")
+def results(tmp_path_factory):
+    out = tmp_path_factory.mktemp("replay") / "results"
+    assert main(["run", str(PAPER), "--out", str(out), "--horizon", "0.3", "--no-progress", "--no-plots", "--no-html"]) == 0
+    return out
+
+
+def _servers(pid: int) -> list[psutil.Process]:
+    found = []
+    try:
+        children = psutil.Process(pid).children(recursive=True)
+    except psutil.NoSuchProcess:
+        return found
+    for p in children:
+        try:
+            if any("ZMQWebSocketBridge" in part for part in p.cmdline()):
+                found.append(p)
+        except psutil.NoSuchProcess:
+            pass
+    return found
+
+
+def _listening(proc: psutil.Process) -> list[tuple[str, int]]:
+    return sorted({(c.laddr.ip, c.laddr.port) for c in proc.net_connections(kind="inet") if c.status == psutil.CONN_LISTEN})
+
+
+def _ports_listened(ports: set[int]) -> set[int]:
+    return {c.laddr.port for c in psutil.net_connections(kind="inet") if c.status == psutil.CONN_LISTEN and c.laddr.port in ports}
+
+
+def _start(results: Path, *extra: str, tty: bool = False):
+    """``ppgeneric replay RESULTS --speed 0.005 ...`` (60 s of replay: still playing when ended); (process, master fd or None)."""
+    cmd = [sys.executable, "-m", "ppgeneric.cli", "replay", str(results), "--speed", "0.005", *extra]
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    if tty:  # a terminal: the replay asks before playing, and the end of input ends it
+        master, slave = pty.openpty()
+        proc = subprocess.Popen(cmd, stdin=slave, stdout=slave, stderr=slave, env=env, close_fds=True)
+        os.close(slave)
+        return proc, master
+    proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=env, text=True)
+    return proc, None
+
+
+def _read_url(proc, master, timeout: float = 60.0) -> str:
+    deadline = time.monotonic() + timeout
+    text = ""
+    while time.monotonic() < deadline:
+        if master is not None:
+            import select
+
+            r, _, _ = select.select([master], [], [], 0.5)
+            if r:
+                try:
+                    text += os.read(master, 4096).decode(errors="replace")
+                except OSError:
+                    break
+        else:
+            line = proc.stdout.readline()
+            if not line:
+                break
+            text += line
+        m = re.search(r"meshcat viewer: (http://\S+)", text)
+        if m and (master is None or "Enter: play" in text):
+            return m.group(1)
+    proc.kill()
+    raise AssertionError(f"no viewer URL from the replay; it printed: {text!r}")
+
+
+def _server_of(proc) -> tuple[psutil.Process, list[tuple[str, int]]]:
+    deadline = time.monotonic() + 20
+    while time.monotonic() < deadline:
+        servers = _servers(proc.pid)
+        if servers:
+            listening = _listening(servers[0])
+            if len(listening) >= 2:  # the web page and the ZeroMQ control socket
+                return servers[0], listening
+        time.sleep(0.1)
+    raise AssertionError("the replay's meshcat server was not found listening")
+
+
+def _gone(server: psutil.Process, ports: set[int], timeout: float = 15.0) -> bool:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        alive = server.is_running() and server.status() != psutil.STATUS_ZOMBIE
+        if not alive and not _ports_listened(ports):
+            return True
+        time.sleep(0.1)
+    return False
+
+
+def _end(proc):
+    if proc.poll() is None:
+        proc.kill()
+    proc.wait(timeout=10)
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT, signal.SIGHUP, signal.SIGKILL], ids=lambda s: s.name)
+def test_a_signal_stops_every_server_the_replay_started(results, sig):
+    proc, _ = _start(results)
+    try:
+        url = _read_url(proc, None)
+        server, listening = _server_of(proc)
+        ports = {p for _, p in listening}
+        assert url.startswith("http://127.0.0.1:")
+        assert int(url.split(":")[2].split("/")[0]) in ports
+        proc.send_signal(sig)
+        proc.wait(timeout=20)
+        if sig in (signal.SIGTERM, signal.SIGHUP):  # an orderly end: the exit status of an interrupted command
+            assert proc.returncode == 130, proc.stdout.read()
+        elif sig == signal.SIGINT:  # Ctrl-C stops playing, then the command ends as after the last play
+            assert proc.returncode in (0, 130), proc.stdout.read()
+        assert _gone(server, ports), f"after {sig.name} the server {server.pid} or one of its ports {sorted(ports)} is still there"
+    finally:
+        _end(proc)
+
+
+def test_the_page_is_served_on_127_0_0_1_by_default_and_on_host_when_asked(results):
+    proc, _ = _start(results)
+    try:
+        _read_url(proc, None)
+        server, listening = _server_of(proc)
+        assert {ip for ip, _ in listening} == {"127.0.0.1"}, listening  # nothing on 0.0.0.0 or [::]
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        _end(proc)
+    assert _gone(server, {p for _, p in listening})
+    proc, _ = _start(results, "--host", "0.0.0.0")
+    try:
+        url = _read_url(proc, None)
+        server, listening = _server_of(proc)
+        web_port = int(url.split(":")[2].split("/")[0])
+        by_port = {p: ip for ip, p in listening}
+        assert by_port[web_port] == "0.0.0.0"  # the page, for remote viewing
+        assert all(ip == "127.0.0.1" for ip, p in listening if p != web_port)  # the scene's control socket stays local
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        _end(proc)
+    assert _gone(server, {p for _, p in listening})
+
+
+def test_the_end_of_input_in_a_terminal_stops_the_server(results):
+    proc, master = _start(results, tty=True)
+    try:
+        _read_url(proc, master)  # it waits at "Enter: play the run ..."
+        server, listening = _server_of(proc)
+        os.write(master, b"\x04")  # Ctrl-D: the end of input
+        proc.wait(timeout=20)
+        assert proc.returncode == 0
+        assert _gone(server, {p for _, p in listening})
+    finally:
+        os.close(master)
+        _end(proc)
