@@ -83,8 +83,8 @@ def main() -> None:
                      "trace": str(out / "traces" / f"{arm}_nofault.npz")})
         for j in joints:
             for c in args.controllers.split(","):
-                if arm != "panda" and c == "task_reconfig" and args.mode == "jammed":
-                    continue  # the diagnoser declares no jam (the Panda's runs show it): the same run as rl_ppftc_fdi
+                if c == "task_reconfig" and args.mode == "jammed" and not (arm == "panda" and j in ("panda_joint1", "panda_joint4")):
+                    continue  # the diagnoser declares no jam (the Panda's joint 1 and 4 runs show it): the same run as rl_ppftc_fdi
                 jobs.append({"arm": arm, "joint": j, "mode": args.mode, "controller": c, "horizon": args.horizon,
                              "trace": str(out / "traces" / f"{arm}_{j}_{args.mode}_{c}.npz")})
     jobs = [j for j in jobs if (j["arm"], j["joint"], j["mode"], j["controller"], j["horizon"]) not in done]

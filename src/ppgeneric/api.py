@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import os
 from dataclasses import dataclass
+
+import numpy as np
 from pathlib import Path
 
 from .report.results import compute_metrics, save_results
@@ -27,8 +29,26 @@ class Run:
     out: Path | None = None
 
 
-def write_animation(path: Path, result: SimulationResult, robot=None) -> Path | None:
-    """``animation.html`` of a run (``robot`` given, with visual geometry), or remove a stale one; a failed export only warns."""
+def task_drawing(setup: Setup, result: SimulationResult) -> dict | None:
+    """What the viewer draws of a task-space reference: its path, the frame's trace and the first fault's time (else None)."""
+    from .task.metrics import frame_trace
+    from .task.reference import TaskReference
+
+    ref = setup.reference
+    if not isinstance(ref, TaskReference) or not len(result.t):
+        return None
+    ts = np.linspace(0.0, float(result.t[-1]), max(2, int(result.t[-1] * 50) + 1))
+    trace, _ = frame_trace(setup.robot.model, ref.frame_id, result.q[:: max(1, len(result.t) // 2000)])
+    starts = [f.start for f in setup.plant.faults.faults]
+    return {"path": ref.path.positions(ts)[0], "trace": trace, "trace_t": result.t[:: max(1, len(result.t) // 2000)],
+            "fault_time": min(starts) if starts else None}
+
+
+def write_animation(path: Path, result: SimulationResult, robot=None, task: dict | None = None) -> Path | None:
+    """``animation.html`` of a run (``robot`` given, with visual geometry), or remove a stale one; a failed export only warns.
+
+    ``task``: a task-space reference's path and trace to draw (:func:`task_drawing`).
+    """
     if robot is None or robot.visual_model.ngeoms == 0:  # no geometry: an empty page shows nothing
         path.unlink(missing_ok=True)
         return None
@@ -36,7 +56,7 @@ def write_animation(path: Path, result: SimulationResult, robot=None) -> Path | 
     from .viz import export_static_html
 
     try:
-        return export_static_html(robot, result.t, result.q, path, q_ref=result.q_ref, fault_mode=result.fault_mode)
+        return export_static_html(robot, result.t, result.q, path, q_ref=result.q_ref, fault_mode=result.fault_mode, task=task)
     except (PPGenericError, ValueError, OSError) as e:  # the run's data matter more than its animation
         import warnings
 
@@ -79,7 +99,7 @@ def run(
     result = run_setup(setup, progress=progress)
     if out is not None:
         recorded = {**scenario_to_dict(sc), "base_dir": str(Path(sc.base_dir).resolve())}  # relative robot paths resolve from any cwd
-        animation = (lambda path: write_animation(path, result, setup.robot)) if html else None
+        animation = (lambda path: write_animation(path, result, setup.robot, task_drawing(setup, result))) if html else None
         metrics = save_results(out, result, setup.steady_from, recorded, setup.plant.urdf_xml, plots=plots, model=setup.robot.model,
                                animation=animation, faults=setup.plant.faults, extra_metrics=task_metrics_of(setup, result))
         return Run(setup, result, metrics, Path(out))

@@ -116,6 +116,51 @@ def _corners(robot, placements: Iterable[list[np.ndarray]], drawn: Iterable[int]
     return np.concatenate(pts) if pts else np.zeros((1, 3))
 
 
+#: Colours of the task drawing: target path, the frame's trace before and after the fault (0xRRGGBB).
+TASK_PATH_COLOUR, TRACE_COLOUR, TRACE_FAULT_COLOUR = 0x00B050, 0x1F5FD0, 0xE02020
+
+
+def draw_task(vis, path_points: np.ndarray, trace: np.ndarray | None = None, trace_t: np.ndarray | None = None,
+              fault_time: float | None = None) -> np.ndarray:
+    """Draw a task: the target path (green line) and the frame's actual trace (blue, red from ``fault_time`` [s]).
+
+    Points are world positions [m] (P, 3) and (K, 3); ``trace_t`` (K,) the trace's times [s]. The
+    lines hang under ppgeneric's root node, so they move with the robot when the camera re-centres
+    the scene. Returns the points drawn (for framing the camera).
+    """
+    _meshcat()
+    import meshcat.geometry as mg
+
+    path_points = np.asarray(path_points, dtype=float).reshape(-1, 3)
+    if not np.all(np.isfinite(path_points)):
+        raise ValueError("the task path to draw has non-finite points")
+    # drawn over the robot (no depth test): a tool frame's path often runs inside the tool's own mesh;
+    # the path as dots 4 mm wide (WebGL draws every line 1 pixel wide), the trace as a line
+    class Dots(mg.PointsMaterial):
+        def lower(self, object_data):
+            return {**super().lower(object_data), "vertexColors": 0, "depthTest": False}
+
+    vis[ROOT + "/task/path"].set_object(mg.Points(mg.PointsGeometry(path_points.T.astype(np.float32)),
+                                                  Dots(size=0.006, color=TASK_PATH_COLOUR)))
+    drawn = [path_points]
+    if trace is not None:
+        trace = np.asarray(trace, dtype=float).reshape(-1, 3)
+        keep = np.all(np.isfinite(trace), axis=1)
+        trace = trace[keep]
+        tt = None if trace_t is None else np.asarray(trace_t, dtype=float)[keep]
+        after = np.zeros(len(trace), dtype=bool) if fault_time is None or tt is None else tt >= fault_time
+        parts = {"trace": (~after, TRACE_COLOUR), "trace_after_fault": (after, TRACE_FAULT_COLOUR)}
+        for name, (mask, colour) in parts.items():
+            idx = np.flatnonzero(mask)
+            if name == "trace_after_fault" and idx.size and idx[0] > 0:
+                idx = np.concatenate([[idx[0] - 1], idx])  # joined to the trace before it
+            if idx.size >= 2:
+                vis[ROOT + "/task/" + name].set_object(mg.Line(mg.PointsGeometry(trace[idx].T.astype(np.float32)),
+                                                                mg.LineBasicMaterial(color=colour, linewidth=3, depthTest=False)))
+        drawn.append(trace)
+    return np.vstack(drawn)
+
+
 def _set_camera(vis, points: np.ndarray) -> None:
     """Frame the points' bounding box with meshcat's default camera, seen from the front-right.
 

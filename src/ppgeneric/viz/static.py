@@ -17,7 +17,7 @@ import numpy as np
 
 from ..errors import VisualizerError
 from ..storage import atomic_path
-from .scene import _check_run, _corners, _frame_indices, _meshcat, _Scene, _set_camera
+from .scene import _check_run, _corners, _frame_indices, _meshcat, _Scene, _set_camera, draw_task
 
 
 class _RecordingWindow:
@@ -73,6 +73,7 @@ def export_static_html(
     fault_mode: np.ndarray | None = None,
     fps: float = 30,
     loop: bool = True,
+    task: dict | None = None,
 ) -> Path:
     """Write a self-contained HTML animation of a run that opens offline in a browser.
 
@@ -89,6 +90,9 @@ def export_static_html(
         loop: repeat the animation forever (else it plays once). Large meshes
             take seconds to load in the browser while the animation already
             runs, so a single play may be over before the robot appears.
+        task: a task-space reference's ``{"path": (P, 3), "trace": (K, 3), "fault_time": s or None}``
+            [m, world]: the target path is drawn in green, the frame's actual trace in blue, red
+            from ``fault_time`` on (:func:`ppgeneric.viz.scene.draw_task`); the camera frames them too.
 
     Returns:
         The path written. The animation plays on opening, at real time (key
@@ -107,7 +111,10 @@ def export_static_html(
     # the animation alone places and colours the nodes (see _Scene)
     anim = scene.animation(t, q, q_ref, fault_mode, fps)
     idx = _frame_indices(t, fps)
-    _set_camera(vis, _corners(robot, (scene.place(q[k]) for k in idx[:: max(1, len(idx) // 50)]), scene.drawn))
+    corners = _corners(robot, (scene.place(q[k]) for k in idx[:: max(1, len(idx) // 50)]), scene.drawn)
+    if task is not None:
+        corners = np.vstack([corners, draw_task(vis, task["path"], task.get("trace"), task.get("trace_t"), task.get("fault_time"))])
+    _set_camera(vis, corners)
     vis.set_animation(anim, play=True, repetitions=float("inf") if loop else 1)
     html = vis.static_html()
     path = Path(path)
