@@ -67,8 +67,13 @@ def main() -> None:
     ap.add_argument("--arms", default="panda,ur5")
     ap.add_argument("--controllers", default=",".join(CONTROLLERS))
     ap.add_argument("--mode", default="jammed")
+    ap.add_argument("--report", action="store_true", help="only write OUT/table.md and the plots from OUT/records.jsonl")
     args = ap.parse_args()
     out = Path(args.out)
+    if args.report:
+        (out / "table.md").write_text(report(out) + "\n")
+        print((out / "table.md").read_text())
+        return
     out.mkdir(parents=True, exist_ok=True)
     rec_path = out / "records.jsonl"
     done = set()
@@ -100,6 +105,59 @@ def main() -> None:
                   f"pos RMSE {pos * 1e3:8.3f} mm  lost {(rec['reconfiguration'] or {}).get('lost_directions')}  ({rec['wall_s']:.0f} s)",
                   flush=True)
     print(f"wall {time.perf_counter() - t0:.0f} s")
+
+
+
+# --------------------------------------------------------------------------- report: tables and plots
+
+
+def report(out: Path) -> str:
+    """Markdown tables of OUT/records.jsonl and the path/trace plots of every traced run (OUT/img/*.png)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    recs = [json.loads(line) for line in (out / "records.jsonl").read_text().splitlines()]
+    lines = ["| arm | jammed joint | controller | position RMSE from 1 s after [mm] | max [mm] | orientation RMSE [rad] | "
+             "recovered_task (5 mm) | lost directions (from) | kept-axes RMSE [mm] |", "|---|---|---|---|---|---|---|---|---|"]
+    order = {c: i for i, c in enumerate(CONTROLLERS)}
+    for r in sorted(recs, key=lambda r: (r["arm"], str(r["joint"]), order.get(r["controller"], 9))):
+        pf = r["task"]["post_fault"]
+        w = pf[0]["after_settle"] if pf else r["task"]["steady"]
+        lost = (r.get("reconfiguration") or {}).get("lost_directions") or {}
+        kept = w.get("position_kept_directions")
+        o = w.get("orientation") or {}
+        cells = [r["arm"], r["joint"] or "(none)", r["controller"], f"{w['position']['RMSE'] * 1e3:.2f}", f"{w['position']['max'] * 1e3:.2f}",
+                 f"{o.get('RMSE', float('nan')):.4f}", str(r["recovered_task"]["recovered"]) if pf else "-",
+                 ", ".join(f"{d} ({t:.2f} s)" for d, t in lost.items()) or "-",
+                 f"{kept['RMSE'] * 1e3:.2f} ({kept['axes']})" if kept else "-"]
+        lines.append("| " + " | ".join(cells) + " |")
+    img = out / "img"
+    img.mkdir(exist_ok=True)
+    for f in sorted((out / "traces").glob("*.npz")):
+        z = np.load(f)
+        t, p, p_d = z["t"], z["p"], z["p_d"]
+        fig, (a1, a2) = plt.subplots(1, 2, figsize=(10, 4))
+        a1.plot(p_d[:, 1], p_d[:, 2], "g-", lw=3, alpha=0.4, label="target path")
+        before, after = t < 4.0, t >= 4.0
+        a1.plot(p[before, 1], p[before, 2], "b-", lw=1, label="trace before the fault")
+        a1.plot(p[after, 1], p[after, 2], "r-", lw=1, label="trace after the fault (4 s)")
+        a1.set_xlabel("y [m]")
+        a1.set_ylabel("z [m]")
+        a1.set_aspect("equal")
+        a1.legend(fontsize=7)
+        a1.set_title(f.stem, fontsize=8)
+        a2.semilogy(t, np.maximum(np.linalg.norm(p - p_d, axis=1), 1e-6) * 1e3)
+        a2.axvline(4.0, color="r", lw=0.5)
+        a2.axhline(5.0, color="k", lw=0.5, ls="--")
+        a2.set_xlabel("t [s]")
+        a2.set_ylabel("position error [mm]")
+        fig.tight_layout()
+        fig.savefig(img / f"{f.stem}.png", dpi=80)
+        plt.close(fig)
+    return "\n".join(lines)
 
 
 if __name__ == "__main__":

@@ -99,7 +99,16 @@ def run(
     result = run_setup(setup, progress=progress)
     if out is not None:
         recorded = {**scenario_to_dict(sc), "base_dir": str(Path(sc.base_dir).resolve())}  # relative robot paths resolve from any cwd
-        animation = (lambda path: write_animation(path, result, setup.robot, task_drawing(setup, result))) if html else None
+        task = task_drawing(setup, result)
+        if task is not None:  # for `ppgeneric replay` (the live viewer draws it too)
+            from .storage import atomic_savez
+
+            Path(out).mkdir(parents=True, exist_ok=True)
+            atomic_savez(Path(out) / "task.npz", target_path=task["path"], trace=task["trace"], trace_t=task["trace_t"],
+                         fault_time=np.array(np.nan if task["fault_time"] is None else task["fault_time"]))
+        else:
+            (Path(out) / "task.npz").unlink(missing_ok=True)
+        animation = (lambda path: write_animation(path, result, setup.robot, task)) if html else None
         metrics = save_results(out, result, setup.steady_from, recorded, setup.plant.urdf_xml, plots=plots, model=setup.robot.model,
                                animation=animation, faults=setup.plant.faults, extra_metrics=task_metrics_of(setup, result))
         return Run(setup, result, metrics, Path(out))

@@ -373,7 +373,9 @@ def execute_case(case: Case, job: Job = Job(), shared: dict | None = None) -> Ca
         if job.analyse is not None:
             rec.analysis = job.analyse(case, setup, result, rec.metrics)
         if job.summarize is not None:
-            rec.summary = job.summarize(case, rec, result)
+            from .task_columns import task_columns
+
+            rec.summary = {**job.summarize(case, rec, result), **task_columns(setup, result)}  # task-space references only
     except Exception as e:  # noqa: BLE001 - every failure becomes the case's record
         rec.status, rec.metrics, rec.analysis, rec.summary = "failed", None, None, {}
         rec.error = f"{type(e).__name__}: {e}"

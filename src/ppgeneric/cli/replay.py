@@ -28,7 +28,7 @@ import argparse
 
 from ..errors import PPGenericError
 from ..viz import live
-from ..viz.results_folder import load_run
+from ..viz.results_folder import load_run, load_task
 
 
 def _is_interactive() -> bool:
@@ -53,11 +53,12 @@ def cmd_replay(args: argparse.Namespace) -> int:
         raise PPGenericError(f"--fps must be > 0, got {args.fps}")
     robot, a = load_run(args.results_dir)
     run = (a["t"], a["q"], a.get("q_ref"), a.get("fault_mode"))
+    task = load_task(args.results_dir)  # a task-space reference: its path and the frame's trace
     if args.html:
         from ..viz.static import export_static_html
 
         try:
-            out = export_static_html(robot, *run[:2], args.html, q_ref=run[2], fault_mode=run[3], fps=args.fps)
+            out = export_static_html(robot, *run[:2], args.html, q_ref=run[2], fault_mode=run[3], fps=args.fps, task=task)
         except ValueError as e:
             raise PPGenericError(f"cannot export {args.results_dir}: {e}") from None
         print(f"wrote {out} ({out.stat().st_size / 1e6:.1f} MB; opens offline in a browser)")
@@ -65,6 +66,8 @@ def cmd_replay(args: argparse.Namespace) -> int:
     with live.stop_on_signals():  # SIGTERM, SIGHUP as Ctrl-C: the server below is stopped whatever ends this process
         session = live.start_viewer(robot, args.port, args.host)
         try:
+            if task is not None:
+                session.draw_task(task)
             live.play_interactively(session, *run, speed=args.speed, fps=args.fps, ask_first=True, interactive=_is_interactive())
         finally:
             session.close()

@@ -30,7 +30,7 @@ import numpy as np
 import pinocchio as pin
 
 from ..errors import VisualizerError
-from .scene import ROOT, _active_joints, _check_run, _corners, _meshcat, _Scene, _set_camera
+from .scene import ROOT, _active_joints, _check_run, _corners, _meshcat, _Scene, _set_camera, draw_task
 
 log = logging.getLogger(__name__)
 
@@ -337,6 +337,16 @@ class ViewerSession:
             self.scene.set_ghost_visible(q_ref is not None)
             anim = self.scene.animation(t, q, q_ref, fault_mode, fps)
             self.vis.set_animation(anim, play=play, repetitions=1)
+
+        self._send(send)
+
+    def draw_task(self, task: dict) -> None:
+        """Draw a task (``{"path", "trace", "trace_t", "fault_time"}``, :func:`ppgeneric.viz.scene.draw_task`) and frame the camera on it too."""
+
+        def send():
+            pts = draw_task(self.vis, task["path"], task.get("trace"), task.get("trace_t"), task.get("fault_time"))
+            robot_pts = _corners(self.robot, [self.scene.place(q) for q in _sample_configurations(self.robot)], self.scene.drawn)
+            _set_camera(self.vis, np.vstack([robot_pts, pts]))
 
         self._send(send)
 

@@ -83,3 +83,16 @@ def load_run(results_dir: str | Path):
 
 
 __all__ = ["load_run", "scenario_of"]
+
+
+def load_task(results_dir: str | Path) -> dict | None:
+    """The task drawing of a results folder (``task.npz``: target_path, trace, trace_t, fault_time), or None without one."""
+    f = Path(results_dir) / "task.npz"
+    if not f.is_file():
+        return None
+    try:
+        with np.load(f) as z:
+            ft = float(z["fault_time"])
+            return {"path": z["target_path"], "trace": z["trace"], "trace_t": z["trace_t"], "fault_time": None if np.isnan(ft) else ft}
+    except (OSError, ValueError, KeyError) as e:
+        raise PPGenericError(f"{f} cannot be read: {e}") from None
