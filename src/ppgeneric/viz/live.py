@@ -50,8 +50,12 @@ from meshcat.servers.zmqserver import ZMQWebSocketBridge
 port = None if sys.argv[1] == "-" else int(sys.argv[1])
 host = sys.argv[2]
 
-def _watch_parent():
-    sys.stdin.buffer.read()
+def _watch_parent():  # the raw file descriptor: a buffered reader's lock would stall the interpreter's shutdown
+    try:
+        while os.read(0, 4096):
+            pass
+    except OSError:
+        pass
     os._exit(0)
 
 threading.Thread(target=_watch_parent, daemon=True).start()
