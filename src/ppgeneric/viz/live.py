@@ -565,6 +565,12 @@ def run_and_view(
             if report is not None:
                 report(r)
             res = r.result
+            if run_kwargs.get("out") is not None:  # a task-space reference: its path and the frame's trace
+                from .results_folder import load_task
+
+                task = load_task(run_kwargs["out"])
+                if task is not None:
+                    session.draw_task(task)
             play_interactively(session, res.t, res.q, res.q_ref, res.fault_mode, interactive=interactive)
         finally:
             session.close()
