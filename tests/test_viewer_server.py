@@ -179,3 +179,28 @@ def test_the_end_of_input_in_a_terminal_stops_the_server(results):
     finally:
         os.close(master)
         _end(proc)
+
+
+def test_the_live_viewer_draws_a_task(tmp_path):
+    import base64
+
+    import numpy as np
+    import umsgpack
+
+    from ppgeneric.model import load_robot
+    from ppgeneric.viz import ROOT
+    from ppgeneric.viz.live import ViewerSession
+
+    robot = load_robot(Path(__file__).resolve().parents[1] / "urdf" / "two_link.urdf")
+    th = np.linspace(0, 2 * np.pi, 50)
+    path = np.c_[0.5 + 0.1 * np.cos(th), np.zeros(50), 0.1 * np.sin(th)]
+    with ViewerSession(robot) as s:
+        s.draw_task({"path": path, "trace": path + 0.01, "trace_t": np.linspace(0, 1, 50), "fault_time": 0.5})
+        html = s.static_html()
+    cmds = [umsgpack.unpackb(base64.b64decode(b)) for b in re.findall(r"data:application/octet-binary;base64,([A-Za-z0-9+/=]+)", html)]
+    drawn = {c["path"]: c for c in cmds if c["type"] == "set_object"}
+    for name in ("path", "trace", "trace_after_fault"):
+        assert f"/meshcat/{ROOT}/task/{name}" in drawn
+    pts = np.frombuffer(drawn[f"/meshcat/{ROOT}/task/path"]["object"]["geometries"][0]["data"]["attributes"]["position"]["array"].data,
+                        dtype=np.float32).reshape(-1, 3)
+    assert np.allclose(pts, path, atol=1e-6)
