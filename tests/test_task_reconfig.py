@@ -15,7 +15,6 @@ from pathlib import Path
 import pytest
 
 from ppgeneric.api import run
-from ppgeneric.errors import ScenarioError
 from ppgeneric.scenario.schema import scenario_from_dict
 
 SCENARIOS = Path(__file__).resolve().parents[1] / "scenarios"
@@ -51,10 +50,14 @@ def test_without_a_declaration_the_wrapper_changes_nothing():
     assert (wrapped.result.q == plain.result.q).all()
 
 
-def test_task_reconfig_needs_a_task_reference():
-    d = tomllib.loads((SCENARIOS / "panda_nofault.toml").read_text())
-    d["controller"] = {"kind": "task_reconfig"}
-    from ppgeneric.scenario.assembly import build
-
-    with pytest.raises(ScenarioError, match="task-space reference"):
-        build(scenario_from_dict(d, SCENARIOS))
+def test_on_a_joint_space_reference_the_wrapper_is_the_inner_controller():
+    d = tomllib.loads((SCENARIOS / "panda_wrist_stuck.toml").read_text())
+    d["simulation"]["horizon"] = 0.2
+    d["faults"] = [{"joint": "panda_joint6", "mode": "stuck", "start": 0.1}]
+    runs = {}
+    for kind in ("rl_ppftc_fdi", "task_reconfig_oracle"):
+        d["controller"] = {"kind": kind}
+        runs[kind] = run(scenario_from_dict(copy.deepcopy(d), SCENARIOS), plots=False, html=False)
+    rep = runs["task_reconfig_oracle"].metrics["controller_report"]["task_reconfiguration"]
+    assert rep["task_reference"] is False and rep["events"] == []
+    assert (runs["task_reconfig_oracle"].result.q == runs["rl_ppftc_fdi"].result.q).all()

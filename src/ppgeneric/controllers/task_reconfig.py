@@ -50,7 +50,8 @@ class TaskReconfigured(Controller):
     Args:
         inner: the controller to wrap; its ``diagnoser.estimate().dead`` is read after every step
             (an :class:`~ppgeneric.controllers.accommodated.Accommodated` controller).
-        task: the scenario's :class:`~ppgeneric.task.reference.TaskReference`.
+        task: the scenario's :class:`~ppgeneric.task.reference.TaskReference`; ``None`` (a joint-space
+            reference): nothing to re-solve, the inner controller runs unchanged.
         horizon: end of the run [s] (the new IK is solved up to it).
         blend: [s] from the old reference onto the path after a reconfiguration.
         told: (ORACLE only) ``[(joint index, start [s])]`` of the total-loss faults.
@@ -60,8 +61,6 @@ class TaskReconfigured(Controller):
     def __init__(self, inner: Controller, task: Any, horizon: float, blend: float = DEFAULT_BLEND,
                  told: list[tuple[int, float]] | None = None, name: str = "task_reconfig") -> None:
         super().__init__(inner.robot, inner.torque_limit)
-        if task is None:
-            raise ValueError(f"{name} needs a task-space reference ([reference] kind = \"task\"); this scenario's reference is joint space")
         if not blend > 0:
             raise ValueError(f"blend must be > 0 s, got {blend}")
         self.inner = inner
@@ -130,7 +129,7 @@ class TaskReconfigured(Controller):
         })
 
     def compute(self, t: float, state: State, ref: RefSample) -> np.ndarray:
-        dead = self._declared(t)
+        dead = self._declared(t) if self.task is not None else self._fixed  # a joint-space reference: nothing to re-solve
         if np.any(dead & ~self._fixed):
             self._fixed = self._fixed | dead
             self._reconfigure(t, state, ref if self._ref is None else self._ref.sample(t), self._fixed)
@@ -159,7 +158,7 @@ class TaskReconfigured(Controller):
             for d, when in e["lost_directions"].items():
                 lost.setdefault(d, when)
         out["task_reconfiguration"] = {"oracle": self.oracle, "blend_s": self.blend, "events": list(self._events),
-                                       "lost_directions": lost}
+                                       "lost_directions": lost, "task_reference": self.task is not None}
         return out
 
 
