@@ -138,8 +138,8 @@ def test_the_shipped_campaign_files_expand():
 
 
 def test_ci_subset_runs_through_the_sweep_machinery(tmp_path):
+    from ppgeneric.api import run_sweep
     from ppgeneric.report.arms import summarize_arms
-    from ppgeneric.report.sweep import run_sweep
 
     sw = sweep_from_dict({
         "name": "arms_ci", "base_robot": ["ur5", "chain:3:1"], "base_robot_options": {"horizon": 4.0, "T_d": 1.0},

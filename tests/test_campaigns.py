@@ -14,7 +14,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from ppgeneric.api import run
+from ppgeneric.api import run, run_sweep
 from ppgeneric.campaigns import engine
 from ppgeneric.campaigns.engine import (
     Case,
@@ -33,7 +33,6 @@ from ppgeneric.campaigns.sweep_runs import SWEEP_JOB
 from ppgeneric.cli.main import main
 from ppgeneric.errors import ScenarioError
 from ppgeneric.metrics import Metrics, compute_metrics
-from ppgeneric.report.sweep import run_sweep
 from ppgeneric.scenario.schema import load_scenario, scenario_from_dict, scenario_to_dict
 from ppgeneric.storage import to_jsonable
 
@@ -309,7 +308,7 @@ def test_a_study_whose_every_run_failed_still_gets_a_complete_report(tmp_path):
     import re
     import warnings
 
-    from ppgeneric.report.study import run_study
+    from ppgeneric.api import run_study
 
     st = study_from_dict({"name": "allfail", "base": "paper_2dof.toml", "horizon": 2.2, "controllers": ["ppftc"],
                           "fault_cases": [{"name": "none", "faults": []}], "comparison": {"q": [-3.0, 0.7], "fault_case": "none"},

@@ -21,13 +21,12 @@ import pandas as pd
 import pytest
 import tomllib
 
-from ppgeneric.api import run
+from ppgeneric.api import run, run_sweep
 from ppgeneric.campaigns.engine import case_id
 from ppgeneric.campaigns.sweep import expand, load_sweep, sweep_from_dict
 from ppgeneric.campaigns.sweep_runs import finished_ids, run_case, summarize
 from ppgeneric.cli.main import main
 from ppgeneric.errors import ScenarioError
-from ppgeneric.report.sweep import run_sweep
 from ppgeneric.scenario.schema import load_scenario, scenario_from_dict, scenario_to_dict
 from ppgeneric.scenario.toml import dumps
 from ppgeneric.storage import to_jsonable

@@ -1,4 +1,7 @@
-"""Python API mirroring the CLI: build, run and inspect a scenario from a notebook.
+"""Python API mirroring the CLI: build, run and inspect a scenario, a study or a sweep from a notebook.
+
+Each function here runs something and then writes its results or report: running belongs to
+:mod:`ppgeneric.campaigns` and :mod:`ppgeneric.sim`, formatting to :mod:`ppgeneric.report`.
 
 >>> from ppgeneric.api import load_scenario, run
 >>> run_ = run(load_scenario("scenarios/paper_2dof.toml"), out="results/paper")
@@ -8,13 +11,20 @@
 from __future__ import annotations
 
 import os
+import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from .report.results import compute_metrics, save_results
 from .scenario.assembly import Setup, build, run_setup
 from .scenario.schema import Scenario, load_scenario, scenario_from_dict, scenario_to_dict, with_horizon
 from .sim.loop import SimulationResult
+
+if TYPE_CHECKING:
+    from .campaigns.study import Study
+    from .campaigns.sweep import Sweep
+    from .campaigns.sweep_runs import SweepRun
 
 
 @dataclass
@@ -73,4 +83,56 @@ def run(
     return Run(setup, result, compute_metrics(result, setup.steady_from, setup.plant.faults))
 
 
-__all__ = ["Run", "build", "load_scenario", "run", "run_setup", "scenario_from_dict", "scenario_to_dict", "write_animation"]
+def run_study(
+    study: "Study | str | os.PathLike",
+    out: str | os.PathLike | None = None,
+    horizon: float | None = None,
+    workers: int | None = None,
+    quick: bool = False,
+    progress: bool = True,
+    command: str | None = None,
+) -> Path:
+    """Expand, run and report a study; returns the report folder (``report.md`` inside).
+
+    Everything is written inside ``out`` (default ``results/<study name>``); a
+    horizon not longer than a run's T_d is refused before anything runs or is deleted.
+    """
+    from .campaigns.study import Study, check_windows, expand, load_study
+    from .campaigns.study_runs import run_plan
+    from .report.study import write_report
+
+    st = study if isinstance(study, Study) else load_study(study)
+    plan = expand(st, horizon=horizon, quick=quick)
+    check_windows(plan)  # up front: a clean error, not a half-written report
+    out_dir = Path(out) if out is not None else Path("results") / st.name
+    stale = out_dir / "report.md"
+    if stale.exists():
+        stale.unlink()  # the folder is incomplete until the new report is written
+    t0 = time.perf_counter()
+    outcomes = run_plan(plan, workers=workers, progress=progress)
+    wall = time.perf_counter() - t0
+    n_workers = max(1, min(int(workers or st.spec.workers), os.cpu_count() or 1))
+    write_report(out_dir, plan, outcomes, wall_s=wall, workers=n_workers, command=command)
+    return out_dir
+
+
+def run_sweep(sweep: "Sweep | str | os.PathLike", out: str | os.PathLike | None = None, *, report: bool = True, **options) -> "SweepRun":
+    """Run every missing case of a sweep on Dask, then rebuild the table and report.
+
+    ``options``: those of :func:`~ppgeneric.campaigns.sweep_runs.execute_sweep`
+    (``scheduler``, ``workers``, ``max_cases``, ``retry_failed``, ``progress``,
+    ``log``, ``security``, ``job``); ``report``: write ``results.csv`` and
+    ``report/`` at the end (else the case files only).
+    """
+    from .campaigns.sweep_runs import execute_sweep
+    from .report.sweep import build_table, write_report
+
+    run_ = execute_sweep(sweep, out, **options)
+    if report:
+        run_.table = build_table(run_.out)
+        write_report(run_.out, run_.table)
+    return run_
+
+
+__all__ = ["Run", "build", "load_scenario", "run", "run_setup", "run_study", "run_sweep", "scenario_from_dict", "scenario_to_dict",
+           "write_animation"]

@@ -488,3 +488,20 @@ def check_windows(plan: Plan) -> None:
 
 __all__ = ["VARIED_FIELDS", "Entry", "Plan", "Study", "StudyFile", "check_windows", "controller_params", "expand", "fault_case_label",
            "load_study", "study_from_dict", "varied_fields"]
+
+@dataclass
+class StudyAnalysis:
+    """What the study's report needs of one run besides its metrics: analyses at full rate, time series downsampled."""
+
+    windows: dict = field(default_factory=dict)
+    transient: dict = field(default_factory=dict)
+    tloe: list = field(default_factory=list)
+    outside_reference_envelope: dict = field(default_factory=dict)
+    series: dict = field(default_factory=dict)
+    joint_names: list = field(default_factory=list)
+    peak_command: dict = field(default_factory=dict)
+
+    def to_dict(self) -> dict:
+        """The analyses as ``results.json`` holds them (no time series)."""
+        return {"transient": self.transient, "loss_of_actuation_analysis": self.tloe,
+                "outside_reference_envelope": self.outside_reference_envelope, "peak_command": self.peak_command}

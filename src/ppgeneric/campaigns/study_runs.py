@@ -10,34 +10,17 @@ from __future__ import annotations
 
 import math
 import os
-from dataclasses import dataclass, field
 
 import numpy as np
 
 from ..metrics import joint_positions
 from .engine import Case, CaseRecord, Job, open_pool, run_cases
-from .study import Plan
+from .study import Plan, StudyAnalysis  # noqa: F401  (re-exported)
 
 #: Samples kept per second for plots (the metrics use every sample).
 PLOT_RATE = 100.0
 
 
-@dataclass
-class StudyAnalysis:
-    """What the study's report needs of one run besides its metrics: analyses at full rate, time series downsampled."""
-
-    windows: dict = field(default_factory=dict)
-    transient: dict = field(default_factory=dict)
-    tloe: list = field(default_factory=list)
-    outside_reference_envelope: dict = field(default_factory=dict)
-    series: dict = field(default_factory=dict)
-    joint_names: list = field(default_factory=list)
-    peak_command: dict = field(default_factory=dict)
-
-    def to_dict(self) -> dict:
-        """The analyses as ``results.json`` holds them (no time series)."""
-        return {"transient": self.transient, "loss_of_actuation_analysis": self.tloe,
-                "outside_reference_envelope": self.outside_reference_envelope, "peak_command": self.peak_command}
 
 
 def _window_stats(result, t_from: float, actuated: list[int]) -> dict:

@@ -87,7 +87,7 @@ cases (:mod:`.engine`); :mod:`.sweep_runs` runs them through Dask's
 ``Client.get_executor()`` (a ``LocalCluster`` sized to the machine when no
 scheduler address is given, else the address given, ``tls://`` with a
 :class:`distributed.Security`: the same code after the executor), and
-:func:`ppgeneric.report.sweep.run_sweep` adds the table and report.
+:func:`ppgeneric.api.run_sweep` adds the table and report.
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""A sweep's cases on the campaign engine: the per-case summary and success check, the output folder, running.
+"""A sweep's cases on the campaign engine: the per-case summary and success check, running (the folder: :mod:`.sweep_folder`).
 
 Output folder ``OUT/`` (everything is written inside it, atomically)::
 
@@ -10,7 +10,6 @@ Output folder ``OUT/`` (everything is written inside it, atomically)::
 
 from __future__ import annotations
 
-import copy
 import json
 import os
 import subprocess
@@ -23,19 +22,17 @@ from typing import Any
 import numpy as np
 
 from ..metrics import Metrics
-from ..storage import atomic_write_json, atomic_write_text, to_jsonable
+from ..storage import atomic_write_json, to_jsonable
 from .engine import (
     Case,
     CaseRecord,
     Job,
-    RecordStore,
     execute_case,
-    is_case_id,
     open_pool,
     run_cases,
-    urdf_of,
 )
 from .sweep import Expansion, Sweep, expand, load_sweep
+from .sweep_folder import case_dir, finished_ids, read_case, store_of, write_case_toml  # noqa: F401  (re-exported)
 
 
 def success_of(t: np.ndarray, error: np.ndarray, T_d: float, bound: float, joints: list[int]) -> dict:
@@ -119,48 +116,6 @@ def summarize(metrics: Metrics | dict) -> dict:
     return out
 
 
-# --------------------------------------------------------------------------- output folder
-
-
-def case_dir(out: Path) -> Path:
-    return Path(out) / "cases"
-
-
-def _rel_source(scenario: dict, base_dir: str, to_dir: Path) -> dict:
-    """Return the scenario with a file robot's path made relative to ``to_dir`` (so the TOML runs from where it is)."""
-    path, _ = urdf_of(scenario, base_dir)
-    if path is None:
-        return scenario
-    s = copy.deepcopy(scenario)
-    a, b = path.resolve(), to_dir.resolve()
-    shared = os.path.commonpath([a, b]) != os.path.sep  # one tree (a repository): a relative path still works when moved
-    s["robot"]["source"] = os.path.relpath(a, b) if shared else str(a)
-    return s
-
-
-def write_case_toml(path: Path, scenario: dict, base_dir: str, header: str = "") -> None:
-    """Write the case's scenario as a TOML file that ``ppgeneric run`` reads."""
-    from ..scenario.toml import dumps
-
-    atomic_write_text(path, dumps(_rel_source(scenario, base_dir, path.parent), header))
-
-
-def store_of(out: Path) -> RecordStore:
-    """The case records of the sweep in ``out``."""
-    return RecordStore(case_dir(out))
-
-
-def read_case(path: Path) -> dict | None:
-    """The record dict of ``cases/<id>.json`` (``None`` if absent, unreadable or not named by a case id)."""
-    path = Path(path)
-    return RecordStore(path.parent).read_dict(path.stem) if is_case_id(path.stem) else None
-
-
-def finished_ids(out: Path, retry_failed: bool = False) -> dict[str, str]:
-    """``{id: status}`` of the cases already finished in ``out`` (what a rerun skips)."""
-    return store_of(out).finished(retry_failed)
-
-
 def _source_revision() -> str | None:
     here = Path(__file__).resolve().parent
     try:
@@ -238,7 +193,7 @@ def execute_sweep(
     security=None,
     job: Job = SWEEP_JOB,
 ) -> SweepRun:
-    """Run every missing case of a sweep on Dask distributed (no table or report: :func:`ppgeneric.report.sweep.run_sweep` adds them).
+    """Run every missing case of a sweep on Dask distributed (no table or report: :func:`ppgeneric.api.run_sweep` adds them).
 
     Args:
         sweep: a :class:`Sweep` or a sweep TOML path.

@@ -5,8 +5,8 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+from ..api import run_study
 from ..campaigns.study import load_study
-from ..report.study import run_study
 from ..scenario.locate import find_scenario
 
 

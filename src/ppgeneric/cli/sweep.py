@@ -5,10 +5,10 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from ..api import run_sweep
 from ..campaigns.engine import tls_security
 from ..campaigns.sweep import expand, load_sweep
 from ..campaigns.sweep_runs import SweepRun
-from ..report.sweep import run_sweep
 from ..scenario.locate import find_scenario
 
 

@@ -23,8 +23,7 @@ import numpy as np
 import pandas as pd
 
 from ..campaigns.engine import ASSESSMENT_FIELDS
-from ..campaigns.sweep import Sweep
-from ..campaigns.sweep_runs import SweepRun, case_dir, execute_sweep, store_of, write_case_toml
+from ..campaigns.sweep_folder import case_dir, store_of, write_case_toml
 from ..storage import atomic_path, atomic_write_text
 
 AXES = ["robot", "controller", "controller_kind", "fault_mode", "fault_class", "fault_joint", "fault_level", "fault_start", "T_d", "initial", "sample",
@@ -310,22 +309,4 @@ def write_report(out: str | os.PathLike, table: pd.DataFrame | None = None) -> P
     return path
 
 
-# --------------------------------------------------------------------------- run and report
-
-
-def run_sweep(sweep: Sweep | str | os.PathLike, out: str | os.PathLike | None = None, *, report: bool = True, **options) -> SweepRun:
-    """Run every missing case of a sweep on Dask, then rebuild the table and report.
-
-    ``options``: those of :func:`~ppgeneric.campaigns.sweep_runs.execute_sweep`
-    (``scheduler``, ``workers``, ``max_cases``, ``retry_failed``, ``progress``,
-    ``log``, ``security``, ``job``); ``report``: write ``results.csv`` and
-    ``report/`` at the end (else the case files only).
-    """
-    run = execute_sweep(sweep, out, **options)
-    if report:
-        run.table = build_table(run.out)
-        write_report(run.out, run.table)
-    return run
-
-
-__all__ = ["build_table", "run_sweep", "write_report"]
+__all__ = ["build_table", "write_report"]
