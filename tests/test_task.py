@@ -244,5 +244,8 @@ def test_stats_and_windows_of_task_metrics(panda, circle_ref):
     assert t["post_fault"][0]["after_fault"]["position"]["ME"] == pytest.approx(np.mean(radius * 0.01), rel=1e-3)
     assert t["post_fault"][0]["after_settle"]["from"] == 2.5
     assert m["recovered_task"]["recovered"] is True  # 4 mm < 5 mm
-    m = task_metrics(model, circle_ref.frame, circle_ref.path, ts, q_bad, 1.0, fault_starts=[2.0], tolerance=1e-3)
+    m = task_metrics(model, circle_ref.frame, circle_ref.path, ts, q_bad, 1.0, fault_starts=[2.0], settle=0.5, tolerance=1e-3)
     assert m["recovered_task"]["recovered"] is False
+    # a run that ends before the settle time is not judged
+    m = task_metrics(model, circle_ref.frame, circle_ref.path, ts, q_bad, 1.0, fault_starts=[2.0], settle=1.5)
+    assert m["recovered_task"]["recovered"] is None and m["task"]["post_fault"][0]["after_settle"]["position"]["samples"] == 0

@@ -50,6 +50,8 @@ def _print_task(metrics: dict) -> None:
 
     def row(label: str, w: dict) -> str:
         p, o = w["position"], w.get("orientation")
+        if not p["samples"]:
+            return f"  {label:<36} (no samples: the run ends before it)"
         txt = f"  {label:<36} position RMSE {p['RMSE'] * 1e3:.3f} mm  max {p['max'] * 1e3:.3f} mm"
         if o:
             txt += f"   orientation RMSE {o['RMSE']:.4f} rad  max {o['max']:.4f} rad"
@@ -72,8 +74,9 @@ def _print_task(metrics: dict) -> None:
     for d, when in task.get("lost_directions", {}).items():
         print(f"  task direction {d} lost from {when:.3f} s (the reduced arm cannot move the frame that way)")
     rec = metrics.get("recovered_task") or {}
-    if rec.get("recovered") is not None:
-        print(f"  recovered_task: {rec['recovered']} ({rec['rule']})")
+    if rec.get("per_fault"):
+        verdict = rec["recovered"] if rec["recovered"] is not None else "not judged (the run ends too early)"
+        print(f"  recovered_task: {verdict} ({rec['rule']})")
 
 
 def run_and_view(scenario, args: argparse.Namespace, report, **run_kwargs):

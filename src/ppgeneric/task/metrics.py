@@ -88,7 +88,7 @@ def task_metrics(model: pin.Model, frame: str, path: TaskPath, t: np.ndarray, q:
         w = {"fault_start": s, "after_fault": window(s, end), "after_settle": window(s + settle, end)}
         post.append(w)
         m = (t >= s + settle - eps) & (t < end - eps)
-        recovered.append(bool(m.any() and np.max(pe[m]) <= tolerance))
+        recovered.append(bool(np.max(pe[m]) <= tolerance) if m.any() else None)  # None: the run ends before it is judged
     task = {
         "frame": frame,
         "path": path.describe(),
@@ -101,7 +101,7 @@ def task_metrics(model: pin.Model, frame: str, path: TaskPath, t: np.ndarray, q:
         "lost_directions": dict(lost_directions or {}),
     }
     rec = {"tolerance_m": tolerance, "settle_s": settle, "rule": f"position error <= {tolerance * 1e3:g} mm from {settle:g} s after "
-           "each fault's start to the next fault or the end", "recovered": all(recovered) if recovered else None,
+           "each fault's start to the next fault or the end", "recovered": all(recovered) if recovered and None not in recovered else None,
            "per_fault": recovered}
     return {"task": task, "recovered_task": rec}
 
