@@ -1,0 +1,155 @@
+"""Train a residual PPO policy on top of RL-PPFTC on the paper's two-link arm, then compare it on held-out cases.
+
+    pip install -e '.[rl]'
+    python examples/train_sb3.py --quick            # a time-boxed run: 10 min of training, 2 held-out seeds
+    python examples/train_sb3.py --minutes 60 --seeds 5
+
+The environment is ``ppgeneric/FaultyArm-v0`` on ``scenarios/paper_2dof_nofault.toml``
+(the paper's arm, reference, disturbance and q(0); horizon 8 s as the paper campaign)
+under the paper campaign's fault distribution (every Table I mode and no fault, on each
+joint, from 1 s or 4 s, at the paper's levels, plant perturbations of 10-30 %). The
+policy acts at 100 Hz (``action_every = 10`` control samples of 1 ms) with a residual of
+at most 10 % of the 200 N m effort limit on top of RL-PPFTC, which runs at 1 kHz.
+
+Training seeds are drawn by the vectorised environment from ``--train-seed``; the
+held-out evaluation uses seeds ``10_000 + k`` (``ppgeneric.envs.evaluate``), each with
+every fault entry of the distribution, and runs RL-PPFTC, PPFTC and PD+G on the very
+same cases. Writes into ``--out`` (default ``results/rl``): ``model.zip``,
+``vecnormalize.pkl``, ``monitor.csv`` (episode returns), ``learning_curve.png``,
+``heldout.csv`` and ``heldout.md``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+from pathlib import Path
+
+ENV_KW = {
+    "scenario": "paper_2dof_nofault",
+    "horizon": 8.0,
+    "base": "rl_ppftc",
+    "action": "residual",
+    "residual_scale": 0.1,
+    "action_every": 10,
+    "history": 2,
+}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="10 min of training, 2 held-out seeds (about 13 min on 2 cores)")
+    ap.add_argument("--minutes", type=float, default=None, help="wall-clock training budget [min] (default 10 with --quick, else 60)")
+    ap.add_argument("--timesteps", type=int, default=2_000_000, help="upper bound of policy steps (the time budget usually ends it first)")
+    ap.add_argument("--seeds", type=int, default=None, help="held-out seeds (each runs every fault entry; default 2 with --quick, else 5)")
+    ap.add_argument("--n-envs", type=int, default=4)
+    ap.add_argument("--train-seed", type=int, default=0)
+    ap.add_argument("--out", default="results/rl")
+    args = ap.parse_args(argv)
+    minutes = args.minutes if args.minutes is not None else (10.0 if args.quick else 60.0)
+    n_seeds = args.seeds if args.seeds is not None else (2 if args.quick else 5)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+
+    import torch
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.callbacks import BaseCallback
+    from stable_baselines3.common.monitor import Monitor
+    from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+
+    import ppgeneric.envs as envs
+
+    torch.set_num_threads(1)  # the machine is shared; the environments are the cost, not the 64x64 network
+    kw = {**ENV_KW, "faults": envs.PAPER_FAULTS, "random": envs.PAPER_RANDOM}
+
+    def make(i):
+        def _f():
+            return Monitor(envs.FaultyArmEnv(**kw), str(out / f"monitor_{i}"))
+        return _f
+
+    venv = VecNormalize(DummyVecEnv([make(i) for i in range(args.n_envs)]), norm_obs=True, norm_reward=True, gamma=0.99)
+    venv.seed(args.train_seed)
+    model = PPO("MlpPolicy", venv, n_steps=512, batch_size=256, n_epochs=5, learning_rate=3e-4, gamma=0.99, gae_lambda=0.95,
+                clip_range=0.2, ent_coef=0.0, policy_kwargs={"net_arch": [64, 64], "log_std_init": -2.0}, seed=args.train_seed, verbose=0)
+
+    class TimeBox(BaseCallback):
+        def __init__(self, seconds):
+            super().__init__()
+            self.seconds, self.t0 = seconds, time.perf_counter()
+
+        def _on_step(self) -> bool:
+            return time.perf_counter() - self.t0 < self.seconds
+
+    t0 = time.perf_counter()
+    model.learn(total_timesteps=args.timesteps, callback=TimeBox(60 * minutes))
+    train_s = time.perf_counter() - t0
+    steps = int(model.num_timesteps)
+    model.save(out / "model.zip")
+    venv.save(str(out / "vecnormalize.pkl"))
+    print(f"trained {steps} policy steps ({steps * ENV_KW['action_every']} control samples) in {train_s:.0f} s", flush=True)
+    curve = _learning_curve(out, args.n_envs)
+    _plot(curve, out / "learning_curve.png")
+
+    venv.training = False
+
+    def policy(obs):
+        return model.predict(venv.normalize_obs(obs), deterministic=True)[0]
+
+    t1 = time.perf_counter()
+    df = envs.evaluate(policy, kw, seeds=[10_000 + k for k in range(n_seeds)], label="PPO residual on RL-PPFTC", progress=True)
+    eval_s = time.perf_counter() - t1
+    df.to_csv(out / "heldout.csv", index=False)
+    table = envs.summary_table(df, by=None) + "\n\n" + envs.summary_table(df)
+    (out / "heldout.md").write_text(table + "\n")
+    (out / "budget.json").write_text(json.dumps({"train_s": train_s, "policy_steps": steps, "eval_s": eval_s, "heldout_cases": len(df) // 4,
+                                                 "n_envs": args.n_envs, "cpu_count": os.cpu_count(), "env": {k: v for k, v in kw.items()}},
+                                                indent=2, default=str))
+    print(table)
+    print(f"evaluation: {len(df)} episodes in {eval_s:.0f} s; results in {out}")
+    return 0
+
+
+def _learning_curve(out: Path, n_envs: int):
+    import pandas as pd
+
+    parts = []
+    for i in range(n_envs):
+        f = out / f"monitor_{i}.monitor.csv"
+        if f.is_file():
+            d = pd.read_csv(f, skiprows=1)
+            d["env"] = i
+            parts.append(d)
+    if not parts:
+        return None
+    d = pd.concat(parts).sort_values("t").reset_index(drop=True)
+    d["policy_steps"] = d["l"].cumsum()
+    d.to_csv(out / "monitor.csv", index=False)
+    return d
+
+
+def _plot(d, path: Path) -> None:
+    if d is None or d.empty:
+        return
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 3.5))
+    ax.plot(d["policy_steps"], d["r"], ".", ms=3, alpha=0.4, label="episode return")
+    w = max(1, len(d) // 20)
+    ax.plot(d["policy_steps"], d["r"].rolling(w, min_periods=1).mean(), lw=2, label=f"rolling mean ({w} episodes)")
+    ax.set_xlabel("policy steps (100 Hz)")
+    ax.set_ylabel("return (8 s episode)")
+    ax.set_title("PPO residual on RL-PPFTC, paper arm, paper fault distribution")
+    ax.grid(alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
