@@ -1,7 +1,7 @@
 """Train a residual PPO policy on top of RL-PPFTC on the paper's two-link arm, then compare it on held-out cases.
 
     pip install -e '.[rl]'
-    python examples/train_sb3.py --quick            # a time-boxed run: 10 min of training, 2 held-out seeds
+    python examples/train_sb3.py --quick            # a time-boxed run: 8 min of training, 1 held-out seed
     python examples/train_sb3.py --minutes 60 --seeds 5
 
 The environment is ``ppgeneric/FaultyArm-v0`` on ``scenarios/paper_2dof_nofault.toml``
@@ -40,16 +40,16 @@ ENV_KW = {
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--quick", action="store_true", help="10 min of training, 2 held-out seeds (about 13 min on 2 cores)")
-    ap.add_argument("--minutes", type=float, default=None, help="wall-clock training budget [min] (default 10 with --quick, else 60)")
+    ap.add_argument("--quick", action="store_true", help="8 min of training, 1 held-out seed x every fault entry (about 15 min on a shared 2-core machine)")
+    ap.add_argument("--minutes", type=float, default=None, help="wall-clock training budget [min] (default 8 with --quick, else 60)")
     ap.add_argument("--timesteps", type=int, default=2_000_000, help="upper bound of policy steps (the time budget usually ends it first)")
     ap.add_argument("--seeds", type=int, default=None, help="held-out seeds (each runs every fault entry; default 2 with --quick, else 5)")
     ap.add_argument("--n-envs", type=int, default=4)
     ap.add_argument("--train-seed", type=int, default=0)
     ap.add_argument("--out", default="results/rl")
     args = ap.parse_args(argv)
-    minutes = args.minutes if args.minutes is not None else (10.0 if args.quick else 60.0)
-    n_seeds = args.seeds if args.seeds is not None else (2 if args.quick else 5)
+    minutes = args.minutes if args.minutes is not None else (8.0 if args.quick else 60.0)
+    n_seeds = args.seeds if args.seeds is not None else (1 if args.quick else 5)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
 

@@ -169,6 +169,7 @@ class _Hook:
     def __init__(self, env: FaultyArmEnv, base, residual: bool, scale: np.ndarray, limit: np.ndarray, every: int, K: int) -> None:
         self.env, self.base, self.residual = env, base, residual
         self.scale, self.limit, self.every, self.K = scale, limit, every, K
+        self.neg_limit, self.clip = -limit, bool(np.isfinite(limit).any())
         self.name = ("policy+" + base.name) if residual else "policy"
         self.action = np.zeros_like(scale)
         self.delta = np.zeros_like(scale)  # the torque the action adds (residual) or is (torque) [N m]
@@ -212,7 +213,7 @@ class _Hook:
         u_base = self.base.compute(t, state, ref) if self.residual else None
         if k % self.every == 0 and k <= self.K:
             self.last = (t, state, ref, u_base)  # k == K: the final observation (the run goes one period past the horizon for it)
-            a = self.env._yield_to_agent(k, t, state, ref, u_base)
+            a = self.env._yield_to_agent(k // self.every, t, state, ref, u_base)
             if a is not None:
                 self.action = a
                 self.delta = a * self.scale
@@ -222,7 +223,10 @@ class _Hook:
         else:
             u = self.delta
         # the controller's own clipping (the base already clipped u_base: a zero action leaves it as it is)
-        np.clip(u, -self.limit, self.limit, out=self.u)
+        if self.clip:
+            np.minimum(np.maximum(u, self.neg_limit, out=self.u), self.limit, out=self.u)
+            return self.u
+        self.u[:] = u
         return self.u
 
 
@@ -344,6 +348,8 @@ class FaultyArmEnv(gym.Env):
         self._setup: Setup | None = None
         self._case: Case | None = None
         self._flat = self.robot.nq == self.robot.nv
+        self._uniform = np.full(n, 1.0 / n)
+        self._tables()
 
     # ------------------------------------------------------------------ construction helpers
     @staticmethod
@@ -430,6 +436,7 @@ class FaultyArmEnv(gym.Env):
                            self.limit, self.action_every, self.K)
         setup.controller = self._hook
         self._hist = np.zeros((max(self.history, 1), 3, self.robot.nv))
+        self._has_faults = bool(setup.plant.faults)
         self._decision = 0
         self._result: SimulationResult | None = None
         self._glet = _greenlet.greenlet(self._episode)
@@ -443,9 +450,10 @@ class FaultyArmEnv(gym.Env):
     def _episode(self):
         return ("done", run_setup(self._setup, horizon=self.horizon + self.action_every * self.control_dt))
 
-    def _yield_to_agent(self, k, t, state, ref, u_base):
-        obs = self._observe(t, state, ref, u_base)
-        return self._caller.switch(("obs", obs, k, t, state, ref))
+    def _yield_to_agent(self, i, t, state, ref, u_base):
+        """Decision ``i`` (at ``t = i * action_every * control_dt``): hand the observation over, take the action."""
+        obs = self._observe(i, state, ref, u_base)
+        return self._caller.switch(("obs", obs, i, t, state, ref))
 
     def step(self, action):
         if self._glet is None or self._glet.dead:
@@ -453,7 +461,7 @@ class FaultyArmEnv(gym.Env):
         a = np.asarray(action, dtype=float).reshape(self.robot.nv)
         if not np.all(np.isfinite(a)):
             raise ValueError(f"action must be finite, got {a}")
-        a = np.clip(a, -1.0, 1.0)
+        a = np.minimum(np.maximum(a, -1.0), 1.0)
         hook = self._hook
         # history: this decision point's e, v and the command it leads to (base + action)
         if self.history:
@@ -462,15 +470,15 @@ class FaultyArmEnv(gym.Env):
             self._hist[0, 0] = self._error(state.q, ref.q)
             self._hist[0, 1] = state.v
             u = (u_base + a * hook.scale) if u_base is not None else a * hook.scale
-            self._hist[0, 2] = np.clip(u, -self.limit, self.limit) / self.effort
+            self._hist[0, 2] = np.minimum(np.maximum(u, -self.limit), self.limit) / self.effort
         self._caller = _greenlet.getcurrent()
         self._glet.parent = self._caller
         msg = self._glet.switch(a)
         self._decision += 1
         if msg[0] == "obs":
-            _, obs, k, t, state, ref = msg
-            reward = self._reward(t, state, ref, a)
-            if k < self.K:
+            _, obs, i, t, state, ref = msg
+            reward = self._reward(i, t, state, ref, a)
+            if i < self.decisions:
                 return obs, reward, False, False, {"t": t}
             # the horizon: let the run finish (the action is held for the one period past it that produced this observation)
             msg = self._glet.switch(None)
@@ -479,7 +487,7 @@ class FaultyArmEnv(gym.Env):
         # the run ended early: it diverged
         result = msg[1]
         t, state, ref, u_base = hook.last
-        obs = self._observe(t, state, ref, u_base)
+        obs = self._observe(int(round(t / (self.action_every * self.control_dt))), state, ref, u_base)
         reward = -self.reward_weights.worst * (self.decisions - self._decision + 1)
         return obs, float(reward), True, False, self._final_info(result, float(result.t[-1]) if len(result.t) else 0.0)
 
@@ -503,37 +511,50 @@ class FaultyArmEnv(gym.Env):
     def _error(self, q, q_ref) -> np.ndarray:
         return q - q_ref if self._flat else pin.difference(self.robot.model, q_ref, q)
 
-    def _rho(self, t: float) -> np.ndarray:
-        a = self.envelope_angle.value(np.full(self.robot.nv, float(t)))
+    def _rho(self, t: float | np.ndarray) -> np.ndarray:
+        """The prescribed envelope ``tan(aleph(t))`` [rad or m] (inf while ``aleph = pi/2``); ``t`` (m,) gives (m, nv)."""
+        t = np.asarray(t, dtype=float)
+        a = self.envelope_angle.value(np.broadcast_to(t[..., None], t.shape + (self.robot.nv,)))
         with np.errstate(over="ignore"):
             return np.where(a >= 0.5 * np.pi - 1e-12, np.inf, np.tan(a))
 
-    def _observe(self, t, state, ref, u_base) -> np.ndarray:
+    def _tables(self) -> None:
+        """Per decision point: ``1 / rho`` and the reward's ``1 / (error_fraction rho)`` (the envelope depends on t alone)."""
+        t = np.arange(self.decisions + 1) * (self.action_every * self.control_dt)
+        self._rho_table = self._rho(t)
+        self._inv_rho = 1.0 / self._rho_table
+        self._inv_scaled = self._inv_rho / self.reward_weights.error_fraction
+        self._dead_lut = np.isin(np.arange(len(MODES)), _TOTAL_CODES)
+
+    def _observe(self, i: int, state, ref, u_base) -> np.ndarray:
         e = self._error(state.q, ref.q)
-        parts = [state.q, state.v, ref.q, ref.v, e, e / self._rho(t)]
+        parts = [state.q, state.v, ref.q, ref.v, e, e * self._inv_rho[i]]
         if u_base is not None:
             parts.append(u_base / self.effort)
         if self.history:
             parts.append(self._hist[: self.history].reshape(-1))
         if self.oracle:  # labelled: the true plant's fault modes
             oh = np.zeros((self.robot.nv, len(MODES)))
-            oh[np.arange(self.robot.nv), self._setup.plant.faults.mode_codes(t)] = 1.0
+            oh[np.arange(self.robot.nv), self._setup.plant.faults.mode_codes(i * self.action_every * self.control_dt)] = 1.0
             parts.append(oh.reshape(-1))
-        return np.concatenate(parts).astype(np.float64)
+        return np.concatenate(parts)
 
-    def _reward(self, t, state, ref, a) -> float:
+    def _reward(self, i: int, t: float, state, ref, a) -> float:
         w = self.reward_weights
         e = self._error(state.q, ref.q)
-        rho = self._rho(t)
-        if self.reward_joints == "actuated":
-            mask = ~np.isin(self._setup.plant.faults.mode_codes(t), _TOTAL_CODES)
-            if not mask.any():
-                return float(-w.effort * np.mean(a * a))
+        n = self.robot.nv
+        if self.reward_joints == "actuated" and self._has_faults:
+            live = ~self._dead_lut[self._setup.plant.faults.mode_codes(t)]
+            m = int(live.sum())
+            if m == 0:
+                return float(-w.effort * (a @ a) / n)
+            weights = live / m
         else:
-            mask = np.ones(self.robot.nv, bool)
-        track = np.minimum((e[mask] / (w.error_fraction * rho[mask])) ** 2, 1.0)
-        outside = np.abs(e[mask]) >= rho[mask]
-        return float(-w.error * track.mean() - w.effort * np.mean(a * a) - w.outside * outside.mean())
+            weights = self._uniform
+        x = e * self._inv_scaled[i]
+        track = np.minimum(x * x, 1.0)
+        outside = np.abs(e) * self._inv_rho[i] >= 1.0
+        return float(-w.error * (track @ weights) - w.effort * (a @ a) / n - w.outside * (outside @ weights))
 
     # ------------------------------------------------------------------ lifecycle
     def _stop(self) -> None:
