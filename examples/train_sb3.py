@@ -43,7 +43,7 @@ def main(argv=None) -> int:
     ap.add_argument("--quick", action="store_true", help="8 min of training, 1 held-out seed x every fault entry (about 15 min on a shared 2-core machine)")
     ap.add_argument("--minutes", type=float, default=None, help="wall-clock training budget [min] (default 8 with --quick, else 60)")
     ap.add_argument("--timesteps", type=int, default=2_000_000, help="upper bound of policy steps (the time budget usually ends it first)")
-    ap.add_argument("--seeds", type=int, default=None, help="held-out seeds (each runs every fault entry; default 2 with --quick, else 5)")
+    ap.add_argument("--seeds", type=int, default=None, help="held-out seeds (each runs every fault entry; default 1 with --quick, else 5)")
     ap.add_argument("--n-envs", type=int, default=4)
     ap.add_argument("--train-seed", type=int, default=0)
     ap.add_argument("--out", default="results/rl")

@@ -317,6 +317,31 @@ def realtime_runs(horizon: float, rounds: int = 2) -> dict:
     return {k: {"us_per_step": v / K * 1e6, "realtime": horizon / v} for k, v in best.items()}
 
 
+def env_step_cost(horizon: float = 2.0, rounds: int = 3) -> dict | None:
+    """``ppgeneric/FaultyArm-v0`` against ``simulate`` on ``paper_2dof`` (RL-PPFTC, main fault): us per control sample.
+
+    A zero-residual episode steps the same run as ``run_setup``; the difference is the agent interface
+    (greenlet switch, observation, reward, ``step``'s checks) once per decision. ``None`` without gymnasium.
+    """
+    try:
+        from .envs import FaultyArmEnv
+        from .envs.evaluate import run_episode
+    except ImportError:
+        return None
+    from .scenario import build, load_scenario, run_setup
+    from .scenario.schema import with_horizon
+
+    path = REPO / "scenarios" / "paper_2dof.toml"
+    setup = build(with_horizon(load_scenario(path), horizon))
+    envs = {every: FaultyArmEnv(path, horizon=horizon, action_every=every, random={"perturbation_seed": False}) for every in (1, 10)}
+    fs: dict[str, Callable[[], object]] = {"simulate": lambda: run_setup(setup)}
+    fs.update({f"env, a decision every {every} samples": (lambda e=e: run_episode(e, None, 0)) for every, e in envs.items()})
+    for f in fs.values():
+        f()
+    K = int(round(horizon / setup.control_dt))
+    return {k: v / K * 1e6 for k, v in _best(fs, rounds).items()}
+
+
 def linear_scaling(ns: list[int], horizon: float = 0.5) -> dict:
     """Closed-loop step (RL-PPFTC + RK4) [us] on synthetic chains, and its straight-line fit."""
     rows = []
@@ -471,6 +496,11 @@ def run_benchmarks(quick: bool = False) -> tuple[str, list[tuple[int, float, flo
     rt_paper, h1 = realtime_factor(REPO / "scenarios" / "paper_2dof.toml", 4.0 if quick else None)
     per = "CPU second" if CLOCK == "cpu" else "wall second"
     lines += ["", f"- Paper scenario (two-link, RL-PPFTC, RK4, 1 kHz), {h1:g} s simulated: **{rt_paper:.1f}x real time** (simulated seconds per {per})."]
+    env_cost = env_step_cost(1.0 if quick else 4.0, 2 if quick else 3)
+    if env_cost is not None:  # issue 20: the Gymnasium environment's step against the plain loop's
+        sim = env_cost.pop("simulate")
+        lines.append(f"- `ppgeneric/FaultyArm-v0` on the paper scenario (RL-PPFTC base, zero residual): `simulate` {sim:.1f} us per control step; "
+                     + "; ".join(f"{k}: {v:.1f} us per control step ({v / sim:.2f}x)" for k, v in env_cost.items()) + ".")
     panda = sorted((REPO / "scenarios").glob("panda_nofault*.toml")) or sorted((REPO / "scenarios").glob("panda*.toml"))
     panda = [p for p in panda if "campaign" not in p.name]
     if panda:
