@@ -272,3 +272,36 @@ def test_bad_input_is_named():
     env.reset(seed=0)
     with pytest.raises(ValueError, match="finite"):
         env.step(np.array([np.nan, 0.0]))
+
+
+def _block(env, obs, name):
+    i = 0
+    for key, m in env.observation_layout():
+        if key == name:
+            return obs[i:i + m]
+        i += m
+    raise KeyError(name)
+
+
+@pytest.mark.parametrize("joints", ["all", "actuated"])
+def test_reward_is_the_documented_formula(joints):
+    # joint 2 stuck from t = 0: "actuated" scores joint 1 alone; horizon past T_d = 2 s so that the envelope is finite
+    faults = {"modes": ["stuck"], "joints": ["joint2"], "starts": [0.0]}
+    env = FaultyArmEnv(PAPER, horizon=2.5, faults=faults, action_every=50, reward_joints=joints)
+    w = env.reward_weights
+    env.reset(seed=3)
+    rng = np.random.default_rng(3)
+    seen = 0
+    while True:
+        a = rng.uniform(-1, 1, 2)
+        obs, r, term, trunc, info = env.step(a)
+        eor = _block(env, obs, "error_over_envelope")
+        live = np.array([True, joints == "all"])
+        x = eor[live] / w.error_fraction
+        expected = -w.error * np.mean(np.minimum(x * x, 1.0)) - w.effort * np.mean(a * a) - w.outside * np.mean(np.abs(eor[live]) >= 1.0)
+        assert r == pytest.approx(expected, rel=1e-12, abs=1e-15)
+        seen += np.any(np.abs(eor) > 0)
+        if term or trunc:
+            break
+    assert seen > 10  # the envelope became finite and the error terms were exercised
+    assert np.allclose(_block(env, obs, "error_over_envelope"), _block(env, obs, "error") / np.tan(0.78))  # rho = tan(aleph_inf) after T_d
