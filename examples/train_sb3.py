@@ -101,7 +101,7 @@ def main(argv=None) -> int:
     df = envs.evaluate(policy, kw, seeds=[10_000 + k for k in range(n_seeds)], label="PPO residual on RL-PPFTC", progress=True)
     eval_s = time.perf_counter() - t1
     df.to_csv(out / "heldout.csv", index=False)
-    table = envs.summary_table(df, by=None) + "\n\n" + envs.summary_table(df)
+    table = envs.summary_table(df, by=None) + "\n\n" + envs.summary_table(df) + "\n\n" + envs.case_table(df)
     (out / "heldout.md").write_text(table + "\n")
     (out / "budget.json").write_text(json.dumps({"train_s": train_s, "policy_steps": steps, "eval_s": eval_s, "heldout_cases": len(df) // 4,
                                                  "n_envs": args.n_envs, "cpu_count": os.cpu_count(), "env": {k: v for k, v in kw.items()}},

@@ -253,6 +253,7 @@ def test_evaluate_table():
         assert np.array_equal(pol[col], pdg[col]) and np.all(np.isfinite(pol[col]))
     assert not np.array_equal(pol["steady_RMSE_actuated"], df[df["method"] == "rl_ppftc"]["steady_RMSE_actuated"])
     assert "| policy |" in envs.summary_table(df)
+    assert len(envs.case_table(df).splitlines()) == 2 + 2  # header + one row per case
 
 
 def test_bad_input_is_named():

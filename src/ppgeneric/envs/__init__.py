@@ -18,10 +18,10 @@ from __future__ import annotations
 
 import gymnasium as gym
 
-from .evaluate import evaluate, summary_table
+from .evaluate import case_table, evaluate, summary_table
 from .faulty_arm import ENV_ID, PAPER_FAULTS, PAPER_RANDOM, Case, FaultyArmEnv, RandomDraws, RewardWeights
 
 if ENV_ID not in gym.registry:
     gym.register(id=ENV_ID, entry_point="ppgeneric.envs.faulty_arm:FaultyArmEnv")
 
-__all__ = ["ENV_ID", "PAPER_FAULTS", "PAPER_RANDOM", "Case", "FaultyArmEnv", "RandomDraws", "RewardWeights", "evaluate", "summary_table"]
+__all__ = ["ENV_ID", "PAPER_FAULTS", "PAPER_RANDOM", "Case", "FaultyArmEnv", "RandomDraws", "RewardWeights", "case_table", "evaluate", "summary_table"]
