@@ -47,6 +47,8 @@ def main(argv=None) -> int:
     ap.add_argument("--n-envs", type=int, default=4)
     ap.add_argument("--train-seed", type=int, default=0)
     ap.add_argument("--out", default="results/rl")
+    ap.add_argument("--eval-only", action="store_true", help="no training: evaluate the model saved in --out")
+    ap.add_argument("--first-seed", type=int, default=0, help="held-out seeds are 10_000 + first_seed + k")
     args = ap.parse_args(argv)
     minutes = args.minutes if args.minutes is not None else (8.0 if args.quick else 60.0)
     n_seeds = args.seeds if args.seeds is not None else (1 if args.quick else 5)
@@ -69,6 +71,11 @@ def main(argv=None) -> int:
             return Monitor(envs.FaultyArmEnv(**kw), str(out / f"monitor_{i}"))
         return _f
 
+    if args.eval_only:
+        venv = VecNormalize.load(str(out / "vecnormalize.pkl"), DummyVecEnv([lambda: envs.FaultyArmEnv(**kw)]))
+        model = PPO.load(out / "model.zip", device="cpu")
+        train_s, steps = None, int(model.num_timesteps)
+        return _evaluate(model, venv, kw, out, args, n_seeds, train_s, steps)
     venv = VecNormalize(DummyVecEnv([make(i) for i in range(args.n_envs)]), norm_obs=True, norm_reward=True, gamma=0.99)
     venv.seed(args.train_seed)
     model = PPO("MlpPolicy", venv, n_steps=512, batch_size=256, n_epochs=5, learning_rate=3e-4, gamma=0.99, gae_lambda=0.95,
@@ -91,6 +98,11 @@ def main(argv=None) -> int:
     print(f"trained {steps} policy steps ({steps * ENV_KW['action_every']} control samples) in {train_s:.0f} s", flush=True)
     curve = _learning_curve(out, args.n_envs)
     _plot(curve, out / "learning_curve.png")
+    return _evaluate(model, venv, kw, out, args, n_seeds, train_s, steps)
+
+
+def _evaluate(model, venv, kw, out: Path, args, n_seeds: int, train_s, steps: int) -> int:
+    import ppgeneric.envs as envs
 
     venv.training = False
 
@@ -98,13 +110,16 @@ def main(argv=None) -> int:
         return model.predict(venv.normalize_obs(obs), deterministic=True)[0]
 
     t1 = time.perf_counter()
-    df = envs.evaluate(policy, kw, seeds=[10_000 + k for k in range(n_seeds)], label="PPO residual on RL-PPFTC", progress=True)
+    seeds = [10_000 + args.first_seed + k for k in range(n_seeds)]
+    df = envs.evaluate(policy, kw, seeds=seeds, label="PPO residual on RL-PPFTC", progress=True)
     eval_s = time.perf_counter() - t1
-    df.to_csv(out / "heldout.csv", index=False)
+    tag = "" if not args.eval_only else f"_seeds{seeds[0]}-{seeds[-1]}"
+    df.to_csv(out / f"heldout{tag}.csv", index=False)
     table = envs.summary_table(df, by=None) + "\n\n" + envs.summary_table(df) + "\n\n" + envs.case_table(df)
-    (out / "heldout.md").write_text(table + "\n")
-    (out / "budget.json").write_text(json.dumps({"train_s": train_s, "policy_steps": steps, "eval_s": eval_s, "heldout_cases": len(df) // 4,
-                                                 "n_envs": args.n_envs, "cpu_count": os.cpu_count(), "env": {k: v for k, v in kw.items()}},
+    (out / f"heldout{tag}.md").write_text(table + "\n")
+    (out / f"budget{tag}.json").write_text(json.dumps({"train_s": train_s, "policy_steps": steps, "eval_s": eval_s, "heldout_cases": len(df) // 4,
+                                                 "n_envs": args.n_envs, "cpu_count": os.cpu_count(), "seeds": seeds,
+                                                 "load_average": os.getloadavg(), "env": {k: v for k, v in kw.items()}},
                                                 indent=2, default=str))
     print(table)
     print(f"evaluation: {len(df)} episodes in {eval_s:.0f} s; results in {out}")
