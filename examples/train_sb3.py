@@ -27,6 +27,8 @@ import os
 import time
 from pathlib import Path
 
+import numpy as np
+
 ENV_KW = {
     "scenario": "paper_2dof_nofault",
     "horizon": 8.0,
@@ -49,6 +51,9 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default="results/rl")
     ap.add_argument("--eval-only", action="store_true", help="no training: evaluate the model saved in --out")
     ap.add_argument("--first-seed", type=int, default=0, help="held-out seeds are 10_000 + first_seed + k")
+    ap.add_argument("--analyse", action="store_true",
+                    help="no training: replay the training episodes' cases with RL-PPFTC alone (the learning curve relative to it) "
+                         "and measure the policy's residual torque on the first held-out seed's cases")
     args = ap.parse_args(argv)
     minutes = args.minutes if args.minutes is not None else (8.0 if args.quick else 60.0)
     n_seeds = args.seeds if args.seeds is not None else (1 if args.quick else 5)
@@ -71,6 +76,8 @@ def main(argv=None) -> int:
             return Monitor(envs.FaultyArmEnv(**kw), str(out / f"monitor_{i}"))
         return _f
 
+    if args.analyse:
+        return _analyse(out, kw, args)
     if args.eval_only:
         venv = VecNormalize.load(str(out / "vecnormalize.pkl"), DummyVecEnv([lambda: envs.FaultyArmEnv(**kw)]))
         model = PPO.load(out / "model.zip", device="cpu")
@@ -126,6 +133,64 @@ def _evaluate(model, venv, kw, out: Path, args, n_seeds: int, train_s, steps: in
     return 0
 
 
+def _analyse(out: Path, kw: dict, args) -> int:
+    """The learning curve against RL-PPFTC on the same cases, and the size of the learned residual."""
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+
+    import ppgeneric.envs as envs
+    from ppgeneric.envs.evaluate import run_episode
+
+    t0 = time.perf_counter()
+    curve = _learning_curve(out, args.n_envs)
+    # the training episodes' cases: env i was reset with seed train_seed + i, then without a seed (its own stream)
+    base_ret = {}
+    for i in range(args.n_envs):
+        n_i = int((curve["env"] == i).sum())
+        draw = envs.FaultyArmEnv(**kw)
+        replay = envs.FaultyArmEnv(**kw)
+        draw.reset(seed=args.train_seed + i)
+        for j in range(n_i):
+            if j:
+                draw.reset()
+            ret, _, _ = run_episode(replay, None, None, {"case": draw._case})
+            base_ret[(i, j)] = (ret, draw._case.axes["fault_mode"])
+        draw.close()
+        replay.close()
+    curve["episode"] = curve.groupby("env").cumcount()
+    curve["base_return"] = [base_ret[(i, j)][0] for i, j in zip(curve["env"], curve["episode"])]
+    curve["fault_mode"] = [base_ret[(i, j)][1] for i, j in zip(curve["env"], curve["episode"])]
+    curve["gain"] = curve["r"] - curve["base_return"]
+    curve.to_csv(out / "monitor_vs_base.csv", index=False)
+    _plot(curve, out / "learning_curve.png")
+    # the residual the deterministic policy applies, held-out cases of the first seed
+    venv = VecNormalize.load(str(out / "vecnormalize.pkl"), DummyVecEnv([lambda: envs.FaultyArmEnv(**kw)]))
+    venv.training = False
+    model = PPO.load(out / "model.zip", device="cpu")
+    env = envs.FaultyArmEnv(**kw)
+    rows = []
+    for c in range(env.fault_cases):
+        obs, _ = env.reset(seed=10_000 * 1000 + c, options={"fault_case": c})
+        deltas = []
+        while True:
+            a = model.predict(venv.normalize_obs(obs), deterministic=True)[0]
+            obs, r, term, trunc, info = env.step(a)
+            deltas.append(env._hook.delta.copy())
+            if term or trunc:
+                break
+        d = np.array(deltas)
+        rows.append({"case": c, **env._case.axes, "rms_residual_Nm": np.sqrt(np.mean(d**2, axis=0)).tolist(),
+                     "max_residual_Nm": np.abs(d).max(axis=0).tolist()})
+    (out / "residual_size.json").write_text(json.dumps(rows, indent=2))
+    summary = {"episodes": len(curve), "mean_gain_first_half": float(curve["gain"][: len(curve) // 2].mean()),
+               "mean_gain_second_half": float(curve["gain"][len(curve) // 2:].mean()),
+               "rms_residual_Nm_median": float(np.median([np.mean(r["rms_residual_Nm"]) for r in rows])),
+               "max_residual_Nm": float(max(max(r["max_residual_Nm"]) for r in rows)), "wall_s": time.perf_counter() - t0}
+    (out / "analysis.json").write_text(json.dumps(summary, indent=2))
+    print(json.dumps(summary, indent=2))
+    return 0
+
+
 def _learning_curve(out: Path, n_envs: int):
     import pandas as pd
 
@@ -152,15 +217,27 @@ def _plot(d, path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(7, 3.5))
-    ax.plot(d["policy_steps"], d["r"], ".", ms=3, alpha=0.4, label="episode return")
-    w = max(1, len(d) // 20)
+    rel = "gain" in d
+    fig, axes = plt.subplots(2 if rel else 1, 1, figsize=(7, 6 if rel else 3.5), sharex=True, squeeze=False)
+    ax = axes[0, 0]
+    ax.plot(d["policy_steps"], d["r"], ".", ms=4, alpha=0.5, label="episode return (policy)")
+    if rel:
+        ax.plot(d["policy_steps"], d["base_return"], "x", ms=4, alpha=0.5, label="RL-PPFTC alone, same case")
+    w = max(1, len(d) // 10)
     ax.plot(d["policy_steps"], d["r"].rolling(w, min_periods=1).mean(), lw=2, label=f"rolling mean ({w} episodes)")
-    ax.set_xlabel("policy steps (100 Hz)")
     ax.set_ylabel("return (8 s episode)")
     ax.set_title("PPO residual on RL-PPFTC, paper arm, paper fault distribution")
     ax.grid(alpha=0.3)
-    ax.legend()
+    ax.legend(fontsize=8)
+    if rel:
+        ax = axes[1, 0]
+        ax.axhline(0.0, color="k", lw=0.8)
+        ax.plot(d["policy_steps"], d["gain"], ".", ms=4, alpha=0.6, label="return - RL-PPFTC's return on the same case")
+        ax.plot(d["policy_steps"], d["gain"].rolling(w, min_periods=1).mean(), lw=2, label=f"rolling mean ({w} episodes)")
+        ax.set_ylabel("gain over RL-PPFTC")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    axes[-1, 0].set_xlabel("policy steps (100 Hz)")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
