@@ -148,15 +148,20 @@ def summary_table(df, by: str = "fault_class") -> str:
     return "\n".join(lines)
 
 
-def case_table(df, value: str = "steady_RMSE_actuated") -> str:
-    """A markdown table with one row per case and one column per method (``value`` of each; best in bold)."""
+def case_table(df, value: str = "steady_RMSE_actuated", higher_is_better: bool | None = None) -> str:
+    """A markdown table with one row per case and one column per method (``value`` of each; best in bold).
+
+    ``higher_is_better``: default true for ``return`` only (errors and ratios: lower is better).
+    """
+    if higher_is_better is None:
+        higher_is_better = value == "return"
     key = ["seed", "fault_mode", "fault_joint", "fault_start"]
     methods = list(dict.fromkeys(df["method"]))
     lines = ["| seed | fault | joint | start [s] | " + " | ".join(methods) + " |", "|---|---|---|---|" + "---|" * len(methods)]
     for k, g in df.groupby(key, dropna=False, sort=False):
         vals = {m: float(g.loc[g["method"] == m, value].iloc[0]) for m in methods}
         finite = [v for v in vals.values() if math.isfinite(v)]
-        best = min(finite) if finite else None
+        best = (max(finite) if higher_is_better else min(finite)) if finite else None
         cells = [f"**{_fmt(v)}**" if best is not None and v == best else _fmt(v) for v in vals.values()]
         seed, mode, joint, start = k
         lines.append(f"| {seed} | {mode} | {joint if isinstance(joint, str) else '-'} | "
