@@ -306,3 +306,37 @@ def test_reward_is_the_documented_formula(joints):
             break
     assert seen > 10  # the envelope became finite and the error terms were exercised
     assert np.allclose(_block(env, obs, "error_over_envelope"), _block(env, obs, "error") / np.tan(0.78))  # rho = tan(aleph_inf) after T_d
+
+
+def test_robot_option_derives_a_scenario(tmp_path):
+    from conftest import TWO_LINK_URDF
+
+    env = FaultyArmEnv(robot=str(TWO_LINK_URDF), horizon=0.3, faults={"modes": ["loe"], "joints": "first_middle_last", "starts": [0.1]},
+                       action_every=10)
+    assert env.robot.nv == 2 and env.base_name == "rl_ppftc_fdi"  # run --robot's recommended controller
+    obs, info = env.reset(seed=0)
+    while True:
+        obs, r, term, trunc, info = env.step(env.action_space.sample())
+        if term or trunc:
+            break
+    assert trunc and info["metrics"]["simulated_time"] == pytest.approx(0.3)
+
+
+def test_continuous_joints_observe_cos_sin():
+    # Kinova: continuous joints (nq = 9, nv = 6): q is observed as Pinocchio's (cos, sin) pairs, the error in the tangent space
+    env = FaultyArmEnv(SCENARIOS / "kinova_nofault.toml", horizon=0.05, action_every=10, random={"perturbation_seed": False})
+    assert (env.robot.nq, env.robot.nv) == (9, 6)
+    obs, _ = env.reset(seed=0)
+    q = obs[:9]
+    pairs = [i for i in range(env.robot.model.njoints - 1) if env.robot.model.joints[i + 1].nq == 2]
+    assert len(pairs) == 3
+    for j in pairs:
+        iq = env.robot.model.joints[j + 1].idx_q
+        assert q[iq] ** 2 + q[iq + 1] ** 2 == pytest.approx(1.0, abs=1e-9)
+    while True:
+        obs, r, term, trunc, info = env.step(np.zeros(6))
+        if term or trunc:
+            break
+    setup = build(with_horizon(load_scenario(SCENARIOS / "kinova_nofault.toml"), 0.05))
+    res = run_setup(setup)
+    assert np.allclose(env.result.error, res.error, rtol=0, atol=1e-12) and np.allclose(env.result.q, res.q, rtol=0, atol=1e-12)
