@@ -409,7 +409,7 @@ class FaultyArmEnv(gym.Env):
         u = float(rng.uniform())
         size = None
         if r.perturbation_size is not None:
-            lo, hi = (r.perturbation_size, r.perturbation_size) if isinstance(r.perturbation_size, float) else r.perturbation_size
+            lo, hi = (r.perturbation_size, r.perturbation_size) if isinstance(r.perturbation_size, (int, float)) else r.perturbation_size
             size = lo + (hi - lo) * u
         draw = {"perturbation_seed": pseed if r.perturbation_seed else None, "perturbation_size": size,
                 "disturbance_seed": dseed if r.disturbance_seed else None, "intermittent_seed": iseed if d.get("intermittent_faults") else None}
