@@ -21,7 +21,10 @@ limits, with the conventions ppgeneric uses everywhere:
 
 from __future__ import annotations
 
+import importlib.util
 import os
+import sys
+import types
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -29,8 +32,66 @@ from typing import Sequence
 
 import numpy as np
 import pinocchio as pin
-import yourdfpy
 from lxml import etree
+
+
+def _import_yourdfpy() -> types.ModuleType:
+    """yourdfpy, without importing trimesh's package (and scipy) until something uses a mesh.
+
+    yourdfpy imports ``trimesh`` at module level (seconds of imports) but its URDF
+    parser and writer, all a run uses, need only ``trimesh.transformations``
+    (numpy only). So, unless trimesh is already imported: that one submodule is
+    loaded under a stand-in package object, yourdfpy is imported (its signatures'
+    annotations ``trimesh.Trimesh`` and ``trimesh.Scene`` get placeholders), the
+    stand-in is taken out of ``sys.modules`` again, and yourdfpy's ``trimesh`` becomes
+    a proxy that imports the real trimesh on first use (scenes, meshes). Any other
+    ``import trimesh`` is an ordinary import of the real package.
+    """
+    if "yourdfpy" in sys.modules or "trimesh" in sys.modules:
+        import yourdfpy
+
+        return yourdfpy
+    spec = importlib.util.find_spec("trimesh")
+    if spec is None or not spec.submodule_search_locations:
+        import yourdfpy  # let it fail as it would
+
+        return yourdfpy
+    before = set(sys.modules)
+    stand_in = types.ModuleType("trimesh")
+    stand_in.__path__ = list(spec.submodule_search_locations)
+    stand_in.__spec__, stand_in.__file__ = spec, spec.origin
+
+    def placeholder(name: str):  # only yourdfpy's annotations read attributes at import time
+        if name.startswith("__"):
+            raise AttributeError(name)
+        return type(name, (), {"__module__": "trimesh (imported on first use)"})
+
+    stand_in.__getattr__ = placeholder
+    sys.modules["trimesh"] = stand_in
+    try:
+        import trimesh.transformations  # noqa: F401 - numpy only
+
+        import yourdfpy
+    finally:
+        for name in set(sys.modules) - before:  # the stand-in and its submodules: a later import gets the real package
+            if name == "trimesh" or name.startswith("trimesh."):
+                del sys.modules[name]
+    yourdfpy.urdf.trimesh = _RealTrimesh("trimesh")
+    return yourdfpy
+
+
+class _RealTrimesh(types.ModuleType):
+    """Stands for the ``trimesh`` package in yourdfpy: imports it on first attribute access."""
+
+    def __getattr__(self, name: str):
+        if name.startswith("__"):
+            raise AttributeError(name)
+        import trimesh
+
+        return getattr(trimesh, name)
+
+
+yourdfpy = _import_yourdfpy()
 
 from .errors import FloatingBaseError, JointNotFound, URDFError
 

@@ -15,7 +15,11 @@ module runs them and records what happened.
 - :func:`run_cases` submits cases to any :class:`concurrent.futures.Executor`:
   a local :class:`~concurrent.futures.ProcessPoolExecutor`, Dask's
   ``Client.get_executor()`` (see :func:`open_pool`), or none (in this process).
-  A worker that dies gives a ``lost`` record; the others go on.
+  A case whose worker dies (a SIGKILL, the OOM killer) is run again, up to
+  :data:`RERUNS` times (a broken local process pool is replaced; Dask
+  reschedules by itself and the record counts its attempts); only then is it a
+  ``lost`` record. Every case gets exactly one record, and a rerun one says so
+  (``reruns`` in its record). The others go on.
 - :class:`RecordStore` keeps one JSON record per case, written atomically:
   resuming is skipping the ids already recorded as finished.
 
@@ -32,11 +36,13 @@ import json
 import math
 import os
 import re
+import shutil
 import socket
 import stat
 import tempfile
 import time
 import traceback
+import uuid
 from concurrent.futures import Executor, as_completed
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -241,10 +247,16 @@ class CaseRecord:
         )
 
     @classmethod
-    def lost(cls, case: Case, exc: BaseException) -> "CaseRecord":
-        """The record of a case whose worker died or whose task was lost (retried on resume)."""
-        return cls(id=case.id, status="lost", labels=case.labels, error=f"worker lost: {type(exc).__name__}: {exc}",
-                   traceback="".join(traceback.format_exception(exc)))
+    def lost(cls, case: Case, exc: BaseException, attempts: int = 1) -> "CaseRecord":
+        """The record of a case whose worker died ``attempts`` times or whose task was lost (retried on resume)."""
+        times = f" ({attempts} attempts)" if attempts > 1 else ""
+        return cls(id=case.id, status="lost", labels=case.labels, error=f"worker lost{times}: {type(exc).__name__}: {exc}",
+                   traceback="".join(traceback.format_exception(exc)), extra={"reruns": attempts - 1} if attempts > 1 else {})
+
+    @property
+    def reruns(self) -> int:
+        """How many times the case was started again because its worker died (0: it ran once)."""
+        return int(self.extra.get("reruns", 0) or 0)
 
 
 class RecordStore:
@@ -476,6 +488,24 @@ class Pool:
     where: str
     share: Callable[[Any], Any] = field(default=lambda x: x)  # what the executor's tasks get for ``shared`` (Dask: a scattered copy)
     startup_s: float = 0.0
+    #: a fresh executor in place of one that broke (a local process pool whose worker died), or ``None``
+    renew: Callable[[], Executor] | None = None
+    #: how many times the executor itself restarted the finished task of this key after its worker died (Dask), or ``None``;
+    #: the pool then names its tasks: ``submit(..., key=...)``
+    restarts: Callable[[str], int] | None = None
+
+    def replace_broken(self) -> bool:
+        """Replace a broken executor by a fresh one (``True``), if this pool knows how."""
+        if self.renew is None:
+            return False
+        if self.executor is not None:
+            self.executor.shutdown(wait=False, cancel_futures=True)
+        self.executor = self.renew()
+        return True
+
+
+#: how many times one case is run again in a campaign after its worker died, before it is recorded as ``lost``
+RERUNS = 2
 
 
 def machine_workers() -> int:
@@ -523,8 +553,12 @@ def open_pool(kind: str = "process", workers: int | None = None, scheduler: str 
         if n == 1:
             yield Pool(None, 1, "this process")
             return
-        with ProcessPoolExecutor(max_workers=n) as ex:
-            yield Pool(ex, n, f"{n} local processes", startup_s=time.perf_counter() - t0)
+        pool = Pool(ProcessPoolExecutor(max_workers=n), n, f"{n} local processes", startup_s=time.perf_counter() - t0,
+                    renew=lambda: ProcessPoolExecutor(max_workers=n))
+        try:
+            yield pool
+        finally:
+            pool.executor.shutdown(wait=True, cancel_futures=True)
         return
     if kind != "dask":
         raise ValueError(f"unknown pool kind {kind!r}; valid: process, dask")
@@ -546,7 +580,8 @@ def open_pool(kind: str = "process", workers: int | None = None, scheduler: str 
         if "dashboard" in info.get("services", {}):
             where += f"; dashboard {client.dashboard_link}"
         executor = client.get_executor(pure=False)
-        pool = Pool(executor, n, where, share=lambda x: client.scatter([x], broadcast=True)[0], startup_s=time.perf_counter() - t0)
+        pool = Pool(executor, n, where, share=lambda x: client.scatter([x], broadcast=True)[0], startup_s=time.perf_counter() - t0,
+                    restarts=lambda key: _dask_restarts(client, key))
         try:
             yield pool
         finally:
@@ -555,6 +590,104 @@ def open_pool(kind: str = "process", workers: int | None = None, scheduler: str 
         client.close()
         if cluster is not None:
             cluster.close()
+
+
+def _suspicious(dask_scheduler=None, key=None) -> int:
+    """On the scheduler: how many workers died while running task ``key`` (Dask's ``suspicious`` count)."""
+    ts = dask_scheduler.tasks.get(key)
+    return int(getattr(ts, "suspicious", 0) or 0) if ts is not None else 0
+
+
+def _dask_restarts(client, key: str) -> int:
+    """How many times Dask restarted the task ``key`` because its worker died (0 if the scheduler cannot say)."""
+    try:
+        return int(client.run_on_scheduler(_suspicious, key=key))
+    except Exception:  # noqa: BLE001 - a count for the record, not worth failing a case over
+        return 0
+
+
+def _execute_watched(case: Case, job: Job, shared: dict | None, watch: str) -> CaseRecord:
+    """:func:`execute_case` in a local worker, with a marker file ``watch/<id>`` while it runs (says which case a dead worker held)."""
+    marker = Path(watch) / case.id
+    marker.touch()
+    try:
+        return execute_case(case, job, shared)
+    finally:
+        marker.unlink(missing_ok=True)
+
+
+def _run_on_executor(cases: list[Case], job: Job, pool: Pool, data: Any, done: Callable[[Case, CaseRecord], None]) -> None:
+    """:func:`run_cases` on an executor: every case to ``done`` exactly once, cases whose worker died run again.
+
+    A local process pool breaks as a whole when one worker dies (the others are
+    stopped with it): the cases that were running then (marker files in a private
+    folder, :func:`_execute_watched`) are the suspects. A sole suspect's death
+    counts against it; several suspects are run again one at a time, where a
+    death is unambiguous. Cases merely queued on the broken pool are submitted
+    again without counting. A case whose worker died more than :data:`RERUNS`
+    times is recorded as ``lost``.
+    """
+    from concurrent.futures.process import BrokenProcessPool
+
+    deaths: dict[str, int] = {}  # worker deaths that were certainly this case's
+    killed: dict[str, int] = {}  # attempts of this case that a worker death ended
+    queue, isolated = list(cases), []  # run in parallel / suspects, run one at a time
+    watch = tempfile.mkdtemp(prefix="running-", dir=private_dir()) if pool.renew is not None else None
+    futures: dict = {}
+    blind = 0  # broken pools in a row with no case running (a worker that dies before any case starts)
+    try:
+        while queue or isolated:
+            batch = [isolated.pop(0)] if isolated else queue
+            if batch is queue:
+                queue = []
+            keys = {}
+            futures = {}
+            for c in batch:
+                if watch is not None:
+                    fut = pool.executor.submit(_execute_watched, c, job, data, watch)
+                elif pool.restarts is not None:  # a named task, whose restarts the scheduler counts
+                    keys[c.id] = f"ppgeneric-case-{c.id}-{uuid.uuid4().hex[:8]}"
+                    fut = pool.executor.submit(execute_case, c, job, data, key=keys[c.id])
+                else:
+                    fut = pool.executor.submit(execute_case, c, job, data)
+                futures[fut] = c
+            suspects: set[str] | None = None  # the cases that were running when the pool broke
+            for fut in as_completed(list(futures)):
+                case = futures.pop(fut)
+                try:
+                    rec = fut.result()
+                except Exception as e:  # noqa: BLE001 - the worker died or the task was lost
+                    died = isinstance(e, BrokenProcessPool)
+                    if died and watch is not None:
+                        if suspects is None:
+                            suspects = {p.name for p in Path(watch).iterdir()}
+                        if case.id not in suspects and blind <= RERUNS:
+                            queue.append(case)  # only queued on the broken pool: submitted again, not a rerun
+                            continue
+                    killed[case.id] = killed.get(case.id, 0) + 1
+                    if not died or suspects is None or len(suspects) <= 1:
+                        deaths[case.id] = deaths.get(case.id, 0) + 1
+                    if deaths.get(case.id, 0) <= RERUNS and (not died or pool.renew is not None):
+                        (isolated if died and len(suspects or ()) > 1 else queue).append(case)
+                        continue
+                    rec = CaseRecord.lost(case, e, attempts=killed[case.id])
+                else:
+                    n = killed.get(case.id, 0) + (pool.restarts(keys[case.id]) if case.id in keys else 0)
+                    if n:
+                        rec.extra = {**rec.extra, "reruns": n}
+                done(case, rec)
+            if suspects is not None:
+                blind = 0 if suspects else blind + 1
+                for p in Path(watch).iterdir():
+                    p.unlink(missing_ok=True)  # a dead worker's marker stays behind
+                pool.replace_broken()
+    except BaseException:
+        for f in futures:
+            f.cancel()
+        raise
+    finally:
+        if watch is not None:
+            shutil.rmtree(watch, ignore_errors=True)
 
 
 def run_cases(
@@ -568,9 +701,13 @@ def run_cases(
 ) -> None:
     """Run ``cases`` on ``pool`` and hand each record to ``on_record`` as it arrives.
 
-    A task whose worker died gives a ``lost`` record. ``KeyboardInterrupt``
-    cancels what has not run and propagates. ``progress``: the label of a
-    progress bar (``None``: no bar).
+    A case whose worker died is run again (at most :data:`RERUNS` times; a
+    broken local process pool is replaced by a fresh one, and the cases that
+    were queued on it are submitted again, not counted as reruns of theirs
+    unless they were running); after that it gives a ``lost`` record. Every
+    case reaches ``on_record`` exactly once; a rerun's record has ``reruns``.
+    ``KeyboardInterrupt`` cancels what has not run and propagates.
+    ``progress``: the label of a progress bar (``None``: no bar).
     """
     bar = None
     if progress is not None:
@@ -594,19 +731,7 @@ def run_cases(
                 done(c, execute_case(c, job, shared))
             return
         data = pool.share(shared) if shared else None
-        futures = {pool.executor.submit(execute_case, c, job, data): c for c in cases}
-        try:
-            for fut in as_completed(list(futures)):
-                case = futures.pop(fut)
-                try:
-                    rec = fut.result()
-                except Exception as e:  # noqa: BLE001 - the worker died or the task was lost: retried on resume
-                    rec = CaseRecord.lost(case, e)
-                done(case, rec)
-        except BaseException:
-            for f in futures:
-                f.cancel()
-            raise
+        _run_on_executor(cases, job, pool, data, done)
     finally:
         if bar is not None:
             bar.close()

@@ -16,7 +16,7 @@ import os
 import subprocess
 import time
 import uuid
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -192,7 +192,7 @@ def _write_sweep_json(out: Path, exp: Expansion, sweep_file: str | None) -> None
 def _commit_case(out: Path, case: Case, rec: CaseRecord, extra: dict) -> None:
     """Write ``cases/<id>.toml`` then ``cases/<id>.json`` (the JSON marks the case as done)."""
     cdir = case_dir(out)
-    rec.extra = {**extra, "scenario": case.scenario, "base_dir": case.base_dir, "urdf_sha256": case.urdf_sha256}
+    rec.extra = {**rec.extra, **extra, "scenario": case.scenario, "base_dir": case.base_dir, "urdf_sha256": case.urdf_sha256}
     try:
         write_case_toml(cdir / f"{case.id}.toml", case.scenario, case.base_dir,
                         f"ppgeneric sweep case {case.id} ({extra.get('sweep')}): {json.dumps(to_jsonable(case.axes))}\nrerun alone: ppgeneric run {cdir / case.id}.toml")
@@ -220,6 +220,8 @@ class SweepRun:
     startup_s: float = 0.0
     workers: int = 0
     table: Any = None
+    #: ``{case id: times it was started again}`` for the cases whose worker died under them (then rerun)
+    reruns: dict[str, int] = field(default_factory=dict)
 
     @property
     def total(self) -> int:
@@ -279,6 +281,8 @@ def execute_sweep(
     def commit(case: Case, rec: CaseRecord) -> None:
         _commit_case(out, case, rec, extra)
         run.ran[case.id] = rec.status
+        if rec.reruns:
+            run.reruns[case.id] = rec.reruns
         run.elapsed_s = time.perf_counter() - t0  # up to the last result: cluster shutdown not counted
 
     if todo:

@@ -20,6 +20,7 @@ import traceback
 from pathlib import Path
 
 from ..errors import PPGenericError
+from ..storage import DISK_FULL
 from ..scenario.locate import PAPER_SCENARIO, _repo_scenarios, find_scenario  # noqa: F401
 
 #: Modules that each add one subcommand through ``add_subparser(subparsers)``
@@ -51,13 +52,36 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("ppgeneric: interrupted", file=sys.stderr)
         return 130
+    except OSError as e:
+        if e.errno in DISK_FULL:  # expected, not a bug: say what was not written and what is kept, exit 2
+            print(disk_full_message(e, args), file=sys.stderr)
+            return 2
+        return internal_error(e, args)
     except Exception as e:  # a bug, not bad input: a short message, the traceback in a file
-        if os.environ.get("PPGENERIC_TRACEBACK"):
-            raise
-        where = write_traceback(e, getattr(args, "out", None))
-        print(f"ppgeneric: internal error: {type(e).__name__}: {one_line(str(e))[:300]} "
-              f"(a bug, please report it); full traceback: {where}", file=sys.stderr)
-        return 1
+        return internal_error(e, args)
+
+
+def internal_error(e: Exception, args: argparse.Namespace) -> int:
+    """A bug, not bad input: a short message, the traceback in a file; exit 1."""
+    if os.environ.get("PPGENERIC_TRACEBACK"):
+        raise e
+    where = write_traceback(e, getattr(args, "out", None))
+    print(f"ppgeneric: internal error: {type(e).__name__}: {one_line(str(e))[:300]} "
+          f"(a bug, please report it); full traceback: {where}", file=sys.stderr)
+    return 1
+
+
+def disk_full_message(e: OSError, args: argparse.Namespace) -> str:
+    """What a full disk stopped: the file not written, what the command kept (its module's ``kept_after_disk_full``), how to go on."""
+    what = e.filename or "(a file whose name the system did not give)"
+    module = sys.modules.get(f"ppgeneric.cli.{getattr(args, 'command', '')}")
+    kept_of = getattr(module, "kept_after_disk_full", None)
+    try:
+        kept = kept_of(args) if kept_of else "what was written before it is kept"
+    except Exception as k:  # noqa: BLE001 - the message matters more than the count
+        kept = f"what was written before it is kept (not counted: {type(k).__name__}: {k})"
+    return (f"ppgeneric: error: the disk is full ({e.strerror or 'no space left on device'}): could not write {what}; {kept}. "
+            "Free some space (or give --out on another disk) and run the same command again")
 
 
 def one_line(message: str) -> str:

@@ -86,6 +86,20 @@ def cmd_run(args: argparse.Namespace) -> int:
     return 0 if r.result.completed else 3
 
 
+def kept_after_disk_full(args: argparse.Namespace) -> str:
+    """What a run that hit a full disk kept (for :func:`ppgeneric.cli.main.disk_full_message`)."""
+    if args.out:
+        out = Path(args.out)
+    elif getattr(args, "robot", None):
+        out = Path("results") / "<the derived scenario's name>"
+    else:
+        out = Path("results") / find_scenario(args.scenario).stem
+    complete = (out / "metrics.json").is_file()
+    state = "complete" if complete else "incomplete (no metrics.json)"
+    return (f"0 of 1 run kept: the results folder {out} is {state}; a run does not resume, "
+            "running the same command again simulates it again and rewrites the folder")
+
+
 def _seconds(text: str) -> float:
     """A finite time > 0 [s] (an argparse type)."""
     try:

@@ -14,6 +14,13 @@ def _find_study(name: str) -> Path:
     return find_scenario(name)
 
 
+def kept_after_disk_full(args) -> str:
+    """What a study that hit a full disk kept (for :func:`ppgeneric.cli.main.disk_full_message`)."""
+    out = Path(args.out) if args.out else Path("results") / load_study(_find_study(args.studyfile)).name
+    return (f"0 runs kept: a study holds its runs in memory until its report is written, so {out} is incomplete; "
+            "a study does not resume yet: running the same command again runs it again")
+
+
 def cmd_study(args) -> int:
     path = _find_study(args.studyfile)
     study = load_study(path)

@@ -22,10 +22,29 @@ def _print_outcome(run: SweepRun) -> None:
         rate = (f" ({60 * len(run.ran) / run.elapsed_s:.1f} cases/min; {60 * len(run.ran) / (run.elapsed_s - run.startup_s):.1f} "
                 f"cases/min on {run.workers} worker(s) once the cluster was up after {run.startup_s:.1f} s)")
     print(f"ran {len(run.ran)} case(s) in {run.elapsed_s:.1f} s{rate}: {ran}; {run.skipped} skipped (already done)")
+    if run.reruns:
+        ids = ", ".join(f"{cid} ({run.ran[cid]})" for cid in sorted(run.reruns))
+        print(f"{len(run.reruns)} case(s) run again after their worker died (each recorded once, 'reruns' in its record): {ids}")
     if run.table is not None:
         print(f"table: {run.out / 'results.csv'} ({len(run.table)} rows)   report: {run.out / 'report' / 'report.md'}")
     if run.interrupted:
         print("interrupted: rerun the same command to run the missing cases")
+
+
+def kept_after_disk_full(args: argparse.Namespace) -> str:
+    """What a sweep that hit a full disk kept: its finished case records (for :func:`ppgeneric.cli.main.disk_full_message`)."""
+    import json
+
+    from ..campaigns.sweep_runs import finished_ids
+
+    out = Path(args.out) if args.out else Path("results") / "sweeps" / load_sweep(find_scenario(args.sweep)).name
+    kept = len(finished_ids(out)) if (out / "cases").is_dir() else 0
+    try:
+        total = f" of {len(json.loads((out / 'sweep.json').read_text())['cases'])}"
+    except (OSError, ValueError, KeyError):
+        total = ""
+    return (f"{kept}{total} case(s) kept, finished and intact, in {out / 'cases'}; running the same command again resumes: "
+            "only the missing cases run")
 
 
 def cmd_sweep(args: argparse.Namespace) -> int:

@@ -64,6 +64,7 @@ def build_table(out: str | os.PathLike, write: bool = True) -> pd.DataFrame:
             row.update({k: _num(v) for k, v in rec.summary.items()})
             row.update(rec.assessment())
             row["wall_time_s"] = rec.wall_time_s
+            row["reruns"] = rec.reruns  # times the case was started again after its worker died
             row["ppgeneric_version"] = rec.ppgeneric_version
             row["source_revision"] = rec.extra.get("source_revision")
             row["session"] = rec.extra.get("session")
@@ -233,6 +234,10 @@ def write_report(out: str | os.PathLike, table: pd.DataFrame | None = None) -> P
         lines.append(f"- ppgeneric {', '.join(vers)}" + (f" (source {', '.join(revs)})" if revs else ""))
     if "wall_time_s" in table and table["wall_time_s"].notna().any():
         lines.append(f"- compute: {table['wall_time_s'].sum() / 60:.1f} worker-minutes, median {table['wall_time_s'].median():.2f} s per case")
+    if "reruns" in table and (table["reruns"].fillna(0) > 0).any():
+        again = table[table["reruns"].fillna(0) > 0]
+        lines.append(f"- {len(again)} case(s) run again after their worker died (SIGKILL, out of memory), each recorded once: "
+                     + ", ".join(f"`{r.case_id}` ({r.status}, {int(r.reruns)} rerun(s))" for r in again.itertuples()))
     lines.append("")
 
     ran = table[table["status"].isin(["ok", "diverged"])].copy()

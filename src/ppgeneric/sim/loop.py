@@ -213,7 +213,8 @@ def simulate(
     if progress is True:
         from tqdm.auto import tqdm
 
-        bar = tqdm(total=K, unit="step", desc=f"{controller.name}", leave=False, mininterval=0.5)
+        bar = tqdm(total=K, unit="step", desc=f"{controller.name} (first step: loading compiled kernels)", leave=False, mininterval=0.5)
+        bar.desc_after_first = controller.name
     loop = _loop_compiled if plant.compiled_step_supported() and _kernels() is not None else _loop_generic
     try:
         k_done, divergence, signals = loop(plant, controller, reference, sensor, meas, q, v, K, control_dt, n_sub, h,
@@ -302,6 +303,17 @@ def _compute_divergence(t: float, q: np.ndarray, q_ref: np.ndarray, exc: Arithme
     err = np.abs(q - q_ref) if flat else np.abs(pin.difference(model, q_ref, q))
     j = int(np.argmax(np.where(np.isfinite(err), err, np.inf)))
     return Divergence(t, names[j], f"the controller failed on this state ({type(exc).__name__}: {exc})")
+
+
+def _advance(bar, k: int) -> None:
+    """Advance the progress bar at step ``k``: at the first step, restart its clock, so that its rate and ETA leave
+    out the one-off loading (or compiling, on a fresh clone) of the numba kernels."""
+    if k == 0:
+        bar.reset()
+        bar.set_description_str(getattr(bar, "desc_after_first", ""), refresh=False)
+        bar.update(1)
+    else:
+        bar.update(200)
 
 
 #: control samples per block of reference and disturbance evaluated at once
@@ -417,7 +429,7 @@ def _loop_compiled(plant, controller, reference, sensor, meas, q, v, K, control_
             divergence = _divergence_of(t + control_dt, Sq, Sv, max_speed, names)
             break
         if bar is not None and k % 200 == 0:
-            bar.update(200 if k else 1)
+            _advance(bar, k)
         if callback is not None and k % 1000 == 0:
             callback(k)
     return k_done, divergence, signals
@@ -475,7 +487,7 @@ def _loop_generic(plant, controller, reference, sensor, meas, q, v, K, control_d
             divergence = _divergence_of(t + control_dt, q, v, max_speed, names)
             break
         if bar is not None and k % 200 == 0:
-            bar.update(200 if k else 1)
+            _advance(bar, k)
         if callback is not None and k % 1000 == 0:
             callback(k)
     return k_done, divergence, signals

@@ -40,10 +40,9 @@ from typing import Sequence
 
 import numpy as np
 import pinocchio as pin
-import yourdfpy
 
 from ..errors import InvalidInertia, JointNotFound
-from ..model import Robot, load_urdf_document, lock_joints, model_from_urdf_xml
+from ..model import Robot, load_urdf_document, lock_joints, model_from_urdf_xml, yourdfpy  # yourdfpy without trimesh (model.py)
 from .disturbances import Disturbance, ZeroDisturbance
 from .faults import FaultSchedule
 
