@@ -8,8 +8,16 @@ from pathlib import Path
 from ..campaigns.engine import tls_security
 from ..campaigns.sweep import expand, load_sweep
 from ..campaigns.sweep_runs import SweepRun
-from ..report.sweep import run_sweep
 from ..scenario.locate import find_scenario
+
+
+def __getattr__(name: str):
+    """``run_sweep``, imported when the command runs (the sweep report imports pandas: no cost to other commands)."""
+    if name == "run_sweep":
+        from ..report.sweep import run_sweep
+
+        return run_sweep
+    raise AttributeError(name)
 
 
 def _print_outcome(run: SweepRun) -> None:
@@ -70,6 +78,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
 
     previous = signal.signal(signal.SIGTERM, _term)
     try:
+        run_sweep = globals().get("run_sweep") or __getattr__("run_sweep")  # a test may have replaced it
         run = run_sweep(path, args.out, scheduler=args.scheduler, workers=args.workers, max_cases=args.max_cases,
                         retry_failed=args.retry_failed, progress=not args.no_progress, security=security)
     finally:

@@ -19,6 +19,44 @@ from ..storage import atomic_path  # noqa: E402
 FAULT_COLOURS = {m: f.colour for m, f in FAULT_MODES.items() if m != "normal"}
 
 
+#: most points drawn per line: a longer series is drawn as the minimum and maximum of each of ``MAX_POINTS / 2``
+#: equal runs of samples, in time order (at 110 dpi, several per pixel column: the same picture, peaks kept)
+MAX_POINTS = 4000
+
+
+def decimated(t: np.ndarray, y: np.ndarray, max_points: int = MAX_POINTS) -> tuple[np.ndarray, np.ndarray]:
+    """``(t, y)`` thinned for drawing: per run of samples its minimum and maximum, in order; gaps (NaN) kept.
+
+    A series of at most ``max_points`` samples is returned as it is.
+    """
+    t, y = np.asarray(t), np.asarray(y, dtype=float)
+    K = len(y)
+    if K <= max_points:
+        return t, y
+    m = -(-K // (max_points // 2))  # samples per run
+    nb = -(-K // m)
+    pad = nb * m - K
+    Y = np.concatenate([y, np.full(pad, np.nan)]).reshape(nb, m) if pad else y.reshape(nb, m)
+    finite = np.isfinite(Y)
+    lo = np.argmin(np.where(finite, Y, np.inf), axis=1)
+    hi = np.argmax(np.where(finite, Y, -np.inf), axis=1)
+    base = np.arange(nb) * m
+    keep = [base + lo, base + hi]
+    gap = ~finite
+    gap[-1, m - pad:] = False  # the padding is no gap
+    has_gap = gap.any(axis=1)
+    if has_gap.any():
+        keep.append(base[has_gap] + np.argmax(gap[has_gap], axis=1))  # one NaN per run that has one: the line breaks there
+    idx = np.unique(np.concatenate(keep))
+    idx = idx[idx < K]
+    return t[idx], y[idx]
+
+
+def _line(ax, t, y, *args, **kwargs):
+    """``ax.plot`` of one series, :func:`decimated`."""
+    return ax.plot(*decimated(t, y), *args, **kwargs)
+
+
 def _save(fig, path: Path) -> None:
     with atomic_path(path) as tmp:
         fig.savefig(tmp, format="png", dpi=110, bbox_inches="tight")
@@ -48,8 +86,8 @@ def plot_tracking(path: Path, result: SimulationResult, model=None) -> None:
     fig, axes = _grid(result.n)
     q_t, q_ref_t = joint_positions(result, model)
     for i, ax in enumerate(axes):
-        ax.plot(result.t, q_ref_t[:, i], "k--", lw=1, label="reference")
-        ax.plot(result.t, q_t[:, i], lw=1.2, label="joint")
+        _line(ax, result.t, q_ref_t[:, i], "k--", lw=1, label="reference")
+        _line(ax, result.t, q_t[:, i], lw=1.2, label="joint")
         _shade_faults(ax, result, i)
         ax.set_ylabel(f"{result.joint_names[i]}\n[rad]")
         ax.grid(alpha=0.3)
@@ -74,10 +112,10 @@ def plot_errors(path: Path, result: SimulationResult, steady_from: float) -> Non
             if col == 1 and not np.any(late):
                 ax.set_visible(False)
                 continue
-            ax.plot(t[mask], e[mask], lw=1.2, label="error e")
+            _line(ax, t[mask], e[mask], lw=1.2, label="error e")
             if b is not None:
-                ax.plot(t[mask], b[mask], "r--", lw=1, label="envelope ±tan(ℵ)")
-                ax.plot(t[mask], -b[mask], "r--", lw=1)
+                _line(ax, t[mask], b[mask], "r--", lw=1, label="envelope ±tan(ℵ)")
+                _line(ax, t[mask], -b[mask], "r--", lw=1)
             if col == 0:
                 lim = np.max(np.abs(e)) * 1.1 if len(e) else 1.0
                 if b is not None and np.any(late) and np.any(np.isfinite(b[late])):
@@ -106,8 +144,8 @@ def plot_torques(path: Path, result: SimulationResult) -> None:
     fig, axes = _grid(result.n)
     for i, ax in enumerate(axes):
         u, tau = result.commanded_torque[:, i], result.applied_torque[:, i]
-        ax.plot(result.t, u, lw=1, label="commanded u")
-        ax.plot(result.t, tau, lw=1, ls="--", label="applied τ")
+        _line(ax, result.t, u, lw=1, label="commanded u")
+        _line(ax, result.t, tau, lw=1, ls="--", label="applied τ")
         body = np.concatenate([u[len(u) // 20 :], tau]) if len(u) > 40 else np.concatenate([u, tau])
         lo, hi = np.percentile(body, [0.5, 99.5]) if body.size else (-1, 1)
         pad = 0.2 * max(hi - lo, 1e-3)
@@ -127,7 +165,7 @@ def plot_weights(path: Path, result: SimulationResult) -> None:
     fig, axes = _grid(result.n)
     for i, ax in enumerate(axes):
         for k, nm in enumerate(names):
-            ax.plot(result.t, W[:, k, i], lw=1, label=f"‖Θ_{nm}‖")
+            _line(ax, result.t, W[:, k, i], lw=1, label=f"‖Θ_{nm}‖")
         ax.set_ylabel(result.joint_names[i])
         ax.grid(alpha=0.3)
     axes[0].legend(loc="upper right", fontsize=7, ncol=3)
@@ -139,8 +177,8 @@ def plot_weights(path: Path, result: SimulationResult) -> None:
 def plot_indices(path: Path, result: SimulationResult) -> None:
     fig, axes = _grid(result.n)
     for i, ax in enumerate(axes):
-        ax.plot(result.t, result.signals["index1"][:, i], lw=1, label="Ξ1 = ∫ z1² + α²")
-        ax.plot(result.t, result.signals["index2"][:, i], lw=1, label="Ξ2 = ∫ z2² + u²")
+        _line(ax, result.t, result.signals["index1"][:, i], lw=1, label="Ξ1 = ∫ z1² + α²")
+        _line(ax, result.t, result.signals["index2"][:, i], lw=1, label="Ξ2 = ∫ z2² + u²")
         ax.set_yscale("symlog", linthresh=1.0)
         ax.set_ylabel(result.joint_names[i])
         ax.grid(alpha=0.3)

@@ -21,7 +21,6 @@ folder with a ``metrics.json`` is complete.
 
 from __future__ import annotations
 
-import io
 import os
 from pathlib import Path
 from typing import Callable
@@ -66,9 +65,14 @@ def write_timeseries_csv(path: Path, result: SimulationResult, truth: dict[str, 
         cols.append(arr)
         names += [f"true_{key}.{j}" for j in result.joint_names]
     data = np.hstack([np.asarray(c, dtype=float) for c in cols])
-    buf = io.StringIO()
-    np.savetxt(buf, data, delimiter=",", header=",".join(names), comments="", fmt="%.9g")
-    atomic_write_text(path, buf.getvalue())
+    atomic_write_text(path, csv_text(names, data))
+
+
+def csv_text(names: list[str], data: np.ndarray) -> str:
+    """The CSV text of ``data`` under a header of ``names``, each value as ``%.9g``: the bytes ``numpy.savetxt`` writes,
+    formatted in one ``%`` over all rows (a third faster than its row loop)."""
+    row = ",".join(["%.9g"] * data.shape[1]) + "\n"
+    return ",".join(names) + "\n" + (row * data.shape[0]) % tuple(data.ravel().tolist())
 
 
 def save_results(

@@ -1,0 +1,94 @@
+"""Cold start (issue 18): a run imports nothing it does not use; CSV and plots are cheap and unchanged in content and look."""
+
+from __future__ import annotations
+
+import io
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+HEAVY = ("trimesh", "scipy.spatial", "matplotlib", "dask", "distributed", "pandas", "meshcat")
+
+
+def _modules_after(code: str) -> list[str]:
+    script = code + "\nimport sys, json\nprint(json.dumps(sorted(sys.modules)))\n"
+    out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, check=True, cwd=REPO).stdout
+    return json.loads(out.strip().splitlines()[-1])
+
+
+def test_a_run_without_a_results_folder_imports_no_mesh_plot_or_campaign_stack():
+    mods = _modules_after("from ppgeneric.api import run\nr = run('scenarios/paper_2dof_nofault.toml', horizon=0.05)\n"
+                          "assert r.result.completed")
+    heavy = [m for m in mods if m.split(".")[0] in {h.split(".")[0] for h in HEAVY} and (m in HEAVY or m.split(".")[0] != "scipy")]
+    assert not heavy, f"imported though unused: {heavy[:10]}"
+    assert "yourdfpy" in mods  # the URDF is still read by yourdfpy
+
+
+def test_the_cli_parser_imports_no_plot_mesh_or_campaign_stack():
+    mods = _modules_after("from ppgeneric.cli.main import build_parser\nbuild_parser()")
+    assert not [m for m in mods if m.split(".")[0] in ("trimesh", "matplotlib", "distributed", "dask", "pandas")]
+
+
+def test_yourdfpy_still_reaches_the_real_trimesh_when_a_scene_is_built():
+    code = ("import ppgeneric.model, yourdfpy, sys\n"
+            "assert 'trimesh' not in sys.modules\n"
+            "u = yourdfpy.URDF.load('urdf/two_link.urdf', build_scene_graph=True, load_meshes=False)\n"
+            "import trimesh\n"
+            "assert isinstance(u.scene, trimesh.Scene) and yourdfpy.urdf.trimesh.Scene is trimesh.Scene\n")
+    mods = _modules_after(code)
+    assert "trimesh.scene.scene" in mods
+
+
+def test_csv_text_is_exactly_what_numpy_savetxt_writes():
+    from ppgeneric.report.results import csv_text
+
+    rng = np.random.default_rng(3)
+    data = rng.standard_normal((257, 7)) * 10.0 ** rng.integers(-12, 12, (257, 7))
+    data[3, 2], data[5, 1], data[7, 0] = np.nan, np.inf, -0.0
+    names = [f"c{i}" for i in range(7)]
+    buf = io.StringIO()
+    np.savetxt(buf, data, delimiter=",", header=",".join(names), comments="", fmt="%.9g")
+    assert csv_text(names, data) == buf.getvalue()
+
+
+def test_decimated_series_keep_every_runs_extremes_and_gaps():
+    from ppgeneric.report.plots import decimated
+
+    t = np.arange(20001) * 1e-3
+    y = np.sin(7 * t) + 0.01 * np.random.default_rng(0).standard_normal(t.size)
+    y[100] = 5.0  # one spike
+    y[9000:9003] = np.nan  # a gap
+    td, yd = decimated(t, y, 4000)
+    assert len(td) <= 4000 + 10 and np.all(np.diff(td) > 0)
+    assert np.nanmax(yd) == 5.0 and np.nanmin(yd) == np.nanmin(y)
+    assert np.isnan(yd).any()  # the line still breaks at the gap
+    m = -(-len(y) // 2000)
+    for b in range(0, len(y), m):  # every run's minimum and maximum are drawn
+        seg = y[b:b + m]
+        if np.isfinite(seg).any():
+            assert np.nanmax(seg) in yd and np.nanmin(seg) in yd
+    short_t, short_y = decimated(t[:300], y[:300], 4000)
+    assert short_y is not None and np.array_equal(short_y, y[:300])
+
+
+def test_decimated_plots_look_like_the_full_ones(tmp_path, monkeypatch):
+    import matplotlib.image as mpimg
+
+    from ppgeneric.api import run
+    from ppgeneric.report import plots
+
+    r = run(str(REPO / "scenarios" / "paper_2dof.toml"), horizon=8.0)
+    assert len(r.result.t) > 2 * plots.MAX_POINTS  # the thin plot really is thinned
+    plots.plot_torques(tmp_path / "thin.png", r.result)
+    monkeypatch.setattr(plots, "MAX_POINTS", 10**9)
+    monkeypatch.setattr(plots.decimated, "__defaults__", (10**9,))
+    plots.plot_torques(tmp_path / "full.png", r.result)
+    a, b = mpimg.imread(tmp_path / "thin.png"), mpimg.imread(tmp_path / "full.png")
+    assert a.shape == b.shape
+    differ = np.mean(np.any(np.abs(a - b) > 0.25, axis=-1))
+    assert differ < 0.01, f"{100 * differ:.2f} % of the pixels differ"
+
