@@ -396,29 +396,73 @@ def campaign_overhead(rounds: int = 3) -> list[dict]:
     return out
 
 
-def cold_start(rounds: int = 3) -> dict:
-    """Whole ``ppgeneric run scenarios/paper_2dof_nofault.toml --no-html`` command against the warm in-process simulation [s]."""
+def _run_command(args: list[str], env: dict | None = None) -> tuple[float, float]:
+    """CPU time of a child process and its wall time [s]."""
+    exe = Path(sys.executable).with_name("ppgeneric")
+    cmd = [str(exe)] if exe.exists() else [sys.executable, "-m", "ppgeneric.cli"]
+    r0, t0 = os.times(), time.perf_counter()
+    subprocess.run(cmd + args, check=True, capture_output=True, env={**os.environ, "PYTHONPATH": str(REPO / "src"), **(env or {})})
+    wall, r1 = time.perf_counter() - t0, os.times()
+    return (r1.children_user - r0.children_user) + (r1.children_system - r0.children_system), wall
+
+
+def cold_start(rounds: int = 3, scenario: str = "paper_2dof_nofault.toml", html: bool = False, first: bool = False) -> dict:
+    """The whole ``ppgeneric run SCENARIO`` command in a new process against the warm in-process simulation [s].
+
+    ``first``: also once with an empty numba cache (``NUMBA_CACHE_DIR`` a new folder), i.e. as the first
+    run on a fresh clone, which compiles every kernel the run uses.
+    """
     from .api import run_setup
     from .scenario import build, load_scenario
 
-    path = REPO / "scenarios" / "paper_2dof_nofault.toml"
+    path = REPO / "scenarios" / scenario
     setup = build(load_scenario(path))
     run_setup(setup, horizon=0.05)
-    warm = _best({"warm": lambda: run_setup(setup)}, 2)["warm"]
-    exe = Path(sys.executable).with_name("ppgeneric")
-    cmd = [str(exe)] if exe.exists() else [sys.executable, "-m", "ppgeneric.cli"]
+    warm = _best({"warm": lambda: run_setup(build(load_scenario(path)))}, 2)["warm"]
     walls, elapsed = [], []
+    out = {"warm": warm, "horizon": setup.horizon, "scenario": scenario}
     with tempfile.TemporaryDirectory() as tmp:
+        args = ["run", str(path), "--no-progress", "--out", str(Path(tmp) / "run")] + ([] if html else ["--no-html"])
+        if first:
+            cpu, wall = _run_command(args, {"NUMBA_CACHE_DIR": str(Path(tmp) / "empty_numba_cache")})
+            out.update(first_cpu=cpu, first_wall=wall)
         for _ in range(rounds):
-            r0, t0 = os.times(), time.perf_counter()
-            subprocess.run(cmd + ["run", str(path), "--no-html", "--out", str(Path(tmp) / "run")], check=True,
-                           capture_output=True, env={**os.environ, "PYTHONPATH": str(REPO / "src")})
-            wall, r1 = time.perf_counter() - t0, os.times()
-            cpu = (r1.children_user - r0.children_user) + (r1.children_system - r0.children_system)
+            cpu, wall = _run_command(args)
             walls.append(cpu if CLOCK == "cpu" else wall)
             elapsed.append(wall)
-    return {"warm": warm, "cold_best": min(walls), "cold_median": float(np.median(walls)), "horizon": setup.horizon,
-            "wall_best": min(elapsed)}
+    out.update(cold_best=min(walls), cold_median=float(np.median(walls)), wall_best=min(elapsed))
+    if first:
+        out["compile"] = out["first_cpu" if CLOCK == "cpu" else "first_wall"] - out["cold_best"]
+    return out
+
+
+def campaign_throughput(cases: int = 8, workers: int = 2, horizon: float = 8.0) -> dict:
+    """Seconds per case of a subset of the arms fault campaign on a local process pool, and the share spent simulating.
+
+    The first ``cases`` cases of ``scenarios/arms_fault_campaign.toml`` (with ``horizon``), through the
+    campaign engine as ``ppgeneric sweep`` runs them (records kept in memory). The share is the summed
+    simulation time of the cases over ``workers`` x the wall time. The full campaign's time is this
+    figure times its case count over ``workers``: an extrapolation, labelled as such.
+    """
+    from .campaigns.engine import open_pool, run_cases
+    from .campaigns.sweep import expand, load_sweep
+    from .campaigns.sweep_runs import SWEEP_JOB
+
+    exp = expand(load_sweep(REPO / "scenarios" / "arms_fault_campaign.toml"))
+    step = max(1, len(exp.cases) // cases)
+    todo = exp.cases[::step][:cases]
+    for c in todo:
+        c.scenario["simulation"]["horizon"] = horizon
+    recs = []
+    t0 = time.perf_counter()
+    with open_pool("process", workers) as pool:
+        t1 = time.perf_counter()
+        run_cases(todo, SWEEP_JOB, pool, lambda c, r: recs.append(r), shared=exp.urdf_texts or None)
+    wall = time.perf_counter() - t1
+    sim = sum(float(r.extra.get("simulate_s", 0.0)) for r in recs)
+    return {"cases": len(recs), "total": len(exp.cases), "workers": workers, "wall": wall, "startup": t1 - t0,
+            "per_case": wall / max(1, len(recs)), "share": sim / (workers * wall), "horizon": horizon,
+            "statuses": sorted({r.status for r in recs}), "per_case_worker": sum(r.wall_time_s or 0.0 for r in recs) / max(1, len(recs))}
 
 
 def machine() -> str:
@@ -551,6 +595,7 @@ def issue13_section(quick: bool, repeat: int) -> list[str]:
               f"{cs['cold_median']:.2f} s) for {cs['warm']:.2f} s of warm in-process simulation of its {cs['horizon']:g} s: "
               f"**{cs['cold_best'] / cs['warm']:.2f}x** (target <= 1.6x); wall time of the command {cs['wall_best']:.2f} s. "
               f"Load average at the end: {_load()}."]
+    lines += issue18_section(quick)
     # every target of issue 13 against what was measured above
     rl_us = base["us_per_step"]
     diag = rt["rl_ppftc+diagnosis"]["us_per_step"] / rl_us
@@ -575,6 +620,34 @@ def issue13_section(quick: bool, repeat: int) -> list[str]:
               f"| campaign worker >= 90 % simulating (2 s cases) | {100 * sim_share:.0f} % (lowest case) | {verdict(sim_share >= 0.9, 'building the perturbed plant (URDF document round trip) and the scenario')} |",
               f"| cost linear in n, 2..20 | R^2 = {lin['r2']:.4f}, {100 * lin['max_rel_dev']:.1f} % off the line | "
               f"{verdict(lin['r2'] >= 0.99, 'not a straight line')} |"]
+    return lines
+
+
+def issue18_section(quick: bool) -> list[str]:
+    """Issue 18: cold and warm ``ppgeneric run`` (paper scenario, ``panda_nofault``), compile time, campaign throughput."""
+    clock = "CPU time of the command's process (`--clock cpu`)" if CLOCK == "cpu" else "wall time"
+    lines = ["", "## Cold start and campaign throughput (issue 18)", "",
+             f"Load average at the start: {_load()}. Times are {clock}. `first run` is the command with an empty numba "
+             "cache (`NUMBA_CACHE_DIR` a new folder), as the first run on a fresh clone: it compiles every kernel the run uses; "
+             "`cold` is a new process with the kernels cached; `warm` the simulation alone, in this process, kernels loaded.", "",
+             "| `ppgeneric run` (default outputs: CSV, plots, animation.html) | simulated | first run | compiling (first - cold) | "
+             "cold | warm simulation | cold / warm | target |", "|---|---|---|---|---|---|---|---|"]
+    rows = {}
+    for scenario in ("paper_2dof.toml", "panda_nofault.toml"):
+        r = cold_start(1 if quick else 2, scenario, html=True, first=True)
+        rows[scenario] = r
+        target = "cold <= 2x warm; compiling <= 10 s" if scenario == "paper_2dof.toml" else "compiling <= 10 s"
+        lines.append(f"| `{scenario}` | {r['horizon']:g} s | {r['first_cpu' if CLOCK == 'cpu' else 'first_wall']:.2f} s | "
+                     f"{r['compile']:.2f} s | {r['cold_best']:.2f} s | {r['warm']:.2f} s | **{r['cold_best'] / r['warm']:.2f}x** | {target} |")
+    n = 4 if quick else 8
+    c = campaign_throughput(n, 2, 8.0)
+    full_s = c["per_case"] * c["total"]
+    lines += ["", f"Campaign throughput: {c['cases']} cases of `arms_fault_campaign.toml` (every {c['total'] // c['cases']}th, "
+              f"{c['horizon']:g} s each, statuses {', '.join(c['statuses'])}) on {c['workers']} local worker processes: "
+              f"**{c['per_case']:.2f} s per case** of wall time ({c['per_case_worker']:.2f} s per case inside a worker; pool start "
+              f"{c['startup']:.2f} s), **{100 * c['share']:.0f} % of the workers' time simulating**. "
+              f"Extrapolated (not measured) to the full campaign's {c['total']} cases: {full_s / 60:.1f} min on {c['workers']} workers "
+              "(target 10 min, to be measured on the full campaign).", ""]
     return lines
 
 

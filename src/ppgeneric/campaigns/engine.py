@@ -373,7 +373,9 @@ def execute_case(case: Case, job: Job = Job(), shared: dict | None = None) -> Ca
         scenario, base_dir = local_urdf(case.scenario, case.base_dir, case.urdf_sha256, shared)
         sc = scenario_from_dict(scenario, base_dir, f"case {case.id}")
         setup = build(sc, robot=_cached_robot(sc))
+        t_sim = time.perf_counter()
         result = run_setup(setup)
+        rec.extra = {**rec.extra, "simulate_s": time.perf_counter() - t_sim}  # the share of the case spent simulating
         rec.metrics = Metrics.of(result, setup.steady_from)
         if result.completed:
             rec.status = "ok"
