@@ -92,3 +92,37 @@ def test_decimated_plots_look_like_the_full_ones(tmp_path, monkeypatch):
     differ = np.mean(np.any(np.abs(a - b) > 0.25, axis=-1))
     assert differ < 0.01, f"{100 * differ:.2f} % of the pixels differ"
 
+
+
+def test_the_progress_bar_restarts_its_clock_after_the_first_step(monkeypatch):
+    """The first step loads (on a fresh clone: compiles) the kernels; the bar's rate and ETA leave it out."""
+    import tqdm
+
+    from ppgeneric.api import run
+    from ppgeneric.sim import loop
+
+    seen = []
+    real = loop._advance
+
+    def spy(bar, k):
+        before = bar.start_t
+        real(bar, k)
+        seen.append((k, bar.n, bar.start_t > before, bar.desc))
+
+    monkeypatch.setattr(loop, "_advance", spy)
+    monkeypatch.setattr(tqdm.std.tqdm, "__init__", _slow_init(tqdm.std.tqdm.__init__))
+    run(str(REPO / "scenarios" / "paper_2dof_nofault.toml"), horizon=0.5, progress=True)
+    k0, n0, restarted, desc = seen[0]
+    assert (k0, n0) == (0, 1) and restarted and "first step" not in desc
+    assert all(not r for _, _, r, _ in seen[1:]) and seen[-1][1] == 1 + 200 * (len(seen) - 1)
+
+
+def _slow_init(init):
+    """tqdm's __init__, then a pause standing for the kernels' loading, so that a restarted clock is visible."""
+    import time
+
+    def wrapped(self, *a, **kw):
+        init(self, *a, **kw)
+        time.sleep(0.05)
+
+    return wrapped

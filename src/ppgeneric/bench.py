@@ -459,7 +459,7 @@ def campaign_throughput(cases: int = 8, workers: int = 2, horizon: float = 8.0) 
         t1 = time.perf_counter()
         run_cases(todo, SWEEP_JOB, pool, lambda c, r: recs.append(r), shared=exp.urdf_texts or None)
     wall = time.perf_counter() - t1
-    sim = sum(float(r.extra.get("simulate_s", 0.0)) for r in recs)
+    sim = sum(r.simulate_s or 0.0 for r in recs)
     return {"cases": len(recs), "total": len(exp.cases), "workers": workers, "wall": wall, "startup": t1 - t0,
             "per_case": wall / max(1, len(recs)), "share": sim / (workers * wall), "horizon": horizon,
             "statuses": sorted({r.status for r in recs}), "per_case_worker": sum(r.wall_time_s or 0.0 for r in recs) / max(1, len(recs))}
@@ -616,7 +616,7 @@ def issue13_section(quick: bool, repeat: int) -> list[str]:
               f"| RL-PPFTC + diagnosis <= 1.3x RL-PPFTC | {diag:.2f}x | {verdict(diag <= 1.3, f'{diag / 1.3:.2f}x over')} |",
               f"| every controller compiled or <= 1.5x an RL-PPFTC step | worst uncompiled: "
               f"{worst['name'] if worst else '-'} {worst_ratio:.2f}x | {verdict(worst_ratio <= 1.5, 'the diagnosis wrappers (their accommodation logic is numpy, and the diagnoser adds its own Pinocchio calls)')} |",
-              f"| cold start <= 1.6x the warm simulation | {cold:.2f}x | {verdict(cold <= 1.6, 'imports (yourdfpy pulls trimesh and scipy), numba loading its cached kernels, writing CSV and plots')} |",
+              f"| cold start <= 1.6x the warm simulation | {cold:.2f}x | {verdict(cold <= 1.6, 'the interpreter, numpy, pinocchio, pydantic and numba imports and numba loading each cached kernel (about 1.5 s together on an idle core), then the plots (matplotlib) and the CSV; trimesh, pandas and the study report are no longer imported by a run (issue 18)')} |",
               f"| campaign worker >= 90 % simulating (2 s cases) | {100 * sim_share:.0f} % (lowest case) | {verdict(sim_share >= 0.9, 'building the perturbed plant (URDF document round trip) and the scenario')} |",
               f"| cost linear in n, 2..20 | R^2 = {lin['r2']:.4f}, {100 * lin['max_rel_dev']:.1f} % off the line | "
               f"{verdict(lin['r2'] >= 0.99, 'not a straight line')} |"]

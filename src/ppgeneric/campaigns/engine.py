@@ -205,6 +205,7 @@ class CaseRecord:
     finished_at: str | None = None
     wall_time_s: float | None = None
     cpu_time_s: float | None = None
+    simulate_s: float | None = None  # of wall_time_s, the simulation alone (the rest: validation, build, metrics, assessors)
     ppgeneric_version: str = __version__
     feasible: bool | None = None
     feasibility_margin: float | None = None
@@ -227,7 +228,7 @@ class CaseRecord:
         d = {"id": self.id, "status": self.status, "error": self.error, "traceback": self.traceback,
              "metrics": None if self.metrics is None else self.metrics.to_dict(), "summary": self.summary,
              "host": self.host, "pid": self.pid, "started_at": self.started_at, "wall_time_s": self.wall_time_s,
-             "cpu_time_s": self.cpu_time_s, "finished_at": self.finished_at, "ppgeneric_version": self.ppgeneric_version,
+             "cpu_time_s": self.cpu_time_s, "simulate_s": self.simulate_s, "finished_at": self.finished_at, "ppgeneric_version": self.ppgeneric_version,
              **self.assessment()}
         if self.assessment_error:
             d["assessment_error"] = self.assessment_error
@@ -236,12 +237,12 @@ class CaseRecord:
     @classmethod
     def from_dict(cls, d: dict) -> "CaseRecord":
         known = {"id", "status", "error", "traceback", "metrics", "summary", "host", "pid", "started_at", "wall_time_s",
-                 "cpu_time_s", "finished_at", "ppgeneric_version", "axes", "assessment_error", *ASSESSMENT_FIELDS}
+                 "cpu_time_s", "simulate_s", "finished_at", "ppgeneric_version", "axes", "assessment_error", *ASSESSMENT_FIELDS}
         return cls(
             id=d["id"], status=d.get("status", "failed"), labels=d.get("axes") or {}, error=d.get("error"), traceback=d.get("traceback"),
             metrics=Metrics.from_dict(d["metrics"]) if d.get("metrics") else None, summary=d.get("summary") or {},
             host=d.get("host"), pid=d.get("pid"), started_at=d.get("started_at"), finished_at=d.get("finished_at"),
-            wall_time_s=d.get("wall_time_s"), cpu_time_s=d.get("cpu_time_s"), ppgeneric_version=d.get("ppgeneric_version", ""),
+            wall_time_s=d.get("wall_time_s"), cpu_time_s=d.get("cpu_time_s"), simulate_s=d.get("simulate_s"), ppgeneric_version=d.get("ppgeneric_version", ""),
             assessment_error=d.get("assessment_error"), extra={k: v for k, v in d.items() if k not in known},
             **{k: d.get(k) for k in ASSESSMENT_FIELDS},
         )
@@ -375,7 +376,7 @@ def execute_case(case: Case, job: Job = Job(), shared: dict | None = None) -> Ca
         setup = build(sc, robot=_cached_robot(sc))
         t_sim = time.perf_counter()
         result = run_setup(setup)
-        rec.extra = {**rec.extra, "simulate_s": time.perf_counter() - t_sim}  # the share of the case spent simulating
+        rec.simulate_s = time.perf_counter() - t_sim
         rec.metrics = Metrics.of(result, setup.steady_from)
         if result.completed:
             rec.status = "ok"
