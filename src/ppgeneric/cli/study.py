@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+from ..api import run_study
 from ..campaigns.study import load_study
 from ..scenario.locate import find_scenario
 
