@@ -10,15 +10,6 @@ from ..campaigns.study import load_study
 from ..scenario.locate import find_scenario
 
 
-def __getattr__(name: str):
-    """``run_study``, imported when the command runs (the study report imports matplotlib: no cost to other commands)."""
-    if name == "run_study":
-        from ..report.study import run_study
-
-        return run_study
-    raise AttributeError(name)
-
-
 def _find_study(name: str) -> Path:
     return find_scenario(name)
 
@@ -38,7 +29,6 @@ def cmd_study(args) -> int:
         [args.studyfile] + (["--out", args.out] if args.out else []) + (["--horizon", f"{args.horizon:g}"] if args.horizon else [])
         + (["--workers", str(args.workers)] if args.workers else []) + (["--quick"] if args.quick else []))
     print(f"study: {path}")
-    run_study = globals().get("run_study") or __getattr__("run_study")  # a test may have replaced it
     folder = run_study(study, out=out, horizon=args.horizon, workers=args.workers, quick=args.quick, progress=not args.no_progress, command=cmd)
     summary = json.loads((folder / "study.json").read_text())
     print(f"runs: {summary['runs']} ({summary['failed']} failed, {summary['diverged']} diverged), wall time {summary['wall_s']:.0f} s")

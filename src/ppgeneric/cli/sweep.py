@@ -12,15 +12,6 @@ from ..campaigns.sweep_runs import SweepRun
 from ..scenario.locate import find_scenario
 
 
-def __getattr__(name: str):
-    """``run_sweep``, imported when the command runs (the sweep report imports pandas: no cost to other commands)."""
-    if name == "run_sweep":
-        from ..report.sweep import run_sweep
-
-        return run_sweep
-    raise AttributeError(name)
-
-
 def _print_outcome(run: SweepRun) -> None:
     counts: dict[str, int] = {}
     for s in run.ran.values():
@@ -79,8 +70,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
 
     previous = signal.signal(signal.SIGTERM, _term)
     try:
-        run_sweep = globals().get("run_sweep") or __getattr__("run_sweep")  # a test may have replaced it
-        run = run_sweep(path, args.out, scheduler=args.scheduler, workers=args.workers, max_cases=args.max_cases,
+            run = run_sweep(path, args.out, scheduler=args.scheduler, workers=args.workers, max_cases=args.max_cases,
                         retry_failed=args.retry_failed, progress=not args.no_progress, security=security)
     finally:
         signal.signal(signal.SIGTERM, previous)
