@@ -647,7 +647,14 @@ def issue18_section(quick: bool) -> list[str]:
               f"**{c['per_case']:.2f} s per case** of wall time ({c['per_case_worker']:.2f} s per case inside a worker; pool start "
               f"{c['startup']:.2f} s), **{100 * c['share']:.0f} % of the workers' time simulating**. "
               f"Extrapolated (not measured) to the full campaign's {c['total']} cases: {full_s / 60:.1f} min on {c['workers']} workers "
-              "(target 10 min, to be measured on the full campaign).", ""]
+              "(target 10 min, to be measured on the full campaign).", "",
+              "Where the first run's time goes: numba compiling every kernel the run uses (RL-PPFTC's `packed_pre` and "
+              "`packed_adapt` with their callees about 7 s of CPU each on a loaded machine, the plant's `stage_p` about 4 s); "
+              "the kernels are cached (`cache=True`) for every later run of the clone. A cold run's remainder: the interpreter "
+              "with numpy, pinocchio, pydantic and numba, numba loading each cached kernel, the plots (matplotlib's axes, ticks "
+              "and PNG writing; lines are drawn with at most 4000 points) and, with `animation.html`, the page writer "
+              "(`pinocchio.visualize` imports trimesh). A run imports trimesh only for that page, matplotlib only to plot, "
+              "pandas and Dask only in campaigns.", ""]
     return lines
 
 
