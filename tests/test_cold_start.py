@@ -81,7 +81,7 @@ def test_decimated_plots_look_like_the_full_ones(tmp_path, monkeypatch):
     from ppgeneric.api import run
     from ppgeneric.report import plots
 
-    r = run(str(REPO / "scenarios" / "paper_2dof.toml"), horizon=8.0)
+    r = run(str(REPO / "scenarios" / "paper_2dof.toml"), horizon=10.0)
     assert len(r.result.t) > 2 * plots.MAX_POINTS  # the thin plot really is thinned
     plots.plot_torques(tmp_path / "thin.png", r.result)
     monkeypatch.setattr(plots, "MAX_POINTS", 10**9)
