@@ -68,7 +68,8 @@ def run(
         recorded = {**scenario_to_dict(sc), "base_dir": str(Path(sc.base_dir).resolve())}  # relative robot paths resolve from any cwd
         animation = (lambda path: write_animation(path, result, setup.robot)) if html else None
         metrics = save_results(out, result, setup.steady_from, recorded, setup.plant.urdf_xml, plots=plots, model=setup.robot.model,
-                               animation=animation, faults=setup.plant.faults)
+                               animation=animation, faults=setup.plant.faults,
+                               plant_files={k: v for k, v in setup.plant.replay_files().items() if k != "plant.urdf"})
         return Run(setup, result, metrics, Path(out))
     return Run(setup, result, compute_metrics(result, setup.steady_from, setup.plant.faults))
 

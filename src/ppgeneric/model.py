@@ -25,7 +25,7 @@ import os
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Sequence
+from typing import Any, Sequence
 
 import numpy as np
 import pinocchio as pin
@@ -60,6 +60,9 @@ class Robot:
         locked_joints: names of joints removed from the model, with their
             locked positions [rad or m].
         source: how the robot was named (URDF path or example-robot-data name).
+        srdf_path: the SRDF its example-robot-data loader names (rotor parameters), if any.
+        drives: the drive parameters its model carries (:class:`ppgeneric.drives.Drives`), or
+            ``None``: the model as loaded (no drive applied; the plant then adds no drive friction).
     """
 
     model: pin.Model
@@ -69,6 +72,8 @@ class Robot:
     package_dirs: list[str]
     locked_joints: dict[str, float] = field(default_factory=dict)
     source: str = ""
+    srdf_path: str | None = None
+    drives: Any = None
 
     # ----------------------------------------------------------------- sizes
     @property
@@ -149,6 +154,8 @@ class Robot:
             package_dirs=list(self.package_dirs),
             locked_joints=dict(self.locked_joints),
             source=self.source,
+            srdf_path=self.srdf_path,
+            drives=self.drives,
         )
 
 
@@ -466,7 +473,9 @@ def load_example_robot(
     visual = inst.robot.visual_model.copy()
     dirs = _package_dirs_for(urdf_path, xml, [os.path.normpath(os.path.join(inst.model_path, "../.."))])
     model, visual, locked = lock_joints(model, visual, locked_joints, locked_positions)
-    robot = Robot(model, visual, urdf_path, xml, dirs, locked, source=name)
+    srdf = getattr(inst, "srdf_path", None)
+    robot = Robot(model, visual, urdf_path, xml, dirs, locked, source=name,
+                  srdf_path=str(srdf) if srdf and Path(srdf).is_file() else None)
     if gravity is not None:
         robot.set_gravity(gravity)
     return robot

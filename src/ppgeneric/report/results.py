@@ -9,6 +9,8 @@ Layout of ``OUT/``::
     timeseries.npz      the same plus every controller signal (numpy.load)
     scenario.json       the scenario exactly as run (validated, defaults filled)
     plant.urdf          the perturbed true plant (with friction as <dynamics>)
+    plant_drives.json   its drives per joint: armature (which URDF cannot carry), damping, friction
+    plant.xml           the true plant as MJCF (MuJoCo): armature, damping, frictionloss, stops
     animation.html      the run as a self-contained meshcat animation (opens
                         offline; reference ghost, faulty links in red)
     tracking.png, errors.png, torques.png, weights.png, performance_index.png
@@ -81,12 +83,14 @@ def save_results(
     model=None,
     animation: Callable[[Path], object] | None = None,
     faults=None,
+    plant_files: dict[str, str] | None = None,
 ) -> dict:
     """Write a results folder (atomically, ``metrics.json`` last) and return the metrics.
 
     ``animation``: writes ``animation.html`` given its path (the caller's choice of
     viewer: :func:`ppgeneric.api.run` passes the meshcat export); without it a stale
-    ``animation.html`` of an earlier run is removed.
+    ``animation.html`` of an earlier run is removed. ``plant_files``: more files that
+    replay the plant, by name (``Plant.replay_files``: ``plant_drives.json``, ``plant.xml``).
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -97,6 +101,8 @@ def save_results(
         atomic_write_json(out / "scenario.json", scenario)
     if plant_urdf is not None:
         atomic_write_text(out / "plant.urdf", plant_urdf)
+    for fname, text in (plant_files or {}).items():
+        atomic_write_text(out / fname, text)
     truth = true_fault_signals(result, faults) if (faults is not None and has_diagnosis(result)) else None
     true_arrays = {f"true.{k}": v for k, v in (truth or {}).items()}
     atomic_savez(out / "timeseries.npz", joint_names=np.array(result.joint_names), dt=np.array(result.dt), **result.arrays(), **true_arrays)

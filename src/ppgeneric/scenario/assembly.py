@@ -17,6 +17,7 @@ import pinocchio as pin
 from ..controllers.accommodated import attach_diagnosis
 from ..controllers.controller import Controller
 from ..controllers.registry import REGISTRY
+from ..drives import with_drives
 from ..errors import JointNotFound, PPGenericError, ScenarioError
 from ..model import Robot, load_robot
 from ..reference import CombinedReference, QuinticReference, Reference, SinusoidReference, paper_reference
@@ -82,11 +83,29 @@ def resolve_robot_source(sc: Scenario) -> str:
 
 
 def build_robot(sc: Scenario) -> Robot:
+    """The scenario's robot, its nominal model carrying the drives of ``robot.drives`` (:mod:`ppgeneric.drives`)."""
     locked = None if sc.robot.locked_joints == "default" else sc.robot.locked_joints
     try:
-        return load_robot(resolve_robot_source(sc), locked, sc.robot.locked_positions, gravity=sc.robot.gravity)
+        robot = load_robot(resolve_robot_source(sc), locked, sc.robot.locked_positions, gravity=sc.robot.gravity)
     except PPGenericError as e:
         raise ScenarioError(f"robot: {e}") from None
+    return robot_with_drives(sc, robot)
+
+
+def robot_with_drives(sc: Scenario, robot: Robot) -> Robot:
+    """``robot`` with the scenario's drives (a copy; the robot itself if it carries that setting already).
+
+    The rule scales by the effort limits the plant saturates at (``plant.torque_limit``
+    where the scenario gives them, e.g. the limits ``run --robot`` replaced).
+    """
+    if robot.drives is not None and robot.drives.setting == sc.robot.drives:
+        return robot
+    lim = torque_limit_of(sc, robot)
+    effort = None if lim is None or not np.all(np.isfinite(lim)) else lim
+    try:
+        return with_drives(robot, sc.robot.drives, effort)
+    except PPGenericError as e:
+        raise ScenarioError(f"robot.drives: {e}") from None
 
 
 def build_reference(sc: Scenario, robot: Robot) -> Reference:
@@ -183,7 +202,7 @@ def _check_initial(sc: Scenario, robot: Robot, q0: np.ndarray, v0: np.ndarray) -
 
 def build(sc: Scenario, robot: Robot | None = None) -> Setup:
     """Build the robot, plant, controller, reference and initial state of a scenario."""
-    robot = robot or build_robot(sc)
+    robot = build_robot(sc) if robot is None else robot_with_drives(sc, robot)
     n = robot.nv
     try:
         reference = build_reference(sc, robot)

@@ -26,6 +26,9 @@ rule is a small function with its own test (``tests/test_defaults.py``):
    gains carry over from arm to arm; PD+G scales by the inertia diagonal itself;
 9. everything assumed is collected in :attr:`DerivedScenario.assumptions`,
    printed by :meth:`DerivedScenario.summary` and saved as ``assumptions.json``.
+10. drives (:mod:`ppgeneric.drives`): armature, damping and Coulomb friction per joint from the
+   SRDF, the URDF, the cited data of the shipped arms, else the effort rule, in the nominal model
+   and (perturbed like the masses) in the plant; ``drives="bare"`` for none (recorded in the assumptions too).
 
 Units: [rad] or [m] (prismatic), [rad/s], [N m] or [N], [s].
 """
@@ -42,6 +45,7 @@ from typing import Any, Sequence
 import numpy as np
 import pinocchio as pin
 
+from ..drives import with_drives
 from ..errors import PPGenericError
 from ..model import GRIPPER_WORDS, Robot, load_example_robot, load_urdf, lock_joints
 from .schema import Scenario, scenario_from_dict
@@ -438,6 +442,12 @@ class DerivedScenario:
                        + ", ".join(f"{k} {v:.3g}" for k, v in ef["likely_placeholders_kept"].items()))
         out.append(f"  torque limits [N m] {_fmt(a['torque_limit'])}")
         out.append(f"  plant: {a['plant']}")
+        dr = a.get("drives")
+        if dr is not None:
+            out.append(f"  drives ({dr['setting']}): armature [kg m^2] / damping [N m s/rad] / Coulomb friction [N m] per joint:")
+            for j, row in dr["joints"].items():
+                src = "; ".join(sorted(set(row["source"].values())))
+                out.append(f"    {j}: {row['armature']:.3g} / {row['damping']:.3g} / {row['friction']:.3g}  ({src})")
         ctrl = {k: v for k, v in a["controller"].items() if k not in ("kind", "note")}
         out.append(f"  controller: {a['controller']['kind']} {ctrl or '(its defaults)'}; {a['controller']['note']}")
         sim = a["simulation"]
@@ -485,7 +495,7 @@ def _load_full(source: str | os.PathLike) -> Robot:
 def _lock(full: Robot, names: Sequence[str], positions: dict[str, float] | None = None) -> Robot:
     """``full`` with ``names`` locked (at ``positions``, default 0 clipped to the limits)."""
     model, visual, locked = lock_joints(full.model, full.visual_model, list(names), positions)
-    return Robot(model, visual, full.urdf_path, full.urdf_xml, list(full.package_dirs), locked, full.source)
+    return Robot(model, visual, full.urdf_path, full.urdf_xml, list(full.package_dirs), locked, full.source, srdf_path=full.srdf_path)
 
 
 def _usable_perturbation(robot: Robot, size: float, seed: int, warnings: list[str]) -> tuple[float, str]:
@@ -518,6 +528,7 @@ def derive_scenario(
     criterion: str = "jacobian",
     perturbation: float = 0.1,
     seed: int = 0,
+    drives: str = "auto",
 ) -> DerivedScenario:
     """Derive a whole scenario for the arm at ``source`` (URDF path or example-robot-data name).
 
@@ -530,6 +541,8 @@ def derive_scenario(
         criterion: home conditioning by the tip ``"jacobian"`` or ``"mass"`` matrix.
         perturbation: relative size of the seeded random plant perturbation.
         seed: seed of the perturbation and of the searches.
+        drives: ``"auto"`` (armature, damping, friction from the description, cited data or the
+            rule, :mod:`ppgeneric.drives`; the plant perturbs them like the masses) or ``"bare"``.
 
     """
     from ..controllers.registry import REGISTRY, controller_names
@@ -592,6 +605,13 @@ def derive_scenario(
     if over:
         warnings.append(f"the reference needs more torque than the limits of {over} allow")
     perturbation, plant_note = _usable_perturbation(robot, perturbation, seed, warnings)
+    # rule 10: drives, after the effort limits (the rule scales by them)
+    try:
+        robot = with_drives(robot, drives, limits)
+    except PPGenericError as e:
+        raise PPGenericError(f"{source}: {e}") from None
+    if drives == "auto":
+        plant_note = plant_note.replace("no friction, ", "drives perturbed like the masses (see drives), ")
     missing_v = [names[i] for i in np.flatnonzero(~(np.isfinite(v_max) & (v_max > 0)))]
     revolute = robot.is_revolute()
     if revolute.all():
@@ -605,7 +625,7 @@ def derive_scenario(
         "name": f"{Path(src).stem if is_file else src}_defaults",
         "description": f"derived by ppgeneric.defaults for {src} (no scenario file)",
         "robot": {"source": src, "locked_joints": list(locked), "locked_positions": {k: float(v) for k, v in robot.locked_joints.items()},
-                  "gravity": float(gravity)},
+                  "gravity": float(gravity), "drives": drives},
         "plant": {
             "torque_limit": "urdf" if not eff_info["replaced"] else [float(x) for x in limits],
             "perturbation": {"random_size": float(perturbation), "seed": int(seed)},
@@ -644,6 +664,7 @@ def derive_scenario(
         "effort_limits": eff_info,
         "torque_limit": limits.tolist(),
         "plant": plant_note,
+        "drives": robot.drives.to_json(),
         "controller": ctrl | {"note": "one set of defaults for every arm, nothing rescaled per arm: RL-PPFTC and CTC multiply by M0, PD+G by diag M0 (docs/arms.md)"},
         "simulation": {"horizon": horizon, "T_d": T_d, "gravity": gravity},
         "units": units,

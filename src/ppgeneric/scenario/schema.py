@@ -74,6 +74,10 @@ class RobotSection(_Model):
     locked_joints: list[str] | Literal["default"] = "default"
     locked_positions: dict[str, FiniteFloat] = Field(default_factory=dict)
     gravity: FiniteFloat = 9.81
+    drives: Literal["auto", "bare"] = Field(
+        default="auto",
+        description="joint drives (armature, damping, Coulomb friction) in the nominal model and the plant: 'auto' from the "
+                    "robot description, cited data or the rule (docs/physics.md); 'bare' none, the URDF's inertias alone")
 
     @field_validator("gravity")
     @classmethod

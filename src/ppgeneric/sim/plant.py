@@ -42,6 +42,7 @@ import numpy as np
 import pinocchio as pin
 import yourdfpy
 
+from ..drives import Drives
 from ..errors import InvalidInertia, JointNotFound
 from ..model import Robot, load_urdf_document, lock_joints, model_from_urdf_xml
 from .disturbances import Disturbance, ZeroDisturbance
@@ -163,20 +164,38 @@ def perturb_document(xml_path: str, perturbation: Perturbation) -> yourdfpy.URDF
 
 @dataclass
 class TruePlantModel:
-    """The perturbed robot and the URDF document that describes it."""
+    """The perturbed robot, the URDF document that describes it, and its drives.
+
+    ``drives``: the true plant's drives (the nominal ones perturbed like the
+    masses, :meth:`ppgeneric.drives.Drives.perturbed`), or ``None`` when the
+    nominal robot carries none (its model's armature is then copied as it is).
+    """
 
     model: pin.Model
     urdf_xml: str
+    drives: Drives | None = None
+
+
+def true_drives(robot: Robot, perturbation: Perturbation) -> Drives | None:
+    """The plant's drives: the nominal robot's, each value scaled by ``U[1 - s, 1 + s]`` (``s = random_size``, same seed)."""
+    if robot.drives is None:
+        return None
+    return robot.drives.perturbed(float(perturbation.random_size), int(perturbation.seed))
 
 
 def build_true_model(robot: Robot, perturbation: Perturbation) -> TruePlantModel:
-    """Perturbed copy of ``robot`` (same locked joints, gravity, limits and armature)."""
+    """Perturbed copy of ``robot`` (same locked joints, gravity, limits; drives perturbed like the masses)."""
+    drives = true_drives(robot, perturbation)
     if perturbation.is_identity():
-        xml = robot.urdf_xml
         model = robot.model.copy()
+        xml = robot.urdf_xml
+        if _has_friction(robot, perturbation, drives):
+            doc = load_urdf_document(robot.urdf_path)
+            _write_friction(doc, robot, perturbation, drives)
+            xml = _xml_text(doc)
     else:
         doc = perturb_document(str(robot.urdf_path), perturbation)
-        _write_friction(doc, robot, perturbation)
+        _write_friction(doc, robot, perturbation, drives)
         xml = _xml_text(doc)
         full = model_from_urdf_xml(xml)
         model, _, _ = lock_joints(full, pin.GeometryModel(), list(robot.locked_joints), robot.locked_joints)
@@ -188,12 +207,9 @@ def build_true_model(robot: Robot, perturbation: Perturbation) -> TruePlantModel
         model.velocityLimit = robot.model.velocityLimit.copy()
         model.lowerPositionLimit = robot.model.lowerPositionLimit.copy()
         model.upperPositionLimit = robot.model.upperPositionLimit.copy()
-        return TruePlantModel(model, xml)
-    if np.any(np.asarray(perturbation.viscous) != 0) or np.any(np.asarray(perturbation.coulomb) != 0):
-        doc = load_urdf_document(robot.urdf_path)
-        _write_friction(doc, robot, perturbation)
-        xml = _xml_text(doc)
-    return TruePlantModel(model, xml)
+    if drives is not None:
+        drives.apply(model)
+    return TruePlantModel(model, xml, drives)
 
 
 def _xml_text(doc: yourdfpy.URDF) -> str:
@@ -202,10 +218,24 @@ def _xml_text(doc: yourdfpy.URDF) -> str:
     return xml.decode("utf-8") if isinstance(xml, bytes) else xml
 
 
-def _write_friction(doc: yourdfpy.URDF, robot: Robot, p: Perturbation) -> None:
-    """Record the plant's friction as URDF ``<dynamics>`` so other simulators can replay it."""
-    viscous = np.broadcast_to(np.asarray(p.viscous, dtype=float), (robot.nv,))
-    coulomb = np.broadcast_to(np.asarray(p.coulomb, dtype=float), (robot.nv,))
+def plant_friction(robot: Robot, p: Perturbation, drives: Drives | None) -> tuple[np.ndarray, np.ndarray]:
+    """``(viscous, coulomb)`` of the plant per joint: the perturbation's extra friction plus the drives'."""
+    viscous = np.broadcast_to(np.asarray(p.viscous, dtype=float), (robot.nv,)).copy()
+    coulomb = np.broadcast_to(np.asarray(p.coulomb, dtype=float), (robot.nv,)).copy()
+    if drives is not None:
+        viscous += drives.damping
+        coulomb += drives.friction
+    return viscous, coulomb
+
+
+def _has_friction(robot: Robot, p: Perturbation, drives: Drives | None) -> bool:
+    viscous, coulomb = plant_friction(robot, p, drives)
+    return bool(np.any(viscous) or np.any(coulomb))
+
+
+def _write_friction(doc: yourdfpy.URDF, robot: Robot, p: Perturbation, drives: Drives | None = None) -> None:
+    """Record the plant's friction (drives' and extra) as URDF ``<dynamics>`` so other simulators can replay it."""
+    viscous, coulomb = plant_friction(robot, p, drives)
     if not (np.any(viscous) or np.any(coulomb)):
         return
     names = robot.joint_names
@@ -284,6 +314,8 @@ class Plant:
         true = build_true_model(robot, self.perturbation)
         self.model: pin.Model = true.model
         self.urdf_xml: str = true.urdf_xml
+        #: the true plant's drives (armature in ``self.model``, damping and friction in ``viscous``/``coulomb``), or None
+        self.drives: Drives | None = true.drives
         self.data = self.model.createData()
         n = robot.nv
         self.n = n
@@ -299,8 +331,7 @@ class Plant:
         self.torque_limit = lim
         self._neg_limit = -lim
         self._unlimited = bool(np.all(np.isinf(lim)))
-        self.viscous = np.broadcast_to(np.asarray(self.perturbation.viscous, float), (n,)).copy()
-        self.coulomb = np.broadcast_to(np.asarray(self.perturbation.coulomb, float), (n,)).copy()
+        self.viscous, self.coulomb = plant_friction(robot, self.perturbation, self.drives)
         self.coulomb_velocity = float(self.perturbation.coulomb_velocity)
         self._has_friction = bool(np.any(self.viscous) or np.any(self.coulomb))
         from ..dynamics import is_flat
@@ -611,14 +642,61 @@ class Plant:
     def energy(self, q: np.ndarray, v: np.ndarray) -> float:
         """Kinetic plus potential energy of the true arm [J].
 
-        Includes the rotor (armature) energy ``0.5 sum armature v^2``, which ABA
-        accounts for but ``pin.computeKineticEnergy`` does not.
+        Kinetic energy ``0.5 v^T M(q) v`` from ``crba``, whose ``M`` includes the
+        rotor (armature) energy ``0.5 sum armature v^2`` (``pin.computeKineticEnergy``
+        includes the armature from Pinocchio 4 on, not before, so it is not used).
         """
-        return float(
-            pin.computeKineticEnergy(self.model, self.data, q, v)
-            + 0.5 * np.dot(self.model.armature, np.square(v))
-            + pin.computePotentialEnergy(self.model, self.data, q)
-        )
+        M = np.array(pin.crba(self.model, self.data, q))
+        M = np.triu(M) + np.triu(M, 1).T
+        return float(0.5 * v @ M @ v + pin.computePotentialEnergy(self.model, self.data, q))
+
+    def drives_json(self) -> dict:
+        """``plant_drives.json``: the true plant's drives per joint (what URDF cannot say: the armature).
+
+        ``armature`` [kg m^2 or kg] is the plant model's; ``damping`` and ``friction``
+        are the plant's total viscous and Coulomb coefficients (drives plus any extra
+        friction of the perturbation), exactly what ``plant.urdf``'s ``<dynamics>`` says;
+        ``coulomb_velocity`` [rad/s] the smoothing of ``F tanh(v / v_c)``.
+        """
+        names = self.robot.joint_names
+        nominal = self.robot.drives
+        return {
+            "what": "drives of the true plant; plant.urdf carries damping and friction as <dynamics>, this file adds the armature "
+                    "(reflected rotor inertia, Pinocchio's model.armature, MJCF's joint armature); docs/physics.md",
+            "setting": None if nominal is None else nominal.setting,
+            "coulomb_velocity": self.coulomb_velocity,
+            "units": {"armature": "kg m^2 (revolute) / kg (prismatic)", "damping": "N m s/rad", "friction": "N m"},
+            "joints": {j: {"armature": float(self.model.armature[i]), "damping": float(self.viscous[i]), "friction": float(self.coulomb[i]),
+                           "nominal": None if nominal is None else {"armature": float(nominal.armature[i]), "damping": float(nominal.damping[i]),
+                                                                    "friction": float(nominal.friction[i]), "source": nominal.sources.get(j, {})}}
+                       for i, j in enumerate(names)},
+        }
+
+    def mjcf(self) -> str:
+        """The true plant as MJCF (:func:`ppgeneric.sim.mjcf.model_to_mjcf`): armature, damping, friction, stops, effort limits."""
+        from .mjcf import model_to_mjcf
+
+        stops = np.zeros(self.n, dtype=bool)
+        stops[self.stop_v] = True
+        return model_to_mjcf(self.model, self.viscous, self.coulomb, self.torque_limit, stops,
+                             name=f"{self.robot.model.name or 'robot'}_plant")
+
+    def replay_files(self) -> dict[str, str]:
+        """What replays this plant elsewhere, by file name: ``plant.urdf``, ``plant_drives.json``, ``plant.xml``.
+
+        ``plant.xml`` is omitted (and ``plant_drives.json`` says why) for a model MJCF cannot express.
+        """
+        import json
+
+        info = self.drives_json()
+        files = {"plant.urdf": self.urdf_xml}
+        try:
+            files["plant.xml"] = self.mjcf()
+            info["mjcf"] = "plant.xml: the true plant as MJCF (ppgeneric.sim.mjcf; no geometry, smoothed Coulomb friction becomes frictionloss)"
+        except ValueError as e:
+            info["mjcf"] = f"plant.xml not written: {e}"
+        files["plant_drives.json"] = json.dumps(info, indent=1)
+        return files
 
     def write_urdf(self, path) -> None:
         """Write the true plant as a URDF document (atomically)."""
