@@ -13,9 +13,10 @@ Examples::
     python scripts/arms_check.py --arms panda,chain4,chain8 --modes none
     python scripts/arms_check.py --modes none,loe0.5,loe0.2,bias0.1,bias0.3,stuck,outage --seeds 1,2
     python scripts/arms_check.py --set controller.clamp_fraction=0.9 ...     # compare a variant
+    python scripts/arms_check.py --modes none --seeds 1,2,3,4,5,6,7,8,9,10 --drives bare   # the bare URDFs
 
-Arms: example-robot-data names (ur5, panda, kinova, z1, xarm7) or ``chainN``
-(:func:`ppgeneric.synthetic.random_chain` with ``N`` links, seed 0) or ``benchN``
+Arms: example-robot-data names (ur5, panda, kinova, z1, xarm7) or ``chainN`` / ``chainN:SEED``
+(:func:`ppgeneric.synthetic.random_chain` with ``N`` links, seed 0 or SEED) or ``benchN``
 (the benchmark's :func:`ppgeneric.synthetic.chain_urdf`).
 Modes: ``none``, ``loeX`` (effectiveness X), ``biasX`` (X times the joint's
 effort limit), ``stuck`` (held at its command), ``outage``.
@@ -42,14 +43,15 @@ _tmp = Path(tempfile.gettempdir()) / f"arms_check_{os.getuid()}"
 
 
 def _source(arm: str) -> str:
-    if arm.startswith("chain"):
+    if arm.startswith("chain"):  # chainN (seed 0) or chainN:SEED
         from ppgeneric.synthetic import write_random_chain
 
         _tmp.mkdir(exist_ok=True)
-        n = int(arm[5:])
-        path = _tmp / f"random_chain{n}_s0.urdf"
+        n, _, s = arm[5:].partition(":")
+        n, seed = int(n), int(s or 0)
+        path = _tmp / f"random_chain{n}_s{seed}.urdf"
         if not path.exists():
-            write_random_chain(path, n, 0)
+            write_random_chain(path, n, seed)
         return str(path)
     if arm.startswith("bench"):  # the benchmark's chain (synthetic.chain_urdf), as a URDF: no armature
         from ppgeneric.synthetic import write_chain_urdf
@@ -62,16 +64,20 @@ def _source(arm: str) -> str:
     return arm
 
 
+#: the drives setting of every derived scenario (--drives)
+DRIVES = {"setting": "auto"}
+
+
 def _derived(arm: str, controller: str, horizon: float):
-    key = (arm, controller, horizon)
+    key = (arm, controller, horizon, DRIVES["setting"])
     if key not in _cache:
         import warnings
 
-        from ppgeneric.defaults import derive_scenario
+        from ppgeneric.scenario.derive import derive_scenario
 
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            _cache[key] = derive_scenario(_source(arm), controller=controller, horizon=horizon)
+            _cache[key] = derive_scenario(_source(arm), controller=controller, horizon=horizon, drives=DRIVES["setting"])
     return _cache[key]
 
 
@@ -94,7 +100,7 @@ def _torque_feasible(der, mode: str, j, effort: np.ndarray):
     if j is None:
         return True
     if mode.startswith("loe") or mode.startswith("bias"):
-        from ppgeneric.defaults import reference_torques
+        from ppgeneric.scenario.derive import reference_torques
 
         key = ("tau", id(der))
         if key not in _cache:
@@ -126,6 +132,7 @@ def run_case(case: dict) -> dict:
 
     t_start = time.process_time()
     row = {k: case[k] for k in ("arm", "mode", "joint", "seed", "controller")}
+    DRIVES["setting"] = row["drives"] = case.get("drives", "auto")
     try:
         der = _derived(case["arm"], case["controller"], case["horizon"])
         data = scenario_to_dict(der.scenario)
@@ -190,7 +197,7 @@ def cases(args) -> list[dict]:
             for seed in [int(s) for s in args.seeds.split(",")]:
                 for j in ([None] if mode == "none" else joints):
                     out.append(dict(arm=arm, mode=mode, joint=j, seed=seed, controller=args.controller, horizon=args.horizon,
-                                    fault_at=args.fault_at, set=sets))
+                                    fault_at=args.fault_at, set=sets, drives=args.drives))
     return out
 
 
@@ -237,6 +244,7 @@ def main(argv=None) -> int:
     ap.add_argument("--fault-at", type=float, default=2.0)
     ap.add_argument("--max-joints", type=int, default=0, help="faults on at most this many joints per arm (0: all)")
     ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--drives", default="auto", choices=("auto", "bare"), help="joint drives of every arm (ppgeneric.drives)")
     ap.add_argument("--set", action="append", help="scenario override KEY=JSON, e.g. controller.gains.k1=20")
     ap.add_argument("--json", help="write every row to this file")
     ap.add_argument("--compare", nargs=2, metavar=("BEFORE.json", "AFTER.json"),
@@ -254,6 +262,7 @@ def main(argv=None) -> int:
             print(table(rs))
             print()
         return 0
+    DRIVES["setting"] = args.drives
     todo = cases(args)
     print(f"{len(todo)} cases, controller {args.controller}, horizon {args.horizon:g} s, fault at {args.fault_at:g} s, "
           f"seeds {args.seeds}, {args.workers} workers; load {os.getloadavg()[0]:.2f}", flush=True)
