@@ -169,10 +169,12 @@ def test_rule4_no_holdable_home_is_reported(tmp_path):
 def test_rule4_without_the_search_the_weak_arm_sags(tmp_path):
     """The derived (searched) home tracks; the mid-range home of the same weak arm does not.
 
-    Efforts 1.1x the nominal horizontal gravity load, the true links up to 20 % heavier.
+    Efforts 1.1x the nominal horizontal gravity load, the true links up to 20 % heavier. On the bare
+    URDF (drives = "bare"), the plant this claim was measured on: the effort rule's drives add a
+    Coulomb friction of 3 % of the effort and damping, which hold part of the load and slow the sag.
     """
     path = write_chain(tmp_path, two_link(effort=10.8))
-    d = D.derive_scenario(path, horizon=3.0, T_d=1.0, perturbation=0.2)
+    d = D.derive_scenario(path, horizon=3.0, T_d=1.0, perturbation=0.2, drives="bare")
     assert d.assumptions["gravity_check"]["searched"]
     good = run(d.scenario).metrics
     assert good["completed"] and good["all_joints"]["steady"]["MAE"] < 0.05
@@ -222,7 +224,8 @@ def test_rule6_missing_effort_replaced_from_inverse_dynamics(tmp_path):
     d = D.derive_scenario(path, horizon=5.0)
     eff = d.assumptions["effort_limits"]
     assert list(eff["replaced"]) == ["shoulder"]
-    robot = d.robot
+    robot = d.robot.copy()
+    robot.model.armature[:] = 0.0  # rule 6 runs on the URDF's inertias, before the drives (whose rule scales by this effort)
     home = np.array(d.assumptions["home"])
     tau = D.reference_torques(robot, home, np.array(d.assumptions["reference"]["amplitude"]),
                               np.array(d.assumptions["reference"]["omega"]), 5.0)
@@ -338,9 +341,15 @@ def test_rule1_kinova_defaults_in_tangent_coordinates():
     np.testing.assert_allclose(pin.difference(model, q_ref, setup.q0), d.scenario.initial.error, atol=1e-12)
 
 
-@pytest.mark.parametrize("controller", ["rl_ppftc", "ctc"])
-def test_derived_two_link_runs_inside_its_envelope(tmp_path, controller):
-    d = D.derive_scenario(write_chain(tmp_path, two_link()), controller=controller, horizon=2.0, T_d=1.0)
+@pytest.mark.parametrize("controller, drives", [
+    ("rl_ppftc", "auto"),
+    ("ctc", "bare"),
+    pytest.param("ctc", "auto", marks=pytest.mark.xfail(strict=True, reason=(
+        "measured: steady MAE 0.105 rad with the effort rule's drives (damping effort/11, Coulomb 3 % of effort), "
+        "which CTC's --robot defaults do not reject; baseline defaults are issue 17 item 5"))),
+])
+def test_derived_two_link_runs_inside_its_envelope(tmp_path, controller, drives):
+    d = D.derive_scenario(write_chain(tmp_path, two_link()), controller=controller, horizon=2.0, T_d=1.0, drives=drives)
     m = run(d.scenario, out=tmp_path / "out", plots=False).metrics
     assert m["completed"]
     assert m["all_joints"]["steady"]["MAE"] < 0.05
