@@ -223,8 +223,11 @@ def srdf_rotor_armature(model: pin.Model, srdf: str | Path) -> dict[str, float]:
 
 
 def urdf_drive_data(urdf_xml: str) -> dict[str, dict[str, float]]:
-    """Per joint name, what the URDF gives: ``damping``, ``friction`` (non-zero ``<dynamics>``),
-    ``reduction`` and ``armature`` (``<transmission>``: motorInertia x mechanicalReduction^2)."""
+    """Per joint name, the drive data the URDF gives.
+
+    ``damping``, ``friction`` (non-zero ``<dynamics>``), ``reduction`` and
+    ``armature`` (``<transmission>``: motorInertia x mechanicalReduction^2).
+    """
     root = etree.fromstring(urdf_xml.encode(), etree.XMLParser(resolve_entities=False, no_network=True, remove_comments=True))
     out: dict[str, dict[str, float]] = {}
     for joint in root.iter("joint"):

@@ -97,10 +97,10 @@ def model_to_mjcf(
         quat = (q.w, q.x, q.y, q.z)
         lines.append(f"{pad}<body name={quoteattr(model.names[j] + '_body')} pos=\"{_v(M.translation)}\" quat=\"{_v(quat)}\">")
         inertia = model.inertias[j]
-        I = np.asarray(inertia.inertia, dtype=float)
+        rot = np.asarray(inertia.inertia, dtype=float)
         mass = float(inertia.mass)
         if mass > 0:
-            full = (I[0, 0], I[1, 1], I[2, 2], I[0, 1], I[0, 2], I[1, 2])
+            full = (rot[0, 0], rot[1, 1], rot[2, 2], rot[0, 1], rot[0, 2], rot[1, 2])
             lines.append(f'{pad}  <inertial pos="{_v(inertia.lever)}" mass="{_f(mass)}" fullinertia="{_v(full)}"/>')
         kind, axis, continuous = _axis_and_type(jm)
         attrs = [f"name={quoteattr(model.names[j])}", f'type="{kind}"', f'axis="{_v(axis)}"',
