@@ -3,7 +3,7 @@
 Each case is a short closed-loop run (0.3 s at 1 kHz) of one registered
 controller on one scenario: the paper's two-link arm (faults moved into the
 window: joint 1 LOE from 0.1 s, joint 2 stuck at 2 N m from 0.2 s), the Panda
-(torque limits, friction, disturbances, joint 6 stuck from 0.15 s), plus a few
+(drives, torque limits, friction, disturbances, joint 6 stuck from 0.15 s), plus a few
 extra cases: the semi-implicit Euler plant, measured state through the sensor
 model, runs without faults, and the Kinova (continuous joints, ``nq != nv``). Every recorded array
 (state, reference, torques, fault modes, the controller's telemetry) is kept
