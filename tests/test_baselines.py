@@ -26,9 +26,9 @@ TRACKING_BOUND = 2e-3  # rad, max TE in the steady window t >= 2 s
 
 
 def nominal(kind: str, horizon: float = 3.0, q0=(-1.3, 0.7), **params):
-    """Return the paper's arm with the nominal plant: no perturbation, disturbance, fault or torque limit."""
+    """Return the paper's arm with the nominal plant: no perturbation, disturbance, fault, torque limit or drives."""
     return scenario_from_dict({
-        "robot": {"source": str(TWO_LINK_URDF), "locked_joints": [], "gravity": 9.8},
+        "robot": {"source": str(TWO_LINK_URDF), "locked_joints": [], "gravity": 9.8, "drives": "bare"},
         "plant": {"torque_limit": "none"},
         "reference": {"kind": "paper"},
         "initial": {"q": list(q0), "v": [0.0, 0.0]},
