@@ -120,7 +120,8 @@ def run(
             (Path(out) / "task.npz").unlink(missing_ok=True)
         animation = (lambda path: write_animation(path, result, setup.robot, task)) if html else None
         metrics = save_results(out, result, setup.steady_from, recorded, setup.plant.urdf_xml, plots=plots, model=setup.robot.model,
-                               animation=animation, faults=setup.plant.faults, extra_metrics=task_metrics_of(setup, result))
+                               animation=animation, faults=setup.plant.faults, extra_metrics=task_metrics_of(setup, result),
+                               plant_files={k: v for k, v in setup.plant.replay_files().items() if k != "plant.urdf"})
         return Run(setup, result, metrics, Path(out))
     return Run(setup, result, {**compute_metrics(result, setup.steady_from, setup.plant.faults), **task_metrics_of(setup, result)})
 
