@@ -142,3 +142,60 @@ def test_assess_setup_on_paper_scenario():
     assert f.feasible and f.dead_joints == ("joint2",)
     rec = f.as_record()
     assert rec["feasible"] is True and rec["dead_joints"] == "joint2" and rec["feasibility_margin"] == f.margin
+
+
+# --------------------------------------------------------------------------- issue 17: causal feasibility
+
+
+def test_known_fault_is_told_the_delay_late():
+    from ppgeneric.feasibility import known_fault
+
+    f = Fault(1, "bias", 1.0, end=2.0, value=3.0)
+    fs = FaultSchedule(2, [f])
+    assert known_fault(fs, 1, 1.0, 0.0) is f and known_fault(fs, 1, 1.0, 0.02) is None
+    assert known_fault(fs, 1, 1.019, 0.02) is None and known_fault(fs, 1, 1.02, 0.02) is f
+    assert known_fault(fs, 1, 2.01, 0.02) is f and known_fault(fs, 1, 2.02, 0.02) is None  # the end is told late too
+    assert known_fault(fs, 0, 1.5, 0.02) is None
+
+
+def _light_joint_2(two_link):
+    """The two-link arm with a very light link 2 (M_22 = 1.1e-4 kg m^2), like a bare wrist joint without drive inertia."""
+    two_link.model.inertias[2] = pin.Inertia(0.01, np.array([0.1, 0.0, 0.0]), np.diag([1e-5] * 3))
+    return two_link
+
+
+def test_a_bias_on_a_very_light_joint_is_feasible_only_when_told_at_once(two_link):
+    """2 N m of bias on M_22 = 1.1e-4 kg m^2: 20 ms before anyone knows is enough to exceed 200 rad/s.
+
+    The informed ORACLE cancels it from its first sample; the causal ORACLE (told 20 ms late) cannot,
+    so the case is infeasible (``feasible``) although ``feasible_informed`` holds.
+    """
+    robot = _light_joint_2(two_link)
+    plant = Plant(robot, faults=FaultSchedule(2, [Fault(1, "bias", 1.0, value=2.0)]), torque_limit=np.array([200.0, 50.0]))
+    f = assess(plant, paper_reference(robot.model), 3.0, ENV, 0.5)
+    assert f.feasible_informed and f.oracle_ratio_informed < 1e-3
+    assert not f.feasible and "20 ms late" in f.reason and "diverged" in f.reason and f.limiting_joint == "joint2"
+    assert f.margin > 0  # the static check is satisfied: the torque exists, it is the knowledge that comes too late
+    rec = f.as_record()
+    assert rec["feasible"] is False and rec["feasible_informed"] is True and rec["detection_delay"] == 0.02
+    # told 0 ms late, the causal ORACLE is the informed one
+    assert assess(plant, paper_reference(robot.model), 3.0, ENV, 0.5, detection_delay=0.0).feasible
+
+
+def test_causal_oracle_does_not_matter_for_a_slow_fault_or_no_fault(two_link):
+    ref = paper_reference(two_link.model)
+    free = assess(_plant(two_link), ref, 3.0, ENV, T_D)
+    assert free.feasible and free.feasible_informed and free.oracle_ratio == free.oracle_ratio_informed
+    loe = assess(_plant(two_link, [Fault(0, "loe", 1.0, effectiveness=0.7)]), ref, 4.0, ENV, T_D)
+    assert loe.feasible and loe.feasible_informed
+    assert loe.oracle_ratio_informed <= loe.oracle_ratio < 0.1  # the late one tracks a little worse, inside the envelope
+    # a fault that is infeasible when told at once stays infeasible told late
+    bad = assess(_plant(two_link, [Fault(0, "loe", 1.0, effectiveness=0.05)]), ref, 3.0, ENV, T_D)
+    assert not bad.feasible and not bad.feasible_informed
+
+
+def test_detection_delay_must_be_a_time():
+    from ppgeneric.model import load_robot
+
+    with pytest.raises(ValueError, match="detection_delay"):
+        OracleComputedTorque(Plant(load_robot("urdf/two_link.urdf")), detection_delay=-0.1)

@@ -13,6 +13,13 @@ controller module (``controllers/`` must not see either). It provides
 - :func:`assess`, which combines both into a :class:`Feasibility` verdict,
   and :func:`assess_setup` for a built scenario.
 
+Causal feasibility (issue 17). An ORACLE that knows each fault at its first
+sample calls "feasible" faults no controller could answer: a controller must see
+a fault before it can react. So the verdict ``feasible`` runs the ORACLE told each
+fault only :data:`DETECTION_DELAY` (20 ms) after its start (and each end as late):
+until then it controls the joint as it was. The informed ORACLE (told at once)
+stays as ``feasible_informed``. Why 20 ms: docs/physics.md, "Causal feasibility".
+
 Partitioned dynamics (docs/physics.md). At time ``t`` the joints split into
 healthy ``H`` (actuated, maybe with a loss of effectiveness or a bias), passive
 ``P`` (a ``stuck`` actuator holding its torque, or an ``outage``: zero torque),
@@ -47,6 +54,11 @@ from .fault_modes import LOCKING, PASSIVE
 from .reference import Reference, RefSample
 from .sim.faults import MODES, Fault, FaultSchedule
 from .sim.plant import Plant
+
+#: detection delay of the causal ORACLE [s]: it is told of each fault (start or end) this long after it happens
+#: (docs/physics.md, "Causal feasibility": a residual needs a few control periods to rise above its noise
+#: threshold; 20 ms = 20 periods at 1 kHz, the order of a jammed joint's declaration by the diagnoser)
+DETECTION_DELAY = 0.02
 
 #: fault modes after which a joint is dead (no usable actuation)
 PASSIVE_MODES = PASSIVE  # dead joints the dynamics still move (stuck, outage)
@@ -84,15 +96,34 @@ class FaultState:
         return self.passive | self.locked
 
 
-def fault_state(faults: FaultSchedule, t: float) -> FaultState:
-    """The faults of ``faults`` at ``t`` (the latched torque of a stuck fault where it has latched)."""
+def known_fault(faults: FaultSchedule, joint: int, t: float, delay: float) -> Fault | None:
+    """The fault an observer told ``delay`` late believes acts on ``joint`` at ``t``.
+
+    A fault is known from ``start + delay`` until ``end + delay`` (the latest-starting
+    one wins, as in :meth:`FaultSchedule.active_fault`); ``delay = 0`` is the truth.
+    """
+    if delay <= 0.0:
+        return faults.active_fault(joint, t)
+    current = None
+    for f in faults.faults:  # sorted by start
+        if f.joint == joint and f.start + delay <= t and (f.end is None or t < f.end + delay):
+            current = f
+    return current
+
+
+def fault_state(faults: FaultSchedule, t: float, delay: float = 0.0) -> FaultState:
+    """The faults of ``faults`` at ``t`` (the latched torque of a stuck fault where it has latched).
+
+    ``delay`` > 0: the faults as an observer told each start and end ``delay`` late
+    knows them (:func:`known_fault`), with their values at ``t``.
+    """
     n = faults.n
     xi, bias = np.ones(n), np.zeros(n)
     passive, locked = np.zeros(n, dtype=bool), np.zeros(n, dtype=bool)
     ptau = np.zeros(n)
     active: list[Fault | None] = [None] * n
     for i in range(n):
-        f = faults.active_fault(i, t)
+        f = known_fault(faults, i, t, delay)
         active[i] = f
         if f is None:
             continue
@@ -198,19 +229,27 @@ class OracleComputedTorque(Controller):
     the command of the step its fault starts in: the oracle sends it the
     previous command (continuity) and knows the latched value afterwards.
 
+    With ``detection_delay`` > 0 it is the *causal* ORACLE: told each fault's
+    start (and end) only that long after it happens (:func:`known_fault`); until
+    then it controls the joint as it was, still on the exact true model.
+
     Args:
         plant: the true plant (model, friction, disturbance, faults, limits).
         omega: error-dynamics natural frequency [rad/s].
+        detection_delay: how late it is told of each fault [s] (0: informed).
     """
 
     name = "oracle_ctc"
     label = "ORACLE partitioned CTC (knows true plant and faults)"
     oracle = True
 
-    def __init__(self, plant: Plant, omega: float = 20.0) -> None:
+    def __init__(self, plant: Plant, omega: float = 20.0, detection_delay: float = 0.0) -> None:
         super().__init__(plant.robot, torque_limit=plant.torque_limit)
         if not omega > 0:
             raise ValueError(f"oracle: omega must be > 0 rad/s, got {omega}")
+        if not (detection_delay >= 0 and math.isfinite(detection_delay)):
+            raise ValueError(f"oracle: detection_delay must be a finite time >= 0 s, got {detection_delay}")
+        self.delay = float(detection_delay)
         self.plant = plant
         self.kp, self.kd = omega**2, 2.0 * omega
         self._pd = _Partitioned(plant)
@@ -234,7 +273,7 @@ class OracleComputedTorque(Controller):
             passive = held = np.zeros(self.n, dtype=bool)
             tau_P = np.zeros(self.n)
         else:
-            fs = fault_state(faults, t)
+            fs = fault_state(faults, t, self.delay)
             passive, held, tau_P = fs.passive, fs.locked, fs.passive_torque.copy()
             unlatched = np.isnan(tau_P)
             tau_P[unlatched] = self._u[unlatched]  # latches this step's command: keep the previous one
@@ -418,7 +457,8 @@ class Feasibility:
 
     Attributes:
         feasible: the static check holds (margin >= 0, reference inside the
-            stops) and, if run, the ORACLE tracked the healthy joints inside the
+            stops) and, if run, the *causal* ORACLE (told each fault
+            ``detection_delay`` late) tracked the healthy joints inside the
             envelope.
         margin: min over time and healthy joints of (available - needed) /
             available from the static check [-]; negative: infeasible; 1 if no
@@ -432,7 +472,12 @@ class Feasibility:
             (``None``: closed loop not run).
         oracle_ratio: largest ``|e| / envelope`` of the ORACLE on the counted
             samples (``nan`` if none or not run).
-        wall_time: seconds the assessment took (static, closed loop).
+        wall_time: seconds the assessment took (static, closed loops).
+        feasible_informed: the same verdict with the informed ORACLE (told each
+            fault at its first sample): ``feasible`` implies it in practice, not by
+            construction (both are simulations).
+        oracle_ratio_informed: the informed ORACLE's ``oracle_ratio``.
+        detection_delay: the causal ORACLE's delay [s].
     """
 
     feasible: bool
@@ -445,11 +490,15 @@ class Feasibility:
     oracle_ratio: float = float("nan")
     wall_time: tuple[float, float] = (0.0, 0.0)
     details: dict = field(default_factory=dict, compare=False)
+    feasible_informed: bool | None = None
+    oracle_ratio_informed: float = float("nan")
+    detection_delay: float = DETECTION_DELAY
 
     def as_record(self) -> dict:
         """Flat fields for a results row (``feasible``, ``feasibility_margin``, ...)."""
         return {
             "feasible": self.feasible,
+            "feasible_informed": self.feasible_informed,
             "feasibility_margin": self.margin,
             "feasibility_reason": self.reason,
             "dead_joints": ";".join(self.dead_joints),
@@ -457,6 +506,8 @@ class Feasibility:
             "limiting_time": self.limiting_time,
             "oracle_tracked": self.oracle_tracked,
             "oracle_ratio": self.oracle_ratio,
+            "oracle_ratio_informed": self.oracle_ratio_informed,
+            "detection_delay": self.detection_delay,
         }
 
 
@@ -484,6 +535,7 @@ def assess(
     closed_loop: bool = True,
     static_dt: float | None = None,
     omega: float = 20.0,
+    detection_delay: float = DETECTION_DELAY,
 ) -> Feasibility:
     """Feasibility of tracking ``reference`` on ``plant`` (with ``plant.faults``).
 
@@ -501,6 +553,9 @@ def assess(
             skipped when the static check already says infeasible.
         static_dt: sample period of the static check [s] (default ``control_dt``).
         omega: the ORACLE's error-dynamics frequency [rad/s].
+        detection_delay: how late the causal ORACLE is told of each fault [s]
+            (``feasible``); the informed one (``feasible_informed``) is told at once.
+            Without faults both are the same run, made once.
 
     The plant's fault latch is reset by the closed loop (as by any run).
     """
@@ -537,31 +592,44 @@ def assess(
         reason = f"the reference leaves joint {names[ii]!r}'s range [{lo[j]:.4g}, {hi[j]:.4g}] at t = {req.t[kk]:.3f} s"
     tracked, ratio, t_loop = None, float("nan"), 0.0
     details: dict = {"static_margin_per_joint": np.nanmin(np.where(np.isnan(req.margin), np.inf, req.margin), axis=0).tolist()}
+    feasible_informed, ratio_informed = feasible, float("nan")
     if closed_loop and feasible:
         t1 = time.perf_counter()
         s0 = reference.sample(0.0)
         q_init = s0.q.copy() if q0 is None else np.asarray(q0, dtype=float)
         v_init = s0.v.copy() if v0 is None else np.asarray(v0, dtype=float)
-        res = simulate(plant, OracleComputedTorque(plant, omega), reference, q_init, v_init, horizon,
-                       control_dt, substeps, integrator)
+
+        def oracle_run(delay: float):
+            res = simulate(plant, OracleComputedTorque(plant, omega, delay), reference, q_init, v_init, horizon,
+                           control_dt, substeps, integrator)
+            dead = np.isin(res.fault_mode, [MODES.index(m) for m in PASSIVE_MODES + LOCKED_MODES])
+            counted = counted_samples(res.t, plant.faults, T_d, dead)
+            ratios = np.abs(res.error) / env
+            r = float(ratios[counted].max()) if counted.any() else float("nan")
+            return res, counted, ratios, r, bool(res.completed and not (r >= 1.0))
+
+        informed = oracle_run(0.0)
+        ratio_informed, feasible_informed = informed[3], informed[4]
+        delay = float(detection_delay)
+        causal = oracle_run(delay) if (plant.faults and delay > 0.0) else informed
+        res, counted, ratios, ratio, tracked = causal
         t_loop = time.perf_counter() - t1
-        dead = np.isin(res.fault_mode, [MODES.index(m) for m in PASSIVE_MODES + LOCKED_MODES])
-        counted = counted_samples(res.t, plant.faults, T_d, dead)
-        ratios = np.abs(res.error) / env
-        ratio = float(ratios[counted].max()) if counted.any() else float("nan")
-        tracked = bool(res.completed and not (ratio >= 1.0))
         details["oracle_completed"] = res.completed
-        if not tracked and feasible:
+        details["oracle_informed_completed"] = informed[0].completed
+        if not tracked:
             feasible = False
+            who = "the ORACLE" if causal is informed else f"the ORACLE told the faults {1e3 * delay:g} ms late"
             if not res.completed:
-                reason = f"the ORACLE diverged: {res.divergence}"
+                reason = f"{who} diverged: {res.divergence}"
                 lim_joint, lim_time = res.divergence.joint, res.divergence.t
             else:
                 kk, ii = np.unravel_index(int(np.argmax(np.where(counted, ratios, -np.inf))), ratios.shape)
-                reason = (f"the ORACLE leaves the envelope on joint {names[ii]!r} at t = {res.t[kk]:.3f} s "
+                reason = (f"{who} leaves the envelope on joint {names[ii]!r} at t = {res.t[kk]:.3f} s "
                           f"(|e| = {ratios[kk, ii]:.3g} x envelope)")
                 lim_joint, lim_time = names[ii], float(res.t[kk])
-    return Feasibility(feasible, margin, reason, dead_names, lim_joint, lim_time, tracked, ratio, (t_static, t_loop), details)
+    return Feasibility(feasible, margin, reason, dead_names, lim_joint, lim_time, tracked, ratio, (t_static, t_loop), details,
+                       feasible_informed=feasible_informed, oracle_ratio_informed=ratio_informed,
+                       detection_delay=float(detection_delay))
 
 
 def assess_setup(setup, envelope: float | Sequence[float] | None = None, closed_loop: bool = True, **kw) -> Feasibility:

@@ -7,8 +7,10 @@ of RL-PPFTC's default preset for controllers that have no envelope (CTC, PD+G, F
 
 * :func:`feasibility` runs :func:`ppgeneric.feasibility.assess_setup`: the torque the
   healthy joints need along the reference against what their actuators can still
-  give, and the labelled ORACLE (partitioned computed torque on the true plant, told
-  the faults) in closed loop.
+  give, and the labelled ORACLE (partitioned computed torque on the true plant) in
+  closed loop, told each fault a detection delay after its start (``feasible``, the
+  causal verdict; :data:`ppgeneric.feasibility.DETECTION_DELAY`) and told it at once
+  (``feasible_informed``).
 * :func:`recovery` scores the run itself (:func:`ppgeneric.recovery.recovery`): every
   healthy joint inside the envelope on ``t >= T_d`` except one ``T_d`` after each
   fault start; dead joints (stuck, outage, jammed) are left out.
@@ -36,9 +38,9 @@ def task_envelope(setup) -> np.ndarray:
 
 
 def feasibility(setup, result, metrics) -> dict:
-    """``feasible`` and ``feasibility_margin`` of the case's task (see :mod:`ppgeneric.feasibility`)."""
+    """``feasible`` (causal), ``feasible_informed`` and ``feasibility_margin`` of the case's task (see :mod:`ppgeneric.feasibility`)."""
     f = assess_setup(setup, envelope=task_envelope(setup))
-    return {"feasible": bool(f.feasible), "feasibility_margin": float(f.margin)}
+    return {"feasible": bool(f.feasible), "feasible_informed": bool(f.feasible_informed), "feasibility_margin": float(f.margin)}
 
 
 def recovery(setup, result, metrics) -> dict:

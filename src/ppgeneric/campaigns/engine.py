@@ -63,7 +63,9 @@ FINISHED = ("ok", "diverged", "failed")
 DEFAULT_ASSESSORS: tuple[str, ...] = ("ppgeneric.campaigns.assessors:feasibility", "ppgeneric.campaigns.assessors:recovery")
 
 #: Optional per-case results of the assessors, written to records and results tables (empty when not computed).
-ASSESSMENT_FIELDS = ("feasible", "feasibility_margin", "recovered", "excursion_ratio")
+#: ``feasible``: the causal ORACLE (told each fault a detection delay late) tracks; ``feasible_informed``: the
+#: ORACLE told each fault at once tracks (issue 17; :mod:`ppgeneric.feasibility`).
+ASSESSMENT_FIELDS = ("feasible", "feasible_informed", "feasibility_margin", "recovered", "excursion_ratio")
 
 #: Names of studies, sweeps and fault cases (used in file and folder names): no path separators, no "..".
 NAME_PATTERN = re.compile(r"^[A-Za-z0-9_\-]+$")
@@ -201,6 +203,7 @@ class CaseRecord:
     cpu_time_s: float | None = None
     ppgeneric_version: str = __version__
     feasible: bool | None = None
+    feasible_informed: bool | None = None
     feasibility_margin: float | None = None
     recovered: bool | None = None
     excursion_ratio: float | None = None

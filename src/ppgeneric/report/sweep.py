@@ -186,23 +186,48 @@ def _bound_origin(meta: dict) -> str:
     return f"tan(aleph_inf) with the sweep's [success] aleph_inf = {success.get('aleph_inf', 0.78):g} rad"
 
 
+def _is_true(x) -> bool | None:
+    """``True``/``False`` of a table cell (``None`` when not assessed)."""
+    if x is None or (isinstance(x, float) and np.isnan(x)):
+        return None
+    if isinstance(x, str):
+        return x.strip().lower() == "true"
+    return bool(x)
+
+
 def _feasibility_section(ran: pd.DataFrame, controllers: list[str]) -> list[str]:
-    """Success rates split into feasible and infeasible cases, when an assessor filled the ``feasible`` column."""
+    """Success rates split into feasible and infeasible cases, when an assessor filled the ``feasible`` column.
+
+    ``feasible`` is the causal verdict (the ORACLE told each fault a detection delay late);
+    cases only the informed ORACLE (``feasible_informed``, told at once) survives get their own column.
+    """
     if "feasible" not in ran or not ran["feasible"].notna().any():
         return []
-    kind = ran["feasible"].map(lambda x: "not assessed" if x is None or (isinstance(x, float) and np.isnan(x))
-                               else ("feasible" if bool(x) else "infeasible"))
+    causal = ran["feasible"].map(_is_true)
+    informed = ran["feasible_informed"].map(_is_true) if "feasible_informed" in ran else pd.Series([None] * len(ran), index=ran.index)
+
+    def kind_of(c, i):
+        if c is None:
+            return "not assessed"
+        if c:
+            return "feasible"
+        return "informed only" if i else "infeasible"
+
+    kind = pd.Series([kind_of(c, i) for c, i in zip(causal, informed)], index=ran.index)
     sub = ran.assign(feasibility=kind)
-    cols = [c for c in ("feasible", "infeasible", "not assessed") if c in set(kind)]
+    cols = [c for c in ("feasible", "informed only", "infeasible", "not assessed") if c in set(kind)]
     rate = sub.pivot_table(index="controller", columns="feasibility", values="success",
                            aggfunc=lambda s: 100.0 * np.mean(s.astype(bool))).reindex(index=controllers, columns=cols)
     n = sub.pivot_table(index="controller", columns="feasibility", values="case_id", aggfunc="count").reindex(index=controllers, columns=cols)
     for c in cols:
         rate[f"{c} runs"] = n[c].fillna(0).astype(int)
     rate.index.name = "controller"
+    n_inf_only = int((kind == "informed only").sum())
     return ["## Feasible and infeasible cases", "",
-            f"{int((kind == 'feasible').sum())} case(s) assessed feasible, {int((kind == 'infeasible').sum())} infeasible "
-            f"(the `feasible` column of `results.csv`: whether the task can be done at all within the plant's limits). "
+            f"{int((kind == 'feasible').sum())} case(s) assessed feasible, {int((kind == 'infeasible').sum()) + n_inf_only} infeasible "
+            f"(the `feasible` column of `results.csv`: whether the task can be done at all within the plant's limits by the ORACLE "
+            f"told each fault a detection delay after its start, docs/physics.md); {n_inf_only} of the infeasible ones are feasible "
+            "for the informed ORACLE told each fault at once (`feasible_informed`; column `informed only`). "
             "Success rate [%] per controller, feasible and infeasible cases apart:", "", _md_table(rate, "{:.0f}"), ""]
 
 
