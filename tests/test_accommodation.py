@@ -298,3 +298,53 @@ def test_oracle_and_ctc_fdi_kinds_validate_like_their_bases():
 
     with pytest.raises(ScenarioError, match="gains"):
         scenario_from_dict(d, REPO / "scenarios")
+
+
+# ---------------------------------------------------------------------------
+# Issue 17: the locked-joint model
+# ---------------------------------------------------------------------------
+
+
+def test_locked_joints_give_the_reduced_model_inverse_dynamics(panda, rng):
+    """Joints 2 and 6 locked (a = v = 0): the actuated torques are the RNEA of pin.buildReducedModel at the measured q."""
+    model = panda.model
+    locked = np.zeros(panda.nv, dtype=bool)
+    locked[[1, 5]] = True
+    free_ids = np.flatnonzero(~locked)
+    for _ in range(5):
+        q = random_configuration(model, rng)
+        v = rng.uniform(-2, 2, model.nv)
+        v[locked] = rng.uniform(-1e-3, 1e-3, 2)  # measured: almost still (the model takes them as exactly still)
+        a_star = rng.uniform(-5, 5, model.nv)
+        dyn = PartitionedDynamics(panda, locked, locked=locked)
+        tau = dyn.inverse_dynamics(q, v, a_star)
+        assert np.all(tau[locked] == 0.0)
+        red = pin.buildReducedModel(model, [int(j) + 1 for j in np.flatnonzero(locked)], q)  # joint ids: tangent index + 1
+        rd = red.createData()
+        np.testing.assert_allclose(tau[free_ids], pin.rnea(red, rd, q[free_ids], v[free_ids], a_star[free_ids]), atol=1e-9, rtol=0)
+
+
+def test_locked_and_passive_joints_together(panda, rng):
+    """Joint 2 locked, joint 6 passive: on the plant with joint 2 held, the actuated joints get exactly a*."""
+    model = panda.model
+    locked = np.zeros(panda.nv, dtype=bool)
+    passive = locked.copy()
+    locked[1], passive[5] = True, True
+    keep = np.flatnonzero(~locked)
+    for _ in range(5):
+        q = random_configuration(model, rng)
+        v = rng.uniform(-2, 2, model.nv)
+        v[1] = 0.0
+        a_star = rng.uniform(-5, 5, model.nv)
+        dyn = PartitionedDynamics(panda, passive | locked, 1.5, locked=locked)
+        tau = dyn.inverse_dynamics(q, v, a_star)
+        red = pin.buildReducedModel(model, [2], q)
+        rd = red.createData()
+        applied = tau[keep].copy()
+        applied[list(keep).index(5)] = 1.5
+        a = pin.aba(red, rd, q[keep], v[keep], applied)
+        k5 = list(keep).index(5)
+        mask = np.ones(len(keep), dtype=bool)
+        mask[k5] = False
+        np.testing.assert_allclose(a[mask], a_star[keep][mask], atol=1e-9, rtol=0)
+        np.testing.assert_allclose(a[k5], dyn.passive_acceleration[0], atol=1e-9, rtol=0)

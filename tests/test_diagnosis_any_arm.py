@@ -45,16 +45,34 @@ def test_panda_outage_is_declared_within_half_a_second():
     decl = result.controller_report["diagnosis"]["declarations"]
     assert [d["joint"] for d in decl] == ["panda_joint4"]
     assert 2.0 < decl[0]["t"] <= 2.5
+    assert not decl[0].get("locked")  # free to swing: a free dead joint, not a locked one (issue 17)
+    assert result.controller_report["accommodation"]["repartitions"][-1]["locked"] == []
 
 
-@pytest.mark.xfail(strict=True, reason="known limitation (issue 11 note): the diagnoser does not know the hard stops; "
-                   "joint 4 falls onto its lower stop within ~0.2 s and the stop's reaction, which the momentum residual "
-                   "reads as torque the joint applies, hides the dead actuator")
+def test_panda_jammed_joint_is_declared_locked_within_a_tenth_of_a_second():
+    """Issue 17: a jammed joint (held where it is, away from its stops) is declared dead and locked within 0.1 s."""
+    result, _ = _panda([dict(joint="panda_joint2", mode="jammed", start=2.0)], horizon=2.6, hard_stops=True)
+    decl = result.controller_report["diagnosis"]["declarations"]
+    assert [d["joint"] for d in decl] == ["panda_joint2"]
+    assert 2.0 < decl[0]["t"] <= 2.1 and decl[0]["locked"] and not decl[0]["at_stop"]
+    assert result.controller_report["accommodation"]["repartitions"][-1]["locked"] == ["panda_joint2"]
+
+
 def test_panda_outage_is_declared_within_half_a_second_when_it_rests_on_its_stop():
-    result, _ = _panda([dict(joint="panda_joint4", mode="outage", start=2.0)], horizon=3.0, hard_stops=True)
+    """Issue 17: the diagnoser knows the hard stops (the nominal model's limits); joint 4 falls onto its lower stop
+    within ~0.2 s, where the stop's reaction hides the dead actuator from the momentum residual: it is declared
+    dead *and locked* (held by the stop), and the accommodation holds it (a = 0) instead of letting it swing."""
+    result, setup = _panda([dict(joint="panda_joint4", mode="outage", start=2.0)], horizon=3.0, hard_stops=True)
     decl = result.controller_report["diagnosis"]["declarations"]
     assert [d["joint"] for d in decl] == ["panda_joint4"]
     assert 2.0 < decl[0]["t"] <= 2.5
+    assert decl[0].get("locked") and decl[0].get("at_stop")
+    i = setup.robot.joint_names.index("panda_joint4")
+    lo = setup.robot.model.lowerPositionLimit[i]
+    k = np.searchsorted(result.t, decl[0]["t"])
+    assert abs(result.q[k, i] - lo) < 1e-3 and abs(result.v[k, i]) < 0.01  # it rests on its lower stop when declared
+    swaps = result.controller_report["accommodation"]["repartitions"]
+    assert swaps and swaps[-1]["locked"] == ["panda_joint4"]
 
 
 def _fed(d, steps, command, off_track=None, q=np.array([0.3, 0.2])):

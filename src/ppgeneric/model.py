@@ -114,6 +114,27 @@ class Robot:
                 lower[jm.idx_v], upper[jm.idx_v], bounded[jm.idx_v] = lo, hi, True
         return lower, upper, bounded
 
+    def hard_stops(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The joints whose position limits are hard stops: ``(idx_v, idx_q, lower, upper)``.
+
+        The plant's rule (:func:`ppgeneric.sim.plant.stop_joints`) on the nominal model: every
+        1-dof joint (``nq == nv == 1``, not continuous) with finite limits under 1e10 in size
+        and ``lower < upper``. What the URDF says a controller may know (issue 17: the
+        diagnoser knows the stops).
+        """
+        iv, iq, lo, hi = [], [], [], []
+        for j in range(1, self.model.njoints):
+            jm = self.model.joints[j]
+            if not jm.nq == jm.nv == 1:
+                continue
+            low, up = float(self.model.lowerPositionLimit[jm.idx_q]), float(self.model.upperPositionLimit[jm.idx_q])
+            if np.isfinite(low) and np.isfinite(up) and max(abs(low), abs(up)) < 1e10 and low < up:
+                iv.append(jm.idx_v)
+                iq.append(jm.idx_q)
+                lo.append(low)
+                hi.append(up)
+        return np.array(iv, dtype=int), np.array(iq, dtype=int), np.array(lo, dtype=float), np.array(hi, dtype=float)
+
     def is_revolute(self) -> np.ndarray:
         """True per velocity coordinate for rotational joints (rad), False for prismatic (m)."""
         out = np.ones(self.nv, dtype=bool)

@@ -43,32 +43,43 @@ ORACLE_LABEL = "ORACLE (told the fault schedule; an upper bound for comparison, 
 
 
 class PartitionedDynamics(NominalDynamics):
-    """Nominal inverse dynamics with some joints passive (dead), spec section 10.
+    """Nominal inverse dynamics with some joints passive (dead) and some locked, spec section 10 and issue 17.
 
-    With actuated joints ``A``, passive joints ``P``, ``h = C0 v + G0`` and the
-    passive joints' known torque ``tau_P``, for desired accelerations ``a_A*``::
+    With actuated joints ``A``, passive joints ``P`` (dead and free to swing),
+    locked joints ``L`` (jammed, or dead and resting on a hard stop: held at
+    ``v_L = a_L = 0`` by a constraint whose torque is whatever it takes),
+    ``h = C0 v + G0`` with ``v_L = 0`` and the passive joints' known torque
+    ``tau_P``, for desired accelerations ``a_A*``::
 
         a_P = M_PP^-1 (tau_P - h_P - M_PA a_A*)
         tau_A = M_AA a_A* + M_AP a_P + h_A
 
-    :meth:`inverse_dynamics` returns ``tau_A`` at the actuated joints and 0 at
-    the passive ones (their command is not used). On the nominal model,
-    applying ``tau_A`` with ``tau_P`` at the passive joints gives the actuated
-    joints exactly ``a_A*``.
+    (``a_L = 0`` drops the ``L`` columns: with ``P`` empty this is the inverse
+    dynamics of Pinocchio's ``buildReducedModel`` with ``L`` fixed at the measured
+    position, ``tests/test_accommodation.py``). :meth:`inverse_dynamics` returns
+    ``tau_A`` at the actuated joints and 0 at the others (their command is not used).
+    On the nominal model, applying ``tau_A`` with ``tau_P`` at the passive joints
+    and the locked joints held gives the actuated joints exactly ``a_A*``.
 
     Args:
         robot: the nominal robot.
-        passive: boolean mask (nv,) of the passive joints.
+        passive: boolean mask (nv,) of the dead joints (passive unless also in ``locked``).
         passive_torque: ``tau_P`` (one value per passive joint, or (nv,)) [N m].
+        locked: boolean mask (nv,) of the locked joints (default none).
 
     """
 
-    def __init__(self, robot: Robot, passive: np.ndarray, passive_torque: np.ndarray | float = 0.0) -> None:
+    def __init__(self, robot: Robot, passive: np.ndarray, passive_torque: np.ndarray | float = 0.0,
+                 locked: np.ndarray | None = None) -> None:
         super().__init__(robot)
-        self.passive = np.asarray(passive, dtype=bool).reshape(self.model.nv).copy()
-        self.actuated = ~self.passive
+        nv = self.model.nv
+        self.locked = np.zeros(nv, dtype=bool) if locked is None else np.asarray(locked, dtype=bool).reshape(nv).copy()
+        self.passive = np.asarray(passive, dtype=bool).reshape(nv).copy() & ~self.locked
+        self.actuated = ~self.passive & ~self.locked
         self._P = np.flatnonzero(self.passive)
         self._A = np.flatnonzero(self.actuated)
+        self._L = np.flatnonzero(self.locked)
+        self._passive_index = self._P
         self.passive_torque = np.zeros(len(self._P))
         self.set_passive_torque(passive_torque)
         self.passive_acceleration = np.zeros(len(self._P))
@@ -81,16 +92,22 @@ class PartitionedDynamics(NominalDynamics):
         self.passive_torque = np.broadcast_to(tau, (len(self._P),)).copy()
 
     def inverse_dynamics(self, q: np.ndarray, v: np.ndarray, a: np.ndarray) -> np.ndarray:
-        P, A = self._P, self._A
-        if P.size == 0:
+        P, A, L = self._P, self._A, self._L
+        if P.size == 0 and L.size == 0:
             return super().inverse_dynamics(q, v, a)
+        if L.size:
+            v = np.array(v, dtype=float)
+            v[L] = 0.0
         M = self.mass(q)
         h = self.nonlinear(q, v)
         a_A = np.asarray(a, dtype=float)[A]
-        a_P = np.linalg.solve(M[np.ix_(P, P)], self.passive_torque - h[P] - M[np.ix_(P, A)] @ a_A)
-        self.passive_acceleration = a_P
         tau = np.zeros(self.model.nv)
-        tau[A] = M[np.ix_(A, A)] @ a_A + M[np.ix_(A, P)] @ a_P + h[A]
+        if P.size:
+            a_P = np.linalg.solve(M[np.ix_(P, P)], self.passive_torque - h[P] - M[np.ix_(P, A)] @ a_A)
+            self.passive_acceleration = a_P
+            tau[A] = M[np.ix_(A, A)] @ a_A + M[np.ix_(A, P)] @ a_P + h[A]
+        else:
+            tau[A] = M[np.ix_(A, A)] @ a_A + h[A]
         return tau
 
 
@@ -144,6 +161,7 @@ class Accommodated(Controller):
         self._nominal_dyn = inner.dyn
         self._u_prev = np.zeros(self.n)
         self._dead = np.zeros(self.n, dtype=bool)
+        self._locked = np.zeros(self.n, dtype=bool)
         self._tel: dict[str, np.ndarray] = {}
         self._swaps: list[dict] = []
 
@@ -158,6 +176,7 @@ class Accommodated(Controller):
         self.diagnoser.reset(t0, state, dt)
         self._u_prev = np.zeros(self.n)
         self._dead = np.zeros(self.n, dtype=bool)
+        self._locked = np.zeros(self.n, dtype=bool)
         self._swaps = []
         self._started = False
         self._share = False
@@ -165,14 +184,18 @@ class Accommodated(Controller):
 
     _any_dead = False
 
-    def _repartition(self, t: float, dead: np.ndarray) -> None:
+    def _repartition(self, t: float, dead: np.ndarray, locked: np.ndarray | None = None) -> None:
+        locked = np.zeros(self.n, dtype=bool) if locked is None else locked & dead
         self._dead = dead.copy()
+        self._locked = locked.copy()
         self._any_dead = bool(np.any(dead))
         if np.any(dead):
-            self.inner.dyn = PartitionedDynamics(self.robot, dead)
+            self.inner.dyn = PartitionedDynamics(self.robot, dead, locked=locked)
         else:
             self.inner.dyn = self._nominal_dyn
-        self._swaps.append({"t": float(t), "dead": [self.robot.joint_names[i] for i in np.flatnonzero(dead)]})
+        names = self.robot.joint_names
+        self._swaps.append({"t": float(t), "dead": [names[i] for i in np.flatnonzero(dead)],
+                            "locked": [names[i] for i in np.flatnonzero(locked)]})
 
     def _off_track(self, t: float, state: State, ref: RefSample) -> np.ndarray | None:
         """Joints whose error exceeds ``track_gate`` times the inner controller's envelope (None: no gate)."""
@@ -186,6 +209,8 @@ class Accommodated(Controller):
     def compute(self, t: float, state: State, ref: RefSample) -> np.ndarray:
         if self.track_gate is not None:
             self.diagnoser.set_off_track(self._off_track(t, state, ref))
+        if getattr(self.diagnoser, "locks", False):  # the lock test needs to know whether a joint should move
+            self.diagnoser.set_reference(self._nominal_dyn.error(state.q, ref.q), ref.v)
         if not self.accommodate:  # a monitor: the diagnosis is recorded, not used
             return self._monitor(t, state, ref)
         if self._started:
@@ -194,10 +219,11 @@ class Accommodated(Controller):
             est = self.diagnoser.estimate()
             self._started = True
         dead = est.dead
+        locked = getattr(self.diagnoser, "locked", None)
         if self.accommodate:
             xi = np.where(dead, 1.0, np.clip(est.xi_hat, self.xi_min, 1.0)) if self.effectiveness_division else np.ones(self.n)
-            if dead.tobytes() != self._dead.tobytes():  # np.array_equal, without its overhead per sample
-                self._repartition(t, dead)
+            if dead.tobytes() != self._dead.tobytes() or (locked is not None and locked.tobytes() != self._locked.tobytes()):
+                self._repartition(t, dead, locked)
             if self._any_dead:
                 self.inner.dyn.set_passive_torque(self.diagnoser.passive_torque())
             self.inner.set_effectiveness(xi)
@@ -334,11 +360,19 @@ class DiagnosisParams(BaseModel):
     significance: float = DiagnoserGains.significance
     dead_sensitivity: float = DiagnoserGains.dead_sensitivity
     delay_steps: int | Literal["sensor"] = "sensor"
+    lock_test: bool | None = Field(default=None, description="locked-joint test (issue 17); default: set by the controller's preset")
+    still_speed: float = DiagnoserGains.still_speed
+    move_speed: float = DiagnoserGains.move_speed
+    lock_time: float = DiagnoserGains.lock_time
+    stop_tolerance: float = DiagnoserGains.stop_tolerance
+    stop_margin: float = DiagnoserGains.stop_margin
 
     def gains(self, ctx: dict, preset: str | None = None) -> DiagnoserGains:
         d = self.model_dump()
         if d["dead_test"] is None:
             d["dead_test"] = FDI_PRESETS.get(preset, FDI_PRESETS["spec"])["dead_test"]
+        if d["lock_test"] is None:
+            d["lock_test"] = FDI_PRESETS.get(preset, FDI_PRESETS["spec"])["lock_test"]
         if d["delay_steps"] == "sensor":
             d["delay_steps"] = int(ctx.get("measurement_delay_steps", 0))
         return DiagnoserGains(**d)
@@ -350,11 +384,13 @@ class DiagnosisParams(BaseModel):
 #: disturbance estimate (in torque, so the same on a 0.001 and a 2 kg m^2 joint); a joint is declared
 #: dead only by the sensitivity test and only while it is off track (|e| > track_gate x envelope).
 #: ``"spec"`` / ``"paper"`` (the paper's two-link scenarios, spec section 10): xi_hat divides the
-#: torque, dead when xi_hat < dead_threshold.
+#: torque, dead when xi_hat < dead_threshold. ``lock_test`` (issue 17): the diagnoser tells a locked
+#: joint (jammed, or dead on its hard stop) from a free dead one and the accommodation holds it
+#: (``a = 0``); on in ``"default"``, off in the paper presets (their scenarios stay as the paper's).
 FDI_PRESETS: dict[str, dict] = {
-    "default": dict(residual_compensation=True, effectiveness_division=True, track_gate=0.5, dead_test="sensitivity"),
-    "spec": dict(residual_compensation=False, effectiveness_division=True, track_gate=None, dead_test="xi"),
-    "paper": dict(residual_compensation=False, effectiveness_division=True, track_gate=None, dead_test="xi"),
+    "default": dict(residual_compensation=True, effectiveness_division=True, track_gate=0.5, dead_test="sensitivity", lock_test=True),
+    "spec": dict(residual_compensation=False, effectiveness_division=True, track_gate=None, dead_test="xi", lock_test=False),
+    "paper": dict(residual_compensation=False, effectiveness_division=True, track_gate=None, dead_test="xi", lock_test=False),
 }
 
 

@@ -58,7 +58,10 @@ class ControllerSpec:
         factory: builds the controller from the nominal robot, validated parameters and the context.
         description: one line for reports and ``--help``.
         display: the name in tables and plots (default: ``name``).
-        robot_defaults: the controller table ``run --robot`` starts from (beside ``kind``).
+        robot_defaults: the controller table ``run --robot`` starts from (beside ``kind``): a dict,
+            or a function ``(robot, home) -> dict`` of the nominal robot and the reference's home
+            (tangent offsets about neutral), for defaults derived from the model by a rule
+            (:meth:`defaults_for`; docs/arms.md, "Comparison controllers on any arm").
     """
 
     name: str
@@ -66,10 +69,17 @@ class ControllerSpec:
     factory: Factory
     description: str
     display: str = ""
-    robot_defaults: dict = field(default_factory=dict)
+    robot_defaults: dict | Callable[[Robot, np.ndarray], dict] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         self.display = self.display or self.name
+
+    def defaults_for(self, robot: Robot, home: np.ndarray | None = None) -> dict:
+        """The ``run --robot`` controller table (beside ``kind``) for ``robot`` at ``home`` (tangent offsets, default 0)."""
+        if callable(self.robot_defaults):
+            h = np.zeros(robot.nv) if home is None else np.asarray(home, dtype=float)
+            return dict(self.robot_defaults(robot, h))
+        return dict(self.robot_defaults)
 
 
 class PluginError(PPGenericError, ValueError):
@@ -138,13 +148,14 @@ def register(
     factory: Factory,
     description: str,
     display: str | None = None,
-    robot_defaults: dict | None = None,
+    robot_defaults: dict | Callable[[Robot, np.ndarray], dict] | None = None,
 ) -> ControllerSpec:
     """Register a controller under ``name`` (a name registered twice is an error naming both)."""
     if dict.__contains__(REGISTRY, name):
         old = dict.__getitem__(REGISTRY, name)
         raise PluginError(f"controller {name!r} is registered twice ({old.factory.__module__} and {factory.__module__})")
-    spec = ControllerSpec(name, params, factory, description, display or name, dict(robot_defaults or {}))
+    rd = robot_defaults if callable(robot_defaults) else dict(robot_defaults or {})
+    spec = ControllerSpec(name, params, factory, description, display or name, rd)
     dict.__setitem__(REGISTRY, name, spec)
     return spec
 

@@ -60,6 +60,24 @@ command taken out (``r + u_f``) and follows the residual at
 nominal model's terms (the stuck torque plus the disturbance and what the
 model misses at that joint), and what accommodation uses as its passive torque.
 
+**Locked joints (issue 17).** A jammed joint, or a dead one resting on its
+hard stop, is held at zero velocity by a constraint; its momentum residual then
+reads the constraint's torque, which hides the actuator. With ``lock_test``
+the diagnoser knows the hard stops from the nominal model's position limits
+(:meth:`Robot.hard_stops`, the URDF's limits: what a controller may know) and
+is told, by the wrapping controller, the tracking error and the reference
+velocity (:meth:`set_reference`). A joint is *locked* once it has been still
+(``|v| < still_speed``) for ``lock_time`` while it should move: its reference
+moves (``|v_ref| > move_speed``), or it rests on a stop with
+its reference more than ``stop_margin`` inside the range. A healthy drive
+would move such a joint, so a locked joint is also declared dead (its
+command does nothing). A joint already declared dead (free) that comes to
+rest on a stop is locked too. A locked joint is *released* as soon as it moves
+again (``|v| > move_speed``); if the lock test alone had declared it, its dead
+declaration is withdrawn (the sensitivity test may declare it again, as a
+free dead joint). :attr:`locked` is what the accommodation uses to hold the
+joint (``a = 0``) instead of letting it swing.
+
 :class:`OracleDiagnoser` is the labelled upper bound: it is *told* the fault
 schedule (as plain parameters from the scenario) and reports the truth.
 """
@@ -122,6 +140,14 @@ class DiagnoserGains:
         significance: command move, in units of the joint's residual noise, that counts [-].
         noise_time: time constant [s] of each joint's residual-noise estimate
             (how much ``r`` moves over a window while the joint tracks).
+        lock_test: run the locked-joint test (module docstring; needs
+            :meth:`Diagnoser.set_reference` each sample, and the numpy path).
+        still_speed: [rad/s] below which a joint counts as still.
+        move_speed: [rad/s] reference speed above which a joint should move; and the
+            speed above which a locked joint counts as moving again.
+        lock_time: [s] a joint must be still while it should move before it is locked.
+        stop_tolerance: [rad or m] distance to a position limit that counts as resting on the stop.
+        stop_margin: [rad or m] a joint on its stop should move when its reference is this far inside.
 
     """
 
@@ -144,8 +170,19 @@ class DiagnoserGains:
     window: float = 0.1
     significance: float = 3.0
     dead_sensitivity: float = 0.05
+    lock_test: bool = False
+    still_speed: float = 2e-3
+    move_speed: float = 0.05
+    lock_time: float = 0.06
+    stop_tolerance: float = 1e-3
+    stop_margin: float = 0.05
 
     def __post_init__(self) -> None:
+        for name in ("still_speed", "move_speed", "lock_time", "stop_tolerance", "stop_margin"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"diagnoser {name} must be > 0, got {getattr(self, name)}")
+        if not self.move_speed > self.still_speed:
+            raise ValueError(f"diagnoser move_speed ({self.move_speed}) must be above still_speed ({self.still_speed})")
         if self.dead_test not in ("sensitivity", "xi"):
             raise ValueError(f"diagnoser dead_test must be 'sensitivity' or 'xi', got {self.dead_test!r}")
         if not 0 < self.dead_sensitivity < 1:
@@ -208,7 +245,14 @@ class Diagnoser:
         self.gains = gains or DiagnoserGains()
         self.dyn = NominalDynamics(robot)
         self.torque_limit = torque_limits(robot, torque_limit)
+        #: the hard stops as the nominal model's position limits give them: (idx_v, idx_q, lower, upper)
+        self.stops = robot.hard_stops()
         self.reset(0.0, State(self.dyn.neutral, np.zeros(self.n)), 1e-3)
+
+    @property
+    def locks(self) -> bool:
+        """The locked-joint test runs (the wrapper must call :meth:`set_reference`)."""
+        return bool(self.gains.lock_test)
 
     # ------------------------------------------------------------------ run
     def reset(self, t0: float, state: State, dt: float) -> None:
@@ -242,11 +286,20 @@ class Diagnoser:
         self._noise_dr2 = np.zeros(n)
         self._suspect_age = np.full(n, np.inf)
         self.sensitivity = np.ones(n)
+        self.locked = np.zeros(n, dtype=bool)
+        self._still_age = np.zeros(n)
+        self._should_age = np.zeros(n)
+        self._lock_declared = np.zeros(n, dtype=bool)
+        self._saved = np.zeros((2, n))  # xi_hat, offset before a lock declaration (restored at its release)
+        self._ref_e: np.ndarray | None = None
+        self._ref_v: np.ndarray | None = None
+        self._state = state
+        self._releases: list[dict] = []
         self._tel_bufs: tuple | None = None
         #: the momentum observer itself (not a subclass such as the oracle) runs in compiled kernels
         # (the kernels implement the xi_hat declaration test; the sensitivity test and the
         # tracking gate run in numpy)
-        self._compiled = _DK is not None and type(self) is Diagnoser and self.gains.dead_test == "xi"
+        self._compiled = _DK is not None and type(self) is Diagnoser and self.gains.dead_test == "xi" and not self.gains.lock_test
         if self._compiled:
             self._pack()
 
@@ -286,6 +339,7 @@ class Diagnoser:
         if len(self._commands) <= g.delay_steps:
             return self.estimate()  # the measurement still shows the initial state
         u = self._commands.pop(0)  # the command applied while the measured state evolved
+        self._state = state
         # ---- generalised-momentum residual (implicit in r, trapezoidal in beta)
         beta = self._beta(state)
         p = self.dyn.mass(state.q) @ state.v
@@ -423,8 +477,68 @@ class Diagnoser:
         self._noise_dr2 = np.where(calm, self._noise_dr2 + a * (np.minimum(dr * dr, cap) - self._noise_dr2), self._noise_dr2)
         return suspect
 
+    def set_reference(self, error: np.ndarray, v_ref: np.ndarray) -> None:
+        """The tracking error ``q - q_ref`` (tangent) and the reference velocity (told by the wrapping controller; lock test)."""
+        self._ref_e = np.asarray(error, dtype=float)
+        self._ref_v = np.asarray(v_ref, dtype=float)
+
+    def at_stop(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(at_lower, at_upper)`` (nv,) masks: the joint rests on (or beyond) a hard stop of the nominal model."""
+        iv, iq, lo, hi = self.stops
+        low, up = np.zeros(self.n, dtype=bool), np.zeros(self.n, dtype=bool)
+        if iv.size:
+            tol = self.gains.stop_tolerance
+            low[iv] = q[iq] <= lo + tol
+            up[iv] = q[iq] >= hi - tol
+        return low, up
+
+    def _lock_step(self, t: float) -> None:
+        """The locked-joint test (module docstring): lock, declare, release."""
+        g, dt = self.gains, self.dt
+        state = self._state
+        v = np.asarray(state.v, dtype=float)
+        still = np.abs(v) < g.still_speed
+        self._still_age = np.where(still, self._still_age + dt, 0.0)
+        low, up = self.at_stop(state.q)
+        on_stop = low | up
+        should = np.zeros(self.n, dtype=bool)
+        if self._ref_v is not None:
+            e = self._ref_e
+            should = np.abs(self._ref_v) > g.move_speed
+            should |= (low & (e < -g.stop_margin)) | (up & (e > g.stop_margin))  # the reference is well inside the range
+        self._should_age = np.where(should, self._should_age + dt, 0.0)
+        # release: a locked joint that moves again
+        moving = self.locked & (np.abs(v) > g.move_speed)
+        for i in np.flatnonzero(moving):
+            self.locked[i] = False
+            withdrawn = bool(self._lock_declared[i])
+            if withdrawn:
+                self.dead[i] = False
+                self._lock_declared[i] = False
+                self.xi_hat[i], self.offset[i] = self._saved[0, i], self._saved[1, i]
+                self._below[i] = 0.0
+                self._suspect_age[i] = np.inf
+            self._releases.append({"joint": self.robot.joint_names[i], "t": float(t), "dead_withdrawn": withdrawn})
+        if not self.armed:
+            return
+        long_still = self._still_age >= g.lock_time - 1e-12
+        # a free dead joint that comes to rest on a stop is held by it
+        for i in np.flatnonzero(self.dead & ~self.locked & long_still & on_stop):
+            self.locked[i] = True
+            self._declarations.append({"joint": self.robot.joint_names[i], "t": float(t), "xi_hat": 0.0, "offset": float(self.offset[i]),
+                                       "test": "lock", "locked": True, "at_stop": True, "already_dead": True})
+        new = ~self.dead & long_still & (self._should_age >= g.lock_time - 1e-12)
+        for i in np.flatnonzero(new):
+            self._saved[:, i] = self.xi_hat[i], self.offset[i]
+            self._record_declaration(int(i), t)
+            self.locked[i] = True
+            self._lock_declared[i] = True
+            self._declarations[-1].update({"test": "lock", "locked": True, "at_stop": bool(on_stop[i])})
+
     def _declare(self, t: float) -> None:
         g = self.gains
+        if g.lock_test:
+            self._lock_step(t)
         if g.dead_test == "sensitivity":
             below = self._sensitivity_step() & ~self.dead
         else:
@@ -483,7 +597,7 @@ class Diagnoser:
         _DK.record(row, self._X, self._F, self._S, *self._tel_bufs)
 
     def telemetry(self) -> dict[str, np.ndarray]:
-        return {
+        out = {
             "fdi_residual": self.residual.copy(),
             "fdi_xi_hat": self.xi_hat.copy(),
             "fdi_offset": self.offset.copy(),
@@ -493,6 +607,9 @@ class Diagnoser:
             "fdi_noise": np.sqrt(self._noise_dr2),
             "fdi_armed": np.int8(self.armed),
         }
+        if self.gains.lock_test:
+            out["fdi_locked"] = self.locked.astype(np.int8)
+        return out
 
     def report(self) -> dict:
         names = self.robot.joint_names
@@ -502,6 +619,7 @@ class Diagnoser:
             "armed_at": self.armed_at,
             "gains": asdict(self.gains),
             "declarations": list(self._declarations),
+            "releases": list(self._releases),
             "final_xi_hat": dict(zip(names, self.xi_hat.tolist())),
             "final_offset": dict(zip(names, self.offset.tolist())),
         }

@@ -599,7 +599,7 @@ def derive_scenario(
     else:
         units = (f"MIXED: revolute joints in rad, prismatic joints {[names[i] for i in np.flatnonzero(~revolute)]} in m; "
                  "the total TE mixes them, read the per-joint rows")
-    ctrl = {"kind": controller, **copy.deepcopy(REGISTRY[controller].robot_defaults)}
+    ctrl = {"kind": controller, **copy.deepcopy(REGISTRY[controller].defaults_for(robot, home))}
     src = str(Path(source).resolve()) if is_file else str(source)
     data = {
         "name": f"{Path(src).stem if is_file else src}_defaults",
