@@ -164,3 +164,27 @@ def test_ci_subset_runs_through_the_sweep_machinery(tmp_path):
     assert "## Infeasible cases" in md and len(s.infeasible) == int((~t["feasible"].astype(bool)).sum())
     assert s.targets[1]["measured"].startswith("2/2")  # fault-free row counts both arms
     assert run.out == tmp_path / "out"
+
+
+# --------------------------------------------------------------------------- issue 17: every controller, causal feasibility
+
+
+def test_summary_of_several_controllers_has_a_table_per_controller():
+    from ppgeneric.report.arms import summarize_arms
+
+    rows = []
+    for c, rec in (("pdg", [True, False, False]), ("rl_ppftc_fdi", [True, True, False])):
+        for k, (mode, feas, inf) in enumerate((("normal", True, True), ("bias", True, True), ("jammed", False, True))):
+            rows.append({"controller": c, "robot": "ur5", "status": "ok", "fault_mode": mode, "fault_level": "", "fault_joint": "j1",
+                         "sample": 0, "feasible": feas, "feasible_informed": inf, "feasibility_margin": 0.5, "recovered": rec[k],
+                         "excursion_ratio": 0.5 if rec[k] else 3.0, "wall_time_s": 1.0, "fault_start": 3.0})
+    s = summarize_arms(pd.DataFrame(rows))
+    cmp = s.controllers.set_index("controller")
+    assert cmp.loc["pdg", "recovered / feasible"].startswith("0/1") and cmp.loc["rl_ppftc_fdi", "recovered / feasible"].startswith("1/1")
+    assert cmp.loc["pdg", "recovered / feasible (informed)"].startswith("0/2")  # the jammed case counts for the informed ORACLE only
+    assert cmp.loc["rl_ppftc_fdi", "fault-free recovered"].startswith("1/1")
+    assert set(s.per_controller) == {"pdg", "rl_ppftc_fdi"} and s.detailed == "rl_ppftc_fdi"
+    assert set(s.table["controller"]) == {"rl_ppftc_fdi"}  # the detailed sections: the recommended controller only
+    md = s.markdown()
+    assert "## Every controller on the same cases" in md and "### pdg: per arm" in md
+    assert any("informed ORACLE" in x["target"] and x["measured"] == "1" for x in s.targets)

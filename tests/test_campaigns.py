@@ -323,3 +323,23 @@ def test_a_study_whose_every_run_failed_still_gets_a_complete_report(tmp_path):
     assert summary["failed"] == summary["runs"] == 2
     for rel in {x for x in re.findall(r"\]\(([^)\s]+)\)", text) if not re.match(r"^[a-z]+://", x)}:
         assert (out / rel).is_file(), rel
+
+
+def test_the_feasibility_verdict_is_shared_by_the_controllers_of_one_task(tmp_path):
+    """Issue 17: the verdict depends on the plant and the task, not on the controller; it is computed once per task."""
+    from ppgeneric.campaigns import assessors
+    from ppgeneric.scenario.assembly import build
+    from ppgeneric.scenario.schema import load_scenario
+
+    sc = load_scenario(BASE)
+    sc = sc.model_copy(update={"simulation": sc.simulation.model_copy(update={"horizon": 0.3, "T_d": 0.1})})
+    sc = sc.model_copy(update={"controller": type(sc.controller)(kind="ctc")})  # ctc and pdg: the same task envelope
+    a = build(sc)
+    b = build(sc.model_copy(update={"controller": type(sc.controller)(kind="pdg")}))
+    c = build(sc.model_copy(update={"simulation": sc.simulation.model_copy(update={"horizon": 0.4, "T_d": 0.1})}))
+    env = assessors.task_envelope(a)
+    assert assessors.task_key(a, env) == assessors.task_key(b, env) != assessors.task_key(c, env)
+    assert assessors.task_key(a, env) != assessors.task_key(a, env * 2)
+    assessors._VERDICTS.clear()
+    first = assessors.feasibility(a, None, None)
+    assert len(assessors._VERDICTS) == 1 and assessors.feasibility(b, None, None) == first and len(assessors._VERDICTS) == 1

@@ -21,6 +21,10 @@ control.
 
 from __future__ import annotations
 
+import hashlib
+import json
+from collections import OrderedDict
+
 import numpy as np
 
 from ..controllers.rl_ppftc import PRESET_ENVELOPE
@@ -37,10 +41,44 @@ def task_envelope(setup) -> np.ndarray:
     return np.broadcast_to(np.tan(np.asarray(a, dtype=float)), (setup.robot.nv,)).copy()
 
 
+#: verdicts already computed in this process, by task (the scenario without its controller, and the envelope):
+#: a sweep with a controller axis asks the same question once per controller (issue 17)
+_VERDICTS: "OrderedDict[str, dict]" = OrderedDict()
+_MAX_VERDICTS = 256
+
+
+def task_key(setup, envelope: np.ndarray) -> str:
+    """SHA-256 of what the feasibility verdict depends on: the scenario minus controller, name and description, and the envelope.
+
+    The verdict is the plant's and the task's (true plant, faults, reference, initial state, rates, T_d, envelope);
+    no controller enters it, so every controller of a comparison gets the same verdict.
+    """
+    from ..scenario.schema import scenario_to_dict
+
+    d = scenario_to_dict(setup.scenario)
+    for k in ("controller", "name", "description"):
+        d.pop(k, None)
+    text = json.dumps({"scenario": d, "envelope": [float(x) for x in envelope], "urdf": str(setup.robot.urdf_path)},
+                      sort_keys=True, default=str)
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
 def feasibility(setup, result, metrics) -> dict:
-    """``feasible`` (causal), ``feasible_informed`` and ``feasibility_margin`` of the case's task (see :mod:`ppgeneric.feasibility`)."""
-    f = assess_setup(setup, envelope=task_envelope(setup))
-    return {"feasible": bool(f.feasible), "feasible_informed": bool(f.feasible_informed), "feasibility_margin": float(f.margin)}
+    """``feasible`` (causal), ``feasible_informed`` and ``feasibility_margin`` of the case's task (see :mod:`ppgeneric.feasibility`).
+
+    The same task is assessed once per process (:func:`task_key`): the controllers of a comparison share it.
+    """
+    env = task_envelope(setup)
+    key = task_key(setup, env)
+    if key in _VERDICTS:
+        _VERDICTS.move_to_end(key)
+        return dict(_VERDICTS[key])
+    f = assess_setup(setup, envelope=env)
+    out = {"feasible": bool(f.feasible), "feasible_informed": bool(f.feasible_informed), "feasibility_margin": float(f.margin)}
+    _VERDICTS[key] = out
+    while len(_VERDICTS) > _MAX_VERDICTS:
+        _VERDICTS.popitem(last=False)
+    return dict(out)
 
 
 def recovery(setup, result, metrics) -> dict:

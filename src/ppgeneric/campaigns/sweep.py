@@ -58,7 +58,11 @@ joint with that ``[[intermittent_faults]]`` entry (fault mode ``intermittent_<mo
 Axis semantics: a controller entry is a registered name (that controller with
 its registry defaults), ``"base"`` (the base scenario's controller table), or
 a table ``{kind = ..., label = ..., <params>}`` (a gain set); ``"all"`` means
-every registered controller. ``controller_params`` go to every controller
+every registered controller. With ``base_robot``, a named controller (and a
+table, under its own parameters) starts from that controller's ``run --robot``
+defaults for the robot (:meth:`ControllerSpec.defaults_for`, e.g. PD+G's and
+CTC's bandwidth rule), so that every controller of a comparison runs on the
+defaults a new user would get (issue 17; ``scenarios/arms_controllers_quick.toml``). ``controller_params`` go to every controller
 whose parameter model has them (an entry's own parameters win); the base's
 controller table is not inherited, so each case says exactly what its
 controller was given. ``grid.faults`` replaces the base's
@@ -431,14 +435,17 @@ def _deep_merge(base: dict, patch: dict) -> dict:
     return out
 
 
-def _controller_entries(grid: Grid, base_ctrl: dict) -> list[tuple[str, dict]]:
+def _controller_entries(grid: Grid, base_ctrl: dict, robot_defaults=None) -> list[tuple[str, dict]]:
+    """``(label, controller table)`` per entry; ``robot_defaults(kind) -> dict``: the ``--robot`` defaults to start from."""
     from ..controllers.registry import REGISTRY, controller_names
 
     raw = controller_names() if grid.controllers == "all" else grid.controllers
 
     def with_common(d: dict) -> dict:
         fields = REGISTRY[d["kind"]].params.model_fields
-        return {"kind": d["kind"], **{k: v for k, v in grid.controller_params.items() if k in fields}, **{k: v for k, v in d.items() if k != "kind"}}
+        start = robot_defaults(d["kind"]) if robot_defaults is not None else {}
+        return {"kind": d["kind"], **start, **{k: v for k, v in grid.controller_params.items() if k in fields},
+                **{k: v for k, v in d.items() if k != "kind"}}
 
     out: list[tuple[str, dict]] = []
     for c in raw:
@@ -624,7 +631,16 @@ def _expand_base(sweep: Sweep, robot_label: str | None, base_raw: dict, base_dir
         lim = robot.effort_limit
     limits = None if lim is None else {n: float(x) for n, x in zip(robot.joint_names, np.broadcast_to(lim, (robot.nv,)))}
 
-    controllers = _controller_entries(sweep.grid, base["controller"])
+    robot_defaults = None
+    if robot_label is not None:  # base_robot: each controller on its own --robot defaults for this robot
+        from ..controllers.registry import REGISTRY
+
+        home = np.asarray((base.get("reference") or {}).get("home") or np.zeros(robot.nv), dtype=float)
+
+        def robot_defaults(kind: str) -> dict:
+            return copy.deepcopy(REGISTRY[kind].defaults_for(robot, home)) if kind in REGISTRY else {}
+
+    controllers = _controller_entries(sweep.grid, base["controller"], robot_defaults)
     prefix = f"{robot_label}: " if robot_label is not None else ""
     try:
         faults = _fault_entries(fg, robot.joint_names, limits)

@@ -501,7 +501,7 @@ def _register() -> None:
                  f"RL-PPFTC + accommodation, {ORACLE_LABEL}", display="RL-PPFTC+oracle")
     reg.register("ctc_fdi", CTCFDIParams, ctc_fdi,
                  "computed torque + fault diagnosis + accommodation (torque divided by xi_hat, partitioned dynamics)",
-                 display="CTC+FDI")
+                 display="CTC+FDI", robot_defaults=lambda robot, home: {"omega": reg.comparison_bandwidth()})
 
 
 _register()

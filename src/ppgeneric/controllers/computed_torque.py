@@ -8,7 +8,7 @@ import pinocchio as pin
 from ..model import Robot
 from ..reference import RefSample
 from .controller import Controller, NominalDynamics, State
-from .registry import FloatOrList, Params, _arr, register
+from .registry import FloatOrList, Params, _arr, comparison_bandwidth, register
 
 try:  # optional: the numpy expression is the reference
     from ._ctc_kernels import desired_acceleration as _desired
@@ -61,4 +61,5 @@ class CTCParams(Params):
 
 
 register("ctc", CTCParams, lambda r, p, ctx: ComputedTorque(r, _arr(p.omega), torque_limit=ctx.get("torque_limit")),
-         "computed torque with the nominal model", display="CTC", robot_defaults={"omega": 10.0})
+         "computed torque with the nominal model", display="CTC",
+         robot_defaults=lambda robot, home: {"omega": comparison_bandwidth()})  # docs/arms.md

@@ -8,7 +8,7 @@ import pinocchio as pin
 from ..model import Robot
 from ..reference import RefSample
 from .controller import Controller, State
-from .registry import FloatOrList, Params, _arr, register
+from .registry import FloatOrList, Params, _arr, comparison_bandwidth, register
 
 
 class PDGravity(Controller):
@@ -52,4 +52,5 @@ class PDGParams(Params):
 
 
 register("pdg", PDGParams, lambda r, p, ctx: PDGravity(r, _arr(p.omega), home=ctx.get("home"), torque_limit=ctx.get("torque_limit")),
-         "PD with nominal gravity compensation", display="PD+G", robot_defaults={"omega": 10.0})
+         "PD with nominal gravity compensation", display="PD+G",
+         robot_defaults=lambda robot, home: {"omega": comparison_bandwidth()})  # Kp = omega^2 M0_ii(home): docs/arms.md

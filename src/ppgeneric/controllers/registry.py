@@ -214,9 +214,31 @@ def display_name(kind: str) -> str:
     return spec.display if spec is not None else kind
 
 
+#: The control rate the ``run --robot`` scenarios run at [Hz] (``scenario.derive``: ``control_rate = 1000``).
+ROBOT_CONTROL_RATE = 1000.0
+#: Closed-loop bandwidth of the comparison baselines' ``--robot`` defaults as a fraction of the control rate
+#: (issue 17, docs/arms.md "Comparison controllers on any arm"): omega = 2 pi f_c / 200.
+BANDWIDTH_FRACTION = 1.0 / 200.0
+
+
+def comparison_bandwidth(control_rate: float = ROBOT_CONTROL_RATE) -> float:
+    """The ``--robot`` default natural frequency ``omega`` [rad/s] of PD+G, CTC and CTC + diagnosis.
+
+    One rule for every arm: ``omega = 2 pi f_c / 200`` (31.4 rad/s, 5 Hz at 1 kHz), well under the
+    control rate (the zero-order hold lags by ``omega dt / 2 = 0.016 rad``), with each joint's stiffness
+    scaled by its nominal inertia: PD+G ``Kp_i = omega^2 M0_ii(q_home)``, ``Kd_i = 2 omega M0_ii(q_home)``;
+    CTC ``M0(q) (omega^2 e + 2 omega e')``. The static error a model error ``delta_tau`` leaves is
+    ``M0^-1 delta_tau / omega^2``: at the former 10 rad/s, 10 % inertial error on the light distal joints
+    of the Kinova, Z1 and xArm7 left them outside the 0.2 rad envelope fault-free.
+    """
+    if not control_rate > 0:
+        raise ValueError(f"control rate must be > 0 Hz, got {control_rate}")
+    return round(2.0 * np.pi * control_rate * BANDWIDTH_FRACTION, 4)
+
+
 def _arr(x):
     return None if x is None else np.asarray(x, dtype=float)
 
 
-__all__ = ["ENTRY_POINT_GROUP", "REGISTRY", "ControllerSpec", "FloatOrList", "Params", "PluginError", "controller_names",
+__all__ = ["BANDWIDTH_FRACTION", "ENTRY_POINT_GROUP", "REGISTRY", "ROBOT_CONTROL_RATE", "comparison_bandwidth", "ControllerSpec", "FloatOrList", "Params", "PluginError", "controller_names",
            "display_name", "load_plugins", "register"]

@@ -7,6 +7,13 @@ feasible cases per arm and per fault mode, the infeasible cases with their
 reason, the divergences, the excursion-ratio distribution, the diagnosis layer's
 declarations, and the issue's targets met or missed by how much.
 
+A table with several controllers (a sweep with a controller axis, issue 17) gets a
+comparison table (one row per controller: recovered / causally feasible, fault-free,
+diverged) and a per-arm table for every controller; the detailed sections are then
+those of the recommended controller (``rl_ppftc_fdi``; ``controller=`` picks another).
+``feasible`` is the causal verdict (the ORACLE told each fault a detection delay
+late); ``feasible_informed`` (told at once) is counted beside it.
+
 Nothing here is tuned to a result: every number is counted from the table.
 """
 
@@ -21,6 +28,8 @@ import pandas as pd
 
 #: fault modes where the faulty joint is dead (no command reaches it) for the rest of the run
 DEAD_MODES = ("stuck", "outage", "jammed")
+#: the recommended controller (its sections are the detailed ones of a multi-controller table)
+RECOMMENDED = "rl_ppftc_fdi"
 #: the issue's targets
 TARGET_RECOVERED = 0.98
 TARGET_EXCURSION = 5.0
@@ -54,6 +63,9 @@ class ArmsSummary:
     excursion: pd.DataFrame
     diagnosis: dict
     targets: list[dict] = field(default_factory=list)
+    controllers: pd.DataFrame | None = None
+    per_controller: dict = field(default_factory=dict)
+    detailed: str | None = None
 
     def markdown(self, title: str = "Arms fault campaign: summary") -> str:
         t = self.table
@@ -63,8 +75,16 @@ class ArmsSummary:
              f"Total wall time of the cases {t['wall_time_s'].sum() / 60:.1f} min (sum over workers).", "",
              "`recovered`: every healthy joint inside the task envelope on t >= T_d, except [t_f, t_f + T_d) after each fault "
              "start t_f (dead joints left out); `excursion_ratio`: the largest |e_i| / envelope there. `feasible`: the feasibility "
-             "oracle (torque the healthy joints need vs what they can still give, and the ORACLE controller in closed loop).", "",
-             "## Targets", "", "| target | measured | verdict |", "|---|---|---|"]
+             "oracle (torque the healthy joints need vs what they can still give, and the ORACLE controller in closed loop, told "
+             "each fault 20 ms after its start: causal); `feasible_informed`: the same with the ORACLE told each fault at once.", ""]
+        if self.controllers is not None and len(self.controllers) > 1:
+            L += ["## Every controller on the same cases", "",
+                  "One row per controller, each on its own `--robot` defaults; `recovered` counts the causally feasible faulty "
+                  "cases; `recovered (informed)` the faulty cases the informed ORACLE survives.", "", _md(self.controllers), ""]
+            for c, df in self.per_controller.items():
+                L += [f"### {c}: per arm", "", _md(df), ""]
+            L += [f"The sections below are those of `{self.detailed}` only.", ""]
+        L += ["## Targets", "", "| target | measured | verdict |", "|---|---|---|"]
         L += [f"| {x['target']} | {x['measured']} | {x['verdict']} |" for x in self.targets]
         L += ["", "## Success on feasible cases per arm", "", _md(self.per_robot), "",
               "## Success on feasible cases per fault mode", "", _md(self.per_mode), "",
@@ -121,7 +141,9 @@ def _success_rows(df: pd.DataFrame, by: str) -> pd.DataFrame:
     for key, g in df.groupby(by, sort=False):
         ran = g[g["status"].isin(["ok", "diverged"])]
         feas = ran[ran["feasible_b"]]
-        rows.append({by: key, "cases": len(g), "feasible": len(feas), "recovered": int(feas["recovered_b"].sum()),
+        inf_ = ran[ran["feasible_informed_b"]]
+        rows.append({by: key, "cases": len(g), "feasible": len(feas), "feasible (informed)": len(inf_),
+                     "recovered": int(feas["recovered_b"].sum()),
                      "recovered %": 100 * feas["recovered_b"].mean() if len(feas) else float("nan"),
                      "excursion <= 5": int((feas["excursion_ratio"] <= TARGET_EXCURSION).sum()),
                      "infeasible": int((~ran["feasible_b"]).sum()), "diverged": int((g["status"] == "diverged").sum()),
@@ -129,20 +151,59 @@ def _success_rows(df: pd.DataFrame, by: str) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
-def summarize_arms(results: str | Path | pd.DataFrame) -> ArmsSummary:
-    """The summary of a campaign table (a ``results.csv`` path, its folder, or the DataFrame)."""
-    if isinstance(results, pd.DataFrame):
-        t = results.copy()
-    else:
-        p = Path(results)
-        t = pd.read_csv(p / "results.csv" if p.is_dir() else p)
+def _prepare(t: pd.DataFrame) -> pd.DataFrame:
     if "robot" not in t or t["robot"].isna().all():
         t["robot"] = "base"
     t = t[t["status"] != "missing"].copy()
     t["case"] = t.apply(case_label, axis=1)
     t["feasible_b"] = _bool(t["feasible"])
+    # tables written before issue 17 have no informed column: their `feasible` was the informed verdict
+    t["feasible_informed_b"] = _bool(t["feasible_informed"]) if "feasible_informed" in t else t["feasible_b"]
     t["recovered_b"] = _bool(t["recovered"])
     t["excursion_ratio"] = pd.to_numeric(t["excursion_ratio"], errors="coerce")
+    return t
+
+
+def controller_rows(t: pd.DataFrame) -> pd.DataFrame:
+    """One row per controller: recovered / causally feasible faulty cases, the informed count, fault-free, diverged."""
+    rows = []
+    for c, g in t.groupby("controller", sort=False):
+        ran = g[g["status"].isin(["ok", "diverged"])]
+        faulty = ran[ran["fault_mode"] != "normal"]
+        feas, inf_ = faulty[faulty["feasible_b"]], faulty[faulty["feasible_informed_b"]]
+        free = ran[ran["fault_mode"] == "normal"]
+        rows.append({"controller": c, "cases": len(g), "ran": len(ran),
+                     "recovered / feasible": _rate(int(feas["recovered_b"].sum()), len(feas)),
+                     "recovered / feasible (informed)": _rate(int(inf_["recovered_b"].sum()), len(inf_)),
+                     "excursion <= 5 (feasible)": int((feas["excursion_ratio"] <= TARGET_EXCURSION).sum()),
+                     "fault-free recovered": _rate(int(free["recovered_b"].sum()), len(free)),
+                     "diverged": int((g["status"] == "diverged").sum()), "failed": int((g["status"] == "failed").sum())})
+    return pd.DataFrame(rows)
+
+
+def summarize_arms(results: str | Path | pd.DataFrame, controller: str | None = None) -> ArmsSummary:
+    """The summary of a campaign table (a ``results.csv`` path, its folder, or the DataFrame).
+
+    With several controllers in the table: the comparison and per-controller tables, and the
+    detailed sections of ``controller`` (default: the recommended one if present, else the first).
+    """
+    if isinstance(results, pd.DataFrame):
+        t = results.copy()
+    else:
+        p = Path(results)
+        t = pd.read_csv(p / "results.csv" if p.is_dir() else p)
+    t = _prepare(t)
+    comparison, per_controller, detailed = None, {}, None
+    names = list(dict.fromkeys(t["controller"].dropna().astype(str))) if "controller" in t else []
+    if len(names) > 1:
+        comparison = controller_rows(t)
+        for c in names:
+            g = t[t["controller"].astype(str) == c]
+            per_controller[c] = _success_rows(g[g["fault_mode"] != "normal"], "robot")
+        detailed = controller or (RECOMMENDED if RECOMMENDED in names else names[0])
+        if detailed not in names:
+            raise ValueError(f"controller {detailed!r} is not in the table; it has {', '.join(names)}")
+        t = t[t["controller"].astype(str) == detailed].copy()
     ran = t[t["status"].isin(["ok", "diverged"])]
 
     per_robot = _success_rows(t[t["fault_mode"] != "normal"], "robot")
@@ -239,7 +300,11 @@ def summarize_arms(results: str | Path | pd.DataFrame) -> ArmsSummary:
                         "measured": f"{diagnosis['within']} of {diagnosis['dead']}",
                         "verdict": "met" if diagnosis["dead"] and diagnosis["within"] == diagnosis["dead"] else
                         f"MISSED by {diagnosis['dead'] - diagnosis['within']} case(s)"})
-    return ArmsSummary(t, per_robot, per_mode, matrix, infeasible, diverged, failed, excursion, diagnosis, targets)
+    k_inf = int((ran["feasible_informed_b"] & ~ran["feasible_b"] & (ran["fault_mode"] != "normal")).sum())
+    targets.append({"target": "(for the record) faulty cases feasible only for the informed ORACLE", "measured": str(k_inf),
+                    "verdict": "not counted as feasible (causal feasibility, docs/physics.md)"})
+    return ArmsSummary(t, per_robot, per_mode, matrix, infeasible, diverged, failed, excursion, diagnosis, targets,
+                       comparison, per_controller, detailed)
 
 
 def write_arms_summary(out: str | Path, dest: str | Path | None = None) -> Path:
