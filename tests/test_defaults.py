@@ -303,7 +303,12 @@ def test_rule8_gains_are_not_rescaled_per_arm(tmp_path, panda_defaults):
     pdg = D.derive_scenario(write_chain(tmp_path, two_link()), controller="pdg", horizon=1.0)
     setup = build(pdg.scenario, pdg.robot)
     D0 = np.diag(D._mass(pdg.robot.model, setup.reference.home))
-    np.testing.assert_allclose(setup.controller.kp, 10.0**2 * D0)  # PD+G scales by the inertia diagonal itself
+    from ppgeneric.controllers.registry import comparison_bandwidth
+
+    w = comparison_bandwidth()  # issue 17: omega = 2 pi f_c / 200 (31.4 rad/s at 1 kHz), the same on every arm
+    assert w == pytest.approx(2 * np.pi * 1000 / 200, rel=1e-4) and pdg.scenario.controller.params()["omega"] == w
+    np.testing.assert_allclose(setup.controller.kp, w**2 * D0)  # PD+G scales by the inertia diagonal itself
+    np.testing.assert_allclose(setup.controller.kd, 2 * w * D0)
 
 
 def test_rule9_assumptions_are_complete_printed_and_saved(panda_defaults, tmp_path):

@@ -24,6 +24,9 @@ rule is a small function with its own test (``tests/test_defaults.py``):
    inertia at all (their ``M_ii`` is 0, so no controller can use them);
 8. gains: RL-PPFTC and computed torque multiply by ``M0``, so their default
    gains carry over from arm to arm; PD+G scales by the inertia diagonal itself;
+   each controller's table is its registration's ``--robot`` defaults
+   (``ControllerSpec.defaults_for``: PD+G, CTC and CTC + diagnosis at
+   ``omega = 2 pi f_c / 200``, issue 17);
 9. everything assumed is collected in :attr:`DerivedScenario.assumptions`,
    printed by :meth:`DerivedScenario.summary` and saved as ``assumptions.json``.
 
@@ -644,7 +647,8 @@ def derive_scenario(
         "effort_limits": eff_info,
         "torque_limit": limits.tolist(),
         "plant": plant_note,
-        "controller": ctrl | {"note": "one set of defaults for every arm, nothing rescaled per arm: RL-PPFTC and CTC multiply by M0, PD+G by diag M0 (docs/arms.md)"},
+        "controller": ctrl | {"note": "one set of defaults for every arm, nothing rescaled per arm: RL-PPFTC and CTC multiply by M0, PD+G by diag M0(home); "
+                      "PD+G and CTC at omega = 2 pi f_c / 200 (docs/arms.md)"},
         "simulation": {"horizon": horizon, "T_d": T_d, "gravity": gravity},
         "units": units,
         "warnings": warnings,
