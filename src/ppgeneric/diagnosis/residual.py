@@ -172,7 +172,7 @@ class DiagnoserGains:
     dead_sensitivity: float = 0.05
     lock_test: bool = False
     still_speed: float = 2e-3
-    move_speed: float = 0.05
+    move_speed: float = 0.02
     lock_time: float = 0.06
     stop_tolerance: float = 1e-3
     stop_margin: float = 0.05
