@@ -58,7 +58,10 @@ class ControllerSpec:
         factory: builds the controller from the nominal robot, validated parameters and the context.
         description: one line for reports and ``--help``.
         display: the name in tables and plots (default: ``name``).
-        robot_defaults: the controller table ``run --robot`` starts from (beside ``kind``).
+        robot_defaults: the controller table ``run --robot`` starts from (beside ``kind``): a dict,
+            or a function ``(robot, home) -> dict`` of the nominal robot and the reference's home
+            (tangent offsets about neutral), for defaults derived from the model by a rule
+            (:meth:`defaults_for`; docs/arms.md, "Comparison controllers on any arm").
     """
 
     name: str
@@ -66,10 +69,17 @@ class ControllerSpec:
     factory: Factory
     description: str
     display: str = ""
-    robot_defaults: dict = field(default_factory=dict)
+    robot_defaults: dict | Callable[[Robot, np.ndarray], dict] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         self.display = self.display or self.name
+
+    def defaults_for(self, robot: Robot, home: np.ndarray | None = None) -> dict:
+        """The ``run --robot`` controller table (beside ``kind``) for ``robot`` at ``home`` (tangent offsets, default 0)."""
+        if callable(self.robot_defaults):
+            h = np.zeros(robot.nv) if home is None else np.asarray(home, dtype=float)
+            return dict(self.robot_defaults(robot, h))
+        return dict(self.robot_defaults)
 
 
 class PluginError(PPGenericError, ValueError):
@@ -138,13 +148,14 @@ def register(
     factory: Factory,
     description: str,
     display: str | None = None,
-    robot_defaults: dict | None = None,
+    robot_defaults: dict | Callable[[Robot, np.ndarray], dict] | None = None,
 ) -> ControllerSpec:
     """Register a controller under ``name`` (a name registered twice is an error naming both)."""
     if dict.__contains__(REGISTRY, name):
         old = dict.__getitem__(REGISTRY, name)
         raise PluginError(f"controller {name!r} is registered twice ({old.factory.__module__} and {factory.__module__})")
-    spec = ControllerSpec(name, params, factory, description, display or name, dict(robot_defaults or {}))
+    rd = robot_defaults if callable(robot_defaults) else dict(robot_defaults or {})
+    spec = ControllerSpec(name, params, factory, description, display or name, rd)
     dict.__setitem__(REGISTRY, name, spec)
     return spec
 
@@ -203,9 +214,31 @@ def display_name(kind: str) -> str:
     return spec.display if spec is not None else kind
 
 
+#: The control rate the ``run --robot`` scenarios run at [Hz] (``scenario.derive``: ``control_rate = 1000``).
+ROBOT_CONTROL_RATE = 1000.0
+#: Closed-loop bandwidth of the comparison baselines' ``--robot`` defaults as a fraction of the control rate
+#: (issue 17, docs/arms.md "Comparison controllers on any arm"): omega = 2 pi f_c / 200.
+BANDWIDTH_FRACTION = 1.0 / 200.0
+
+
+def comparison_bandwidth(control_rate: float = ROBOT_CONTROL_RATE) -> float:
+    """The ``--robot`` default natural frequency ``omega`` [rad/s] of PD+G, CTC and CTC + diagnosis.
+
+    One rule for every arm: ``omega = 2 pi f_c / 200`` (31.4 rad/s, 5 Hz at 1 kHz), well under the
+    control rate (the zero-order hold lags by ``omega dt / 2 = 0.016 rad``), with each joint's stiffness
+    scaled by its nominal inertia: PD+G ``Kp_i = omega^2 M0_ii(q_home)``, ``Kd_i = 2 omega M0_ii(q_home)``;
+    CTC ``M0(q) (omega^2 e + 2 omega e')``. The static error a model error ``delta_tau`` leaves is
+    ``M0^-1 delta_tau / omega^2``: at the former 10 rad/s, 10 % inertial error on the light distal joints
+    of the Kinova, Z1 and xArm7 left them outside the 0.2 rad envelope fault-free.
+    """
+    if not control_rate > 0:
+        raise ValueError(f"control rate must be > 0 Hz, got {control_rate}")
+    return round(2.0 * np.pi * control_rate * BANDWIDTH_FRACTION, 4)
+
+
 def _arr(x):
     return None if x is None else np.asarray(x, dtype=float)
 
 
-__all__ = ["ENTRY_POINT_GROUP", "REGISTRY", "ControllerSpec", "FloatOrList", "Params", "PluginError", "controller_names",
+__all__ = ["BANDWIDTH_FRACTION", "ENTRY_POINT_GROUP", "REGISTRY", "ROBOT_CONTROL_RATE", "comparison_bandwidth", "ControllerSpec", "FloatOrList", "Params", "PluginError", "controller_names",
            "display_name", "load_plugins", "register"]

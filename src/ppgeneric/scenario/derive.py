@@ -24,6 +24,9 @@ rule is a small function with its own test (``tests/test_defaults.py``):
    inertia at all (their ``M_ii`` is 0, so no controller can use them);
 8. gains: RL-PPFTC and computed torque multiply by ``M0``, so their default
    gains carry over from arm to arm; PD+G scales by the inertia diagonal itself;
+   each controller's table is its registration's ``--robot`` defaults
+   (``ControllerSpec.defaults_for``: PD+G, CTC and CTC + diagnosis at
+   ``omega = 2 pi f_c / 200``, issue 17);
 9. everything assumed is collected in :attr:`DerivedScenario.assumptions`,
    printed by :meth:`DerivedScenario.summary` and saved as ``assumptions.json``.
 10. drives (:mod:`ppgeneric.drives`): armature, damping and Coulomb friction per joint from the
@@ -619,7 +622,7 @@ def derive_scenario(
     else:
         units = (f"MIXED: revolute joints in rad, prismatic joints {[names[i] for i in np.flatnonzero(~revolute)]} in m; "
                  "the total TE mixes them, read the per-joint rows")
-    ctrl = {"kind": controller, **copy.deepcopy(REGISTRY[controller].robot_defaults)}
+    ctrl = {"kind": controller, **copy.deepcopy(REGISTRY[controller].defaults_for(robot, home))}
     src = str(Path(source).resolve()) if is_file else str(source)
     data = {
         "name": f"{Path(src).stem if is_file else src}_defaults",
@@ -665,7 +668,8 @@ def derive_scenario(
         "torque_limit": limits.tolist(),
         "plant": plant_note,
         "drives": robot.drives.to_json(),
-        "controller": ctrl | {"note": "one set of defaults for every arm, nothing rescaled per arm: RL-PPFTC and CTC multiply by M0, PD+G by diag M0 (docs/arms.md)"},
+        "controller": ctrl | {"note": "one set of defaults for every arm, nothing rescaled per arm: RL-PPFTC and CTC multiply by M0, PD+G by diag M0(home); "
+                      "PD+G and CTC at omega = 2 pi f_c / 200 (docs/arms.md)"},
         "simulation": {"horizon": horizon, "T_d": T_d, "gravity": gravity},
         "units": units,
         "warnings": warnings,
