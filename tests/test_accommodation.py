@@ -223,9 +223,11 @@ def test_controllers_never_import_the_plant_or_its_faults():
 
 def test_only_the_labelled_oracle_is_told_the_faults():
     told = {name for name, spec in REGISTRY.items() if "faults" in spec.params.model_fields}
-    assert told == {"rl_ppftc_oracle"}
-    assert ORACLE_LABEL in REGISTRY["rl_ppftc_oracle"].description
-    assert all("ORACLE" not in spec.description for name, spec in REGISTRY.items() if name != "rl_ppftc_oracle")
+    oracles = {"rl_ppftc_oracle", "task_reconfig_oracle"}  # the labelled ORACLE variants, and only they
+    assert told == oracles
+    for name in oracles:
+        assert ORACLE_LABEL in REGISTRY[name].description and name.endswith("_oracle")
+    assert all("ORACLE" not in spec.description for name, spec in REGISTRY.items() if name not in oracles)
 
 
 # ---------------------------------------------------------------------------

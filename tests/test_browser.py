@@ -30,7 +30,7 @@ from ppgeneric.model import load_robot
 from ppgeneric.sim.faults import MODE_CODE
 from ppgeneric.viz import ROOT, export_static_html
 
-pytestmark = pytest.mark.browser
+pytestmark = [pytest.mark.browser, pytest.mark.xdist_group("browser")]  # one browser test at a time (--dist loadgroup)
 
 TWO_LINK = Path(__file__).resolve().parents[1] / "urdf" / "two_link.urdf"
 
@@ -52,6 +52,11 @@ CHROMIUM_FLAGS = [
 
 def in_ci() -> bool:
     return os.environ.get("CI", "").strip().lower() in ("true", "1", "yes")
+
+
+#: Seconds a headless chromium may take for one screenshot. WebGL runs on the CPU (SwiftShader) and several
+#: browsers start at once: on 2 cores shared with the rest of the suite one page has taken over 60 s.
+SCREENSHOT_TIMEOUT = 240
 
 
 def chromium() -> str:
@@ -81,11 +86,11 @@ def screenshots(browser: str, pages: dict[str, Path], folder: Path) -> dict[str,
     images = {}
     for name, (proc, png) in procs.items():
         try:
-            _, err = proc.communicate(timeout=60)
+            _, err = proc.communicate(timeout=SCREENSHOT_TIMEOUT)
         except subprocess.TimeoutExpired:
             proc.kill()
             _, err = proc.communicate()
-            pytest.fail(f"chromium did not finish the {name} screenshot within 60 s")
+            pytest.fail(f"chromium did not finish the {name} screenshot within {SCREENSHOT_TIMEOUT} s")
         assert proc.returncode == 0 and png.is_file(), f"chromium failed on {name}: {err.decode()[-2000:]}"
         images[name] = plt.imread(png)[..., :3]
     return images

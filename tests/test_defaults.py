@@ -349,9 +349,7 @@ def test_rule1_kinova_defaults_in_tangent_coordinates():
 @pytest.mark.parametrize("controller, drives", [
     ("rl_ppftc", "auto"),
     ("ctc", "bare"),
-    pytest.param("ctc", "auto", marks=pytest.mark.xfail(strict=True, reason=(
-        "measured: steady MAE 0.105 rad with the effort rule's drives (damping effort/11, Coulomb 3 % of effort), "
-        "which CTC's --robot defaults do not reject; baseline defaults are issue 17 item 5"))),
+    ("ctc", "auto"),  # was a strict xfail with drives (MAE 0.105 rad) until CTC's --robot defaults followed the bandwidth rule (issue 17)
 ])
 def test_derived_two_link_runs_inside_its_envelope(tmp_path, controller, drives):
     d = D.derive_scenario(write_chain(tmp_path, two_link()), controller=controller, horizon=2.0, T_d=1.0, drives=drives)

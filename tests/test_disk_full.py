@@ -94,7 +94,7 @@ def test_sweep_on_a_full_disk_keeps_the_finished_cases_and_a_rerun_resumes(tmp_p
     err = capsys.readouterr().err.strip().splitlines()[-1]
     assert "internal error" not in err and "could not write " + str(out / "cases") in err and ".json" in err
     kept = [p for p in (out / "cases").glob("*.json")]
-    assert len(kept) == 1 and f"1 of 4 case(s) kept" in err and "resumes" in err
+    assert len(kept) == 1 and "1 of 4 case(s) kept" in err and "resumes" in err
     _no_traceback_anywhere(out, tmp_path / "cache")
     disk(None)  # space again: the same command resumes
     capsys.readouterr()

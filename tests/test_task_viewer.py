@@ -21,7 +21,7 @@ from ppgeneric.viz import export_static_html
 from ppgeneric.viz.scene import ROOT
 from test_browser import chromium, count, screenshots, without_robot
 
-pytestmark = pytest.mark.browser
+pytestmark = [pytest.mark.browser, pytest.mark.xdist_group("browser")]  # one browser test at a time (--dist loadgroup)
 
 SCENARIO = Path(__file__).resolve().parents[1] / "scenarios" / "panda_task_circle.toml"
 GREEN, RED = (0.0, 0.69, 0.31), (0.88, 0.125, 0.125)

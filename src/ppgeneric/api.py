@@ -11,6 +11,7 @@ Each function here runs something and then writes its results or report: running
 from __future__ import annotations
 
 import os
+import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -39,14 +40,19 @@ class Run:
     out: Path | None = None
 
 
+def _task_reference(setup: Setup):
+    """The run's task-space reference, else None; a run whose scenario has none never imports the task stack (pink, scipy)."""
+    module = sys.modules.get("ppgeneric.task.reference")  # not loaded: nothing built a task reference
+    return setup.reference if module is not None and isinstance(setup.reference, module.TaskReference) else None
+
+
 def task_drawing(setup: Setup, result: SimulationResult) -> dict | None:
     """What the viewer draws of a task-space reference: its path, the frame's trace and the first fault's time (else None)."""
-    from .task.metrics import frame_trace
-    from .task.reference import TaskReference
-
-    ref = setup.reference
-    if not isinstance(ref, TaskReference) or not len(result.t):
+    ref = _task_reference(setup)
+    if ref is None or not len(result.t):
         return None
+    from .task.metrics import frame_trace
+
     ts = np.linspace(0.0, float(result.t[-1]), max(2, int(result.t[-1] * 50) + 1))
     trace, _ = frame_trace(setup.robot.model, ref.frame_id, result.q[:: max(1, len(result.t) // 2000)])
     starts = [f.start for f in setup.plant.faults.faults]
@@ -77,12 +83,11 @@ def write_animation(path: Path, result: SimulationResult, robot=None, task: dict
 
 def task_metrics_of(setup: Setup, result: SimulationResult) -> dict:
     """The ``task`` and ``recovered_task`` entries of a run whose reference is a task-space path (else ``{}``)."""
-    from .task.metrics import task_metrics
-    from .task.reference import TaskReference
-
-    ref = setup.reference
-    if not isinstance(ref, TaskReference) or not len(result.t):
+    ref = _task_reference(setup)
+    if ref is None or not len(result.t):
         return {}
+    from .task.metrics import task_metrics
+
     lost = (result.controller_report or {}).get("task_reconfiguration", {}).get("lost_directions", {})
     starts = [f.start for f in setup.plant.faults.faults]
     return task_metrics(setup.robot.model, ref.frame, ref.path, result.t, result.q, setup.steady_from, starts, lost_directions=lost)

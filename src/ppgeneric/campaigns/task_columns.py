@@ -9,17 +9,18 @@ A case without a task reference gets none of them.
 
 from __future__ import annotations
 
+import sys
 from typing import Any
 
 
 def task_columns(setup, result) -> dict[str, Any]:
     """Flat task-space metrics of a case (empty for a joint-space reference)."""
-    from ..task.metrics import task_metrics
-    from ..task.reference import TaskReference
-
+    module = sys.modules.get("ppgeneric.task.reference")  # not loaded: nothing built a task reference (no pink, scipy)
     ref = setup.reference
-    if not isinstance(ref, TaskReference) or result is None or not len(result.t):
+    if module is None or not isinstance(ref, module.TaskReference) or result is None or not len(result.t):
         return {}
+    from ..task.metrics import task_metrics
+
     lost = (result.controller_report or {}).get("task_reconfiguration", {}).get("lost_directions", {})
     m = task_metrics(setup.robot.model, ref.frame, ref.path, result.t, result.q, setup.steady_from,
                      [f.start for f in setup.plant.faults.faults], lost_directions=lost)
