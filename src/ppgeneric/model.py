@@ -108,6 +108,32 @@ INERTIA_TOLERANCE = 1e-6
 GRIPPER_WORDS = ("finger", "gripper", "hand", "head", "jaw", "claw")
 
 
+#: a URDF limit at or beyond this size [rad or m] is a placeholder for "no limit"
+UNLIMITED = 1e10
+
+
+def stop_joints(model: pin.Model) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Joints whose URDF position limits are hard stops: ``(idx_v, idx_q, lower, upper)``.
+
+    Every 1-dof joint with ``nq == nv == 1`` (revolute or prismatic, not
+    continuous) whose URDF limits are finite, below :data:`UNLIMITED` in size
+    and ordered ``lower < upper``. One rule for the true plant's stops and for
+    what the diagnoser knows of them.
+    """
+    iv, iq, lo, hi = [], [], [], []
+    for j in range(1, model.njoints):
+        jm = model.joints[j]
+        if not jm.nq == jm.nv == 1:
+            continue
+        low, up = float(model.lowerPositionLimit[jm.idx_q]), float(model.upperPositionLimit[jm.idx_q])
+        if np.isfinite(low) and np.isfinite(up) and max(abs(low), abs(up)) < UNLIMITED and low < up:
+            iv.append(jm.idx_v)
+            iq.append(jm.idx_q)
+            lo.append(low)
+            hi.append(up)
+    return np.array(iv, dtype=int), np.array(iq, dtype=int), np.array(lo, dtype=float), np.array(hi, dtype=float)
+
+
 @dataclass
 class Robot:
     """A fixed-base arm: Pinocchio model, geometry and the URDF it came from.
@@ -183,23 +209,10 @@ class Robot:
     def hard_stops(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """The joints whose position limits are hard stops: ``(idx_v, idx_q, lower, upper)``.
 
-        The plant's rule (:func:`ppgeneric.sim.plant.stop_joints`) on the nominal model: every
-        1-dof joint (``nq == nv == 1``, not continuous) with finite limits under 1e10 in size
-        and ``lower < upper``. What the URDF says a controller may know (issue 17: the
-        diagnoser knows the stops).
+        The plant's rule (:func:`stop_joints`) on the nominal model: what the URDF says a
+        controller may know (issue 17: the diagnoser knows the stops).
         """
-        iv, iq, lo, hi = [], [], [], []
-        for j in range(1, self.model.njoints):
-            jm = self.model.joints[j]
-            if not jm.nq == jm.nv == 1:
-                continue
-            low, up = float(self.model.lowerPositionLimit[jm.idx_q]), float(self.model.upperPositionLimit[jm.idx_q])
-            if np.isfinite(low) and np.isfinite(up) and max(abs(low), abs(up)) < 1e10 and low < up:
-                iv.append(jm.idx_v)
-                iq.append(jm.idx_q)
-                lo.append(low)
-                hi.append(up)
-        return np.array(iv, dtype=int), np.array(iq, dtype=int), np.array(lo, dtype=float), np.array(hi, dtype=float)
+        return stop_joints(self.model)
 
     def is_revolute(self) -> np.ndarray:
         """True per velocity coordinate for rotational joints (rad), False for prismatic (m)."""

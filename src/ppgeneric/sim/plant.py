@@ -43,7 +43,15 @@ import pinocchio as pin
 
 from ..drives import Drives
 from ..errors import InvalidInertia, JointNotFound
-from ..model import Robot, load_urdf_document, lock_joints, model_from_urdf_xml, yourdfpy  # yourdfpy without trimesh (model.py)
+from ..model import (  # noqa: F401  (UNLIMITED, stop_joints: re-exported; yourdfpy without trimesh, model.py)
+    UNLIMITED,
+    Robot,
+    load_urdf_document,
+    lock_joints,
+    model_from_urdf_xml,
+    stop_joints,
+    yourdfpy,
+)
 from .disturbances import Disturbance, ZeroDisturbance
 from .faults import FaultSchedule
 
@@ -250,32 +258,9 @@ def _write_friction(doc: yourdfpy.URDF, robot: Robot, p: Perturbation, drives: D
 
 INTEGRATORS = ("rk4", "euler")
 
-#: a URDF limit at or beyond this size [rad or m] is a placeholder for "no limit"
-UNLIMITED = 1e10
 #: at most this many stop impacts are located inside one plant step
 MAX_EVENTS_PER_STEP = 8
 _NO_JOINTS = np.zeros(0, dtype=int)
-
-
-def stop_joints(model: pin.Model) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Joints that get hard stops: ``(idx_v, idx_q, lower, upper)``.
-
-    Every 1-dof joint with ``nq == nv == 1`` (revolute or prismatic, not
-    continuous) whose URDF limits are finite, below :data:`UNLIMITED` in size
-    and ordered ``lower < upper``.
-    """
-    iv, iq, lo, hi = [], [], [], []
-    for j in range(1, model.njoints):
-        jm = model.joints[j]
-        if not jm.nq == jm.nv == 1:
-            continue
-        low, up = float(model.lowerPositionLimit[jm.idx_q]), float(model.upperPositionLimit[jm.idx_q])
-        if np.isfinite(low) and np.isfinite(up) and max(abs(low), abs(up)) < UNLIMITED and low < up:
-            iv.append(jm.idx_v)
-            iq.append(jm.idx_q)
-            lo.append(low)
-            hi.append(up)
-    return np.array(iv, dtype=int), np.array(iq, dtype=int), np.array(lo, dtype=float), np.array(hi, dtype=float)
 
 
 class Plant:
