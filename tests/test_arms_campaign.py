@@ -188,3 +188,26 @@ def test_summary_of_several_controllers_has_a_table_per_controller():
     md = s.markdown()
     assert "## Every controller on the same cases" in md and "### pdg: per arm" in md
     assert any("informed ORACLE" in x["target"] and x["measured"] == "1" for x in s.targets)
+
+
+def test_latency_targets_follow_the_issue_per_mode():
+    """Jammed: within 0.1 s, every case; stuck/outage: within 0.5 s in >= 95 % of the cases that leave half the envelope."""
+    from ppgeneric.report.arms import summarize_arms
+
+    base = {"controller": "rl_ppftc_fdi", "robot": "ur5", "status": "ok", "fault_level": "", "fault_joint": "j1", "sample": 0,
+            "feasible": True, "feasible_informed": True, "feasibility_margin": 0.5, "recovered": True, "excursion_ratio": 0.5,
+            "wall_time_s": 1.0, "fault_start": 3.0}
+    rows = [{**base, "fault_mode": "normal", "declared_dead": "", "first_declaration_s": None, "steady_MAE[j1]": 0.01}]
+    # two jams: declared at 0.06 s and at 0.2 s (late for the 0.1 s target, in time for 0.5 s)
+    rows += [{**base, "fault_mode": "jammed", "declared_dead": "j1", "first_declaration_s": 3.0 + d, "steady_MAE[j1]": 0.3} for d in (0.06, 0.2)]
+    # stuck/outage: two leave half the envelope (one declared in time, one late), one stays near its reference (not counted)
+    rows += [{**base, "fault_mode": "stuck", "declared_dead": "j1", "first_declaration_s": 3.3, "steady_MAE[j1]": 0.4},
+             {**base, "fault_mode": "outage", "declared_dead": "j1", "first_declaration_s": 4.0, "steady_MAE[j1]": 0.4},
+             {**base, "fault_mode": "outage", "declared_dead": "", "first_declaration_s": None, "steady_MAE[j1]": 0.02}]
+    s = summarize_arms(pd.DataFrame(rows))
+    by = {x["target"].split(" declared")[0]: x for x in s.targets if "declared within" in x["target"]}
+    assert by["jammed joint"]["measured"] == "1 of 2" and by["jammed joint"]["verdict"] == "MISSED by 1 case(s)"
+    assert by["stuck/outage joint"]["measured"].startswith("1/2") and by["stuck/outage joint"]["verdict"] == "MISSED by 1 case(s)"
+    pm = s.diagnosis["per_mode"].set_index("mode")
+    assert pm.loc["jammed", "within 0.1 s"] == 1 and pm.loc["jammed", "within 0.5 s"] == 2
+    assert pm.loc["outage", "within 0.5 s, of off track"] == 0

@@ -34,6 +34,10 @@ RECOMMENDED = "rl_ppftc_fdi"
 TARGET_RECOVERED = 0.98
 TARGET_EXCURSION = 5.0
 TARGET_DECLARATION_S = 0.5
+#: issue 17: a jammed joint is declared within 0.1 s; a stuck or outage joint within 0.5 s in >= 95 % of the
+#: cases where it leaves half its envelope (its largest |e| after T_d above OFF_TRACK)
+TARGET_JAM_DECLARATION_S = 0.1
+TARGET_FREE_DEAD_SHARE = 0.95
 #: rl_ppftc_fdi's default dead test is gated by tracking: a joint may be declared dead only while
 #: |e| > track_gate (0.5) x its envelope (tan 0.2 rad for the default preset), about 0.1 rad
 OFF_TRACK = 0.1
@@ -266,9 +270,16 @@ def summarize_arms(results: str | Path | pd.DataFrame, controller: str | None = 
             off = own[g.index] > OFF_TRACK
             pm.append({"mode": m, "cases": len(g), f"faulty joint max abs(e) > {OFF_TRACK:g}": int(off.sum()),
                        "declared (right joint)": int(rg.sum()), "declared when off track": int((rg & off).sum()),
+                       f"within {TARGET_JAM_DECLARATION_S:g} s": int((lg <= TARGET_JAM_DECLARATION_S).sum()),
                        f"within {TARGET_DECLARATION_S:g} s": int((lg <= TARGET_DECLARATION_S).sum()),
+                       f"within {TARGET_DECLARATION_S:g} s, of off track": int(((lat.reindex(g.index) <= TARGET_DECLARATION_S) & off).sum()),
                        "latency median [s]": float(lg.median()) if len(lg) else float("nan"),
                        "latency max [s]": float(lg.max()) if len(lg) else float("nan")})
+        lat_all = lat.reindex(dead.index) if len(dead) else pd.Series(dtype=float)
+        jam = dead["fault_mode"] == "jammed" if len(dead) else pd.Series(dtype=bool)
+        free_off = (dead["fault_mode"].isin(["stuck", "outage"]) & (own > OFF_TRACK)) if len(dead) else pd.Series(dtype=bool)
+        diagnosis.update({"jammed": int(jam.sum()), "jammed_within": int((jam & (lat_all <= TARGET_JAM_DECLARATION_S)).sum()),
+                          "free_off": int(free_off.sum()), "free_off_within": int((free_off & (lat_all <= TARGET_DECLARATION_S)).sum())})
         diagnosis.update({"fault_free": int((ran["fault_mode"] == "normal").sum()),
                           "false_fault_free": int((declared & (ran["fault_mode"] == "normal")).sum()),
                           "partial": int(partial.sum()), "false_partial": int((declared & partial).sum()),
@@ -296,10 +307,19 @@ def summarize_arms(results: str | Path | pd.DataFrame, controller: str | None = 
         ff_false = diagnosis["false_fault_free"]
         targets.append({"target": "no false declaration fault-free", "measured": f"{ff_false} of {diagnosis['fault_free']}",
                         "verdict": "met" if ff_false == 0 else f"MISSED by {ff_false}"})
-        targets.append({"target": f"dead/jammed joint declared within {TARGET_DECLARATION_S:g} s",
-                        "measured": f"{diagnosis['within']} of {diagnosis['dead']}",
-                        "verdict": "met" if diagnosis["dead"] and diagnosis["within"] == diagnosis["dead"] else
-                        f"MISSED by {diagnosis['dead'] - diagnosis['within']} case(s)"})
+        kj, nj = diagnosis["jammed_within"], diagnosis["jammed"]
+        targets.append({"target": f"jammed joint declared within {TARGET_JAM_DECLARATION_S:g} s",
+                        "measured": f"{kj} of {nj}",
+                        "verdict": ("no case" if not nj else "met" if kj == nj else f"MISSED by {nj - kj} case(s)")})
+        kf, nf = diagnosis["free_off_within"], diagnosis["free_off"]
+        need = math.ceil(TARGET_FREE_DEAD_SHARE * nf)
+        targets.append({"target": f"stuck/outage joint declared within {TARGET_DECLARATION_S:g} s in >= "
+                                  f"{100 * TARGET_FREE_DEAD_SHARE:g} % of the cases where it leaves half its envelope "
+                                  f"(its max abs(e) > {OFF_TRACK:g} rad)",
+                        "measured": _rate(kf, nf),
+                        "verdict": ("no case" if not nf else "met" if kf >= need else f"MISSED by {need - kf} case(s)")})
+        targets.append({"target": f"(for the record) dead/jammed joint declared within {TARGET_DECLARATION_S:g} s, any excursion",
+                        "measured": f"{diagnosis['within']} of {diagnosis['dead']}", "verdict": "-"})
     k_inf = int((ran["feasible_informed_b"] & ~ran["feasible_b"] & (ran["fault_mode"] != "normal")).sum())
     targets.append({"target": "(for the record) faulty cases feasible only for the informed ORACLE", "measured": str(k_inf),
                     "verdict": "not counted as feasible (causal feasibility, docs/physics.md)"})
