@@ -111,18 +111,19 @@ def known_fault(faults: FaultSchedule, joint: int, t: float, delay: float) -> Fa
     return current
 
 
-def fault_state(faults: FaultSchedule, t: float, delay: float = 0.0) -> FaultState:
+def fault_state(faults: FaultSchedule, t: float, delay: float = 0.0, joints: Sequence[int] | None = None) -> FaultState:
     """The faults of ``faults`` at ``t`` (the latched torque of a stuck fault where it has latched).
 
     ``delay`` > 0: the faults as an observer told each start and end ``delay`` late
-    knows them (:func:`known_fault`), with their values at ``t``.
+    knows them (:func:`known_fault`), with their values at ``t``. ``joints``: the
+    joints that have faults at all (a speed-up; the others are healthy), default all.
     """
     n = faults.n
     xi, bias = np.ones(n), np.zeros(n)
     passive, locked = np.zeros(n, dtype=bool), np.zeros(n, dtype=bool)
     ptau = np.zeros(n)
     active: list[Fault | None] = [None] * n
-    for i in range(n):
+    for i in range(n) if joints is None else joints:
         f = known_fault(faults, i, t, delay)
         active[i] = f
         if f is None:
@@ -180,6 +181,8 @@ class _Partitioned:
         f = (plant.disturbance(t) if d is None else d) - h
         if plant._has_friction:
             f = f - plant.friction(v)
+        if not (passive.any() or held.any()):  # every joint healthy: a = a_H (the loop below, without its bookkeeping)
+            return M @ a_H - f, a_H.copy(), held.copy()
         held = held.copy()
         for _ in range(self.n + 1):
             P = np.flatnonzero(passive & ~held)
@@ -258,6 +261,11 @@ class OracleComputedTorque(Controller):
         from .dynamics import is_flat
 
         self._flat = is_flat(plant.model)
+        faults = plant.faults
+        #: the joints with a fault, and the first time any fault is known: before it the faults
+        #: change nothing (xi = 1, no bias, nothing dead), so the fault-free branch gives the same command
+        self._fault_joints = sorted({f.joint for f in faults.faults}) if faults else []
+        self._first_known = min(f.start for f in faults.faults) + max(self.delay, 0.0) if faults else math.inf
 
     def reset(self, t0: float, state: State, dt: float) -> None:
         super().reset(t0, state, dt)
@@ -268,12 +276,12 @@ class OracleComputedTorque(Controller):
         q, v = state.q, state.v
         e = q - ref.q if self._flat else pin.difference(self._model, ref.q, q)
         a_star = ref.a - self.kd * (v - ref.v) - self.kp * e
-        if not faults:
+        if not faults or t < self._first_known:
             fs = None
             passive = held = np.zeros(self.n, dtype=bool)
             tau_P = np.zeros(self.n)
         else:
-            fs = fault_state(faults, t, self.delay)
+            fs = fault_state(faults, t, self.delay, self._fault_joints)
             passive, held, tau_P = fs.passive, fs.locked, fs.passive_torque.copy()
             unlatched = np.isnan(tau_P)
             tau_P[unlatched] = self._u[unlatched]  # latches this step's command: keep the previous one
