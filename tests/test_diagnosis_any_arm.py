@@ -40,15 +40,13 @@ def test_panda_fault_free_and_with_a_bias_declares_nothing_and_stays_inside():
         assert np.all(np.abs(result.error[late]) < env), faults
 
 
-@pytest.mark.parametrize("drives", [
-    "bare",
-    pytest.param("auto", marks=pytest.mark.xfail(strict=True, reason=(
-        "measured with drives (issue 17): joint 4 falls freely (-2 rad by 2.5 s) and is never declared; the drives' "
-        "Coulomb friction (2.9 N m, the rule) and damping act on the falling joint, which the diagnoser's residual "
-        "does not model (the nominal model carries them: model.friction, model.damping); diagnosis is item 4"))),
-])
+@pytest.mark.parametrize("drives", ["bare", "auto"])
 def test_panda_outage_is_declared_within_half_a_second(drives):
-    """A dead joint swinging freely (no hard stop in its way) is declared within 0.5 s."""
+    """A dead joint swinging freely (no hard stop in its way) is declared within 0.5 s.
+
+    With drives (issue 17) this needs the residual to model the nominal drive losses: joint 4
+    falls freely and its Coulomb friction (2.9 N m) and damping, unmodelled, read as a live actuator.
+    """
     result, _ = _panda([dict(joint="panda_joint4", mode="outage", start=2.0)], horizon=3.0, hard_stops=False, drives=drives)
     decl = result.controller_report["diagnosis"]["declarations"]
     assert [d["joint"] for d in decl] == ["panda_joint4"]

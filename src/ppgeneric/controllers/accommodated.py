@@ -237,6 +237,7 @@ class Accommodated(Controller):
                 # explain, (xi - 1) u + gamma + d + model error, low-passed at K_O; cancel what the
                 # effectiveness estimate does not already explain (all of it when xi_hat is not used)
                 comp = est.residual - (xi - 1.0) * self.diagnoser.u_filtered if self.effectiveness_division else est.residual
+                comp = comp - self.diagnoser.loss_filtered  # the residual models the nominal drive loss: cancel it too, as before
                 u = u - np.where(dead, 0.0, comp) / (xi if self.effectiveness_division else 1.0)
             if not self._inner_divides:
                 u = u / xi

@@ -14,12 +14,14 @@ t0 [s], armed_at [s]; gains ``G``: see :data:`GAINS`.
 
 from __future__ import annotations
 
+import numpy as np
 from numba import njit
 
-ROWS = ("residual", "u_filtered", "xi_hat", "offset", "below", "eps_lp", "p0", "integral", "beta_prev", "u", "lim")
+ROWS = ("residual", "u_filtered", "xi_hat", "offset", "below", "eps_lp", "p0", "integral", "beta_prev", "u", "lim",
+        "damping", "friction", "loss_filtered", "loss_integral", "loss_prev")
 GAINS = ("dt", "observer_gain", "gamma_xi", "gamma_b", "calibration", "calibration_max", "gamma_calibration", "quiet_time",
-         "quiet_band", "quiet_fraction", "excitation", "xi_leak", "dead_threshold", "dwell")
-RES, UF, XI, OFF, BELOW, EPSLP, P0, INTEG, BPREV, U, LIM = range(len(ROWS))
+         "quiet_band", "quiet_fraction", "excitation", "xi_leak", "dead_threshold", "dwell", "friction_velocity")
+RES, UF, XI, OFF, BELOW, EPSLP, P0, INTEG, BPREV, U, LIM, DAMP, FRIC, LOSSLP, LOSSINT, LOSSPREV = range(len(ROWS))
 DEAD, EXC, NEW = 0, 1, 2
 
 
@@ -35,8 +37,11 @@ def momentum(M, v, out):
 
 
 @njit(cache=True)
-def update(X, F, S, G, M, C, g, v, t, clip):
-    """One update from the live ``M, C, g`` at the measured state; returns the number of new declarations."""
+def update(X, F, S, G, M, C, g, v, t, clip, losses):
+    """One update from the live ``M, C, g`` at the measured state; returns the number of new declarations.
+
+    ``losses``: the nominal model carries drive losses (rows ``damping``, ``friction``).
+    """
     n = v.shape[0]
     dt, K = G[0], G[1]
     KT = K * dt
@@ -55,6 +60,14 @@ def update(X, F, S, G, M, C, g, v, t, clip):
             cv += C[j, i] * v[j]
             p += (M[i, j] if j >= i else M[j, i]) * v[j]
         beta = cv - g[i]
+        if losses:  # the nominal drive loss f0(v) = D0 v + F0 tanh(v / v_c), and f0 through the same filter
+            loss = X[DAMP, i] * v[i] + X[FRIC, i] * np.tanh(v[i] / G[14])
+            beta = beta - loss
+            lbase = X[LOSSINT, i] + dt * 0.5 * (loss + X[LOSSPREV, i])
+            lf = K * lbase / (1.0 + KT)
+            X[LOSSLP, i] = lf
+            X[LOSSINT, i] = lbase - dt * lf
+            X[LOSSPREV, i] = loss
         base = X[INTEG, i] + dt * (u + 0.5 * (beta + X[BPREV, i]))
         r = K * (p - X[P0, i] - base) / (1.0 + KT)
         X[RES, i] = r
@@ -111,10 +124,10 @@ def record(k, X, F, S, res, xi, off, dead, exc, armed):
 
 
 @njit(cache=True)
-def update_record(X, F, S, G, M, C, g, v, t, clip, k, T, armed):
+def update_record(X, F, S, G, M, C, g, v, t, clip, losses, k, T, armed):
     """:func:`update`, then sample ``k`` of the telemetry: ``T`` (5, K, n) rows residual, xi_hat, offset, dead,
     excited, and ``armed`` (K,)."""
-    nnew = update(X, F, S, G, M, C, g, v, t, clip)
+    nnew = update(X, F, S, G, M, C, g, v, t, clip, losses)
     if k >= 0:
         for i in range(X.shape[1]):
             T[0, k, i] = X[RES, i]

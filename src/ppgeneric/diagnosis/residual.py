@@ -8,11 +8,22 @@ would report it). It never sees the plant or the fault schedule.
 **Residual** (De Luca and Mattone's generalised-momentum observer). With
 ``p = M0(q) v`` and ``M0' = C0 + C0^T``::
 
-    r(t) = K_O ( p(t) - p(0) - int_0^t ( u + C0^T v - G0 + r ) ds )
+    r(t) = K_O ( p(t) - p(0) - int_0^t ( u + C0^T v - G0 - f0(v) + r ) ds )
 
 so that ``r' = K_O (tau_unexplained - r)``: ``r`` is a first-order low-pass,
 time constant ``1/K_O``, of the torque the nominal model cannot explain,
-``(xi - 1) u + gamma + d`` plus model error. Discretised at the control rate
+``(xi - 1) u + gamma + d`` plus model error. ``f0(v) = D0 v + F0 tanh(v / v_c)``
+is the nominal model's drive loss (issue 17: the viscous damping ``D0`` and the
+Coulomb friction ``F0`` of :mod:`ppgeneric.drives` that the nominal robot carries,
+smoothed as the plant smooths it, ``v_c`` = ``friction_velocity``): with it the
+residual reads the *actuator's* torque error, not the drive's friction as well
+(a free-swinging dead joint's friction changes with its speed and, unmodelled,
+read as a live actuator). :attr:`Diagnoser.loss_filtered` is ``f0`` through the
+same low-pass, discretised the same way: ``r - loss_filtered`` is, to rounding,
+the residual of a diagnoser that does not model the losses (what the wrapping
+controller cancels as a disturbance estimate, and what a dead joint's passive
+torque counts, in the terms of a nominal inverse dynamics without friction).
+Discretised at the control rate
 with the command held over each period (exact for the zero-order hold), the
 trapezoidal rule for ``C0^T v - G0`` and an implicit step for ``r`` (stable for
 any ``K_O dt``).
@@ -148,6 +159,8 @@ class DiagnoserGains:
         lock_time: [s] a joint must be still while it should move before it is locked.
         stop_tolerance: [rad or m] distance to a position limit that counts as resting on the stop.
         stop_margin: [rad or m] a joint on its stop should move when its reference is this far inside.
+        friction_velocity: ``v_c`` [rad/s] of the nominal Coulomb friction ``F0 tanh(v / v_c)``
+            in the residual's drive loss (the plant's default smoothing).
 
     """
 
@@ -176,9 +189,10 @@ class DiagnoserGains:
     lock_time: float = 0.06
     stop_tolerance: float = 1e-3
     stop_margin: float = 0.05
+    friction_velocity: float = 0.01
 
     def __post_init__(self) -> None:
-        for name in ("still_speed", "move_speed", "lock_time", "stop_tolerance", "stop_margin"):
+        for name in ("friction_velocity", "still_speed", "move_speed", "lock_time", "stop_tolerance", "stop_margin"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"diagnoser {name} must be > 0, got {getattr(self, name)}")
         if not self.move_speed > self.still_speed:
@@ -245,6 +259,11 @@ class Diagnoser:
         self.gains = gains or DiagnoserGains()
         self.dyn = NominalDynamics(robot)
         self.torque_limit = torque_limits(robot, torque_limit)
+        #: the nominal drive losses (viscous damping, Coulomb friction per joint) the robot carries, or zeros
+        drives = getattr(robot, "drives", None)
+        self.damping = np.zeros(self.n) if drives is None else np.asarray(drives.damping, dtype=float).copy()
+        self.friction = np.zeros(self.n) if drives is None else np.asarray(drives.friction, dtype=float).copy()
+        self.has_losses = bool(np.any(self.damping) or np.any(self.friction))
         #: the hard stops as the nominal model's position limits give them: (idx_v, idx_q, lower, upper)
         self.stops = robot.hard_stops()
         self.reset(0.0, State(self.dyn.neutral, np.zeros(self.n)), 1e-3)
@@ -274,6 +293,10 @@ class Diagnoser:
         self._p0 = self.dyn.mass(state.q) @ state.v
         self._integral = np.zeros(n)
         self._beta_prev = self._beta(state)
+        #: the nominal drive loss through the residual's low-pass (zeros without losses), and its state
+        self.loss_filtered = np.zeros(n)
+        self._loss_integral = np.zeros(n)
+        self._loss_prev = self.drive_loss(state.v)
         self._commands: list[np.ndarray] = []
         self._steps = 0
         self._declarations: list[dict] = []
@@ -309,19 +332,31 @@ class Diagnoser:
         X = np.zeros((len(_DK.ROWS), n))
         F = np.zeros((3, n), dtype=np.bool_)
         for row, name in ((_DK.RES, "residual"), (_DK.UF, "u_filtered"), (_DK.XI, "xi_hat"), (_DK.OFF, "offset"), (_DK.BELOW, "_below"),
-                          (_DK.EPSLP, "_eps_lp"), (_DK.P0, "_p0"), (_DK.INTEG, "_integral"), (_DK.BPREV, "_beta_prev")):
+                          (_DK.EPSLP, "_eps_lp"), (_DK.P0, "_p0"), (_DK.INTEG, "_integral"), (_DK.BPREV, "_beta_prev"),
+                          (_DK.LOSSLP, "loss_filtered"), (_DK.LOSSINT, "_loss_integral"), (_DK.LOSSPREV, "_loss_prev")):
             X[row] = getattr(self, name)
             setattr(self, name, X[row])
         X[_DK.LIM] = self.torque_limit
+        X[_DK.DAMP], X[_DK.FRIC] = self.damping, self.friction
         F[_DK.DEAD], F[_DK.EXC] = self.dead, self.excited
         self.dead, self.excited = F[_DK.DEAD], F[_DK.EXC]
         self._X, self._F = X, F
         self._S = np.array([0.0, 0.0, self.t0, np.nan])
         self._G = np.array([self.dt] + [float(getattr(g, k)) for k in _DK.GAINS[1:]])
 
+    def drive_loss(self, v: np.ndarray) -> np.ndarray:
+        """``f0(v) = D0 v + F0 tanh(v / v_c)`` [N m]: the nominal drives' loss at the velocity ``v``."""
+        if not self.has_losses:
+            return np.zeros(self.n)
+        v = np.asarray(v, dtype=float)
+        return self.damping * v + self.friction * np.tanh(v / self.gains.friction_velocity)
+
     def _beta(self, state: State) -> np.ndarray:
-        """``C0(q, v)^T v - G0(q)`` [N m]."""
-        return self.dyn.coriolis(state.q, state.v).T @ state.v - self.dyn.gravity(state.q)
+        """``C0(q, v)^T v - G0(q) - f0(v)`` [N m]."""
+        beta = self.dyn.coriolis(state.q, state.v).T @ state.v - self.dyn.gravity(state.q)
+        if self.has_losses:
+            beta = beta - self.drive_loss(state.v)
+        return beta
 
     def update(self, t: float, state: State, u_prev: np.ndarray) -> Estimate:
         """Advance by one control period to the measured ``state`` at ``t``.
@@ -348,6 +383,12 @@ class Diagnoser:
         self.residual = K * (p - self._p0 - base) / (1.0 + K * dt)
         self._integral = base + dt * self.residual
         self._beta_prev = beta
+        if self.has_losses:  # f0 through the same filter: r - loss_filtered is the residual without f0 in the model
+            loss = self.drive_loss(state.v)
+            lbase = self._loss_integral + dt * 0.5 * (loss + self._loss_prev)
+            self.loss_filtered = K * lbase / (1.0 + K * dt)
+            self._loss_integral = lbase - dt * self.loss_filtered
+            self._loss_prev = loss
         # the command through the same low-pass: r = (xi - 1) u_f + b exactly for constant xi, b
         self.u_filtered = (self.u_filtered + K * dt * u) / (1.0 + K * dt)
         self._estimate_step(t)
@@ -389,9 +430,10 @@ class Diagnoser:
         recorded = T is not None and record_row >= 0
         if recorded:
             new = _DK.update_record(X, self._F, self._S, self._G, d.M, d.C, d.g, np.asarray(v, dtype=float), float(t), not delay,
-                                    record_row, T, self._tel_bufs[5])
+                                    self.has_losses, record_row, T, self._tel_bufs[5])
         else:
-            new = _DK.update(X, self._F, self._S, self._G, d.M, d.C, d.g, np.asarray(v, dtype=float), float(t), not delay)
+            new = _DK.update(X, self._F, self._S, self._G, d.M, d.C, d.g, np.asarray(v, dtype=float), float(t), not delay,
+                             self.has_losses)
         if not self.armed and self._S[0]:
             self.armed, self.armed_at = True, float(self._S[3])
         if new:
@@ -569,8 +611,12 @@ class Diagnoser:
         return Estimate(self.residual.copy(), self.xi_hat.copy(), self.offset.copy(), self.dead.copy())
 
     def passive_torque(self) -> np.ndarray:
-        """The torque each joint applies with its command at 0, as far as the nominal model sees it [N m]."""
-        return self.offset.copy()
+        """The torque each joint applies with its command at 0, as far as the nominal model sees it [N m].
+
+        The actuator's torque ``b_hat`` less the nominal drive loss (low-passed like the
+        residual): the torque a nominal inverse dynamics without friction must be given.
+        """
+        return self.offset - self.loss_filtered
 
     TELEMETRY_KEYS = ("fdi_residual", "fdi_xi_hat", "fdi_offset", "fdi_dead", "fdi_excited", "fdi_armed")
 
@@ -666,6 +712,10 @@ class OracleDiagnoser(Diagnoser):
     def reset(self, t0: float, state: State, dt: float) -> None:
         super().reset(t0, state, dt)
         self._latched: dict[int, float] = {}
+
+    def passive_torque(self) -> np.ndarray:
+        """The told actuator torque (as before the drive-loss model: the oracle's verdicts do not move with it)."""
+        return self.offset.copy()
 
     def _active(self, i: int, t: float) -> tuple[int, dict] | None:
         current = None
