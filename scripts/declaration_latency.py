@@ -1,15 +1,19 @@
-"""Declaration latency of the recommended controller's diagnoser per fault mode (issue 17, item 4).
+"""Declaration latency and false declarations of the recommended controller's diagnoser (issue 17).
 
-For each arm, mode (jammed, stuck, outage) and joint (first, middle, last), run ``rl_ppftc_fdi`` on the
-``ppgeneric run --robot`` defaults with that fault from ``--start`` and record: when (if) the faulty joint was
-declared dead, whether it was declared locked, whether it left half its envelope (``max |e| > 0.5 tan(0.2)``
-after the fault: the cases the issue's stuck/outage target counts), and any other joint declared.
+Faulty runs: for each arm, mode (jammed, stuck, outage) and joint (first, middle, last), run ``rl_ppftc_fdi``
+on the ``ppgeneric run --robot`` defaults (drives ``auto``: armature, damping, friction) with that fault from
+``--start`` and record: when (if) the faulty joint was declared dead, whether it was declared locked, whether
+and when it left half its envelope (``|e| > 0.5 x`` its task envelope after the fault: the cases the issue's
+stuck/outage target counts), and any other joint declared (a wrong declaration).
+Fault-free runs (``--seeds N``): every arm over plant seeds 0..N-1 (the perturbation's seed), over
+``--free-horizon``; any declaration is a false one.
+
 Targets (issue 17): jammed declared within 0.1 s; stuck/outage within 0.5 s in >= 95 % of the cases where
-the joint leaves half its envelope.
+the joint leaves half its envelope; no false declaration fault-free over 10 seeds on every arm.
 
-    nice -n 10 python scripts/declaration_latency.py [--robots panda ur5 z1] [--horizon 4.5]
+    nice -n 10 python scripts/declaration_latency.py [--robots ur5 panda ...] [--seeds 10] [--no-faults]
 
-Measures only; prints one line per run, the per-mode summary and the wall time.
+Measures only; prints one line per run, the per-mode and per-arm summaries and the wall time.
 """
 
 from __future__ import annotations
@@ -26,53 +30,93 @@ from ppgeneric.scenario.schema import scenario_from_dict
 
 MODES = ("jammed", "stuck", "outage")
 TARGET = {"jammed": 0.1, "stuck": 0.5, "outage": 0.5}
+ROBOTS = ["ur5", "panda", "kinova", "z1", "xarm7", "chain:6:1", "chain:10:1"]
+
+
+def _run(rb, robot: str, faults: list[dict], seed: int | None, horizon: float):
+    d = dict(rb.data)
+    d["faults"] = faults
+    if seed is not None:
+        d["plant"] = {**d["plant"], "perturbation": {**d["plant"]["perturbation"], "seed": int(seed)}}
+    d["simulation"] = {**d["simulation"], "horizon": horizon}
+    setup = build(scenario_from_dict(d, rb.base_dir, f"{robot} {faults} seed {seed}"))
+    return setup, run_setup(setup)
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--robots", nargs="+", default=["panda", "ur5", "z1"])
+    ap.add_argument("--robots", nargs="+", default=ROBOTS)
     ap.add_argument("--modes", nargs="+", default=list(MODES))
     ap.add_argument("--horizon", type=float, default=4.5)
     ap.add_argument("--start", type=float, default=3.0)
+    ap.add_argument("--seeds", type=int, default=0, help="fault-free runs over plant seeds 0..N-1 (0: none)")
+    ap.add_argument("--free-horizon", type=float, default=8.0)
+    ap.add_argument("--no-faults", action="store_true", help="only the fault-free runs")
     a = ap.parse_args()
     t_all = time.perf_counter()
-    rows = []
+    rows, free = [], []
     for robot in a.robots:
         rb = derive_base(robot, ".", {"horizon": a.horizon, "T_d": 2.0})
         names = [t["joint"] for t in rb.data["reference"]["terms"]]
         n = len(names)
+        for seed in range(a.seeds):
+            t0 = time.perf_counter()
+            setup, res = _run(rb, robot, [], seed, a.free_horizon)
+            decl = res.controller_report["diagnosis"]["declarations"]
+            free.append(dict(robot=robot, seed=seed, declared=[(x["joint"], round(x["t"], 3), x.get("test", "sensitivity")) for x in decl],
+                             completed=res.completed))
+            print(f"{robot:10s} fault-free seed {seed}: declared={free[-1]['declared']} completed={res.completed} "
+                  f"wall={time.perf_counter() - t0:.1f}s", flush=True)
+        if a.no_faults:
+            continue
         for mode in a.modes:
             for j in sorted({0, n // 2, n - 1}):
                 t0 = time.perf_counter()
-                d = dict(rb.data)
-                d["faults"] = [{"joint": names[j], "mode": mode, "start": a.start}]
-                setup = build(scenario_from_dict(d, rb.base_dir, f"{robot} {mode} {names[j]}"))
-                res = run_setup(setup)
+                setup, res = _run(rb, robot, [{"joint": names[j], "mode": mode, "start": a.start}], None, a.horizon)
                 env = task_envelope(setup)[j]
                 i = setup.robot.joint_names.index(names[j])
                 after = res.t >= a.start
-                left_half = bool(np.nanmax(np.abs(res.error[after, i])) > 0.5 * env) if after.any() else False
+                out = np.abs(res.error[:, i]) > 0.5 * env
+                k_out = np.flatnonzero(after & out)
+                left_half = bool(k_out.size)
+                t_left = float(res.t[k_out[0]]) - a.start if left_half else float("nan")
                 decl = res.controller_report["diagnosis"]["declarations"]
                 own = [x for x in decl if x["joint"] == names[j]]
                 lat = own[0]["t"] - a.start if own else float("nan")
                 locked = bool(own and own[0].get("locked"))
                 others = sorted({x["joint"] for x in decl if x["joint"] != names[j]})
                 rows.append(dict(robot=robot, mode=mode, joint=names[j], latency=lat, locked=locked, left_half=left_half,
-                                 completed=res.completed, others=others))
-                print(f"{robot:8s} {mode:7s} {names[j]:22s} declared={'%.3f s' % lat if own else 'no':>9s} locked={locked!s:5s} "
-                      f"left_half_envelope={left_half!s:5s} completed={res.completed!s:5s} other_declared={others} "
-                      f"wall={time.perf_counter() - t0:.1f}s", flush=True)
-    print("\nper mode (target: jammed <= 0.1 s in every case; stuck/outage <= 0.5 s in >= 95 % of the cases leaving half the envelope)")
-    for mode in a.modes:
-        g = [r for r in rows if r["mode"] == mode]
-        lim = TARGET[mode]
-        base = g if mode == "jammed" else [r for r in g if r["left_half"]]
-        ok = [r for r in base if r["latency"] <= lim]
-        lat = np.array([r["latency"] for r in g if np.isfinite(r["latency"])])
-        print(f"  {mode:7s}: {len(g)} runs, declared {len(lat)}, locked {sum(r['locked'] for r in g)}; counted {len(base)}, "
-              f"within {lim:g} s {len(ok)} ({100 * len(ok) / len(base):.0f} %)" if base else f"  {mode}: none counted",
-              f"latency median {np.median(lat):.3f} s, max {lat.max():.3f} s" if lat.size else "", 
-              f"; runs with another joint declared: {sum(bool(r['others']) for r in g)}")
+                                 t_left=t_left, completed=res.completed, others=others))
+                print(f"{robot:10s} {mode:7s} {names[j]:22s} declared={'%.3f s' % lat if own else 'no':>9s} locked={locked!s:5s} "
+                      f"left_half_envelope={'%.3f s' % t_left if left_half else 'no':>8s} completed={res.completed!s:5s} "
+                      f"other_declared={others} wall={time.perf_counter() - t0:.1f}s", flush=True)
+    if rows:
+        print("\nper mode (target: jammed <= 0.1 s in every case; stuck/outage <= 0.5 s in >= 95 % of the cases leaving half the envelope)")
+        for mode in a.modes:
+            g = [r for r in rows if r["mode"] == mode]
+            lim = TARGET[mode]
+            base = g if mode == "jammed" else [r for r in g if r["left_half"]]
+            ok = [r for r in base if r["latency"] <= lim]
+            lat = np.array([r["latency"] for r in g if np.isfinite(r["latency"])])
+            print(f"  {mode:7s}: {len(g)} runs, declared {len(lat)}, locked {sum(r['locked'] for r in g)}; counted {len(base)}, "
+                  f"within {lim:g} s {len(ok)} ({100 * len(ok) / max(len(base), 1):.0f} %)",
+                  f"latency median {np.median(lat):.3f} s, max {lat.max():.3f} s" if lat.size else "",
+                  f"; runs with another joint declared: {sum(bool(r['others']) for r in g)}")
+        print("per arm: counted cases within target / counted")
+        for robot in a.robots:
+            g = [r for r in rows if r["robot"] == robot]
+            cells = []
+            for mode in a.modes:
+                base = [r for r in g if r["mode"] == mode and (mode == "jammed" or r["left_half"])]
+                cells.append(f"{mode} {sum(r['latency'] <= TARGET[mode] for r in base)}/{len(base)}")
+            print(f"  {robot:10s} " + ", ".join(cells) + f"; wrong joint declared in {sum(bool(r['others']) for r in g)} runs")
+    if free:
+        bad = [f for f in free if f["declared"]]
+        print(f"\nfault-free: {len(free)} runs, {len(bad)} with a (false) declaration, {sum(not f['completed'] for f in free)} not completed")
+        for robot in a.robots:
+            g = [f for f in free if f["robot"] == robot]
+            if g:
+                print(f"  {robot:10s} {sum(bool(f['declared']) for f in g)}/{len(g)} false: " + "; ".join(f"seed {f['seed']}: {f['declared']}" for f in g if f["declared"]))
     print(f"total wall time {time.perf_counter() - t_all:.0f} s")
 
 

@@ -65,18 +65,26 @@ def test_panda_jammed_joint_is_declared_locked_within_a_tenth_of_a_second():
 
 
 def test_panda_outage_is_declared_within_half_a_second_when_it_rests_on_its_stop():
-    """Issue 17: the diagnoser knows the hard stops (the nominal model's limits); joint 4 falls onto its lower stop
-    within ~0.2 s, where the stop's reaction hides the dead actuator from the momentum residual: it is declared
-    dead *and locked* (held by the stop), and the accommodation holds it (a = 0) instead of letting it swing."""
+    """Issue 17: the diagnoser knows the hard stops (the nominal model's limits); joint 4 falls onto its lower stop,
+    where the stop's reaction hides the dead actuator from the momentum residual: it is declared dead *and locked*
+    (held by the stop) within 0.5 s, and the accommodation holds it (a = 0) instead of letting it swing.
+
+    With the drives' losses in the residual the fall itself (0.37 s) reads as a dead actuator: the joint may be
+    declared dead (free) while it falls, then locked once it rests on the stop; both within 0.5 s."""
     result, setup = _panda([dict(joint="panda_joint4", mode="outage", start=2.0)], horizon=3.0, hard_stops=True)
     decl = result.controller_report["diagnosis"]["declarations"]
-    assert [d["joint"] for d in decl] == ["panda_joint4"]
+    assert {d["joint"] for d in decl} == {"panda_joint4"} and 1 <= len(decl) <= 2
     assert 2.0 < decl[0]["t"] <= 2.5
-    assert decl[0].get("locked") and decl[0].get("at_stop")
+    lock = decl[-1]
+    assert lock.get("locked") and lock.get("at_stop") and 2.0 < lock["t"] <= 2.5
     i = setup.robot.joint_names.index("panda_joint4")
     lo = setup.robot.model.lowerPositionLimit[i]
-    k = np.searchsorted(result.t, decl[0]["t"])
-    assert abs(result.q[k, i] - lo) < 1e-3 and abs(result.v[k, i]) < 0.01  # it rests on its lower stop when declared
+    k = np.searchsorted(result.t, lock["t"])
+    assert abs(result.q[k, i] - lo) < 1e-3 and abs(result.v[k, i]) < 0.01  # it rests on its lower stop when locked
+    if len(decl) == 2:  # declared dead first while it fell freely, away from the stop
+        assert not decl[0].get("locked")
+        k0 = np.searchsorted(result.t, decl[0]["t"])
+        assert result.q[k0, i] - lo > 0.05 and abs(result.v[k0, i]) > 0.5
     swaps = result.controller_report["accommodation"]["repartitions"]
     assert swaps and swaps[-1]["locked"] == ["panda_joint4"]
 
@@ -105,3 +113,23 @@ def test_sensitivity_parameters_are_checked():
     for bad in (dict(dead_sensitivity=0.0), dict(window=0.0), dict(dead_test="guess"), dict(noise_time=0.0)):
         with pytest.raises(ValueError):
             DiagnoserGains(**bad)
+
+
+@pytest.mark.parametrize("direction, locked", [(-1.0, True), (+1.0, False)])
+def test_a_still_joint_is_locked_only_when_its_reference_moves_away(two_link, direction, locked):
+    """Issue 17, the UR5's false declaration (fault-free, plant seed 1829338324): its elbow lingered still for
+    60 ms at a reversal while the reference came back towards it (e v_ref > 0) and was declared locked. A
+    joint held still while its reference moves *away* (|e| grows) is locked; one the reference approaches is not."""
+    d = Diagnoser(two_link, DiagnoserGains(calibration=0.0, calibration_max=0.0, lock_test=True))
+    q = np.array([0.3, 0.2])
+    d.reset(0.0, State(q, np.zeros(2)), 1e-3)
+    G = d.dyn.gravity(q)
+    v_ref = np.array([0.0, 0.05])
+    for k in range(1, 200):
+        t = k * 1e-3
+        # joint 2 still at 0.2 while its reference passes: e = q - q_ref, with e v_ref > 0 (approaching) or < 0
+        e = np.array([0.0, direction * 0.004])
+        d.set_reference(e, v_ref)
+        d.update(t, State(q, np.zeros(2)), G)
+    assert bool(d.locked[1]) is locked and bool(d.dead[1]) is locked
+    assert not d.locked[0] and not d.dead[0]

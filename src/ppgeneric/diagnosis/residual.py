@@ -79,7 +79,10 @@ the diagnoser knows the hard stops from the nominal model's position limits
 is told, by the wrapping controller, the tracking error and the reference
 velocity (:meth:`set_reference`). A joint is *locked* once it has been still
 (``|v| < still_speed``) for ``lock_time`` while it should move: its reference
-moves (``|v_ref| > move_speed``), or it rests on a stop with
+moves away from it (``|v_ref| > move_speed`` and ``e v_ref <= 0``, so that ``|e|``
+grows; a healthy joint that lingers at a reversal of its motion while the
+reference comes back towards it is not locked: the UR5's elbow, fault-free, was
+declared so), or it rests on a stop with
 its reference more than ``stop_margin`` inside the range. A healthy drive
 would move such a joint, so a locked joint is also declared dead (its
 command does nothing). A joint already declared dead (free) that comes to
@@ -546,7 +549,9 @@ class Diagnoser:
         should = np.zeros(self.n, dtype=bool)
         if self._ref_v is not None:
             e = self._ref_e
-            should = np.abs(self._ref_v) > g.move_speed
+            # the reference moves away from the still joint (|e| grows): a healthy joint that lags at a
+            # reversal while the reference comes back towards it (e v_ref > 0) is waiting, not locked
+            should = (np.abs(self._ref_v) > g.move_speed) & (e * self._ref_v <= 0.0)
             should |= (low & (e < -g.stop_margin)) | (up & (e > g.stop_margin))  # the reference is well inside the range
         self._should_age = np.where(should, self._should_age + dt, 0.0)
         # release: a locked joint that moves again
