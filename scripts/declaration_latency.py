@@ -12,6 +12,10 @@ Targets (issue 17): jammed declared within 0.1 s; stuck/outage within 0.5 s in >
 the joint leaves half its envelope; no false declaration fault-free over 10 seeds on every arm.
 
     nice -n 10 python scripts/declaration_latency.py [--robots ur5 panda ...] [--seeds 10] [--no-faults]
+    nice -n 10 python scripts/declaration_latency.py --cases RESULTS/cases/ID.toml ...   # rerun campaign cases
+
+``--cases``: rerun saved campaign cases (their TOML) and print every declaration, whether the faulty joint
+was declared, and the campaign's ``recovered`` / ``excursion_ratio`` verdict of this run.
 
 Measures only; prints one line per run, the per-mode and per-arm summaries and the wall time.
 """
@@ -43,6 +47,22 @@ def _run(rb, robot: str, faults: list[dict], seed: int | None, horizon: float):
     return setup, run_setup(setup)
 
 
+def rerun_cases(paths: list[str]) -> None:
+    from ppgeneric.campaigns.assessors import recovery
+    from ppgeneric.metrics import Metrics
+    from ppgeneric.scenario import load_scenario
+
+    for path in paths:
+        t0 = time.perf_counter()
+        setup = build(load_scenario(path))
+        res = run_setup(setup)
+        rec = recovery(setup, res, Metrics.of(res, setup.steady_from))
+        faults = [(setup.robot.joint_names[f.joint], f.mode, f.start) for f in setup.plant.faults.faults]
+        decl = [(x["joint"], round(x["t"], 3), x.get("test", "sensitivity"), bool(x.get("locked"))) for x in res.controller_report["diagnosis"]["declarations"]]
+        print(f"{path}: faults={faults} declared={decl} completed={res.completed} recovered={rec['recovered']} "
+              f"excursion_ratio={rec['excursion_ratio']:.3f} wall={time.perf_counter() - t0:.1f}s", flush=True)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--robots", nargs="+", default=ROBOTS)
@@ -52,7 +72,10 @@ def main() -> None:
     ap.add_argument("--seeds", type=int, default=0, help="fault-free runs over plant seeds 0..N-1 (0: none)")
     ap.add_argument("--free-horizon", type=float, default=8.0)
     ap.add_argument("--no-faults", action="store_true", help="only the fault-free runs")
+    ap.add_argument("--cases", nargs="+", help="rerun these saved campaign cases (TOML) instead")
     a = ap.parse_args()
+    if a.cases:
+        return rerun_cases(a.cases)
     t_all = time.perf_counter()
     rows, free = [], []
     for robot in a.robots:

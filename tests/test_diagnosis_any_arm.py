@@ -119,7 +119,8 @@ def test_sensitivity_parameters_are_checked():
 def test_a_still_joint_is_locked_only_when_its_reference_moves_away(two_link, direction, locked):
     """Issue 17, the UR5's false declaration (fault-free, plant seed 1829338324): its elbow lingered still for
     60 ms at a reversal while the reference came back towards it (e v_ref > 0) and was declared locked. A
-    joint held still while its reference moves *away* (|e| grows) is locked; one the reference approaches is not."""
+    joint held still while its reference moves *away* (|e| grows) and pushed (its residual moves) is locked; one the
+    reference approaches is not."""
     d = Diagnoser(two_link, DiagnoserGains(calibration=0.0, calibration_max=0.0, lock_test=True))
     q = np.array([0.3, 0.2])
     d.reset(0.0, State(q, np.zeros(2)), 1e-3)
@@ -130,6 +131,20 @@ def test_a_still_joint_is_locked_only_when_its_reference_moves_away(two_link, di
         # joint 2 still at 0.2 while its reference passes: e = q - q_ref, with e v_ref > 0 (approaching) or < 0
         e = np.array([0.0, direction * 0.004])
         d.set_reference(e, v_ref)
-        d.update(t, State(q, np.zeros(2)), G)
+        # from 20 ms on the controller pushes joint 2 (5 N m more) and it does not move: a constraint holds it
+        d.update(t, State(q, np.zeros(2)), G + np.array([0.0, 5.0 if k > 20 else 0.0]))
     assert bool(d.locked[1]) is locked and bool(d.dead[1]) is locked
     assert not d.locked[0] and not d.dead[0]
+
+
+def test_a_still_joint_whose_residual_does_not_move_is_not_locked(two_link):
+    """A joint that lingers still while its reference moves away, with its torque explained (no push held by a
+    constraint: the residual stays where it was), is a lagging healthy joint, not a locked one."""
+    d = Diagnoser(two_link, DiagnoserGains(calibration=0.0, calibration_max=0.0, lock_test=True))
+    q = np.array([0.3, 0.2])
+    d.reset(0.0, State(q, np.zeros(2)), 1e-3)
+    G = d.dyn.gravity(q)
+    for k in range(1, 200):
+        d.set_reference(np.array([0.0, -0.004]), np.array([0.0, 0.05]))
+        d.update(k * 1e-3, State(q, np.zeros(2)), G)
+    assert not d.locked.any() and not d.dead.any()

@@ -83,7 +83,13 @@ moves away from it (``|v_ref| > move_speed`` and ``e v_ref <= 0``, so that ``|e|
 grows; a healthy joint that lingers at a reversal of its motion while the
 reference comes back towards it is not locked: the UR5's elbow, fault-free, was
 declared so), or it rests on a stop with
-its reference more than ``stop_margin`` inside the range. A healthy drive
+its reference more than ``stop_margin`` inside the range; and its residual
+has moved, since the sample before it came to rest, by more than the
+sensitivity test's significance (``excitation + significance`` x the joint's
+residual noise): the constraint that holds a locked joint takes the load the
+nominal model puts on the joint (the impulse of the stop, then the push of the
+controller); a healthy joint that only lingers, or one whose command is saturated,
+leaves its residual where it was. A healthy drive
 would move such a joint, so a locked joint is also declared dead (its
 command does nothing). A joint already declared dead (free) that comes to
 rest on a stop is locked too. A locked joint is *released* as soon as it moves
@@ -311,10 +317,13 @@ class Diagnoser:
         self._hist_full = False
         self._noise_dr2 = np.zeros(n)
         self._suspect_age = np.full(n, np.inf)
+        self._u_last = np.zeros(n)
         self.sensitivity = np.ones(n)
         self.locked = np.zeros(n, dtype=bool)
         self._still_age = np.zeros(n)
         self._should_age = np.zeros(n)
+        self._r_prev = np.zeros(n)
+        self._r_still0 = np.zeros(n)
         self._lock_declared = np.zeros(n, dtype=bool)
         self._saved = np.zeros((2, n))  # xi_hat, offset before a lock declaration (restored at its release)
         self._ref_e: np.ndarray | None = None
@@ -377,6 +386,7 @@ class Diagnoser:
         if len(self._commands) <= g.delay_steps:
             return self.estimate()  # the measurement still shows the initial state
         u = self._commands.pop(0)  # the command applied while the measured state evolved
+        self._u_last = u
         self._state = state
         # ---- generalised-momentum residual (implicit in r, trapezoidal in beta)
         beta = self._beta(state)
@@ -514,7 +524,11 @@ class Diagnoser:
         suspect = moved & (np.abs(dtau) < g.dead_sensitivity * np.abs(du))
         # remembered for one window: the command may saturate (and stop moving) before the joint is off track;
         # a significant move that the torque did follow clears the suspicion
-        self._suspect_age = np.where(suspect, 0.0, np.where(moved, np.inf, self._suspect_age + self.dt))
+        # and it persists while the command sits on its limit (a saturated command cannot move: no new evidence;
+        # the UR5's stuck shoulder: dead by this test 0.2 s after the fault, off track only 1.5 s later)
+        saturated = np.abs(self._u_last) >= self.torque_limit
+        age = np.where(saturated & (self._suspect_age < g.window), self._suspect_age, self._suspect_age + self.dt)
+        self._suspect_age = np.where(suspect, 0.0, np.where(moved, np.inf, age))
         suspect = self._suspect_age < g.window
         # the joint's own residual noise: how much r moves over a window while nothing is suspect
         calm = ~suspect if self.off_track is None else ~suspect & ~self.off_track
@@ -543,6 +557,9 @@ class Diagnoser:
         state = self._state
         v = np.asarray(state.v, dtype=float)
         still = np.abs(v) < g.still_speed
+        # the residual just before the joint came to rest: a constraint that holds it shows as a move of r since then
+        self._r_still0 = np.where(still & (self._still_age == 0.0), self._r_prev, self._r_still0)
+        self._r_prev = self.residual.copy()
         self._still_age = np.where(still, self._still_age + dt, 0.0)
         low, up = self.at_stop(state.q)
         on_stop = low | up
@@ -574,7 +591,8 @@ class Diagnoser:
             self.locked[i] = True
             self._declarations.append({"joint": self.robot.joint_names[i], "t": float(t), "xi_hat": 0.0, "offset": float(self.offset[i]),
                                        "test": "lock", "locked": True, "at_stop": True, "already_dead": True})
-        new = ~self.dead & long_still & (self._should_age >= g.lock_time - 1e-12)
+        held = np.abs(self.residual - self._r_still0) > g.excitation + g.significance * np.sqrt(self._noise_dr2)
+        new = ~self.dead & long_still & (self._should_age >= g.lock_time - 1e-12) & held
         for i in np.flatnonzero(new):
             self._saved[:, i] = self.xi_hat[i], self.offset[i]
             self._record_declaration(int(i), t)
