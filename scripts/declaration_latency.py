@@ -69,7 +69,8 @@ def main() -> None:
     ap.add_argument("--modes", nargs="+", default=list(MODES))
     ap.add_argument("--horizon", type=float, default=4.5)
     ap.add_argument("--start", type=float, default=3.0)
-    ap.add_argument("--seeds", type=int, default=0, help="fault-free runs over plant seeds 0..N-1 (0: none)")
+    ap.add_argument("--seeds", type=int, default=0, help="fault-free runs over N plant seeds from --first-seed (0: none)")
+    ap.add_argument("--first-seed", type=int, default=0, help="fault-free seeds start here")
     ap.add_argument("--free-horizon", type=float, default=8.0)
     ap.add_argument("--no-faults", action="store_true", help="only the fault-free runs")
     ap.add_argument("--cases", nargs="+", help="rerun these saved campaign cases (TOML) instead")
@@ -82,7 +83,7 @@ def main() -> None:
         rb = derive_base(robot, ".", {"horizon": a.horizon, "T_d": 2.0})
         names = [t["joint"] for t in rb.data["reference"]["terms"]]
         n = len(names)
-        for seed in range(a.seeds):
+        for seed in range(a.first_seed, a.first_seed + a.seeds):
             t0 = time.perf_counter()
             setup, res = _run(rb, robot, [], seed, a.free_horizon)
             decl = res.controller_report["diagnosis"]["declarations"]
