@@ -1,13 +1,16 @@
-"""The task-space sweep of docs/task_space.md: one joint jammed at 4 s, every joint, on the Panda and the UR5.
+"""The task-space sweep of docs/task_space.md: one joint lost at 4 s, every joint, on the Panda, the xArm7 and the UR5.
 
-For each case it runs the recommended controller with joint-space accommodation alone
-(``rl_ppftc_fdi``), the task reconfiguration driven by its diagnoser (``task_reconfig``)
-and the labelled ORACLE (``task_reconfig_oracle``, told the fault), and writes one JSON
-line per run to OUT/records.jsonl (rerunning skips the runs already there), then the
-plots of path and trace of chosen cases. Small on purpose (2 cores shared): a shortened
-horizon (``--horizon``, default 8 s: 4 s before the fault, 4 s after).
+For each case (``--modes``: ``jammed``, ``stuck``, ``outage``) it runs the recommended
+controller with joint-space accommodation alone (``rl_ppftc_fdi``), the task
+reconfiguration driven by its diagnoser (``task_reconfig``) and the labelled ORACLE
+(``task_reconfig_oracle``, told the fault), and writes one JSON line per run to
+OUT/records.jsonl (rerunning skips the runs already there), then the plots of path and
+trace. Small on purpose (2 cores shared): a shortened horizon (``--horizon``, default
+8 s: 4 s before the fault, 4 s after). ``--variant position`` runs the same scenario with
+``orientation = "free"`` (the position-only task, a documented option).
 
-    python scripts/task_space_sweep.py --out docs/task_space [--workers 2] [--horizon 8]
+    python scripts/task_space_sweep.py --out docs/task_space [--workers 2] [--horizon 8] \
+        [--arms panda,xarm7,ur5] [--modes jammed,stuck] [--variant pose|position]
 """
 
 from __future__ import annotations
@@ -22,12 +25,23 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 ARMS = {"panda": ("panda_task_circle.toml", [f"panda_joint{i}" for i in range(1, 8)]),
+        "xarm7": ("xarm7_task_circle.toml", [f"joint{i}" for i in range(1, 8)]),
         "ur5": ("ur5_task_circle.toml", ["shoulder_pan_joint", "shoulder_lift_joint", "elbow_joint", "wrist_1_joint",
                                          "wrist_2_joint", "wrist_3_joint"])}
 CONTROLLERS = ("rl_ppftc_fdi", "task_reconfig", "task_reconfig_oracle")
 
 
 def one(job: dict) -> dict:
+    """One run's record; a run that raises is recorded with its error (the sweep goes on)."""
+    try:
+        return _one(job)
+    except Exception as e:  # noqa: BLE001 - record it, never lose the other runs
+        rec = {k: job.get(k) for k in ("arm", "joint", "mode", "controller", "horizon", "variant")}
+        rec["error"] = f"{type(e).__name__}: {e}"
+        return rec
+
+
+def _one(job: dict) -> dict:
     from ppgeneric.api import run
     from ppgeneric.scenario.schema import scenario_from_dict
 
@@ -36,12 +50,15 @@ def one(job: dict) -> dict:
     data["simulation"]["horizon"] = job["horizon"]
     data["faults"] = [] if job["joint"] is None else [{"joint": job["joint"], "mode": job["mode"], "start": 4.0}]
     data["controller"] = {"kind": job["controller"]}
+    if job.get("variant", "pose") == "position":
+        data["reference"]["task"]["orientation"] = "free"
     sc = scenario_from_dict(data, ROOT / "scenarios")
     t0 = time.perf_counter()
     r = run(sc, plots=False, html=False)
     wall = time.perf_counter() - t0
     m = r.metrics
     rec = {k: job[k] for k in ("arm", "joint", "mode", "controller", "horizon")}
+    rec["variant"] = job.get("variant", "pose")
     rec.update(wall_s=wall, completed=m["completed"], task=m["task"], recovered_task=m["recovered_task"],
                reconfiguration=m["controller_report"].get("task_reconfiguration"),
                declarations=m["controller_report"].get("diagnosis", {}).get("declarations"))
@@ -59,6 +76,10 @@ def one(job: dict) -> dict:
     return rec
 
 
+def _key(r: dict) -> tuple:
+    return (r["arm"], r["joint"], r["mode"], r["controller"], r["horizon"], r.get("variant", "pose"))
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--out", default="docs/task_space")
@@ -66,7 +87,9 @@ def main() -> None:
     ap.add_argument("--horizon", type=float, default=8.0)
     ap.add_argument("--arms", default="panda,ur5")
     ap.add_argument("--controllers", default=",".join(CONTROLLERS))
-    ap.add_argument("--mode", default="jammed")
+    ap.add_argument("--modes", default="jammed", help="comma-separated fault modes (jammed, stuck, outage)")
+    ap.add_argument("--variant", default="pose", choices=("pose", "position"),
+                    help="pose: the scenario's task; position: the same path with orientation = 'free'")
     ap.add_argument("--report", action="store_true", help="only write OUT/table.md and the plots from OUT/records.jsonl")
     args = ap.parse_args()
     out = Path(args.out)
@@ -80,28 +103,32 @@ def main() -> None:
     if rec_path.exists():
         for line in rec_path.read_text().splitlines():
             r = json.loads(line)
-            done.add((r["arm"], r["joint"], r["mode"], r["controller"], r["horizon"]))
+            done.add(_key(r))
     jobs = []
+    v = args.variant
+    tag = "" if v == "pose" else f"_{v}"
     for arm in args.arms.split(","):
         joints = ARMS[arm][1]
         jobs.append({"arm": arm, "joint": None, "mode": "none", "controller": "rl_ppftc_fdi", "horizon": args.horizon,
-                     "trace": str(out / "traces" / f"{arm}_nofault.npz")})
-        for j in joints:
-            for c in args.controllers.split(","):
-                if c == "task_reconfig" and args.mode == "jammed" and not (arm == "panda" and j in ("panda_joint1", "panda_joint4")):
-                    continue  # the diagnoser declares no jam (the Panda's joint 1 and 4 runs show it): the same run as rl_ppftc_fdi
-                jobs.append({"arm": arm, "joint": j, "mode": args.mode, "controller": c, "horizon": args.horizon,
-                             "trace": str(out / "traces" / f"{arm}_{j}_{args.mode}_{c}.npz")})
-    jobs = [j for j in jobs if (j["arm"], j["joint"], j["mode"], j["controller"], j["horizon"]) not in done]
+                     "variant": v, "trace": str(out / "traces" / f"{arm}_nofault{tag}.npz")})
+        for mode in args.modes.split(","):
+            for j in joints:
+                for c in args.controllers.split(","):
+                    jobs.append({"arm": arm, "joint": j, "mode": mode, "controller": c, "horizon": args.horizon, "variant": v,
+                                 "trace": str(out / "traces" / f"{arm}_{j}_{mode}_{c}{tag}.npz")})
+    jobs = [j for j in jobs if _key(j) not in done]
     print(f"{len(jobs)} runs on {args.workers} workers", flush=True)
     t0 = time.perf_counter()
     with ProcessPoolExecutor(args.workers) as ex:
         for rec in ex.map(one, jobs):
             with rec_path.open("a") as f:
                 f.write(json.dumps(rec) + "\n")
+            if "error" in rec:
+                print(f"{time.perf_counter() - t0:7.1f} s  {rec['arm']} {rec['joint']} {rec['mode']} {rec['controller']}: {rec['error']}", flush=True)
+                continue
             pf = rec["task"]["post_fault"]
             pos = pf[0]["after_settle"]["position"]["RMSE"] if pf else rec["task"]["steady"]["position"]["RMSE"]
-            print(f"{time.perf_counter() - t0:7.1f} s  {rec['arm']:6} {str(rec['joint']):20} {rec['controller']:22} "
+            print(f"{time.perf_counter() - t0:7.1f} s  {rec['arm']:6} {str(rec['joint']):20} {rec['mode']:7} {rec['variant']:8} {rec['controller']:22} "
                   f"pos RMSE {pos * 1e3:8.3f} mm  lost {(rec['reconfiguration'] or {}).get('lost_directions')}  ({rec['wall_s']:.0f} s)",
                   flush=True)
     print(f"wall {time.perf_counter() - t0:.0f} s")

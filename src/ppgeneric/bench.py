@@ -556,6 +556,7 @@ def run_benchmarks(quick: bool = False) -> tuple[str, list[tuple[int, float, flo
         f"for {mem['stored_MB']:.1f} MB of recorded arrays (the rest is the model, the controller and the interpreter's working set)."
     )
     lines += issue13_section(quick, repeat)
+    lines += issue19_section(quick)
     ns = [2, 4, 7, 10, 15, 20] if not quick else [2, 7, 20]
     curve = scaling(ns, repeat)
     lines += ["", "Closed-loop step (RL-PPFTC + RK4) on synthetic chains:", "", "| n | closed-loop step [us] | bare M+C+G [us] |", "|---|---|---|"]
@@ -685,6 +686,70 @@ def issue18_section(quick: bool) -> list[str]:
               "and PNG writing; lines are drawn with at most 4000 points) and, with `animation.html`, the page writer "
               "(`pinocchio.visualize` imports trimesh). A run imports trimesh only for that page, matplotlib only to plot, "
               "pandas and Dask only in campaigns.", ""]
+    return lines
+
+
+# --------------------------------------------------------------------------- issue 19: the IK's share of a task-space run
+
+
+def task_ik_cost(scenario: Path, horizon: float | None = None, rounds: int = 2) -> dict:
+    """The IK of a task-space scenario against the rest of its run [s], best of ``rounds`` on :data:`CLOCK`.
+
+    ``ik``: pink's IK along the whole path (``build_task_reference``, what ``build`` does for a
+    ``kind = "task"`` reference); ``build``: the whole ``build`` (IK included); ``simulate``: the
+    closed-loop run (the joint reference sampled from the IK's spline). The run without the IK is
+    ``build - ik + simulate``.
+    """
+    import tomllib
+
+    from .api import run_setup
+    from .scenario.assembly import build, build_reference, build_robot
+    from .scenario.schema import scenario_from_dict
+
+    data = tomllib.loads(Path(scenario).read_text())
+    if horizon is not None:
+        data["simulation"]["horizon"] = float(horizon)
+    sc = scenario_from_dict(data, Path(scenario).parent)
+    robot = build_robot(sc)
+    import pink  # noqa: F401  (imported once, outside the timing: a run imports it once too)
+    import qpsolvers  # noqa: F401
+
+    clock = _clock()
+    best = {"ik": np.inf, "build": np.inf, "simulate": np.inf}
+    for _ in range(rounds):
+        t0 = clock()
+        build_reference(sc, robot)
+        best["ik"] = min(best["ik"], clock() - t0)
+        t0 = clock()
+        setup = build(sc)
+        best["build"] = min(best["build"], clock() - t0)
+        run_setup(setup, horizon=0.05)  # kernels loaded
+        setup = build(sc)
+        t0 = clock()
+        run_setup(setup)
+        best["simulate"] = min(best["simulate"], clock() - t0)
+    without = best["build"] - best["ik"] + best["simulate"]
+    return {"scenario": Path(scenario).name, "horizon": sc.simulation.horizon, "knots": len(setup.reference.solution.t),
+            **best, "without": without, "share": best["ik"] / without}
+
+
+def issue19_section(quick: bool) -> list[str]:
+    """Issue 19: what pink's IK of a task-space path adds to a run's time (target <= 20 %)."""
+    names = ["panda_task_circle.toml", "xarm7_task_circle.toml", "ur5_task_circle.toml"]
+    rows = [task_ik_cost(REPO / "scenarios" / n, 3.0 if quick else None, 1 if quick else 2)
+            for n in names if (REPO / "scenarios" / n).is_file()]
+    unit = "s of CPU time of this process" if CLOCK == "cpu" else "s of wall time"
+    lines = ["", "## The IK of a task-space reference (issue 19)", "",
+             f"Load average at the start: {_load()}. Best of rounds, in {unit}. `IK`: pink's differential IK along the "
+             "whole path before the run (what `build` does for `[reference] kind = \"task\"`); the run without the IK is "
+             "the rest of `build` plus `simulate` (the closed loop, sampling the IK's spline). A reconfiguration "
+             "(`task_reconfig`) solves the remaining path once more when the diagnoser declares a joint, not counted here.", "",
+             "| scenario | simulated | knots | IK | build (with IK) | simulate | run without the IK | IK adds | target |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        verdict = "met" if r["share"] <= 0.2 else f"**missed** by {100 * (r['share'] - 0.2):.1f} points"
+        lines.append(f"| `{r['scenario']}` | {r['horizon']:g} s | {r['knots']} | {r['ik']:.2f} | {r['build']:.2f} | "
+                     f"{r['simulate']:.2f} | {r['without']:.2f} | **{100 * r['share']:.1f} %** | <= 20 %: {verdict} |")
     return lines
 
 
