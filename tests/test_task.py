@@ -145,6 +145,32 @@ def test_joint_reference_velocity_and_acceleration_are_its_derivatives(circle_re
     assert np.allclose(q, [circle_ref.sample(t).q for t in ts], atol=1e-14)
 
 
+def test_joint_reference_derivatives_move_the_frame_along_the_path(circle_ref, panda):
+    """What the controller is handed: J(q_d) v_d is the path's velocity, and the frame's acceleration at
+    (q_d, v_d, a_d) the path's acceleration (both from finite differences of the path itself, an independent
+    truth); a_d is continuous across the knots (the spline is C2), so no step in the feedforward."""
+    model = panda[1].model
+    data = model.createData()
+    fid = circle_ref.frame_id
+    h = 1e-4
+    for t in np.linspace(0.3, 2.9, 27):
+        s = circle_ref.sample(t)
+        p3, _ = circle_ref.path.positions(np.array([t - h, t, t + h]))
+        v_path = (p3[2] - p3[0]) / (2 * h)
+        a_path = (p3[2] - 2 * p3[1] + p3[0]) / h**2
+        pin.forwardKinematics(model, data, s.q, s.v, s.a)
+        pin.updateFramePlacements(model, data)
+        v_frame = pin.getFrameVelocity(model, data, fid, pin.LOCAL_WORLD_ALIGNED).linear
+        a_frame = pin.getFrameClassicalAcceleration(model, data, fid, pin.LOCAL_WORLD_ALIGNED).linear
+        assert np.linalg.norm(v_frame - v_path) < 1e-5  # [m/s] (measured 1.1e-6), speed 0.063
+        assert np.linalg.norm(a_frame - a_path) < 1e-4  # [m/s^2] (measured 1.6e-6), centripetal 0.079
+    knots = circle_ref.solution.t[5:-5:17]
+    eps = 1e-9
+    a_left = np.array([circle_ref.sample(t - eps).a for t in knots])
+    a_right = np.array([circle_ref.sample(t + eps).a for t in knots])
+    assert np.abs(a_left - a_right).max() < 1e-5
+
+
 def test_joint_reference_stays_within_position_and_velocity_limits(circle_ref, panda):
     model = panda[1].model
     sol = circle_ref.solution

@@ -231,6 +231,61 @@ def _feasibility_section(ran: pd.DataFrame, controllers: list[str]) -> list[str]
             "Success rate [%] per controller, feasible and infeasible cases apart:", "", _md_table(rate, "{:.0f}"), ""]
 
 
+#: The task-space columns of results.csv (:mod:`ppgeneric.campaigns.task_columns`) the report shows.
+TASK_COLUMNS = ("task_steady_position_RMSE", "task_steady_orientation_RMSE", "task_post_fault_position_RMSE",
+                "task_post_fault_orientation_RMSE", "recovered_task", "task_lost_directions")
+
+
+def _task_section(ran: pd.DataFrame, controllers: list[str]) -> list[str]:
+    """Task-space error per controller and fault, when the cases have a task-space reference (issue 19).
+
+    Empty when no case has the task columns (a joint-space reference has none of them).
+    """
+    if "task_steady_position_RMSE" not in ran or not ran["task_steady_position_RMSE"].notna().any():
+        return []
+    sub = ran[ran["task_steady_position_RMSE"].notna()].copy()
+    faults = list(dict.fromkeys(sub["fault"]))
+
+    def pivot(col: str, scale: float, agg="median") -> pd.DataFrame:
+        v = pd.to_numeric(sub[col], errors="coerce") * scale
+        t = sub.assign(_v=v).pivot_table(index="controller", columns="fault", values="_v", aggfunc=agg)
+        t = t.reindex(index=[c for c in controllers if c in set(sub["controller"])], columns=faults)
+        t.index.name = "controller"
+        return t
+
+    lines = ["## Task-space error", "",
+             f"{len(sub)} case(s) with a task-space reference. Position error of the task frame [mm], median over the cases "
+             "of each controller and fault (`mode@joint`); steady window (`t >= T_d`):", "",
+             _md_table(pivot("task_steady_position_RMSE", 1e3), "{:.2f}"), ""]
+    post = sub["task_post_fault_position_RMSE"] if "task_post_fault_position_RMSE" in sub else None
+    if post is not None and pd.to_numeric(post, errors="coerce").notna().any():
+        lines += ["From 1 s after the first fault to the next fault or the end (RMSE [mm]):", "",
+                  _md_table(pivot("task_post_fault_position_RMSE", 1e3), "{:.2f}"), ""]
+        if "task_post_fault_orientation_RMSE" in sub and pd.to_numeric(sub["task_post_fault_orientation_RMSE"], errors="coerce").notna().any():
+            lines += ["Orientation error there (RMSE [rad]; pose tasks only):", "",
+                      _md_table(pivot("task_post_fault_orientation_RMSE", 1.0), "{:.4f}"), ""]
+    if "recovered_task" in sub:
+        rec = sub["recovered_task"].map(_is_true)
+        judged = sub.assign(_r=rec)[rec.notna()]
+        if len(judged):
+            rate = judged.assign(_r=judged["_r"].astype(float) * 100.0).pivot_table(
+                index="controller", columns="fault", values="_r", aggfunc="mean")
+            rate = rate.reindex(index=[c for c in controllers if c in set(judged["controller"])],
+                                columns=[f for f in faults if f in set(judged["fault"])])
+            rate.index.name = "controller"
+            lines += ["`recovered_task` [%] (the position within 5 mm from 1 s after each fault to the end of its window; "
+                      "cases where it is not judged left out):", "", _md_table(rate, "{:.0f}"), ""]
+    if "task_lost_directions" in sub:
+        lost = sub[sub["task_lost_directions"].fillna("").astype(str).str.len() > 0]
+        if len(lost):
+            lines += ["Task directions a reconfigured IK reported lost (`direction@time [s]`):", "",
+                      "| case | controller | fault | lost directions |", "|---|---|---|---|"]
+            for _, r in lost.head(50).iterrows():
+                lines.append(f"| `{r['case_id']}` | {r['controller']} | {r['fault']} | {r['task_lost_directions']} |")
+            lines.append("")
+    return lines
+
+
 def write_report(out: str | os.PathLike, table: pd.DataFrame | None = None) -> Path:
     """Write ``report/report.md`` and its plots for the sweep in ``out``; returns the report path."""
     out = Path(out)
@@ -298,6 +353,7 @@ def write_report(out: str | os.PathLike, table: pd.DataFrame | None = None) -> P
                       "right panel of the figure):", "", _md_table(ract, "{:.0f}"), ""]
         _success_plot(panels, rdir / "success_rate.png")
         lines += _feasibility_section(ran, controllers)
+        lines += _task_section(ran, controllers)
 
         def fault_text(r) -> str:
             return r["fault"] + (f" from {r['fault_start']:g} s" if pd.notna(r["fault_start"]) else "")
