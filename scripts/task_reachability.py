@@ -67,7 +67,8 @@ def analyse(arm: str, t_lock: float, t_end: float) -> list[dict]:
             smin, null_share = [], []
             for J in jac:
                 Jr = np.delete(J[:rows], jv, axis=1)
-                smin.append(np.linalg.svd(Jr, compute_uv=False).min())
+                # fewer joints than task rows: rank-deficient whatever its singular values (as solve_path counts it)
+                smin.append(np.linalg.svd(Jr, compute_uv=False).min() if Jr.shape[1] >= rows else 0.0)
                 if J.shape[1] == 7 and variant == "pose":
                     _, _, Vt = np.linalg.svd(J[:6])
                     null_share.append(abs(Vt[-1, jv]))

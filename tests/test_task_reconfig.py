@@ -61,3 +61,96 @@ def test_on_a_joint_space_reference_the_wrapper_is_the_inner_controller():
     rep = runs["task_reconfig_oracle"].metrics["controller_report"]["task_reconfiguration"]
     assert rep["task_reference"] is False and rep["events"] == []
     assert (runs["task_reconfig_oracle"].result.q == runs["rl_ppftc_fdi"].result.q).all()
+
+
+# --------------------------------------------------------------------------- a free dead joint: fixed or passive
+
+
+def _circle_reference(horizon: float, orientation: str = "hold"):
+    from ppgeneric.scenario.assembly import build_reference, build_robot
+
+    d = copy.deepcopy(tomllib.loads((SCENARIOS / "panda_task_circle.toml").read_text()))
+    d["simulation"]["horizon"] = horizon
+    d["reference"]["task"].update(ik_rate=100.0, orientation=orientation)
+    sc = scenario_from_dict(d, SCENARIOS)
+    robot = build_robot(sc)
+    return robot, build_reference(sc, robot)
+
+
+def test_passive_compensation_cancels_the_first_order_motion_of_the_frame():
+    import numpy as np
+    import pinocchio as pin
+
+    from ppgeneric.controllers.task_reconfig import passive_compensation
+
+    robot, ref = _circle_reference(1.0)
+    model, data, fid = robot.model, robot.model.createData(), ref.frame_id
+    q = ref.sample(0.7).q
+    P = np.zeros(model.nv, dtype=bool)
+    P[2] = True  # panda_joint3 passive: the spare joint's self-motion covers it
+    O = ~P
+
+    def frame(q_):
+        pin.framesForwardKinematics(model, data, q_)
+        return data.oMf[fid].copy()
+
+    J = pin.computeFrameJacobian(model, data, q, fid, pin.LOCAL_WORLD_ALIGNED)
+    M0 = frame(q)
+    for dq in (0.01, 0.03):
+        moved = q.copy()
+        moved[P] += dq
+        corrected = moved.copy()
+        corrected[O] += passive_compensation(J, O, P, np.array([dq]))
+        raw, fixed = frame(moved), frame(corrected)
+        e_raw = np.linalg.norm(raw.translation - M0.translation)
+        e_fix = np.linalg.norm(fixed.translation - M0.translation)
+        r_fix = np.linalg.norm(pin.log3(M0.rotation.T @ fixed.rotation))
+        assert e_raw > 1e-3 * dq / 0.01  # the passive joint alone moves the hand (> 1 mm per 0.01 rad)
+        assert e_fix < 0.05 * e_raw and r_fix < 0.05 * np.linalg.norm(pin.log3(M0.rotation.T @ raw.rotation))
+
+
+def test_a_passive_joint_drifting_past_the_linearisation_is_followed_and_the_frame_stays_on_the_path():
+    """The wrapper alone (ORACLE, a stub inner controller): panda_joint3 dead and free from 0.2 s drifts at
+    0.25 rad/s while the other joints follow exactly what the wrapper hands on. Passive: the frame stays on
+    the circle (re-solved each 0.1 rad of drift); fixed: the drift moves the frame off it."""
+    import numpy as np
+
+    from ppgeneric.controllers.controller import Controller
+    from ppgeneric.controllers.task_reconfig import TaskReconfigured
+    from ppgeneric.dynamics import State
+    from ppgeneric.task.metrics import task_errors
+
+    class Follow(Controller):
+        def compute(self, t, state, ref):
+            self.last = ref
+            return np.zeros(self.n)
+
+    robot, ref = _circle_reference(1.2)
+    errors = {}
+    for mode in ("fixed", "passive"):
+        inner = Follow(robot)
+        w = TaskReconfigured(inner, ref, 1.2, blend=0.05, told=[(2, 0.2)], dead_joint=mode, told_passive=(2,))
+        s0 = ref.sample(0.0)
+        w.reset(0.0, State(s0.q, s0.v), 1e-3)
+        q, ts, qs = s0.q.copy(), np.arange(0.0, 1.2, 2e-3), []
+        q_p = None
+        for t in ts:
+            v = np.zeros(robot.nv)
+            if t >= 0.2:
+                q_p = q[2] if q_p is None else q_p + 0.25 * 2e-3
+                q[2], v[2] = q_p, 0.25
+            w.compute(float(t), State(q.copy(), v), ref.sample(float(t)))
+            q = inner.last.q.copy()  # the other joints are where the wrapper asks
+            if q_p is not None:
+                q[2] = q_p
+            qs.append(q.copy())
+        pe, _, _ = task_errors(robot.model, ref.frame_id, ref.path, ts, np.array(qs))
+        errors[mode] = pe[ts >= 0.4].max()
+        events = w.report()["task_reconfiguration"]["events"]
+        if mode == "passive":
+            assert [e["why"] for e in events][:1] == ["declaration"]
+            assert sum(e["why"] == "passive drift" for e in events) >= 1  # 0.2 rad of drift: re-solved past 0.1 rad
+        else:
+            assert len(events) == 1
+    assert errors["fixed"] > 5e-3  # 0.25 rad of drift moves the hand centimetres
+    assert errors["passive"] < 1e-4  # [m] (measured 0.013 mm)

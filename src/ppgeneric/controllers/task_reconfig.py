@@ -17,6 +17,21 @@ loses a joint; a singular reduced arm), the IK tracks the path in the
 least-squares sense within the joint limits, and the report names the lost
 directions and from when (``controller_report.task_reconfiguration``).
 
+A free dead joint (a TLOE joint the diagnoser declares dead but not locked, e.g. an
+outage: it moves under gravity and the arm's reaction) is held fixed by default
+(``dead_joint = "fixed"``: the IK assumes it stays where it was measured at the
+declaration). ``dead_joint = "passive"`` treats it as a passive, measured joint
+instead: at every control step the passive joint is put at its measured position in
+the reference and the moving joints are corrected so that the frame stays where the
+IK's reference puts it (two Gauss-Newton steps ``dq_O = -J_O^+ e`` on the frame's
+error, the first being ``-J_O^+ J_P dq_P`` for the drift ``dq_P`` from the value the
+IK assumed; velocities ``dv_O = -J_O^+ J_P v_P``; ``J`` the task Jacobian, least
+squares), and the IK is solved again with the passive joint at its measured
+position whenever the drift exceeds ``replan_drift`` [rad] (so that the posture
+task and the joint limits act on the actual configuration).
+A locked joint (a jam, or a dead joint the diagnoser finds resting on a stop)
+is always held fixed.
+
 ``task_reconfig_oracle`` is the labelled ORACLE: told the faults (copied from
 the scenario), it reconfigures at each total-loss fault's start instead of
 waiting for the diagnoser; it bounds what the diagnosis could achieve.
@@ -35,13 +50,22 @@ import pinocchio as pin
 from pydantic import Field
 
 from ..dynamics import State
-from ..fault_modes import TOTAL_LOSS
+from ..fault_modes import PASSIVE, TOTAL_LOSS
 from ..model import Robot
 from ..reference import RefSample
 from .controller import Controller
 
 #: Seconds over which the new reference moves from the old one onto the path.
 DEFAULT_BLEND = 0.5
+#: Drift [rad] of a passive joint from the value the IK assumed before the IK is solved again.
+DEFAULT_REPLAN_DRIFT = 0.1
+
+
+def passive_compensation(J: np.ndarray, moving: np.ndarray, passive: np.ndarray, x_p: np.ndarray) -> np.ndarray:
+    """The moving joints' change ``-J_O^+ J_P x_P`` that cancels, to first order, the frame's motion when the passive
+    joints move by ``x_p`` (a displacement or a velocity): least squares in the task rows of ``J`` (``rcond`` 1e-6)."""
+    rhs = J[:, passive] @ x_p
+    return -np.linalg.lstsq(J[:, moving], rhs, rcond=1e-6)[0]
 
 
 class TaskReconfigured(Controller):
@@ -56,13 +80,26 @@ class TaskReconfigured(Controller):
         blend: [s] from the old reference onto the path after a reconfiguration.
         told: (ORACLE only) ``[(joint index, start [s])]`` of the total-loss faults.
         name: report name.
+        dead_joint: ``"fixed"`` (a dead joint held where it was measured) or ``"passive"`` (a free dead
+            joint measured and compensated by the other joints; module docstring).
+        replan_drift: [rad] (passive) drift after which the IK is solved again.
+        told_passive: (ORACLE only) joint indices of the told faults that leave the joint free (not locked).
     """
 
     def __init__(self, inner: Controller, task: Any, horizon: float, blend: float = DEFAULT_BLEND,
-                 told: list[tuple[int, float]] | None = None, name: str = "task_reconfig") -> None:
+                 told: list[tuple[int, float]] | None = None, name: str = "task_reconfig",
+                 dead_joint: str = "fixed", replan_drift: float = DEFAULT_REPLAN_DRIFT,
+                 told_passive: tuple[int, ...] = ()) -> None:
         super().__init__(inner.robot, inner.torque_limit)
         if not blend > 0:
             raise ValueError(f"blend must be > 0 s, got {blend}")
+        if dead_joint not in ("fixed", "passive"):
+            raise ValueError(f"dead_joint must be 'fixed' or 'passive', got {dead_joint!r}")
+        if not replan_drift > 0:
+            raise ValueError(f"replan_drift must be > 0 rad, got {replan_drift}")
+        self.dead_joint = dead_joint
+        self.replan_drift = float(replan_drift)
+        self.told_passive = tuple(int(i) for i in told_passive)
         self.inner = inner
         self.task = task
         self.horizon = float(horizon)
@@ -71,8 +108,11 @@ class TaskReconfigured(Controller):
         self.name = name
         self.display = name
         self._fixed = np.zeros(self.n, dtype=bool)
+        self._passive = np.zeros(self.n, dtype=bool)
+        self._assumed = np.zeros(self.n)
         self._ref = None
         self._events: list[dict] = []
+        self._data = None
 
     @property
     def oracle(self) -> bool:
@@ -82,8 +122,27 @@ class TaskReconfigured(Controller):
         super().reset(t0, state, dt)
         self.inner.reset(t0, state, dt)
         self._fixed = np.zeros(self.n, dtype=bool)
+        self._passive = np.zeros(self.n, dtype=bool)
+        self._assumed = np.zeros(self.n)
         self._ref = None
         self._events = []
+
+    def _free(self, t: float) -> np.ndarray:
+        """Declared dead joints that are not locked (what ``dead_joint = "passive"`` treats as passive)."""
+        free = np.zeros(self.n, dtype=bool)
+        if self.dead_joint != "passive":
+            return free
+        if self.told is not None:
+            for j, start in self.told:
+                if j in self.told_passive and t >= start - 1e-12:
+                    free[j] = True
+            return free
+        diag = getattr(self.inner, "diagnoser", None)
+        if diag is None:
+            return free
+        dead = np.asarray(diag.estimate().dead, dtype=bool)
+        locked = getattr(diag, "locked", None)
+        return dead & ~np.asarray(locked, dtype=bool) if locked is not None else dead
 
     def _declared(self, t: float) -> np.ndarray:
         if self.told is not None:
@@ -100,7 +159,7 @@ class TaskReconfigured(Controller):
         locked = getattr(est, "locked", None)  # a diagnoser that also declares locked (jammed) joints
         return dead | np.asarray(locked, dtype=bool) if locked is not None else dead
 
-    def _reconfigure(self, t: float, state: State, ref: RefSample, fixed: np.ndarray) -> None:
+    def _reconfigure(self, t: float, state: State, ref: RefSample, fixed: np.ndarray, why: str = "declaration") -> None:
         from ..task.ik import solve_path
         from ..task.reference import TaskReference
 
@@ -114,12 +173,15 @@ class TaskReconfigured(Controller):
         idx = tuple(int(i) for i in np.flatnonzero(fixed))
         end = max(self.horizon, t + 2.0 / task.options.rate)
         sol = solve_path(model, task.frame, task.path, task.home, end, task.options, t_start=t, q_start=q_start, fixed=idx,
-                         blend=self.blend, strict=False)
+                         blend=self.blend, strict=False, blend_offset=why == "passive drift")
         sol.delta[:] = sol.delta - sol.delta[0] + d0  # unwrapped offsets from the start's
         self._ref = TaskReference(model, task.home, task.path, task.frame, sol, task.options)
+        self._assumed = d0.copy()
         settled = sol.t >= t + self.blend
         self._events.append({
             "t": float(t),
+            "why": why,
+            "passive": [self.robot.joint_names[i] for i in np.flatnonzero(self._passive)],
             "fixed": [self.robot.joint_names[i] for i in idx],
             "fixed_at": [float(d0[i]) for i in idx],
             "lost_directions": dict(sol.lost),
@@ -132,11 +194,56 @@ class TaskReconfigured(Controller):
         dead = self._declared(t) if self.task is not None else self._fixed  # a joint-space reference: nothing to re-solve
         if np.any(dead & ~self._fixed):
             self._fixed = self._fixed | dead
+            self._passive = self._fixed & self._free(t)
             self._reconfigure(t, state, ref if self._ref is None else self._ref.sample(t), self._fixed)
+        elif self._passive.any():
+            self._passive &= self._free(t)  # a passive joint the diagnoser now finds locked (on its stop) is held fixed
         if self._ref is not None:
             ref = self._ref.sample(t)
+            if self._passive.any():
+                ref = self._compensate(t, state, ref)
         self.inner.telemetry_row = self.telemetry_row
         return self.inner.compute(t, state, ref)
+
+    def _compensate(self, t: float, state: State, ref: RefSample) -> RefSample:
+        """The reference corrected for the passive joints' measured drift (module docstring); the IK again past ``replan_drift``."""
+        P = self._passive
+        d_meas = pin.difference(self.task.model, self.task.home, state.q)
+        corrected = self._corrected(ref, state, d_meas)
+        if np.max(np.abs(d_meas[P] - self._assumed[P])) > self.replan_drift:
+            # solve again from the corrected reference (on the path), the passive joints where they are measured
+            self._reconfigure(t, state, corrected, self._fixed, why="passive drift")
+            corrected = self._corrected(self._ref.sample(t), state, d_meas)
+        return corrected
+
+    def _corrected(self, ref: RefSample, state: State, d_meas: np.ndarray, iterations: int = 2) -> RefSample:
+        """``ref`` with the passive joints at their measured position and the moving joints moved so that the frame is
+        where ``ref`` puts it: Gauss-Newton steps ``dq_O = -J_O^+ e`` on the frame's error ``e`` (the first is
+        :func:`passive_compensation` of the drift, to first order); velocities ``v_O += -J_O^+ J_P v_P``."""
+        task = self.task
+        model = task.model
+        if self._data is None:
+            self._data = model.createData()
+        data, fid = self._data, task.frame_id
+        P, O = self._passive, ~self._fixed
+        rows = 6 if task.path.has_orientation else 3
+        pin.framesForwardKinematics(model, data, ref.q)
+        target = data.oMf[fid].copy()
+        d = pin.difference(model, task.home, ref.q)
+        d[P] = d_meas[P]
+        q_c = pin.integrate(model, task.home, d)
+        for _ in range(iterations):
+            pin.framesForwardKinematics(model, data, q_c)
+            M = data.oMf[fid]
+            err = np.concatenate([M.translation - target.translation, pin.log3(M.rotation @ target.rotation.T)])[:rows]
+            J = pin.computeFrameJacobian(model, data, q_c, fid, pin.LOCAL_WORLD_ALIGNED)[:rows]
+            d[O] -= np.linalg.lstsq(J[:, O], err, rcond=1e-6)[0]
+            q_c = pin.integrate(model, task.home, d)
+        J = pin.computeFrameJacobian(model, data, q_c, fid, pin.LOCAL_WORLD_ALIGNED)[:rows]
+        v = np.array(ref.v, dtype=float)
+        v[P] = state.v[P]
+        v[O] += passive_compensation(J, O, P, state.v[P])
+        return RefSample(q_c, v, ref.a)
 
     # telemetry and report: the inner controller's, plus the reconfigurations
     def telemetry(self) -> dict[str, np.ndarray]:
@@ -157,7 +264,8 @@ class TaskReconfigured(Controller):
         for e in self._events:
             for d, when in e["lost_directions"].items():
                 lost.setdefault(d, when)
-        out["task_reconfiguration"] = {"oracle": self.oracle, "blend_s": self.blend, "events": list(self._events),
+        out["task_reconfiguration"] = {"oracle": self.oracle, "blend_s": self.blend, "dead_joint": self.dead_joint,
+                                       "events": list(self._events),
                                        "lost_directions": lost, "task_reference": self.task is not None}
         return out
 
@@ -170,6 +278,10 @@ def _register() -> None:
         """The recommended controller's parameters plus the reconfiguration's ``blend`` [s]."""
 
         blend: float = Field(default=DEFAULT_BLEND, gt=0, le=10.0)
+        dead_joint: Literal["fixed", "passive"] = Field(
+            default="fixed", description="a free dead joint: held fixed where measured, or passive (measured, compensated)")
+        replan_drift: float = Field(default=DEFAULT_REPLAN_DRIFT, gt=0, le=3.2,
+                                    description="[rad] drift of a passive joint before the IK is solved again")
 
     class TaskReconfigOracleParams(TaskReconfigParams):
         """As ``task_reconfig``, told the faults (``"scenario"``: copied from the scenario's ``[[faults]]``)."""
@@ -182,15 +294,18 @@ def _register() -> None:
         return spec.factory(robot, spec.params.model_validate(p.model_dump(include=keep)), ctx)
 
     def task_reconfig(robot: Robot, p: TaskReconfigParams, ctx: dict) -> Controller:
-        return TaskReconfigured(_inner(robot, p, ctx), ctx.get("task"), ctx.get("horizon", np.inf), p.blend)
+        return TaskReconfigured(_inner(robot, p, ctx), ctx.get("task"), ctx.get("horizon", np.inf), p.blend,
+                                dead_joint=p.dead_joint, replan_drift=p.replan_drift)
 
     def task_reconfig_oracle(robot: Robot, p: TaskReconfigOracleParams, ctx: dict) -> Controller:
         if p.faults == "scenario":
             raise ValueError("task_reconfig_oracle: faults = 'scenario' but the scenario builder did not copy the scenario's faults")
         names = robot.joint_names
         told = [(names.index(f["joint"]), float(f["start"])) for f in p.faults if f["mode"] in TOTAL_LOSS]
+        told_passive = tuple(names.index(f["joint"]) for f in p.faults if f["mode"] in PASSIVE)
         return TaskReconfigured(_inner(robot, p, ctx), ctx.get("task"), ctx.get("horizon", np.inf), p.blend, told=told,
-                                name="task_reconfig_oracle")
+                                name="task_reconfig_oracle", dead_joint=p.dead_joint, replan_drift=p.replan_drift,
+                                told_passive=told_passive)
 
     reg.register("task_reconfig", TaskReconfigParams, task_reconfig,
                  "RL-PPFTC + diagnosis + accommodation, the task-space IK solved again without a joint declared dead",
@@ -201,4 +316,4 @@ def _register() -> None:
 
 _register()
 
-__all__ = ["DEFAULT_BLEND", "TaskReconfigured"]
+__all__ = ["DEFAULT_BLEND", "DEFAULT_REPLAN_DRIFT", "TaskReconfigured", "passive_compensation"]

@@ -197,6 +197,7 @@ def solve_path(
     fixed: tuple[int, ...] = (),
     blend: float = 0.0,
     strict: bool = True,
+    blend_offset: bool = False,
 ) -> PathSolution:
     """Joint knots along ``path`` from ``t_start`` to ``horizon`` [s] at ``opts.rate``.
 
@@ -212,6 +213,9 @@ def solve_path(
             this time (smoothstep) instead of converging before ``t_start``.
         strict: raise :class:`TaskPathError` where the frame misses the path; ``False``: least squares,
             the misses and the lost directions recorded.
+        blend_offset: blend the frame's start *offset* from the path away (``p(t) + (1 - s) (p_0 - p(t_start))``)
+            instead of moving from the start position onto the path (``(1 - s) p_0 + s p(t)``): a start on the
+            path then stays on it (a passive joint's re-solve, :mod:`ppgeneric.controllers.task_reconfig`).
     """
     import pink
     from pink.limits import ConfigurationLimit, VelocityLimit
@@ -284,7 +288,10 @@ def solve_path(
         # blend from the frame's pose at q_start onto the path (smoothstep over `blend` s)
         x = np.clip((ts - t_start) / blend, 0.0, 1.0)
         s = (10 * x**3 - 15 * x**4 + 6 * x**5)[:, None]
-        targets = (1 - s) * M0.translation + s * p_path
+        if blend_offset:
+            targets = p_path + (1 - s) * (M0.translation - p_path[0])
+        else:
+            targets = (1 - s) * M0.translation + s * p_path
         if R is not None:  # and the orientation, along the geodesic from the start's
             w = pin.log3(M0.rotation.T @ R)
             rotations = [M0.rotation @ pin.exp3(float(sk) * w) for sk in s[:, 0]]
