@@ -50,6 +50,8 @@ def _one(job: dict) -> dict:
     data["simulation"]["horizon"] = job["horizon"]
     data["faults"] = [] if job["joint"] is None else [{"joint": job["joint"], "mode": job["mode"], "start": 4.0}]
     data["controller"] = {"kind": job["controller"]}
+    if job.get("dead_joint", "fixed") != "fixed" and job["controller"].startswith("task_reconfig"):
+        data["controller"]["dead_joint"] = job["dead_joint"]
     if job.get("variant", "pose") == "position":
         data["reference"]["task"]["orientation"] = "free"
     sc = scenario_from_dict(data, ROOT / "scenarios")
@@ -59,6 +61,7 @@ def _one(job: dict) -> dict:
     m = r.metrics
     rec = {k: job[k] for k in ("arm", "joint", "mode", "controller", "horizon")}
     rec["variant"] = job.get("variant", "pose")
+    rec["dead_joint"] = job.get("dead_joint", "fixed")
     rec.update(wall_s=wall, completed=m["completed"], task=m["task"], recovered_task=m["recovered_task"],
                reconfiguration=m["controller_report"].get("task_reconfiguration"),
                declarations=m["controller_report"].get("diagnosis", {}).get("declarations"))
@@ -77,7 +80,7 @@ def _one(job: dict) -> dict:
 
 
 def _key(r: dict) -> tuple:
-    return (r["arm"], r["joint"], r["mode"], r["controller"], r["horizon"], r.get("variant", "pose"))
+    return (r["arm"], r["joint"], r["mode"], r["controller"], r["horizon"], r.get("variant", "pose"), r.get("dead_joint", "fixed"))
 
 
 def main() -> None:
@@ -90,6 +93,8 @@ def main() -> None:
     ap.add_argument("--modes", default="jammed", help="comma-separated fault modes (jammed, stuck, outage)")
     ap.add_argument("--variant", default="pose", choices=("pose", "position"),
                     help="pose: the scenario's task; position: the same path with orientation = 'free'")
+    ap.add_argument("--dead-joint", default="fixed", choices=("fixed", "passive"),
+                    help="task_reconfig's dead_joint option (a free dead joint held fixed, or passive)")
     ap.add_argument("--report", action="store_true", help="only write OUT/table.md and the plots from OUT/records.jsonl")
     args = ap.parse_args()
     out = Path(args.out)
@@ -115,7 +120,9 @@ def main() -> None:
             for j in joints:
                 for c in args.controllers.split(","):
                     jobs.append({"arm": arm, "joint": j, "mode": mode, "controller": c, "horizon": args.horizon, "variant": v,
-                                 "trace": str(out / "traces" / f"{arm}_{j}_{mode}_{c}{tag}.npz")})
+                                 "dead_joint": args.dead_joint if c.startswith("task_reconfig") else "fixed",
+                                 "trace": str(out / "traces" / f"{arm}_{j}_{mode}_{c}{tag}"
+                                              f"{'_passive' if args.dead_joint == 'passive' and c.startswith('task_reconfig') else ''}.npz")})
     jobs = [j for j in jobs if _key(j) not in done]
     print(f"{len(jobs)} runs on {args.workers} workers", flush=True)
     t0 = time.perf_counter()
@@ -147,19 +154,28 @@ def report(out: Path) -> str:
     import numpy as np
 
     recs = [json.loads(line) for line in (out / "records.jsonl").read_text().splitlines()]
-    lines = ["| arm | jammed joint | controller | position RMSE from 1 s after [mm] | max [mm] | orientation RMSE [rad] | "
-             "recovered_task (5 mm) | lost directions (from) | kept-axes RMSE [mm] |", "|---|---|---|---|---|---|---|---|---|"]
+    lines = ["| arm | lost joint | mode | task | controller | reconfigured at [s] | position RMSE from 1 s after [mm] | max [mm] | "
+             "orientation RMSE [rad] | recovered_task (5 mm) | lost directions (from) | kept-axes RMSE [mm] |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     order = {c: i for i, c in enumerate(CONTROLLERS)}
-    for r in sorted(recs, key=lambda r: (r["arm"], str(r["joint"]), order.get(r["controller"], 9))):
+    modes = {"none": 0, "jammed": 1, "stuck": 2, "outage": 3}
+    for r in sorted(recs, key=lambda r: (r["arm"], r.get("variant", "pose"), modes.get(r["mode"], 9), str(r["joint"]),
+                                         order.get(r["controller"], 9))):
+        head = [r["arm"], r["joint"] or "(none)", r["mode"], r.get("variant", "pose"), r["controller"]]
+        if "error" in r:
+            lines.append("| " + " | ".join(head + [f"run failed: {r['error'][:120]}"] + [""] * 6) + " |")
+            continue
         pf = r["task"]["post_fault"]
         w = pf[0]["after_settle"] if pf else r["task"]["steady"]
-        lost = (r.get("reconfiguration") or {}).get("lost_directions") or {}
+        rc = r.get("reconfiguration") or {}
+        lost = rc.get("lost_directions") or {}
+        when = ", ".join(f"{e['t']:.3f}" for e in rc.get("events") or []) or "-"
         kept = w.get("position_kept_directions")
         o = w.get("orientation") or {}
-        cells = [r["arm"], r["joint"] or "(none)", r["controller"], f"{w['position']['RMSE'] * 1e3:.2f}", f"{w['position']['max'] * 1e3:.2f}",
-                 f"{o.get('RMSE', float('nan')):.4f}", str(r["recovered_task"]["recovered"]) if pf else "-",
-                 ", ".join(f"{d} ({t:.2f} s)" for d, t in lost.items()) or "-",
-                 f"{kept['RMSE'] * 1e3:.2f} ({kept['axes']})" if kept else "-"]
+        cells = head + [when, f"{w['position']['RMSE'] * 1e3:.2f}", f"{w['position']['max'] * 1e3:.2f}",
+                        f"{o.get('RMSE', float('nan')):.4f}" if o else "-", str(r["recovered_task"]["recovered"]) if pf else "-",
+                        ", ".join(f"{d} ({t:.2f} s)" for d, t in lost.items()) or "-",
+                        f"{kept['RMSE'] * 1e3:.2f} ({kept['axes']})" if kept else "-"]
         lines.append("| " + " | ".join(cells) + " |")
     img = out / "img"
     img.mkdir(exist_ok=True)

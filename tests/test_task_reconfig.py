@@ -88,7 +88,7 @@ def test_passive_compensation_cancels_the_first_order_motion_of_the_frame():
     q = ref.sample(0.7).q
     P = np.zeros(model.nv, dtype=bool)
     P[2] = True  # panda_joint3 passive: the spare joint's self-motion covers it
-    O = ~P
+    mov = ~P
 
     def frame(q_):
         pin.framesForwardKinematics(model, data, q_)
@@ -100,7 +100,7 @@ def test_passive_compensation_cancels_the_first_order_motion_of_the_frame():
         moved = q.copy()
         moved[P] += dq
         corrected = moved.copy()
-        corrected[O] += passive_compensation(J, O, P, np.array([dq]))
+        corrected[mov] += passive_compensation(J, mov, P, np.array([dq]))
         raw, fixed = frame(moved), frame(corrected)
         e_raw = np.linalg.norm(raw.translation - M0.translation)
         e_fix = np.linalg.norm(fixed.translation - M0.translation)

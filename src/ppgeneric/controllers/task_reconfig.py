@@ -225,7 +225,7 @@ class TaskReconfigured(Controller):
         if self._data is None:
             self._data = model.createData()
         data, fid = self._data, task.frame_id
-        P, O = self._passive, ~self._fixed
+        P, mov = self._passive, ~self._fixed
         rows = 6 if task.path.has_orientation else 3
         pin.framesForwardKinematics(model, data, ref.q)
         target = data.oMf[fid].copy()
@@ -237,12 +237,12 @@ class TaskReconfigured(Controller):
             M = data.oMf[fid]
             err = np.concatenate([M.translation - target.translation, pin.log3(M.rotation @ target.rotation.T)])[:rows]
             J = pin.computeFrameJacobian(model, data, q_c, fid, pin.LOCAL_WORLD_ALIGNED)[:rows]
-            d[O] -= np.linalg.lstsq(J[:, O], err, rcond=1e-6)[0]
+            d[mov] -= np.linalg.lstsq(J[:, mov], err, rcond=1e-6)[0]
             q_c = pin.integrate(model, task.home, d)
         J = pin.computeFrameJacobian(model, data, q_c, fid, pin.LOCAL_WORLD_ALIGNED)[:rows]
         v = np.array(ref.v, dtype=float)
         v[P] = state.v[P]
-        v[O] += passive_compensation(J, O, P, state.v[P])
+        v[mov] += passive_compensation(J, mov, P, state.v[P])
         return RefSample(q_c, v, ref.a)
 
     # telemetry and report: the inner controller's, plus the reconfigurations
