@@ -96,10 +96,11 @@ def main() -> None:
     ap.add_argument("--dead-joint", default="fixed", choices=("fixed", "passive"),
                     help="task_reconfig's dead_joint option (a free dead joint held fixed, or passive)")
     ap.add_argument("--report", action="store_true", help="only write OUT/table.md and the plots from OUT/records.jsonl")
+    ap.add_argument("--no-plots", action="store_true", help="with --report: the table only")
     args = ap.parse_args()
     out = Path(args.out)
     if args.report:
-        (out / "table.md").write_text(report(out) + "\n")
+        (out / "table.md").write_text(report(out, plots=not args.no_plots) + "\n")
         print((out / "table.md").read_text())
         return
     out.mkdir(parents=True, exist_ok=True)
@@ -145,7 +146,7 @@ def main() -> None:
 # --------------------------------------------------------------------------- report: tables and plots
 
 
-def report(out: Path) -> str:
+def report(out: Path, plots: bool = True) -> str:
     """Markdown tables of OUT/records.jsonl and the path/trace plots of every traced run (OUT/img/*.png)."""
     import matplotlib
 
@@ -177,6 +178,8 @@ def report(out: Path) -> str:
                         ", ".join(f"{d} ({t:.2f} s)" for d, t in lost.items()) or "-",
                         f"{kept['RMSE'] * 1e3:.2f} ({kept['axes']})" if kept else "-"]
         lines.append("| " + " | ".join(cells) + " |")
+    if not plots:
+        return "\n".join(lines)
     img = out / "img"
     img.mkdir(exist_ok=True)
     for f in sorted((out / "traces").glob("*.npz")):
