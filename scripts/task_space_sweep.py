@@ -97,10 +97,11 @@ def main() -> None:
                     help="task_reconfig's dead_joint option (a free dead joint held fixed, or passive)")
     ap.add_argument("--report", action="store_true", help="only write OUT/table.md and the plots from OUT/records.jsonl")
     ap.add_argument("--no-plots", action="store_true", help="with --report: the table only")
+    ap.add_argument("--plot-glob", default="*.npz", help="with --report: plot only the traces matching this pattern")
     args = ap.parse_args()
     out = Path(args.out)
     if args.report:
-        (out / "table.md").write_text(report(out, plots=not args.no_plots) + "\n")
+        (out / "table.md").write_text(report(out, plots=not args.no_plots, pattern=args.plot_glob) + "\n")
         print((out / "table.md").read_text())
         return
     out.mkdir(parents=True, exist_ok=True)
@@ -146,7 +147,7 @@ def main() -> None:
 # --------------------------------------------------------------------------- report: tables and plots
 
 
-def report(out: Path, plots: bool = True) -> str:
+def report(out: Path, plots: bool = True, pattern: str = "*.npz") -> str:
     """Markdown tables of OUT/records.jsonl and the path/trace plots of every traced run (OUT/img/*.png)."""
     import matplotlib
 
@@ -182,7 +183,7 @@ def report(out: Path, plots: bool = True) -> str:
         return "\n".join(lines)
     img = out / "img"
     img.mkdir(exist_ok=True)
-    for f in sorted((out / "traces").glob("*.npz")):
+    for f in sorted((out / "traces").glob(pattern)):
         z = np.load(f)
         t, p, p_d = z["t"], z["p"], z["p_d"]
         fig, (a1, a2) = plt.subplots(1, 2, figsize=(10, 4))
