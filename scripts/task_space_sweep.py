@@ -52,6 +52,8 @@ def _one(job: dict) -> dict:
     data["controller"] = {"kind": job["controller"]}
     if job.get("dead_joint", "fixed") != "fixed" and job["controller"].startswith("task_reconfig"):
         data["controller"]["dead_joint"] = job["dead_joint"]
+    if job.get("lost_priority", "pose") != "pose" and job["controller"].startswith("task_reconfig"):
+        data["controller"]["lost_priority"] = job["lost_priority"]
     if job.get("variant", "pose") == "position":
         data["reference"]["task"]["orientation"] = "free"
     sc = scenario_from_dict(data, ROOT / "scenarios")
@@ -62,6 +64,7 @@ def _one(job: dict) -> dict:
     rec = {k: job[k] for k in ("arm", "joint", "mode", "controller", "horizon")}
     rec["variant"] = job.get("variant", "pose")
     rec["dead_joint"] = job.get("dead_joint", "fixed")
+    rec["lost_priority"] = job.get("lost_priority", "pose")
     rec.update(wall_s=wall, completed=m["completed"], task=m["task"], recovered_task=m["recovered_task"],
                reconfiguration=m["controller_report"].get("task_reconfiguration"),
                declarations=m["controller_report"].get("diagnosis", {}).get("declarations"))
@@ -80,7 +83,8 @@ def _one(job: dict) -> dict:
 
 
 def _key(r: dict) -> tuple:
-    return (r["arm"], r["joint"], r["mode"], r["controller"], r["horizon"], r.get("variant", "pose"), r.get("dead_joint", "fixed"))
+    return (r["arm"], r["joint"], r["mode"], r["controller"], r["horizon"], r.get("variant", "pose"), r.get("dead_joint", "fixed"),
+            r.get("lost_priority", "pose"))
 
 
 def main() -> None:
@@ -93,6 +97,8 @@ def main() -> None:
     ap.add_argument("--modes", default="jammed", help="comma-separated fault modes (jammed, stuck, outage)")
     ap.add_argument("--variant", default="pose", choices=("pose", "position"),
                     help="pose: the scenario's task; position: the same path with orientation = 'free'")
+    ap.add_argument("--lost-priority", default="pose", choices=("pose", "position"),
+                    help="task_reconfig's lost_priority option (where a direction is lost: pose alike, or position first)")
     ap.add_argument("--dead-joint", default="fixed", choices=("fixed", "passive"),
                     help="task_reconfig's dead_joint option (a free dead joint held fixed, or passive)")
     ap.add_argument("--report", action="store_true", help="only write OUT/table.md and the plots from OUT/records.jsonl")
@@ -123,8 +129,11 @@ def main() -> None:
                 for c in args.controllers.split(","):
                     jobs.append({"arm": arm, "joint": j, "mode": mode, "controller": c, "horizon": args.horizon, "variant": v,
                                  "dead_joint": args.dead_joint if c.startswith("task_reconfig") else "fixed",
+                                 "lost_priority": args.lost_priority if c.startswith("task_reconfig") else "pose",
                                  "trace": str(out / "traces" / f"{arm}_{j}_{mode}_{c}{tag}"
-                                              f"{'_passive' if args.dead_joint == 'passive' and c.startswith('task_reconfig') else ''}.npz")})
+                                              f"{'_passive' if args.dead_joint == 'passive' and c.startswith('task_reconfig') else ''}"
+                                              f"{'_posfirst' if args.lost_priority == 'position' and c.startswith('task_reconfig') else ''}"
+                                              ".npz")})
     jobs = [j for j in jobs if _key(j) not in done]
     print(f"{len(jobs)} runs on {args.workers} workers", flush=True)
     t0 = time.perf_counter()
@@ -163,7 +172,9 @@ def report(out: Path, plots: bool = True, pattern: str = "*.npz") -> str:
     modes = {"none": 0, "jammed": 1, "stuck": 2, "outage": 3}
     for r in sorted(recs, key=lambda r: (r["arm"], r.get("variant", "pose"), modes.get(r["mode"], 9), str(r["joint"]),
                                          order.get(r["controller"], 9))):
-        head = [r["arm"], r["joint"] or "(none)", r["mode"], r.get("variant", "pose"), r["controller"]]
+        opts = [o for o in (r.get("dead_joint") == "passive" and "passive", r.get("lost_priority") == "position" and "position first") if o]
+        head = [r["arm"], r["joint"] or "(none)", r["mode"], r.get("variant", "pose"),
+                r["controller"] + (f" ({', '.join(opts)})" if opts else "")]
         if "error" in r:
             lines.append("| " + " | ".join(head + [f"run failed: {r['error'][:120]}"] + [""] * 6) + " |")
             continue

@@ -154,3 +154,31 @@ def test_a_passive_joint_drifting_past_the_linearisation_is_followed_and_the_fra
             assert len(events) == 1
     assert errors["fixed"] > 5e-3  # 0.25 rad of drift moves the hand centimetres
     assert errors["passive"] < 1e-4  # [m] (measured 0.013 mm)
+
+
+def test_position_first_holds_the_position_where_a_direction_is_lost_and_names_a_rotation():
+    """UR5, elbow locked at 1 s (6 joints, a 6-D task: one direction lost). Alike weights give up position
+    (tens of mm); the position-first weight holds it within the IK's tolerance and gives up a rotation."""
+    import numpy as np
+
+    from ppgeneric.controllers.task_reconfig import POSITION_FIRST_WEIGHT
+    from ppgeneric.scenario.assembly import build_reference, build_robot
+    from ppgeneric.task.ik import solve_path
+
+    d = copy.deepcopy(tomllib.loads((SCENARIOS / "ur5_task_circle.toml").read_text()))
+    d["simulation"]["horizon"] = 2.5
+    sc = scenario_from_dict(d, SCENARIOS)
+    robot = build_robot(sc)
+    ref = build_reference(sc, robot)
+    k = int(np.searchsorted(ref.solution.t, 1.0))
+    out = {}
+    for w in (1.0, POSITION_FIRST_WEIGHT):
+        red = solve_path(ref.model, ref.frame, ref.path, ref.home, 2.5, ref.options, t_start=1.0, q_start=ref.solution.q[k],
+                         fixed=(2,), blend=1e-3, strict=False, orientation_weight=w)
+        m = red.t >= 1.5
+        out[w] = (red.position_error[m].max(), red.orientation_error[m].max(), red.lost)
+    assert out[1.0][0] > 5e-3 and set(out[1.0][2]) <= {"x", "y", "z", "rx", "ry", "rz"} and out[1.0][2]
+    pe, oe, lost = out[POSITION_FIRST_WEIGHT]
+    assert pe < 2e-4  # the position held within the IK's tolerance
+    assert oe > 0.01  # a rotation given up instead
+    assert lost and set(lost) <= {"rx", "ry", "rz"}

@@ -32,6 +32,13 @@ task and the joint limits act on the actual configuration).
 A locked joint (a jam, or a dead joint the diagnoser finds resting on a stop)
 is always held fixed.
 
+Where the reduced arm loses a direction, the least-squares IK weighs the frame's
+position and orientation alike (``lost_priority = "pose"``, the default) and gives up
+some of each. ``lost_priority = "position"`` solves such a reconfiguration again with
+the orientation weighted :data:`POSITION_FIRST_WEIGHT` of the position, so that the
+position is held where the reduced arm can reach it and a rotation is the direction
+given up (the report then names each lost direction by its rotational part).
+
 ``task_reconfig_oracle`` is the labelled ORACLE: told the faults (copied from
 the scenario), it reconfigures at each total-loss fault's start instead of
 waiting for the diagnoser; it bounds what the diagnosis could achieve.
@@ -57,6 +64,8 @@ from .controller import Controller
 
 #: Seconds over which the new reference moves from the old one onto the path.
 DEFAULT_BLEND = 0.5
+#: Orientation weight (against the position's 1) of a reconfiguration that puts the position first.
+POSITION_FIRST_WEIGHT = 1e-3
 #: Drift [rad] of a passive joint from the value the IK assumed before the IK is solved again.
 DEFAULT_REPLAN_DRIFT = 0.1
 
@@ -89,7 +98,7 @@ class TaskReconfigured(Controller):
     def __init__(self, inner: Controller, task: Any, horizon: float, blend: float = DEFAULT_BLEND,
                  told: list[tuple[int, float]] | None = None, name: str = "task_reconfig",
                  dead_joint: str = "fixed", replan_drift: float = DEFAULT_REPLAN_DRIFT,
-                 told_passive: tuple[int, ...] = ()) -> None:
+                 told_passive: tuple[int, ...] = (), lost_priority: str = "pose") -> None:
         super().__init__(inner.robot, inner.torque_limit)
         if not blend > 0:
             raise ValueError(f"blend must be > 0 s, got {blend}")
@@ -97,6 +106,9 @@ class TaskReconfigured(Controller):
             raise ValueError(f"dead_joint must be 'fixed' or 'passive', got {dead_joint!r}")
         if not replan_drift > 0:
             raise ValueError(f"replan_drift must be > 0 rad, got {replan_drift}")
+        if lost_priority not in ("pose", "position"):
+            raise ValueError(f"lost_priority must be 'pose' or 'position', got {lost_priority!r}")
+        self.lost_priority = lost_priority
         self.dead_joint = dead_joint
         self.replan_drift = float(replan_drift)
         self.told_passive = tuple(int(i) for i in told_passive)
@@ -174,6 +186,11 @@ class TaskReconfigured(Controller):
         end = max(self.horizon, t + 2.0 / task.options.rate)
         sol = solve_path(model, task.frame, task.path, task.home, end, task.options, t_start=t, q_start=q_start, fixed=idx,
                          blend=self.blend, strict=False, blend_offset=why == "passive drift")
+        if sol.lost and self.lost_priority == "position" and task.path.has_orientation:
+            # solved again with the position first: the lost directions are then named by their rotations
+            sol = solve_path(model, task.frame, task.path, task.home, end, task.options, t_start=t, q_start=q_start,
+                             fixed=idx, blend=self.blend, strict=False, blend_offset=why == "passive drift",
+                             orientation_weight=POSITION_FIRST_WEIGHT)
         sol.delta[:] = sol.delta - sol.delta[0] + d0  # unwrapped offsets from the start's
         self._ref = TaskReference(model, task.home, task.path, task.frame, sol, task.options)
         self._assumed = d0.copy()
@@ -265,6 +282,7 @@ class TaskReconfigured(Controller):
             for d, when in e["lost_directions"].items():
                 lost.setdefault(d, when)
         out["task_reconfiguration"] = {"oracle": self.oracle, "blend_s": self.blend, "dead_joint": self.dead_joint,
+                                       "lost_priority": self.lost_priority,
                                        "events": list(self._events),
                                        "lost_directions": lost, "task_reference": self.task is not None}
         return out
@@ -282,6 +300,8 @@ def _register() -> None:
             default="fixed", description="a free dead joint: held fixed where measured, or passive (measured, compensated)")
         replan_drift: float = Field(default=DEFAULT_REPLAN_DRIFT, gt=0, le=3.2,
                                     description="[rad] drift of a passive joint before the IK is solved again")
+        lost_priority: Literal["pose", "position"] = Field(
+            default="pose", description="where a direction is lost: position and orientation alike, or the position first")
 
     class TaskReconfigOracleParams(TaskReconfigParams):
         """As ``task_reconfig``, told the faults (``"scenario"``: copied from the scenario's ``[[faults]]``)."""
@@ -295,7 +315,7 @@ def _register() -> None:
 
     def task_reconfig(robot: Robot, p: TaskReconfigParams, ctx: dict) -> Controller:
         return TaskReconfigured(_inner(robot, p, ctx), ctx.get("task"), ctx.get("horizon", np.inf), p.blend,
-                                dead_joint=p.dead_joint, replan_drift=p.replan_drift)
+                                dead_joint=p.dead_joint, replan_drift=p.replan_drift, lost_priority=p.lost_priority)
 
     def task_reconfig_oracle(robot: Robot, p: TaskReconfigOracleParams, ctx: dict) -> Controller:
         if p.faults == "scenario":
@@ -305,7 +325,7 @@ def _register() -> None:
         told_passive = tuple(names.index(f["joint"]) for f in p.faults if f["mode"] in PASSIVE)
         return TaskReconfigured(_inner(robot, p, ctx), ctx.get("task"), ctx.get("horizon", np.inf), p.blend, told=told,
                                 name="task_reconfig_oracle", dead_joint=p.dead_joint, replan_drift=p.replan_drift,
-                                told_passive=told_passive)
+                                told_passive=told_passive, lost_priority=p.lost_priority)
 
     reg.register("task_reconfig", TaskReconfigParams, task_reconfig,
                  "RL-PPFTC + diagnosis + accommodation, the task-space IK solved again without a joint declared dead",
@@ -316,4 +336,4 @@ def _register() -> None:
 
 _register()
 
-__all__ = ["DEFAULT_BLEND", "DEFAULT_REPLAN_DRIFT", "TaskReconfigured", "passive_compensation"]
+__all__ = ["DEFAULT_BLEND", "DEFAULT_REPLAN_DRIFT", "POSITION_FIRST_WEIGHT", "TaskReconfigured", "passive_compensation"]

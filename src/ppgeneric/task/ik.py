@@ -138,8 +138,12 @@ def _task_jacobian(model, data, q, fid, moving, orientation):
     return J[:, moving]
 
 
-def lost_directions(J: np.ndarray, threshold: float) -> list[str]:
-    """Task directions a Jacobian (3 or 6 rows, world-aligned) cannot move in: the world axes its small singular vectors point along."""
+def lost_directions(J: np.ndarray, threshold: float, rotation_first: bool = False) -> list[str]:
+    """Task directions a Jacobian (3 or 6 rows, world-aligned) cannot move in: the world axes its small singular vectors point along.
+
+    ``rotation_first`` (6 rows): name each lost direction by its rotational part only, as an IK that holds the
+    position first gives the rotation up.
+    """
     U, s, _ = np.linalg.svd(J, full_matrices=True)
     rows = J.shape[0]
     s_full = np.concatenate([s, np.zeros(rows - len(s))])
@@ -149,7 +153,10 @@ def lost_directions(J: np.ndarray, threshold: float) -> list[str]:
     out = []
     for c in range(weak.shape[1]):
         col = weak[:, c]
-        out.append(DIRECTIONS[int(np.argmax(np.abs(col)))])
+        if rotation_first and rows == 6:
+            out.append(DIRECTIONS[3 + int(np.argmax(np.abs(col[3:])))])
+        else:
+            out.append(DIRECTIONS[int(np.argmax(np.abs(col)))])
     return sorted(set(out), key=DIRECTIONS.index)
 
 
@@ -198,6 +205,7 @@ def solve_path(
     blend: float = 0.0,
     strict: bool = True,
     blend_offset: bool = False,
+    orientation_weight: float = 1.0,
 ) -> PathSolution:
     """Joint knots along ``path`` from ``t_start`` to ``horizon`` [s] at ``opts.rate``.
 
@@ -245,7 +253,8 @@ def solve_path(
     fid = work.getFrameId(fname)
     data = work.createData()
     config = pink.Configuration(work, data, q0)
-    task = FrameTask(fname, position_cost=1.0, orientation_cost=1.0 if orientation else 0.0, lm_damping=1e-6, gain=1.0)
+    task = FrameTask(fname, position_cost=1.0, orientation_cost=float(orientation_weight) if orientation else 0.0,
+                     lm_damping=1e-6, gain=1.0)
     posture = PostureTask(cost=opts.posture_cost)
     posture.set_target(home[q_map_a])
     limits = [ConfigurationLimit(work), VelocityLimit(work)]
@@ -313,7 +322,7 @@ def solve_path(
         s_ = np.linalg.svd(J, compute_uv=False)
         smin[k] = s_.min() if J.shape[1] >= J.shape[0] else 0.0
         if smin[k] < opts.singular_threshold:
-            for d in lost_directions(J, opts.singular_threshold):
+            for d in lost_directions(J, opts.singular_threshold, rotation_first=orientation_weight < 1.0):
                 lost.setdefault(d, float(ts[k]))
     if strict:
         bad = np.flatnonzero((pe > opts.position_tolerance) | (oe > opts.orientation_tolerance) | (smin < opts.singular_threshold))
