@@ -9,10 +9,10 @@ the diagnoser-driven variant reconfigures only on its diagnoser's declarations.
 from __future__ import annotations
 
 import copy
-import tomllib
 from pathlib import Path
 
 import pytest
+import tomllib
 
 from ppgeneric.api import run
 from ppgeneric.scenario.schema import scenario_from_dict
@@ -112,7 +112,8 @@ def test_passive_compensation_cancels_the_first_order_motion_of_the_frame():
 def test_a_passive_joint_drifting_past_the_linearisation_is_followed_and_the_frame_stays_on_the_path():
     """The wrapper alone (ORACLE, a stub inner controller): panda_joint3 dead and free from 0.2 s drifts at
     0.25 rad/s while the other joints follow exactly what the wrapper hands on. Passive: the frame stays on
-    the circle (re-solved each 0.1 rad of drift); fixed: the drift moves the frame off it."""
+    the circle (re-solved each 0.1 rad of drift); fixed: the drift moves the frame off it.
+    """
     import numpy as np
 
     from ppgeneric.controllers.controller import Controller
@@ -158,7 +159,8 @@ def test_a_passive_joint_drifting_past_the_linearisation_is_followed_and_the_fra
 
 def test_position_first_holds_the_position_where_a_direction_is_lost_and_names_a_rotation():
     """UR5, elbow locked at 1 s (6 joints, a 6-D task: one direction lost). Alike weights give up position
-    (tens of mm); the position-first weight holds it within the IK's tolerance and gives up a rotation."""
+    (tens of mm); the position-first weight holds it within the IK's tolerance and gives up a rotation.
+    """
     import numpy as np
 
     from ppgeneric.controllers.task_reconfig import POSITION_FIRST_WEIGHT
