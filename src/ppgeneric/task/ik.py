@@ -138,8 +138,12 @@ def _task_jacobian(model, data, q, fid, moving, orientation):
     return J[:, moving]
 
 
-def lost_directions(J: np.ndarray, threshold: float) -> list[str]:
-    """Task directions a Jacobian (3 or 6 rows, world-aligned) cannot move in: the world axes its small singular vectors point along."""
+def lost_directions(J: np.ndarray, threshold: float, rotation_first: bool = False) -> list[str]:
+    """Task directions a Jacobian (3 or 6 rows, world-aligned) cannot move in: the world axes its small singular vectors point along.
+
+    ``rotation_first`` (6 rows): name each lost direction by its rotational part only, as an IK that holds the
+    position first gives the rotation up.
+    """
     U, s, _ = np.linalg.svd(J, full_matrices=True)
     rows = J.shape[0]
     s_full = np.concatenate([s, np.zeros(rows - len(s))])
@@ -149,7 +153,10 @@ def lost_directions(J: np.ndarray, threshold: float) -> list[str]:
     out = []
     for c in range(weak.shape[1]):
         col = weak[:, c]
-        out.append(DIRECTIONS[int(np.argmax(np.abs(col)))])
+        if rotation_first and rows == 6:
+            out.append(DIRECTIONS[3 + int(np.argmax(np.abs(col[3:])))])
+        else:
+            out.append(DIRECTIONS[int(np.argmax(np.abs(col)))])
     return sorted(set(out), key=DIRECTIONS.index)
 
 
@@ -197,6 +204,8 @@ def solve_path(
     fixed: tuple[int, ...] = (),
     blend: float = 0.0,
     strict: bool = True,
+    blend_offset: bool = False,
+    orientation_weight: float = 1.0,
 ) -> PathSolution:
     """Joint knots along ``path`` from ``t_start`` to ``horizon`` [s] at ``opts.rate``.
 
@@ -212,6 +221,9 @@ def solve_path(
             this time (smoothstep) instead of converging before ``t_start``.
         strict: raise :class:`TaskPathError` where the frame misses the path; ``False``: least squares,
             the misses and the lost directions recorded.
+        blend_offset: blend the frame's start *offset* from the path away (``p(t) + (1 - s) (p_0 - p(t_start))``)
+            instead of moving from the start position onto the path (``(1 - s) p_0 + s p(t)``): a start on the
+            path then stays on it (a passive joint's re-solve, :mod:`ppgeneric.controllers.task_reconfig`).
     """
     import pink
     from pink.limits import ConfigurationLimit, VelocityLimit
@@ -241,7 +253,8 @@ def solve_path(
     fid = work.getFrameId(fname)
     data = work.createData()
     config = pink.Configuration(work, data, q0)
-    task = FrameTask(fname, position_cost=1.0, orientation_cost=1.0 if orientation else 0.0, lm_damping=1e-6, gain=1.0)
+    task = FrameTask(fname, position_cost=1.0, orientation_cost=float(orientation_weight) if orientation else 0.0,
+                     lm_damping=1e-6, gain=1.0)
     posture = PostureTask(cost=opts.posture_cost)
     posture.set_target(home[q_map_a])
     limits = [ConfigurationLimit(work), VelocityLimit(work)]
@@ -284,7 +297,10 @@ def solve_path(
         # blend from the frame's pose at q_start onto the path (smoothstep over `blend` s)
         x = np.clip((ts - t_start) / blend, 0.0, 1.0)
         s = (10 * x**3 - 15 * x**4 + 6 * x**5)[:, None]
-        targets = (1 - s) * M0.translation + s * p_path
+        if blend_offset:
+            targets = p_path + (1 - s) * (M0.translation - p_path[0])
+        else:
+            targets = (1 - s) * M0.translation + s * p_path
         if R is not None:  # and the orientation, along the geodesic from the start's
             w = pin.log3(M0.rotation.T @ R)
             rotations = [M0.rotation @ pin.exp3(float(sk) * w) for sk in s[:, 0]]
@@ -306,7 +322,7 @@ def solve_path(
         s_ = np.linalg.svd(J, compute_uv=False)
         smin[k] = s_.min() if J.shape[1] >= J.shape[0] else 0.0
         if smin[k] < opts.singular_threshold:
-            for d in lost_directions(J, opts.singular_threshold):
+            for d in lost_directions(J, opts.singular_threshold, rotation_first=orientation_weight < 1.0):
                 lost.setdefault(d, float(ts[k]))
     if strict:
         bad = np.flatnonzero((pe > opts.position_tolerance) | (oe > opts.orientation_tolerance) | (smin < opts.singular_threshold))
