@@ -70,12 +70,20 @@ class NominalDynamics:
         #: every joint is a 1-dof revolute or prismatic joint with nq == nv and a zero
         #: neutral configuration: then difference(a, b) = b - a and integrate(q, d) = q + d
         self.flat = is_flat(self.model)
+        #: the upper triangle with its diagonal, where ``crba`` writes ``M0``
+        self._upper = np.triu(np.ones((self.model.nv, self.model.nv), dtype=bool))
 
     def mass(self, q: np.ndarray) -> np.ndarray:
-        """``M0(q)`` (nv, nv), symmetrised (``crba`` fills the upper triangle)."""
+        """``M0(q)`` (nv, nv), symmetrised (``crba`` fills the upper triangle).
+
+        The upper triangle mirrored in one ``where`` with a cached mask; the ``+ 0.0``
+        makes it bit-identical to ``triu(M) + triu(M, 1).T`` (which turns -0.0 into 0.0).
+        """
         pin.crba(self.model, self.data, q)
         M = self.data.M
-        return np.triu(M) + np.triu(M, 1).T
+        out = np.where(self._upper, M, M.T)
+        out += 0.0
+        return out
 
     def mass_diagonal(self, q: np.ndarray) -> np.ndarray:
         """Diagonal of ``M0(q)`` (nv,) [kg m^2 or kg]."""

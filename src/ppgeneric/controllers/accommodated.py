@@ -35,6 +35,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from ..diagnosis.residual import Diagnoser, DiagnoserGains, OracleDiagnoser
 from ..fault_modes import FaultSpec
 from ..model import Robot
+from ..performance import PredefinedTimeTan
 from ..reference import RefSample
 from .computed_torque import ComputedTorque
 from .controller import Controller, NominalDynamics, State
@@ -181,6 +182,7 @@ class Accommodated(Controller):
         self._started = False
         self._share = False
         self._any_dead = False
+        self._settled_gate = None
 
     _any_dead = False
 
@@ -197,20 +199,35 @@ class Accommodated(Controller):
         self._swaps.append({"t": float(t), "dead": [names[i] for i in np.flatnonzero(dead)],
                             "locked": [names[i] for i in np.flatnonzero(locked)]})
 
-    def _off_track(self, t: float, state: State, ref: RefSample) -> np.ndarray | None:
-        """Joints whose error exceeds ``track_gate`` times the inner controller's envelope (None: no gate)."""
+    _settled_gate: np.ndarray | None = None
+
+    def _off_track(self, t: float, state: State, ref: RefSample, e: np.ndarray | None = None) -> np.ndarray | None:
+        """Joints whose error exceeds ``track_gate`` times the inner controller's envelope (None: no gate).
+
+        ``e``: the tangent error ``q - q_ref`` if already computed. The predefined-time
+        envelope is constant from ``T_d`` on (``aleph = aleph_inf``): its gate is computed
+        once, at the first sample from ``T_d`` on, and reused (the same numbers).
+        """
         tr = getattr(self.inner, "transformation", None)
         if self.track_gate is None or tr is None:
             return None
-        e = self._nominal_dyn.error(state.q, ref.q)
-        bound = tr.nominal_envelope(t) if hasattr(tr, "nominal_envelope") else tr.envelope(t)  # not a restarted one
-        return np.abs(e) > self.track_gate * bound
+        if e is None:
+            e = self._nominal_dyn.error(state.q, ref.q)
+        gate = self._settled_gate
+        if gate is None:
+            bound = tr.nominal_envelope(t) if hasattr(tr, "nominal_envelope") else tr.envelope(t)  # not a restarted one
+            gate = self.track_gate * bound
+            if isinstance(tr, PredefinedTimeTan) and t >= tr.T_d:
+                self._settled_gate = gate
+        return np.abs(e) > gate
 
     def compute(self, t: float, state: State, ref: RefSample) -> np.ndarray:
+        locks = getattr(self.diagnoser, "locks", False)
+        e = self._nominal_dyn.error(state.q, ref.q) if (locks or self.track_gate is not None) else None
         if self.track_gate is not None:
-            self.diagnoser.set_off_track(self._off_track(t, state, ref))
-        if getattr(self.diagnoser, "locks", False):  # the lock test needs to know whether a joint should move
-            self.diagnoser.set_reference(self._nominal_dyn.error(state.q, ref.q), ref.v)
+            self.diagnoser.set_off_track(self._off_track(t, state, ref, e))
+        if locks:  # the lock test needs to know whether a joint should move
+            self.diagnoser.set_reference(e, ref.v)
         if not self.accommodate:  # a monitor: the diagnosis is recorded, not used
             return self._monitor(t, state, ref)
         if self._started:
@@ -220,31 +237,38 @@ class Accommodated(Controller):
             self._started = True
         dead = est.dead
         locked = getattr(self.diagnoser, "locked", None)
-        if self.accommodate:
-            xi = np.where(dead, 1.0, np.clip(est.xi_hat, self.xi_min, 1.0)) if self.effectiveness_division else np.ones(self.n)
-            if dead.tobytes() != self._dead.tobytes() or (locked is not None and locked.tobytes() != self._locked.tobytes()):
-                self._repartition(t, dead, locked)
-            if self._any_dead:
-                self.inner.dyn.set_passive_torque(self.diagnoser.passive_torque())
-            self.inner.set_effectiveness(xi)
+        if dead.tobytes() != self._dead.tobytes() or (locked is not None and locked.tobytes() != self._locked.tobytes()):
+            self._repartition(t, dead, locked)
+        any_dead = self._any_dead  # == dead.any(): self._dead is dead now
+        if self.effectiveness_division:
+            xi = np.clip(est.xi_hat, self.xi_min, 1.0)
+            if any_dead:
+                xi[dead] = 1.0
+        else:
+            xi = np.ones(self.n)
+        if any_dead:
+            self.inner.dyn.set_passive_torque(self.diagnoser.passive_torque())
+        self.inner.set_effectiveness(xi)
         self.inner.telemetry_row = self.telemetry_row
         u = np.array(self.inner.compute(t, state, ref), dtype=float)
-        if self.accommodate:
-            if self.offset_compensation:
-                u = u - np.where(dead, 0.0, est.offset) / (1.0 if not self._inner_divides else xi)
-            if self.residual_compensation:
-                # disturbance observer: the momentum residual is the torque the nominal model cannot
-                # explain, (xi - 1) u + gamma + d + model error, low-passed at K_O; cancel what the
-                # effectiveness estimate does not already explain (all of it when xi_hat is not used)
-                comp = est.residual - (xi - 1.0) * self.diagnoser.u_filtered if self.effectiveness_division else est.residual
-                u = u - np.where(dead, 0.0, comp) / (xi if self.effectiveness_division else 1.0)
-            if not self._inner_divides:
-                u = u / xi
+        if self.offset_compensation:
+            u = u - np.where(dead, 0.0, est.offset) / (1.0 if not self._inner_divides else xi)
+        if self.residual_compensation:
+            # disturbance observer: the momentum residual is the torque the nominal model cannot
+            # explain, (xi - 1) u + gamma + d + model error, low-passed at K_O; cancel what the
+            # effectiveness estimate does not already explain (all of it when xi_hat is not used)
+            comp = est.residual - (xi - 1.0) * self.diagnoser.u_filtered if self.effectiveness_division else est.residual
+            if any_dead:
+                comp = np.where(dead, 0.0, comp)
+            u -= comp / xi if self.effectiveness_division else comp
+        if not self._inner_divides:
+            u /= xi
+        if any_dead:
             u[dead] = 0.0
         self.diagnoser.command_issued(t, u)
         self._u_prev = u
         if self._bound:
-            self.diagnoser.record_telemetry(self.telemetry_row)
+            self._record_diagnoser(self.telemetry_row)
         else:
             tel = dict(self.inner.telemetry())
             tel.update(self.diagnoser.telemetry())
@@ -288,7 +312,7 @@ class Accommodated(Controller):
         self._u_prev = u
         if self._bound:
             if not recorded:
-                self.diagnoser.record_telemetry(self.telemetry_row)
+                self._record_diagnoser(self.telemetry_row)
         else:
             tel = dict(self.inner.telemetry())
             tel.update(self.diagnoser.telemetry())
@@ -300,21 +324,41 @@ class Accommodated(Controller):
 
     _bound = False
 
+    #: the diagnoser's telemetry buffers when the wrapper copies its dict into them (a diagnoser without a layout)
+    _diag_bufs: tuple | None = None
+
     def telemetry_layout(self) -> dict[str, tuple[int, ...]] | None:
         inner, diag = self.inner.telemetry_layout(), getattr(self.diagnoser, "telemetry_layout", lambda: None)()
-        if inner is None or diag is None:
+        if inner is None:
             return None
+        if diag is None:  # the numpy diagnoser: the wrapper copies its dict into handed buffers (call after reset)
+            diag = {k: np.shape(v) for k, v in self.diagnoser.telemetry().items()}
+            if set(diag) & set(inner):
+                return None
         return {**inner, **diag}
 
     def bind_telemetry(self, buffers: dict[str, np.ndarray] | None) -> None:
         self._bound = buffers is not None
+        self._diag_bufs = None
         if buffers is None:
             self.inner.bind_telemetry(None)
             self.diagnoser.bind_telemetry(None)
             return
-        keys = set(self.diagnoser.telemetry_layout())
+        layout = getattr(self.diagnoser, "telemetry_layout", lambda: None)()
+        keys = set(layout) if layout is not None else set(self.diagnoser.telemetry())
         self.inner.bind_telemetry({k: v for k, v in buffers.items() if k not in keys})
-        self.diagnoser.bind_telemetry({k: v for k, v in buffers.items() if k in keys})
+        if layout is not None:
+            self.diagnoser.bind_telemetry({k: v for k, v in buffers.items() if k in keys})
+        else:
+            self._diag_bufs = tuple(buffers[k] for k in self.diagnoser.telemetry())
+
+    def _record_diagnoser(self, row: int) -> None:
+        """This sample's diagnoser telemetry into the bound buffers (its own, or copied from its dict)."""
+        if self._diag_bufs is None:
+            self.diagnoser.record_telemetry(row)
+        else:
+            for buf, val in zip(self._diag_bufs, self.diagnoser.telemetry().values(), strict=True):
+                buf[row] = val
 
     def report(self) -> dict:
         out = dict(self.inner.report())
