@@ -7,7 +7,7 @@ the step's telemetry into the buffers the loop handed over. Pure copies and
 the one division ``u = tau / xi_hat``: the numbers are those of the numpy code
 they replace. The transformation kernels of the PPFTC funnel and the RL-NN
 identity write ``z1, varpi, h, bound`` and the network's angle input for
-:func:`._rl_kernels.pre_torque` with ``pre_transformed``.
+:func:`._rl_kernels.packed_pre` with ``pre_transformed``.
 
 ``I`` holds the row indices of ``V`` (see :data:`IO_ROWS`).
 """

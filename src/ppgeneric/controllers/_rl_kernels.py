@@ -45,19 +45,106 @@ def _sign(x):
 
 
 @njit(cache=True)
-def pre_torque(
-    e, v, vd, qd_t, q_t, al, dal, clamp,
-    C1, C2, ib1, ib2, WU1, WA1, WU2, WA2, phi,
-    k1, k2, exact_ff, actor_critic, robust, sign_fn, eps,
-    vlim, use_vsat, a_brake, use_brake, alpha_f, use_filter, tau_f,
-    X1, X2, Om1, Om2,
-    z1, varpi, h, bound, clamped, violated, alpha_raw, alpha, alpha_sat, z2, s, w, pre_transformed=False,
-):
-    """Transformation, step-1 virtual velocity, step-2 desired acceleration ``w``.
+def _decay(W_C, W_A, Om, dt, g_a, g_c, mu):
+    """Critic and actor laws for one step (old ``W_C`` in the actor law)."""
+    r, n = W_C.shape
+    for i in range(n):
+        pc = 0.0
+        px = 0.0
+        for k in range(r):
+            pc += Om[k, i] * W_C[k, i]
+            px += Om[k, i] * (g_a * (W_A[k, i] - W_C[k, i]) + g_c * W_C[k, i])
+        for k in range(r):
+            x = g_a * (W_A[k, i] - W_C[k, i]) + g_c * W_C[k, i]
+            dA = -dt * (Om[k, i] * px + mu * x)
+            dC = -dt * g_c * (Om[k, i] * pc + mu * W_C[k, i])
+            W_C[k, i] += dC
+            W_A[k, i] += dA
 
-    ``pre_transformed``: ``z1, varpi, h, bound, clamped, violated`` and the angle ``al`` were
-    written by another transformation's kernel (PPFTC's funnel, RL-NN's identity).
-    """
+
+# ---------------------------------------------------------------------------
+# Packed entry points: few arguments, because numba's dispatcher costs about a
+# microsecond per argument. Row indices of the packed buffers:
+# V (float, rows x n): see ROWS; B (bool, 4 x n): clamped, violated, alpha_sat, u_sat;
+# I (int, 3 x n): clamped, alpha-saturated and torque-saturated step counts;
+# P (float): k1, k2, eps, clamp, tau_f, dt, g_u1, g_u2, lam_u, g_a, g_c, mu, g_phi, lam_phi, ib1, ib2,
+#   t, T_d, kappa, braking_margin;
+# F (int): exact_ff, actor_critic, robust, sign_fn, use_vsat, use_brake, filter_now, scalar_phi, anti_windup, use_filter,
+#   pre_transformed (optional 11th: the transformation's rows were written by another kernel).
+# W1, W2 (3 x r x n): identifier, critic, actor weights of step 1 and step 2.
+# ---------------------------------------------------------------------------
+
+ROWS = ("e", "v", "vd", "qd_t", "q_t", "al", "dal", "vlim", "a_brake", "alpha_f", "z1", "varpi", "h", "bound",
+        "alpha_raw", "alpha", "z2", "s", "w", "u", "phi", "index1", "index2", "dphi",
+        "aleph_inf", "gravity", "m_diag", "u_lim", "xi_hat", "t0")
+R = {name: k for k, name in enumerate(ROWS)}
+
+
+@njit(cache=True)
+def packed_pre(V, B, P, F, W1, W2, C1, C2, X1, X2, Om1, Om2):
+    """Envelope angle, braking limit, transformation, step-1 virtual velocity and step-2 desired acceleration; returns the number of joints at their envelope."""
+    n = V.shape[1]
+    t, T_d, kappa = P[16], P[17], P[18]
+    pre_transformed = F.shape[0] > 10 and F[10] != 0
+    for i in range(0 if pre_transformed else n):  # aleph(t - t0_i), aleph'(t - t0_i) (paper eq. 6; t0_i: the joint's envelope start)
+        ainf = V[24, i]
+        ti = t - V[29, i]
+        if ti >= T_d:
+            V[5, i] = ainf
+            V[6, i] = 0.0
+        else:
+            sg = (T_d - max(ti, 0.0)) / T_d
+            sk1 = sg ** (kappa - 1.0)
+            V[5, i] = (HALF_PI - ainf) * sk1 * sg + ainf
+            V[6, i] = -kappa * (HALF_PI - ainf) * sk1 / T_d
+    if F[5] != 0:  # available deceleration from the nominal M0 diagonal and G0
+        for i in range(n):
+            V[8, i] = P[19] * max(V[27, i] - abs(V[25, i]), 0.0) / V[26, i] if math.isfinite(V[27, i]) else math.inf
+    # --- transformation, step-1 virtual velocity, step-2 desired acceleration ``w``; with ``pre_transformed``,
+    # ``z1, varpi, h, bound, clamped, violated`` and the angle ``al`` were written by another transformation's
+    # kernel (PPFTC's funnel, RL-NN's identity). Named views of the packed rows (one kernel, not a call with
+    # 48 arguments: that call compiled the callee and then again the caller around it)
+    e = V[0]
+    v = V[1]
+    vd = V[2]
+    qd_t = V[3]
+    q_t = V[4]
+    al = V[5]
+    dal = V[6]
+    clamp = P[3]
+    ib1 = P[14]
+    ib2 = P[15]
+    WU1 = W1[0]
+    WA1 = W1[2]
+    WU2 = W2[0]
+    WA2 = W2[2]
+    phi = V[20]
+    k1 = P[0]
+    k2 = P[1]
+    exact_ff = F[0] != 0
+    actor_critic = F[1] != 0
+    robust = F[2] != 0
+    sign_fn = F[3] != 0
+    eps = P[2]
+    vlim = V[7]
+    use_vsat = F[4] != 0
+    a_brake = V[8]
+    use_brake = F[5] != 0
+    alpha_f = V[9]
+    use_filter = F[6] != 0
+    tau_f = P[4]
+    z1 = V[10]
+    varpi = V[11]
+    h = V[12]
+    bound = V[13]
+    clamped = B[0]
+    violated = B[1]
+    alpha_raw = V[14]
+    alpha = V[15]
+    alpha_sat = B[2]
+    z2 = V[16]
+    s = V[17]
+    w = V[18]
     n = e.shape[0]
     r1 = C1.shape[0]
     r2 = C2.shape[0]
@@ -155,36 +242,68 @@ def pre_torque(
             rob = 0.0
         s[i] = si
         w[i] = w[i] - k2 * z2[i] - varpi[i] * z1[i] - 0.5 * A2 - U2 - rob
-
-
-@njit(cache=True)
-def _decay(W_C, W_A, Om, dt, g_a, g_c, mu):
-    """Critic and actor laws for one step (old ``W_C`` in the actor law)."""
-    r, n = W_C.shape
+    nv = 0
     for i in range(n):
-        pc = 0.0
-        px = 0.0
-        for k in range(r):
-            pc += Om[k, i] * W_C[k, i]
-            px += Om[k, i] * (g_a * (W_A[k, i] - W_C[k, i]) + g_c * W_C[k, i])
-        for k in range(r):
-            x = g_a * (W_A[k, i] - W_C[k, i]) + g_c * W_C[k, i]
-            dA = -dt * (Om[k, i] * px + mu * x)
-            dC = -dt * g_c * (Om[k, i] * pc + mu * W_C[k, i])
-            W_C[k, i] += dC
-            W_A[k, i] += dA
+        if B[1, i]:
+            nv += 1
+    return nv
 
 
 @njit(cache=True)
-def adapt(
-    dt, z1, z2, s, alpha_raw, alpha, alpha_sat, u, u_sat, Om1, Om2,
-    WU1, WC1, WA1, WU2, WC2, WA2, phi,
-    g_u1, g_u2, lam_u, g_a, g_c, mu, g_phi, lam_phi,
-    exact_ff, actor_critic, robust, scalar_phi, anti_windup,
-    alpha_f, use_filter, tau_f,
-    index1, index2, norms, clamped, clamped_count, alpha_sat_count, torque_sat_count, dphi,
-):
-    """All weight laws of one step (explicit Euler), anti-windup, indices and weight norms."""
+def finish_torque(V, B):
+    """``u /= xi_hat`` and the torque-saturation flags; returns True if any joint saturates."""
+    n = V.shape[1]
+    anys = False
+    for i in range(n):
+        V[19, i] = V[19, i] / V[28, i]
+        B[3, i] = abs(V[19, i]) > V[27, i]
+        anys = anys or B[3, i]
+    return anys
+
+
+@njit(cache=True)
+def packed_adapt(V, B, I, P, F, W1, W2, Om1, Om2, norms):  # noqa: E741  (I: the integer counters)
+    """All weight laws of one step (explicit Euler), anti-windup, indices and weight norms, on the packed buffers."""
+    # named views of the packed rows (one kernel, not a call with 43 arguments)
+    dt = P[5]
+    z1 = V[10]
+    z2 = V[16]
+    s = V[17]
+    alpha_raw = V[14]
+    alpha = V[15]
+    alpha_sat = B[2]
+    u = V[19]
+    u_sat = B[3]
+    WU1 = W1[0]
+    WC1 = W1[1]
+    WA1 = W1[2]
+    WU2 = W2[0]
+    WC2 = W2[1]
+    WA2 = W2[2]
+    phi = V[20]
+    g_u1 = P[6]
+    g_u2 = P[7]
+    lam_u = P[8]
+    g_a = P[9]
+    g_c = P[10]
+    mu = P[11]
+    g_phi = P[12]
+    lam_phi = P[13]
+    exact_ff = F[0] != 0
+    actor_critic = F[1] != 0
+    robust = F[2] != 0
+    scalar_phi = F[7] != 0
+    anti_windup = F[8] != 0
+    alpha_f = V[9]
+    use_filter = F[9] != 0
+    tau_f = P[4]
+    index1 = V[21]
+    index2 = V[22]
+    clamped = B[0]
+    clamped_count = I[0]
+    alpha_sat_count = I[1]
+    torque_sat_count = I[2]
+    dphi = V[23]
     r1, n = WU1.shape
     r2 = WU2.shape[0]
     any_usat = False
@@ -274,81 +393,3 @@ def adapt(
         norms[3, i] = math.sqrt(b0)
         norms[4, i] = math.sqrt(b1)
         norms[5, i] = math.sqrt(b2)
-
-
-# ---------------------------------------------------------------------------
-# Packed entry points: few arguments, because numba's dispatcher costs about a
-# microsecond per argument. Row indices of the packed buffers:
-# V (float, rows x n): see ROWS; B (bool, 4 x n): clamped, violated, alpha_sat, u_sat;
-# I (int, 3 x n): clamped, alpha-saturated and torque-saturated step counts;
-# P (float): k1, k2, eps, clamp, tau_f, dt, g_u1, g_u2, lam_u, g_a, g_c, mu, g_phi, lam_phi, ib1, ib2,
-#   t, T_d, kappa, braking_margin;
-# F (int): exact_ff, actor_critic, robust, sign_fn, use_vsat, use_brake, filter_now, scalar_phi, anti_windup, use_filter,
-#   pre_transformed (optional 11th: the transformation's rows were written by another kernel).
-# W1, W2 (3 x r x n): identifier, critic, actor weights of step 1 and step 2.
-# ---------------------------------------------------------------------------
-
-ROWS = ("e", "v", "vd", "qd_t", "q_t", "al", "dal", "vlim", "a_brake", "alpha_f", "z1", "varpi", "h", "bound",
-        "alpha_raw", "alpha", "z2", "s", "w", "u", "phi", "index1", "index2", "dphi",
-        "aleph_inf", "gravity", "m_diag", "u_lim", "xi_hat", "t0")
-R = {name: k for k, name in enumerate(ROWS)}
-
-
-@njit(cache=True)
-def packed_pre(V, B, P, F, W1, W2, C1, C2, X1, X2, Om1, Om2):
-    """Envelope angle, braking limit, then :func:`pre_torque`; returns the number of joints at their envelope."""
-    n = V.shape[1]
-    t, T_d, kappa = P[16], P[17], P[18]
-    pre_transformed = F.shape[0] > 10 and F[10] != 0
-    for i in range(0 if pre_transformed else n):  # aleph(t - t0_i), aleph'(t - t0_i) (paper eq. 6; t0_i: the joint's envelope start)
-        ainf = V[24, i]
-        ti = t - V[29, i]
-        if ti >= T_d:
-            V[5, i] = ainf
-            V[6, i] = 0.0
-        else:
-            sg = (T_d - max(ti, 0.0)) / T_d
-            sk1 = sg ** (kappa - 1.0)
-            V[5, i] = (HALF_PI - ainf) * sk1 * sg + ainf
-            V[6, i] = -kappa * (HALF_PI - ainf) * sk1 / T_d
-    if F[5] != 0:  # available deceleration from the nominal M0 diagonal and G0
-        for i in range(n):
-            V[8, i] = P[19] * max(V[27, i] - abs(V[25, i]), 0.0) / V[26, i] if math.isfinite(V[27, i]) else math.inf
-    pre_torque(
-        V[0], V[1], V[2], V[3], V[4], V[5], V[6], P[3],
-        C1, C2, P[14], P[15], W1[0], W1[2], W2[0], W2[2], V[20],
-        P[0], P[1], F[0] != 0, F[1] != 0, F[2] != 0, F[3] != 0, P[2],
-        V[7], F[4] != 0, V[8], F[5] != 0, V[9], F[6] != 0, P[4],
-        X1, X2, Om1, Om2,
-        V[10], V[11], V[12], V[13], B[0], B[1], V[14], V[15], B[2], V[16], V[17], V[18],
-        pre_transformed,
-    )
-    nv = 0
-    for i in range(n):
-        if B[1, i]:
-            nv += 1
-    return nv
-
-
-@njit(cache=True)
-def finish_torque(V, B):
-    """``u /= xi_hat`` and the torque-saturation flags; returns True if any joint saturates."""
-    n = V.shape[1]
-    anys = False
-    for i in range(n):
-        V[19, i] = V[19, i] / V[28, i]
-        B[3, i] = abs(V[19, i]) > V[27, i]
-        anys = anys or B[3, i]
-    return anys
-
-
-@njit(cache=True)
-def packed_adapt(V, B, I, P, F, W1, W2, Om1, Om2, norms):
-    adapt(
-        P[5], V[10], V[16], V[17], V[14], V[15], B[2], V[19], B[3], Om1, Om2,
-        W1[0], W1[1], W1[2], W2[0], W2[1], W2[2], V[20],
-        P[6], P[7], P[8], P[9], P[10], P[11], P[12], P[13],
-        F[0] != 0, F[1] != 0, F[2] != 0, F[7] != 0, F[8] != 0,
-        V[9], F[9] != 0, P[4],
-        V[21], V[22], norms, B[0], I[0], I[1], I[2], V[23],
-    )

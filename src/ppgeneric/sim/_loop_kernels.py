@@ -26,12 +26,15 @@ ROWS = 13
 
 
 @njit(cache=True)
-def _total(S, D, j, vrow, friction, cv):
+def _total(S, D, j, vel, friction, cv):
+    # the stage's generalised force into row 10: applied torque + disturbance row j - friction at vel;
+    # vel is the velocity row itself, not its index (a module constant passed as an index is a numba
+    # literal, and each literal value compiled a specialisation of its own)
     n = S.shape[1]
     for i in range(n):
         x = S[TAU, i] + D[j, i]
         if friction:
-            vi = S[vrow, i]
+            vi = vel[i]
             x -= S[VISC, i] * vi + S[COUL, i] * math.tanh(vi / cv)
         S[TOT, i] = x
 
@@ -52,25 +55,25 @@ def stage(S, ddq, D, j, k, h, dt, friction, cv):
     """
     n = S.shape[1]
     if k == 0:  # ABA at (q, v) itself
-        _total(S, D, 3 * j, V, friction, cv)
+        _total(S, D, 3 * j, S[V], friction, cv)
     elif k == 1:
         for i in range(n):
             S[A1, i] = ddq[i]
             S[QS, i] = S[Q, i] + h * S[V, i]
             S[V2, i] = S[V, i] + h * ddq[i]
-        _total(S, D, 3 * j + 1, V2, friction, cv)
+        _total(S, D, 3 * j + 1, S[V2], friction, cv)
     elif k == 2:
         for i in range(n):
             S[A2, i] = ddq[i]
             S[QS, i] = S[Q, i] + h * S[V2, i]
             S[V3, i] = S[V, i] + h * ddq[i]
-        _total(S, D, 3 * j + 1, V3, friction, cv)
+        _total(S, D, 3 * j + 1, S[V3], friction, cv)
     else:
         for i in range(n):
             S[A3, i] = ddq[i]
             S[QS, i] = S[Q, i] + dt * S[V3, i]
             S[V4, i] = S[V, i] + dt * ddq[i]
-        _total(S, D, 3 * j + 2, V4, friction, cv)
+        _total(S, D, 3 * j + 2, S[V4], friction, cv)
 
 
 @njit(cache=True)
@@ -141,5 +144,5 @@ def saturate_record(k, S, u, lim, unlimited, R, D, j, P):
     stage 0 of the first plant step (``P`` as in :func:`stage_p`)."""
     ok = saturate(u, lim, unlimited, S[TAU])
     record(k, S, u, R, D, j)
-    stage(S, S[TAU], D, j, 0, P[0], P[1], P[2] != 0.0, P[3])
+    _total(S, D, 3 * j, S[V], P[2] != 0.0, P[3])  # stage 0 (one specialisation of each kernel: no literal arguments)
     return ok
