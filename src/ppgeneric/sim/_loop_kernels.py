@@ -41,18 +41,14 @@ def _total(S, D, j, vel, friction, cv):
 
 @njit(cache=True)
 def stage_p(S, ddq, D, j, k, P):
-    """:func:`stage` with its scalars packed: ``P = [h, dt, friction (0/1), coulomb velocity]``."""
-    stage(S, ddq, D, j, k, P[0], P[1], P[2] != 0.0, P[3])
-
-
-@njit(cache=True)
-def stage(S, ddq, D, j, k, h, dt, friction, cv):
     """Prepare ABA call ``k`` (0-3) of an RK4 step from the previous one's result ``ddq``.
 
-    ``h`` is half the step ``dt``; the stage's configuration goes to row 3 (stage 0: row 0),
-    its velocity to ``v``/``v2``/``v3``/``v4`` and its force to row 10.
-    Stage ``k`` > 0 first stores ``ddq`` as ``a_k``.
+    ``P = [h, dt, friction (0/1), coulomb velocity]``: ``h`` is half the step ``dt``; the
+    stage's configuration goes to row 3 (stage 0: row 0), its velocity to ``v``/``v2``/``v3``/``v4``
+    and its force to row 10. Stage ``k`` > 0 first stores ``ddq`` as ``a_k``. (One kernel, its
+    scalars packed: a wrapper around a kernel with them unpacked compiled both.)
     """
+    h, dt, friction, cv = P[0], P[1], P[2] != 0.0, P[3]
     n = S.shape[1]
     if k == 0:  # ABA at (q, v) itself
         _total(S, D, 3 * j, S[V], friction, cv)
