@@ -43,6 +43,23 @@ def test_yourdfpy_still_reaches_the_real_trimesh_when_a_scene_is_built():
     assert "trimesh.scene.scene" in mods
 
 
+def test_the_animation_page_imports_no_trimesh_and_pinocchio_visualize_still_loads_whole(tmp_path):
+    """animation.html needs Pinocchio's meshcat visualizer only, not the package's viser one (trimesh, scipy.spatial)."""
+    page = tmp_path / "animation.html"
+    code = ("import sys\n"
+            "from ppgeneric.api import run\n"
+            "from ppgeneric.viz.static import export_static_html\n"
+            "r = run('scenarios/paper_2dof_nofault.toml', horizon=0.2)\n"
+            f"export_static_html(r.setup.robot, r.result.t, r.result.q, {str(page)!r})\n"
+            "assert 'trimesh' not in sys.modules and 'scipy.spatial' not in sys.modules, 'the page imported the mesh stack'\n"
+            "import pinocchio.visualize as pv\n"
+            "from ppgeneric.viz.geometry import pinocchio_meshcat\n"
+            "assert pv.MeshcatVisualizer is pinocchio_meshcat().MeshcatVisualizer and hasattr(pv, 'GepettoVisualizer')\n")
+    mods = _modules_after(code)
+    assert "pinocchio.visualize.meshcat_visualizer" in mods and "meshcat" in mods
+    assert page.stat().st_size > 10_000 and b"three" in page.read_bytes().lower()
+
+
 def test_csv_text_is_exactly_what_numpy_savetxt_writes():
     from ppgeneric.report.results import csv_text
 

@@ -37,12 +37,48 @@ from .files import RefusedFileWarning, RobotFiles
 
 
 def pinocchio_meshcat():
-    """``pinocchio.visualize.meshcat_visualizer`` (imports meshcat) without pyzmq's DeprecationWarning."""
+    """``pinocchio.visualize.meshcat_visualizer`` (imports meshcat) without pyzmq's DeprecationWarning.
+
+    Loaded without running ``pinocchio/visualize/__init__.py``, which imports every
+    visualizer: its viser one imports trimesh and scipy.spatial (about 2-4 s), which
+    no page or viewer here uses (issue 18). See :func:`_meshcat_visualizer_alone`.
+    """
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", DeprecationWarning)
         import meshcat.servers.zmqserver  # noqa: F401
-        from pinocchio.visualize import meshcat_visualizer
-    return meshcat_visualizer
+
+        return _meshcat_visualizer_alone()
+
+
+def _meshcat_visualizer_alone():
+    """``pinocchio.visualize.meshcat_visualizer`` with the package ``pinocchio.visualize`` standing in as a bare module.
+
+    The stand-in has the package's ``__path__`` and the one name the module takes from
+    it (``BaseVisualizer``, from ``base_visualizer``); it is removed again afterwards, so a
+    later ``import pinocchio.visualize`` runs the real ``__init__``, which finds both
+    submodules already loaded (the same classes). If the package is already imported, it is used.
+    """
+    import importlib
+    import importlib.util
+    import sys
+    import types
+
+    name = "pinocchio.visualize"
+    if name in sys.modules or f"{name}.meshcat_visualizer" in sys.modules:
+        return importlib.import_module(f"{name}.meshcat_visualizer")
+    spec = importlib.util.find_spec(name)
+    if spec is None or not spec.submodule_search_locations:
+        return importlib.import_module(f"{name}.meshcat_visualizer")
+    stand_in = types.ModuleType(name)
+    stand_in.__path__ = list(spec.submodule_search_locations)
+    stand_in.__package__ = name
+    sys.modules[name] = stand_in
+    try:
+        stand_in.BaseVisualizer = importlib.import_module(f"{name}.base_visualizer").BaseVisualizer
+        return importlib.import_module(f"{name}.meshcat_visualizer")
+    finally:
+        if sys.modules.get(name) is stand_in:
+            del sys.modules[name]
 
 
 def hex_color(rgb: Sequence[float]) -> int:
