@@ -678,13 +678,17 @@ def issue18_section(quick: bool) -> list[str]:
               f"{c['startup']:.2f} s), **{100 * c['share']:.0f} % of the workers' time simulating**. "
               f"Extrapolated (not measured) to the full campaign's {c['total']} cases: {full_s / 60:.1f} min on {c['workers']} workers "
               "(target 10 min, to be measured on the full campaign).", "",
-              "Where the first run's time goes: numba compiling every kernel the run uses (RL-PPFTC's `packed_pre` and "
-              "`packed_adapt` with their callees about 7 s of CPU each on a loaded machine, the plant's `stage_p` about 4 s); "
-              "the kernels are cached (`cache=True`) for every later run of the clone. A cold run's remainder: the interpreter "
-              "with numpy, pinocchio, pydantic and numba, numba loading each cached kernel, the plots (matplotlib's axes, ticks "
-              "and PNG writing; lines are drawn with at most 4000 points) and, with `animation.html`, the page writer "
-              "(`pinocchio.visualize` imports trimesh). A run imports trimesh only for that page, matplotlib only to plot, "
-              "pandas and Dask only in campaigns.", ""]
+              "Where the first run's time goes: numba compiling every kernel the run uses, once per clone (`cache=True`; "
+              "a second process loads them). RL-PPFTC's `packed_pre` and `packed_adapt` are each one kernel (their bodies "
+              "were 48- and 43-argument callees, compiled alone and again around their caller) and the plant's stage and "
+              "force kernels have one specialisation each (module constants passed as indices were numba literals, one "
+              "compile per value): about 6 s of CPU each for the two RL-PPFTC kernels and 2 s for the stage on a loaded "
+              "machine, numba's own front end rather than LLVM (`NUMBA_OPT=0` saves about a third). A cold run's remainder: "
+              "the interpreter with numpy, pinocchio, pydantic and numba, numba loading each cached kernel, the plots "
+              "(matplotlib's axes, ticks and PNG writing, each figure drawn twice by `bbox_inches='tight'`; lines are drawn "
+              "with at most 4000 points) and, with `animation.html`, meshcat and Pinocchio's meshcat visualizer (loaded "
+              "without `pinocchio.visualize`'s other visualizers, whose viser one imports trimesh). A run imports trimesh "
+              "and scipy.spatial for no page, matplotlib only to plot, pandas and Dask only in campaigns.", ""]
     return lines
 
 
