@@ -26,51 +26,50 @@ ROWS = 13
 
 
 @njit(cache=True)
-def _total(S, D, j, vrow, friction, cv):
+def _total(S, D, j, vel, friction, cv):
+    # the stage's generalised force into row 10: applied torque + disturbance row j - friction at vel;
+    # vel is the velocity row itself, not its index (a module constant passed as an index is a numba
+    # literal, and each literal value compiled a specialisation of its own)
     n = S.shape[1]
     for i in range(n):
         x = S[TAU, i] + D[j, i]
         if friction:
-            vi = S[vrow, i]
+            vi = vel[i]
             x -= S[VISC, i] * vi + S[COUL, i] * math.tanh(vi / cv)
         S[TOT, i] = x
 
 
 @njit(cache=True)
 def stage_p(S, ddq, D, j, k, P):
-    """:func:`stage` with its scalars packed: ``P = [h, dt, friction (0/1), coulomb velocity]``."""
-    stage(S, ddq, D, j, k, P[0], P[1], P[2] != 0.0, P[3])
-
-
-@njit(cache=True)
-def stage(S, ddq, D, j, k, h, dt, friction, cv):
     """Prepare ABA call ``k`` (0-3) of an RK4 step from the previous one's result ``ddq``.
 
-    ``h`` is half the step ``dt``; the stage's configuration goes to row 3 (stage 0: row 0),
-    its velocity to ``v``/``v2``/``v3``/``v4`` and its force to row 10.
-    Stage ``k`` > 0 first stores ``ddq`` as ``a_k``.
+    ``P = [h, dt, friction (0/1), coulomb velocity]``: ``h`` is half the step ``dt``; the
+    stage's configuration goes to row 3 (stage 0: row 0), its velocity to ``v``/``v2``/``v3``/``v4``
+    and its force to row 10. Stage ``k`` > 0 first stores ``ddq`` as ``a_k``. (One kernel, its
+    scalars packed: a wrapper around a kernel with them unpacked compiled both.)
     """
+    h, dt, friction, cv = P[0], P[1], P[2] != 0.0, P[3]
     n = S.shape[1]
     if k == 0:  # ABA at (q, v) itself
-        _total(S, D, 3 * j, V, friction, cv)
+        _total(S, D, 3 * j, S[V], friction, cv)
     elif k == 1:
         for i in range(n):
             S[A1, i] = ddq[i]
             S[QS, i] = S[Q, i] + h * S[V, i]
             S[V2, i] = S[V, i] + h * ddq[i]
-        _total(S, D, 3 * j + 1, V2, friction, cv)
+        _total(S, D, 3 * j + 1, S[V2], friction, cv)
     elif k == 2:
         for i in range(n):
             S[A2, i] = ddq[i]
             S[QS, i] = S[Q, i] + h * S[V2, i]
             S[V3, i] = S[V, i] + h * ddq[i]
-        _total(S, D, 3 * j + 1, V3, friction, cv)
+        _total(S, D, 3 * j + 1, S[V3], friction, cv)
     else:
         for i in range(n):
             S[A3, i] = ddq[i]
             S[QS, i] = S[Q, i] + dt * S[V3, i]
             S[V4, i] = S[V, i] + dt * ddq[i]
-        _total(S, D, 3 * j + 2, V4, friction, cv)
+        _total(S, D, 3 * j + 2, S[V4], friction, cv)
 
 
 @njit(cache=True)
@@ -141,5 +140,5 @@ def saturate_record(k, S, u, lim, unlimited, R, D, j, P):
     stage 0 of the first plant step (``P`` as in :func:`stage_p`)."""
     ok = saturate(u, lim, unlimited, S[TAU])
     record(k, S, u, R, D, j)
-    stage(S, S[TAU], D, j, 0, P[0], P[1], P[2] != 0.0, P[3])
+    _total(S, D, 3 * j, S[V], P[2] != 0.0, P[3])  # stage 0 (one specialisation of each kernel: no literal arguments)
     return ok
