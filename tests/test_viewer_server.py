@@ -117,6 +117,11 @@ def _gone(server: psutil.Process, ports: set[int], timeout: float = 15.0) -> boo
     return False
 
 
+#: how long the command may take to end after the signal: generous, because the full suite on 2 cores beside a
+#: campaign once took more than 20 s for SIGINT (the assertions are that it ends and frees its ports, not how fast)
+EXIT_TIMEOUT = 60
+
+
 def _end(proc):
     if proc.poll() is None:
         proc.kill()
@@ -133,7 +138,7 @@ def test_a_signal_stops_every_server_the_replay_started(results, sig):
         assert url.startswith("http://127.0.0.1:")
         assert int(url.split(":")[2].split("/")[0]) in ports
         proc.send_signal(sig)
-        proc.wait(timeout=20)
+        proc.wait(timeout=EXIT_TIMEOUT)
         if sig in (signal.SIGTERM, signal.SIGHUP):  # an orderly end: the exit status of an interrupted command
             assert proc.returncode == 130, proc.stdout.read()
         elif sig == signal.SIGINT:  # Ctrl-C stops playing, then the command ends as after the last play
@@ -173,7 +178,7 @@ def test_the_end_of_input_in_a_terminal_stops_the_server(results):
         _read_url(proc, master)  # it waits at "Enter: play the run ..."
         server, listening = _server_of(proc)
         os.write(master, b"\x04")  # Ctrl-D: the end of input
-        proc.wait(timeout=20)
+        proc.wait(timeout=EXIT_TIMEOUT)
         assert proc.returncode == 0
         assert _gone(server, {p for _, p in listening})
     finally:
