@@ -52,8 +52,8 @@ def _one(job: dict) -> dict:
     data["controller"] = {"kind": job["controller"]}
     if job.get("dead_joint", "fixed") != "fixed" and job["controller"].startswith("task_reconfig"):
         data["controller"]["dead_joint"] = job["dead_joint"]
-    if job.get("lost_priority", "pose") != "pose" and job["controller"].startswith("task_reconfig"):
-        data["controller"]["lost_priority"] = job["lost_priority"]
+    if job["controller"].startswith("task_reconfig"):  # always said: the controller's default changed (issue 19)
+        data["controller"]["lost_priority"] = job.get("lost_priority", "pose")
     if job.get("variant", "pose") == "position":
         data["reference"]["task"]["orientation"] = "free"
     sc = scenario_from_dict(data, ROOT / "scenarios")

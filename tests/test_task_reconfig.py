@@ -21,23 +21,35 @@ SCENARIOS = Path(__file__).resolve().parents[1] / "scenarios"
 JAMMED = SCENARIOS / "panda_task_circle_jammed.toml"
 
 
-def _scenario(joint: str, controller: str, start: float = 0.5, horizon: float = 1.2):
+def _scenario(joint: str, controller: str, start: float = 0.5, horizon: float = 1.2, **options):
     d = copy.deepcopy(tomllib.loads(JAMMED.read_text()))
     d["simulation"]["horizon"] = horizon
     d["faults"] = [{"joint": joint, "mode": "jammed", "start": start}]
-    d["controller"] = {"kind": controller}
+    d["controller"] = {"kind": controller, **options}
     return scenario_from_dict(d, SCENARIOS)
 
 
-@pytest.mark.parametrize("joint, lost", [("panda_joint3", set()), ("panda_joint4", {"x"})])
-def test_the_oracle_reconfigures_at_the_fault_and_names_lost_directions(joint, lost):
-    r = run(_scenario(joint, "task_reconfig_oracle"), plots=False, html=False)
+ROTATIONS = {"rx", "ry", "rz"}
+
+
+@pytest.mark.parametrize("joint, priority, lost", [
+    ("panda_joint3", None, set()),            # nothing lost: the default and "pose" are one solve
+    ("panda_joint4", "pose", {"x"}),          # alike weights: a position direction is given up
+    ("panda_joint4", None, ROTATIONS),        # the default, position first: a rotation is given up, the position held
+])
+def test_the_oracle_reconfigures_at_the_fault_and_names_lost_directions(joint, priority, lost):
+    options = {} if priority is None else {"lost_priority": priority}
+    r = run(_scenario(joint, "task_reconfig_oracle", **options), plots=False, html=False)
     rep = r.metrics["controller_report"]["task_reconfiguration"]
     assert rep["oracle"] is True
+    assert rep["lost_priority"] == (priority or "position")
     (event,) = rep["events"]
     assert event["t"] == pytest.approx(0.5, abs=1e-9) and event["fixed"] == [joint]
-    assert set(event["lost_directions"]) >= lost and (lost or not event["lost_directions"])
-    if not lost:  # the reduced arm's IK stays on the path after the blend
+    if lost is ROTATIONS:
+        assert event["lost_directions"] and set(event["lost_directions"]) <= ROTATIONS
+    else:
+        assert set(event["lost_directions"]) >= lost and (lost or not event["lost_directions"])
+    if not lost or lost is ROTATIONS:  # the reduced arm's IK keeps the frame's position on the path after the blend
         assert event["ik_position_error_max_m"] < 2e-4
     assert set(r.metrics["task"]["lost_directions"]) == set(rep["lost_directions"])
     assert r.metrics["task"]["post_fault"][0]["fault_start"] == 0.5

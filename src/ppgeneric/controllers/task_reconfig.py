@@ -32,12 +32,16 @@ task and the joint limits act on the actual configuration).
 A locked joint (a jam, or a dead joint the diagnoser finds resting on a stop)
 is always held fixed.
 
-Where the reduced arm loses a direction, the least-squares IK weighs the frame's
-position and orientation alike (``lost_priority = "pose"``, the default) and gives up
-some of each. ``lost_priority = "position"`` solves such a reconfiguration again with
-the orientation weighted :data:`POSITION_FIRST_WEIGHT` of the position, so that the
-position is held where the reduced arm can reach it and a rotation is the direction
-given up (the report then names each lost direction by its rotational part).
+Where the reduced arm loses a direction, ``lost_priority = "position"`` (the default)
+solves the reconfiguration again with the orientation weighted
+:data:`POSITION_FIRST_WEIGHT` of the position, so that the position is held where the
+reduced arm can reach it and a rotation is the direction given up (the report then
+names each lost direction by its rotational part): a tool path is a path of positions
+first. ``lost_priority = "pose"`` keeps the least-squares IK's weighting of position and
+orientation alike, which gives up some of each: measured on the UR5, Panda and xArm7 jam
+sweeps (docs/task_space.md), alike weights left the hand 9-64 mm off the path where
+position first kept it within 2 mm; where no direction is lost the two are the same
+solve.
 
 ``task_reconfig_oracle`` is the labelled ORACLE: told the faults (copied from
 the scenario), it reconfigures at each total-loss fault's start instead of
@@ -98,7 +102,7 @@ class TaskReconfigured(Controller):
     def __init__(self, inner: Controller, task: Any, horizon: float, blend: float = DEFAULT_BLEND,
                  told: list[tuple[int, float]] | None = None, name: str = "task_reconfig",
                  dead_joint: str = "fixed", replan_drift: float = DEFAULT_REPLAN_DRIFT,
-                 told_passive: tuple[int, ...] = (), lost_priority: str = "pose") -> None:
+                 told_passive: tuple[int, ...] = (), lost_priority: str = "position") -> None:
         super().__init__(inner.robot, inner.torque_limit)
         if not blend > 0:
             raise ValueError(f"blend must be > 0 s, got {blend}")
@@ -301,7 +305,7 @@ def _register() -> None:
         replan_drift: float = Field(default=DEFAULT_REPLAN_DRIFT, gt=0, le=3.2,
                                     description="[rad] drift of a passive joint before the IK is solved again")
         lost_priority: Literal["pose", "position"] = Field(
-            default="pose", description="where a direction is lost: position and orientation alike, or the position first")
+            default="position", description="where a direction is lost: the position first (a rotation given up), or position and orientation alike")
 
     class TaskReconfigOracleParams(TaskReconfigParams):
         """As ``task_reconfig``, told the faults (``"scenario"``: copied from the scenario's ``[[faults]]``)."""
