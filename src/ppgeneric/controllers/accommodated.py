@@ -155,8 +155,8 @@ class Accommodated(Controller):
         if track_gate is not None and not track_gate > 0:
             raise ValueError(f"track_gate must be > 0 (a fraction of the envelope), got {track_gate}")
         self.track_gate = track_gate
-        if track_gate is not None and hasattr(diagnoser, "disable_compiled"):
-            diagnoser.disable_compiled()  # the compiled observer knows no tracking gate
+        if track_gate is not None and hasattr(diagnoser, "expect_off_track"):
+            diagnoser.expect_off_track()  # the compiled observer then runs the kernel that knows the gate
         self.name = name or (f"{inner.name}_fdi" if accommodate else f"{inner.name}+diagnosis")
         self._inner_divides = _handles_effectiveness(inner)
         self._nominal_dyn = inner.dyn

@@ -17,12 +17,29 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+INF = np.inf
+
 ROWS = ("residual", "u_filtered", "xi_hat", "offset", "below", "eps_lp", "p0", "integral", "beta_prev", "u", "lim",
-        "damping", "friction", "loss_filtered", "loss_integral", "loss_prev")
+        "damping", "friction", "loss_filtered", "loss_integral", "loss_prev",
+        # the sensitivity and lock tests (:func:`update_full`)
+        "sensitivity", "noise_dr2", "suspect_age", "u_last", "still_age", "should_age", "r_prev", "r_still0",
+        "saved_xi", "saved_offset", "ref_e", "ref_v", "tanh")
 GAINS = ("dt", "observer_gain", "gamma_xi", "gamma_b", "calibration", "calibration_max", "gamma_calibration", "quiet_time",
-         "quiet_band", "quiet_fraction", "excitation", "xi_leak", "dead_threshold", "dwell", "friction_velocity")
-RES, UF, XI, OFF, BELOW, EPSLP, P0, INTEG, BPREV, U, LIM, DAMP, FRIC, LOSSLP, LOSSINT, LOSSPREV = range(len(ROWS))
-DEAD, EXC, NEW = 0, 1, 2
+         "quiet_band", "quiet_fraction", "excitation", "xi_leak", "dead_threshold", "dwell", "friction_velocity",
+         "noise_time", "window", "significance", "dead_sensitivity", "still_speed", "move_speed", "lock_time",
+         "stop_tolerance", "stop_margin")
+(RES, UF, XI, OFF, BELOW, EPSLP, P0, INTEG, BPREV, U, LIM, DAMP, FRIC, LOSSLP, LOSSINT, LOSSPREV,
+ SENS, NOISE2, SAGE, ULAST, STILL, SHOULD, RPREV, RSTILL0, SAVXI, SAVOFF, REFE, REFV, TANH) = range(len(ROWS))
+#: flag rows: dead, excited, newly declared (the dead test), locked, declared by the lock test, off track (input),
+#: newly declared by the lock test, a dead joint newly locked on its stop, released, released with the declaration
+#: withdrawn, on a stop (this sample)
+FLAGS = ("dead", "excited", "new", "locked", "lock_declared", "off_track", "new_lock", "lock_dead", "released", "withdrawn",
+         "on_stop")
+DEAD, EXC, NEW, LOCKED, LOCKDECL, OFFT, NEWLOCK, LOCKDEAD, RELEASED, WITHDRAWN, ONSTOP = range(len(FLAGS))
+#: scalars: armed, quiet time, t0, armed_at, ring index, ring full, and the switches of :func:`update_full`
+SCALARS = ("armed", "quiet", "t0", "armed_at", "hist_k", "hist_full", "has_ref", "has_off", "clip", "losses", "sensitivity",
+           "lock")
+S_ARMED, S_QUIET, S_T0, S_ARMEDAT, S_HK, S_HFULL, S_HASREF, S_HASOFF, S_CLIP, S_LOSSES, S_SENS, S_LOCK = range(len(SCALARS))
 
 
 @njit(cache=True)
@@ -137,3 +154,239 @@ def update_record(X, F, S, G, M, C, g, v, t, clip, losses, k, T, armed):
             T[4, k, i] = 1.0 if F[EXC, i] else 0.0
         armed[k] = S[0]
     return nnew
+
+
+@njit(cache=True)
+def update_full(X, F, S, G, H, W, M, C, g, q, v, t, STP, k, T, i0, A, L):
+    """One update of the recommended configuration (numpy path: ``update``, ``_fit``, ``_declare`` with
+    ``_lock_step`` and ``_sensitivity_step``); returns the number of events (declarations and releases,
+    flagged in ``F``: rows ``NEW``, ``NEWLOCK``, ``LOCKDEAD``, ``RELEASED``) for Python to write down.
+
+    Exact against numpy: ``M0 v`` and ``C0^T v`` by ``np.dot`` on arrays laid out as numpy's
+    (``W[0]`` the symmetrised ``M0``, C order; ``W[1].T`` the copy of ``C0`` transposed, F order), which
+    calls the same BLAS routine; ``tanh(v / v_c)`` is numpy's, handed in (row ``TANH``).
+    ``H`` (2, m, n): the sensitivity test's ring buffers of ``u_f`` and ``u_f + r``. ``STP`` (4, s): the
+    hard stops (v index, q index, lower, upper). Switches in ``S`` (clip, losses, sensitivity test, lock
+    test, has_ref, has_off). ``k >= 0``: then write sample ``k`` of the telemetry: ``T[i0 : i0 + 7, k]``
+    residual, xi_hat, offset, dead, excited, sensitivity (capped at 1e3), noise; ``A[k]`` armed;
+    ``L[k]`` locked (lock test).
+    """
+    n = v.shape[0]
+    dt, K = G[0], G[1]
+    KT = K * dt
+    clip, losses = S[S_CLIP] != 0.0, S[S_LOSSES] != 0.0
+    sens, lock = S[S_SENS] != 0.0, S[S_LOCK] != 0.0
+    # ---- the residual (numpy: Diagnoser.update)
+    Ms, Cc = W[0], W[1]
+    for i in range(n):
+        for j in range(n):
+            Ms[i, j] = (M[i, j] if j >= i else M[j, i]) + 0.0
+            Cc[i, j] = C[i, j]
+    pv = np.dot(Ms, v)
+    cv = np.dot(Cc.T, v)
+    for i in range(n):
+        u = X[U, i]
+        if clip:
+            lim = X[LIM, i]
+            u = min(max(u, -lim), lim)
+        X[ULAST, i] = u
+        beta = cv[i] - g[i]
+        if losses:
+            loss = X[DAMP, i] * v[i] + X[FRIC, i] * X[TANH, i]
+            beta = beta - loss
+        else:
+            loss = 0.0
+        base = X[INTEG, i] + dt * (u + 0.5 * (beta + X[BPREV, i]))
+        r = K * (pv[i] - X[P0, i] - base) / (1.0 + KT)
+        X[RES, i] = r
+        X[INTEG, i] = base + dt * r
+        X[BPREV, i] = beta
+        if losses:
+            lbase = X[LOSSINT, i] + dt * 0.5 * (loss + X[LOSSPREV, i])
+            lf = K * lbase / (1.0 + KT)
+            X[LOSSLP, i] = lf
+            X[LOSSINT, i] = lbase - dt * lf
+            X[LOSSPREV, i] = loss
+        X[UF, i] = (X[UF, i] + KT * u) / (1.0 + KT)
+    # ---- the fit (numpy: _fit)
+    armed = S[S_ARMED] != 0.0
+    all_quiet = True
+    for i in range(n):
+        uf = X[UF, i]
+        theta = X[XI, i] - 1.0
+        eps = X[RES, i] - (theta * uf + X[OFF, i])
+        if not armed:
+            F[EXC, i] = False
+            X[OFF, i] = X[OFF, i] + dt * G[6] * eps
+            a = dt / (0.02 + dt)
+            lp = X[EPSLP, i] + a * (eps - X[EPSLP, i])
+            X[EPSLP, i] = lp
+            if not (abs(lp) <= G[8] + G[9] * abs(uf)):
+                all_quiet = False
+        else:
+            live = not F[DEAD, i]
+            exc = (abs(uf) >= G[10]) and live
+            F[EXC, i] = exc
+            ue2 = G[10] * G[10]
+            d_theta = dt * G[2] * uf * eps / (uf * uf + ue2) if exc else 0.0
+            theta = theta + d_theta - dt * G[11] * theta if live else -1.0
+            X[OFF, i] = X[OFF, i] + dt * (G[3] if live else G[6]) * eps
+            xi = 1.0 + theta
+            X[XI, i] = min(max(xi, 0.0), 1.0)
+    if not armed:
+        S[S_QUIET] = S[S_QUIET] + dt if all_quiet else 0.0
+        elapsed = t - S[S_T0]
+        if (elapsed >= G[4] and S[S_QUIET] >= G[7] - 1e-12) or elapsed >= G[5]:
+            S[S_ARMED] = 1.0
+            S[S_ARMEDAT] = t
+    armed = S[S_ARMED] != 0.0
+    events = 0
+    for i in range(n):
+        F[NEW, i] = False
+        F[NEWLOCK, i] = False
+        F[LOCKDEAD, i] = False
+        F[RELEASED, i] = False
+        F[WITHDRAWN, i] = False
+    exc_g, sig = G[10], G[17]
+    # ---- the lock test (numpy: _lock_step)
+    if lock:
+        has_ref = S[S_HASREF] != 0.0
+        tol = G[22]
+        for i in range(n):
+            F[ONSTOP, i] = False
+        ns = STP.shape[1]
+        low = np.zeros(n, dtype=np.bool_)
+        up = np.zeros(n, dtype=np.bool_)
+        for s in range(ns):
+            iv, iq = int(STP[0, s]), int(STP[1, s])
+            low[iv] = q[iq] <= STP[2, s] + tol
+            up[iv] = q[iq] >= STP[3, s] - tol
+        for i in range(n):
+            still = abs(v[i]) < G[19]
+            if still and X[STILL, i] == 0.0:
+                X[RSTILL0, i] = X[RPREV, i]
+            X[RPREV, i] = X[RES, i]
+            X[STILL, i] = X[STILL, i] + dt if still else 0.0
+            on_stop = low[i] or up[i]
+            F[ONSTOP, i] = on_stop
+            should = False
+            if has_ref:
+                e, vr = X[REFE, i], X[REFV, i]
+                should = (abs(vr) > G[20]) and (e * vr <= 0.0)
+                should = should or ((low[i] and (e < -G[23])) or (up[i] and (e > G[23])))
+            X[SHOULD, i] = X[SHOULD, i] + dt if should else 0.0
+            if F[LOCKED, i] and (abs(v[i]) > G[20]):  # release: a locked joint that moves again
+                F[LOCKED, i] = False
+                F[RELEASED, i] = True
+                events += 1
+                if F[LOCKDECL, i]:
+                    F[WITHDRAWN, i] = True
+                    F[DEAD, i] = False
+                    F[LOCKDECL, i] = False
+                    X[XI, i], X[OFF, i] = X[SAVXI, i], X[SAVOFF, i]
+                    X[BELOW, i] = 0.0
+                    X[SAGE, i] = INF
+        if armed:
+            for i in range(n):
+                long_still = X[STILL, i] >= G[21] - 1e-12
+                if F[DEAD, i] and not F[LOCKED, i] and long_still and F[ONSTOP, i]:
+                    F[LOCKED, i] = True
+                    F[LOCKDEAD, i] = True
+                    events += 1
+            for i in range(n):
+                long_still = X[STILL, i] >= G[21] - 1e-12
+                held = abs(X[RES, i] - X[RSTILL0, i]) > exc_g + sig * np.sqrt(X[NOISE2, i])
+                if (not F[DEAD, i]) and long_still and (X[SHOULD, i] >= G[21] - 1e-12) and held:
+                    X[SAVXI, i], X[SAVOFF, i] = X[XI, i], X[OFF, i]
+                    X[OFF, i] = X[RES, i] + X[UF, i]
+                    X[XI, i] = 0.0
+                    F[DEAD, i] = True
+                    F[LOCKED, i] = True
+                    F[LOCKDECL, i] = True
+                    F[NEWLOCK, i] = True
+                    events += 1
+    # ---- the dead test (numpy: _sensitivity_step or xi_hat, then _declare)
+    has_off = S[S_HASOFF] != 0.0
+    if sens:
+        m = H.shape[1]
+        hk = int(S[S_HK])
+        a = dt / G[15]
+        nxt = (hk + 1) % m
+        S[S_HK] = nxt
+        if nxt == 0:
+            S[S_HFULL] = 1.0
+        full = S[S_HFULL] != 0.0
+        for i in range(n):
+            uf = X[UF, i]
+            tau = uf + X[RES, i]
+            du = uf - H[0, hk, i]
+            dtau = tau - H[1, hk, i]
+            H[0, hk, i], H[1, hk, i] = uf, tau
+            dr = dtau - du
+            if not (full and armed):
+                if full:
+                    X[NOISE2, i] = X[NOISE2, i] + a * (dr * dr - X[NOISE2, i])
+                suspect = False
+            else:
+                noise = np.sqrt(X[NOISE2, i])
+                thr = exc_g + sig * noise
+                moved = abs(du) > thr
+                if moved:
+                    X[SENS, i] = abs(dtau) / abs(du)
+                suspect = moved and (abs(dtau) < G[18] * abs(du))
+                sa = X[SAGE, i]
+                saturated = abs(X[ULAST, i]) >= X[LIM, i]
+                age = sa if (saturated and (sa < G[16])) else sa + dt
+                sa = 0.0 if suspect else (INF if moved else age)
+                X[SAGE, i] = sa
+                suspect = sa < G[16]
+                calm = not suspect
+                if has_off:
+                    calm = calm and not F[OFFT, i]
+                if calm:
+                    cap = thr * thr
+                    d2 = dr * dr
+                    X[NOISE2, i] = X[NOISE2, i] + a * (min(d2, cap) - X[NOISE2, i])
+            below = suspect and not F[DEAD, i]
+            if has_off:
+                below = below and F[OFFT, i]
+            X[BELOW, i] = X[BELOW, i] + dt if below else 0.0
+            if below and X[BELOW, i] >= G[13] - 1e-12:
+                F[NEW, i] = True
+                events += 1
+    else:
+        for i in range(n):
+            below = X[XI, i] < G[12] and not F[DEAD, i]
+            if has_off:
+                below = below and F[OFFT, i]
+            X[BELOW, i] = X[BELOW, i] + dt if below else 0.0
+            if below and X[BELOW, i] >= G[13] - 1e-12:
+                F[NEW, i] = True
+                events += 1
+    for i in range(n):  # the new declarations (numpy: _record_declaration)
+        if F[NEW, i]:
+            X[OFF, i] = X[RES, i] + X[UF, i]
+            X[XI, i] = 0.0
+            F[DEAD, i] = True
+    if k >= 0:
+        record_full(k, X, F, S, T, i0, A, L)
+    return events
+
+
+@njit(cache=True)
+def record_full(k, X, F, S, T, i0, A, L):
+    """Sample ``k`` of the telemetry of :func:`update_full` (``Diagnoser.telemetry``)."""
+    n = X.shape[1]
+    for i in range(n):
+        T[i0, k, i] = X[RES, i]
+        T[i0 + 1, k, i] = X[XI, i]
+        T[i0 + 2, k, i] = X[OFF, i]
+        T[i0 + 3, k, i] = 1.0 if F[DEAD, i] else 0.0
+        T[i0 + 4, k, i] = 1.0 if F[EXC, i] else 0.0
+        s = X[SENS, i]
+        T[i0 + 5, k, i] = 1e3 if s > 1e3 else s
+        T[i0 + 6, k, i] = np.sqrt(X[NOISE2, i])
+    A[k] = S[S_ARMED]
+    if S[S_LOCK] != 0.0:
+        for i in range(n):
+            L[k, i] = 1.0 if F[LOCKED, i] else 0.0

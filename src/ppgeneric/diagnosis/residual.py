@@ -332,17 +332,20 @@ class Diagnoser:
         self._releases: list[dict] = []
         self._tel_bufs: tuple | None = None
         #: the momentum observer itself (not a subclass such as the oracle) runs in compiled kernels
-        # (the kernels implement the xi_hat declaration test; the sensitivity test and the
-        # tracking gate run in numpy)
-        self._compiled = _DK is not None and type(self) is Diagnoser and self.gains.dead_test == "xi" and not self.gains.lock_test
+        #: unless :meth:`disable_compiled` asked for the numpy reference
+        self._compiled = _DK is not None and type(self) is Diagnoser and not self._numpy_only
+        #: the compiled path runs :func:`._kernels.update_full` (the sensitivity test, the lock test, the
+        #: tracking gate: exactly the numpy operations); else :func:`._kernels.update` (the xi_hat test alone)
+        self._full = self._compiled and (self.gains.dead_test == "sensitivity" or bool(self.gains.lock_test) or self._gated)
         if self._compiled:
             self._pack()
+
+    _numpy_only = False
 
     def _pack(self) -> None:
         """Move the state into the packed buffers of :mod:`._diagnosis_kernels`; the attributes become views."""
         n, g = self.n, self.gains
         X = np.zeros((len(_DK.ROWS), n))
-        F = np.zeros((3, n), dtype=np.bool_)
         for row, name in ((_DK.RES, "residual"), (_DK.UF, "u_filtered"), (_DK.XI, "xi_hat"), (_DK.OFF, "offset"), (_DK.BELOW, "_below"),
                           (_DK.EPSLP, "_eps_lp"), (_DK.P0, "_p0"), (_DK.INTEG, "_integral"), (_DK.BPREV, "_beta_prev"),
                           (_DK.LOSSLP, "loss_filtered"), (_DK.LOSSINT, "_loss_integral"), (_DK.LOSSPREV, "_loss_prev")):
@@ -350,11 +353,33 @@ class Diagnoser:
             setattr(self, name, X[row])
         X[_DK.LIM] = self.torque_limit
         X[_DK.DAMP], X[_DK.FRIC] = self.damping, self.friction
+        # the sensitivity and lock tests' state (used by the full kernel)
+        for row, name in ((_DK.SENS, "sensitivity"), (_DK.NOISE2, "_noise_dr2"), (_DK.SAGE, "_suspect_age"), (_DK.ULAST, "_u_last"),
+                          (_DK.STILL, "_still_age"), (_DK.SHOULD, "_should_age"), (_DK.RPREV, "_r_prev"), (_DK.RSTILL0, "_r_still0")):
+            X[row] = getattr(self, name)
+            setattr(self, name, X[row])
+        X[_DK.SAVXI:_DK.SAVOFF + 1] = self._saved
+        self._saved = X[_DK.SAVXI:_DK.SAVOFF + 1]
+        F = np.zeros((len(_DK.FLAGS), n), dtype=np.bool_)
         F[_DK.DEAD], F[_DK.EXC] = self.dead, self.excited
+        F[_DK.LOCKED], F[_DK.LOCKDECL] = self.locked, self._lock_declared
         self.dead, self.excited = F[_DK.DEAD], F[_DK.EXC]
+        self.locked, self._lock_declared = F[_DK.LOCKED], F[_DK.LOCKDECL]
         self._X, self._F = X, F
-        self._S = np.array([0.0, 0.0, self.t0, np.nan])
+        self._H = np.zeros((2,) + self._hist_u.shape)
+        self._hist_u, self._hist_tau = self._H[0], self._H[1]
+        self._W = np.zeros((2, n, n))
+        iv, iq, lo, hi = self.stops
+        self._STP = np.ascontiguousarray(np.array([iv, iq, lo, hi], dtype=float).reshape(4, len(iv)))
+        S = np.zeros(len(_DK.SCALARS))
+        S[_DK.S_T0], S[_DK.S_ARMEDAT] = self.t0, np.nan
+        S[_DK.S_CLIP] = float(not g.delay_steps)
+        S[_DK.S_LOSSES] = float(self.has_losses)
+        S[_DK.S_SENS] = float(g.dead_test == "sensitivity")
+        S[_DK.S_LOCK] = float(bool(g.lock_test))
+        self._S = S
         self._G = np.array([self.dt] + [float(getattr(g, k)) for k in _DK.GAINS[1:]])
+        self._tel_full = self._tel_none = (np.zeros((7, 1, n)), 0, np.zeros(1), np.zeros((1, n)))
 
     def drive_loss(self, v: np.ndarray) -> np.ndarray:
         """``f0(v) = D0 v + F0 tanh(v / v_c)`` [N m]: the nominal drives' loss at the velocity ``v``."""
@@ -380,6 +405,8 @@ class Diagnoser:
 
         """
         if self._compiled:
+            if self._full:
+                return self._update_full(t, state, u_prev)
             return self._update_compiled(t, state, u_prev)
         g, dt = self.gains, self.dt
         self._commands.append(np.clip(np.asarray(u_prev, dtype=float), -self.torque_limit, self.torque_limit))
@@ -418,6 +445,8 @@ class Diagnoser:
         returns whether it did (else call :meth:`record_telemetry`).
         """
         if self._compiled:
+            if self._full:
+                return bool(self._update_full(t, state, u_prev, False, mass_gravity_fresh, record_row))
             return bool(self._update_compiled(t, state, u_prev, False, mass_gravity_fresh, record_row))
         self.update(t, state, u_prev)
         return False
@@ -457,6 +486,58 @@ class Diagnoser:
             self.record_telemetry(record_row)
         return self.estimate() if estimate else recorded
 
+    def _update_full(self, t: float, state: State, u_prev: np.ndarray, estimate: bool = True,
+                     mass_gravity_fresh: bool = False, record_row: int = -1) -> Estimate | bool:
+        """:meth:`update` of the sensitivity and lock tests and the tracking gate in one kernel
+        (:func:`._kernels.update_full`: the numpy path's operations, in its order, to the bit).
+
+        Python only calls Pinocchio and writes down the declarations and releases the kernel flags.
+        """
+        X, delay = self._X, self.gains.delay_steps
+        if delay:
+            self._commands.append(np.clip(np.asarray(u_prev, dtype=float), -self.torque_limit, self.torque_limit))
+            if len(self._commands) <= delay:
+                return self.estimate() if estimate else False
+            X[_DK.U] = self._commands.pop(0)
+        else:
+            X[_DK.U] = u_prev  # clipped in the kernel
+        self._state = state
+        q = np.ascontiguousarray(state.q, dtype=float)
+        v = np.ascontiguousarray(state.v, dtype=float)
+        m, d = self.dyn.model, self.dyn.data
+        pin.computeCoriolisMatrix(m, d, q, v)
+        if not mass_gravity_fresh:
+            pin.computeGeneralizedGravity(m, d, q)
+            pin.crba(m, d, q)
+        if self.has_losses:  # numpy's tanh (numba's differs in the last bit)
+            X[_DK.TANH] = np.tanh(v / self.gains.friction_velocity)
+        recorded = record_row >= 0 and self._tel_full is not self._tel_none
+        T, i0, A, L = self._tel_full
+        events = _DK.update_full(X, self._F, self._S, self._G, self._H, self._W, d.M, d.C, d.g, q, v, float(t), self._STP,
+                                 record_row if recorded else -1, T, i0, A, L)
+        if not self.armed and self._S[_DK.S_ARMED]:
+            self.armed, self.armed_at = True, float(self._S[_DK.S_ARMEDAT])
+        if events:
+            self._write_events(t)
+        self._steps += 1
+        return self.estimate() if estimate else recorded
+
+    def _write_events(self, t: float) -> None:
+        """The declarations and releases :func:`._kernels.update_full` flagged, as the numpy path writes them."""
+        F, names = self._F, self.robot.joint_names
+        for i in np.flatnonzero(F[_DK.RELEASED]):
+            self._releases.append({"joint": names[i], "t": float(t), "dead_withdrawn": bool(F[_DK.WITHDRAWN, i])})
+        for i in np.flatnonzero(F[_DK.LOCKDEAD]):
+            self._declarations.append({"joint": names[i], "t": float(t), "xi_hat": 0.0, "offset": float(self.offset[i]),
+                                       "test": "lock", "locked": True, "at_stop": True, "already_dead": True})
+        for i in np.flatnonzero(F[_DK.NEWLOCK]):
+            self.declared_at[i] = t
+            self._declarations.append({"joint": names[i], "t": float(t), "xi_hat": float(self.xi_hat[i]), "offset": float(self.offset[i]),
+                                       "test": "lock", "locked": True, "at_stop": bool(F[_DK.ONSTOP, i])})
+        for i in np.flatnonzero(F[_DK.NEW]):
+            self.declared_at[i] = t
+            self._declarations.append({"joint": names[i], "t": float(t), "xi_hat": float(self.xi_hat[i]), "offset": float(self.offset[i])})
+
     def _estimate_step(self, t: float) -> None:
         self._fit(t)
         self._declare(t)
@@ -486,9 +567,19 @@ class Diagnoser:
         self.offset = self.offset + dt * np.where(live, g.gamma_b, g.gamma_calibration) * eps
         self.xi_hat = np.clip(1.0 + theta, 0.0, 1.0)
 
+    def expect_off_track(self) -> None:
+        """The wrapping controller will gate the declarations (:meth:`set_off_track`): the compiled path then
+        runs the full kernel, which knows the gate, from the start (also after :meth:`reset`)."""
+        self._gated = True
+        if self._compiled:
+            self._full = True
+
+    _gated = False
+
     def disable_compiled(self) -> None:
-        """Run the numpy update from now on (the kernels know no tracking gate); call before a run."""
-        self._compiled = False
+        """Run the numpy update (the reference implementation) from now on, also after :meth:`reset`; call before a run."""
+        self._numpy_only = True
+        self._compiled = self._full = False
 
     def set_off_track(self, off_track: np.ndarray | None) -> None:
         """Which joints are failing to track (told by the controller that wraps the diagnoser).
@@ -499,6 +590,17 @@ class Diagnoser:
         joint that tracks needs no accommodation. ``None``: no such gate.
         """
         self.off_track = None if off_track is None else np.asarray(off_track, dtype=bool)
+        if self._compiled:
+            if self.off_track is None:
+                self._S[_DK.S_HASOFF] = 0.0
+            else:
+                if not self._full:  # the xi_hat kernel knows no gate
+                    if self._steps or self._tel_bufs is not None:
+                        raise RuntimeError("Diagnoser.set_off_track: call expect_off_track() before the run (the compiled "
+                                           "xi_hat kernel knows no tracking gate)")
+                    self._full = True  # before the first update: the whole run is on the full kernel
+                self._F[_DK.OFFT] = self.off_track
+                self._S[_DK.S_HASOFF] = 1.0
 
     def _sensitivity_step(self) -> np.ndarray:
         """Update the window of ``u_f`` and ``u_f + r``; return the joints that look dead now."""
@@ -540,6 +642,9 @@ class Diagnoser:
         """The tracking error ``q - q_ref`` (tangent) and the reference velocity (told by the wrapping controller; lock test)."""
         self._ref_e = np.asarray(error, dtype=float)
         self._ref_v = np.asarray(v_ref, dtype=float)
+        if self._compiled:
+            self._X[_DK.REFE], self._X[_DK.REFV] = self._ref_e, self._ref_v
+            self._S[_DK.S_HASREF] = 1.0
 
     def at_stop(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``(at_lower, at_upper)`` (nv,) masks: the joint rests on (or beyond) a hard stop of the nominal model."""
@@ -647,11 +752,46 @@ class Diagnoser:
         """Per-sample shapes of :meth:`telemetry` if :meth:`record_telemetry` can write it into buffers (compiled path)."""
         if not self._compiled:
             return None
+        if self._full:  # the numpy path's keys, in its order (fdi_sensitivity, fdi_noise and fdi_locked too)
+            return {k: np.shape(v) for k, v in self.telemetry().items()}
         return {k: (() if k == "fdi_armed" else (self.n,)) for k in self.TELEMETRY_KEYS}
+
+    #: the per-joint signals the full kernel writes as consecutive rows of one block
+    FULL_ROWS = ("fdi_residual", "fdi_xi_hat", "fdi_offset", "fdi_dead", "fdi_excited", "fdi_sensitivity", "fdi_noise")
+    _tel_full: tuple | None = None
+    _tel_none: tuple | None = None
+    _tel_dict: dict | None = None
+
+    def _bind_full(self, buffers: dict[str, np.ndarray] | None) -> None:
+        """Find the buffers of :meth:`telemetry` as rows ``i0 ..`` of one block (the loop's layout) for the kernel."""
+        self._tel_full, self._tel_dict = self._tel_none, None
+        if buffers is None:
+            return
+        self._tel_dict = {k: buffers[k] for k in self.telemetry()}
+        first = buffers[self.FULL_ROWS[0]]
+        base = first.base
+        if not (isinstance(base, np.ndarray) and base.ndim == 3 and base.flags.c_contiguous and base.dtype == np.float64):
+            return
+        stride = base.strides[0]
+        i0, rem = divmod(first.ctypes.data - base.ctypes.data, stride)
+        if rem or not 0 <= i0 <= base.shape[0] - len(self.FULL_ROWS):
+            return
+        if not all(buffers[k].ctypes.data == base[i0 + j].ctypes.data and buffers[k].shape == base[i0 + j].shape
+                   for j, k in enumerate(self.FULL_ROWS)):
+            return
+        A = buffers["fdi_armed"]
+        L = buffers.get("fdi_locked", self._tel_none[3])
+        if not (A.dtype == np.float64 and A.ndim == 1 and A.flags.c_contiguous and L.dtype == np.float64 and L.ndim == 2
+                and L.flags.c_contiguous):
+            return
+        self._tel_full = (base, int(i0), A, L)
 
     _tel_block: np.ndarray | None = None
 
     def bind_telemetry(self, buffers: dict[str, np.ndarray] | None) -> None:
+        if self._full:
+            self._bind_full(buffers)
+            return
         self._tel_bufs = None if buffers is None else tuple(buffers[k] for k in self.TELEMETRY_KEYS)
         self._tel_block = None
         if buffers is not None:  # the five per-joint signals as rows of one block: recorded by the update kernel
@@ -663,6 +803,13 @@ class Diagnoser:
 
     def record_telemetry(self, row: int) -> None:
         """Write :meth:`telemetry` into row ``row`` of the bound buffers."""
+        if self._full:
+            if self._tel_full is not self._tel_none:
+                _DK.record_full(row, self._X, self._F, self._S, *self._tel_full)
+            else:  # buffers of another layout: copied from the dict
+                for k, val in self.telemetry().items():
+                    self._tel_dict[k][row] = val
+            return
         _DK.record(row, self._X, self._F, self._S, *self._tel_bufs)
 
     def telemetry(self) -> dict[str, np.ndarray]:
@@ -776,6 +923,58 @@ class OracleDiagnoser(Diagnoser):
         super().update(t, state, u_prev)
         self._truth(t)  # also while the residual still waits for a delayed measurement
         return self.estimate()
+
+    def _update_full(self, t: float, state: State, u_prev: np.ndarray, estimate: bool = True,
+                     mass_gravity_fresh: bool = False, record_row: int = -1) -> Estimate | bool:
+        """:meth:`update` of the sensitivity and lock tests and the tracking gate in one kernel
+        (:func:`._kernels.update_full`: the numpy path's operations, in its order, to the bit).
+
+        Python only calls Pinocchio and writes down the declarations and releases the kernel flags.
+        """
+        X, delay = self._X, self.gains.delay_steps
+        if delay:
+            self._commands.append(np.clip(np.asarray(u_prev, dtype=float), -self.torque_limit, self.torque_limit))
+            if len(self._commands) <= delay:
+                return self.estimate() if estimate else False
+            X[_DK.U] = self._commands.pop(0)
+        else:
+            X[_DK.U] = u_prev  # clipped in the kernel
+        self._state = state
+        q = np.ascontiguousarray(state.q, dtype=float)
+        v = np.ascontiguousarray(state.v, dtype=float)
+        m, d = self.dyn.model, self.dyn.data
+        pin.computeCoriolisMatrix(m, d, q, v)
+        if not mass_gravity_fresh:
+            pin.computeGeneralizedGravity(m, d, q)
+            pin.crba(m, d, q)
+        if self.has_losses:  # numpy's tanh (numba's differs in the last bit)
+            X[_DK.TANH] = np.tanh(v / self.gains.friction_velocity)
+        recorded = record_row >= 0 and self._tel_full is not self._tel_none
+        T, i0, A, L = self._tel_full
+        events = _DK.update_full(X, self._F, self._S, self._G, self._H, self._W, d.M, d.C, d.g, q, v, float(t), self._STP,
+                                 record_row if recorded else -1, T, i0, A, L)
+        if not self.armed and self._S[_DK.S_ARMED]:
+            self.armed, self.armed_at = True, float(self._S[_DK.S_ARMEDAT])
+        if events:
+            self._write_events(t)
+        self._steps += 1
+        return self.estimate() if estimate else recorded
+
+    def _write_events(self, t: float) -> None:
+        """The declarations and releases :func:`._kernels.update_full` flagged, as the numpy path writes them."""
+        F, names = self._F, self.robot.joint_names
+        for i in np.flatnonzero(F[_DK.RELEASED]):
+            self._releases.append({"joint": names[i], "t": float(t), "dead_withdrawn": bool(F[_DK.WITHDRAWN, i])})
+        for i in np.flatnonzero(F[_DK.LOCKDEAD]):
+            self._declarations.append({"joint": names[i], "t": float(t), "xi_hat": 0.0, "offset": float(self.offset[i]),
+                                       "test": "lock", "locked": True, "at_stop": True, "already_dead": True})
+        for i in np.flatnonzero(F[_DK.NEWLOCK]):
+            self.declared_at[i] = t
+            self._declarations.append({"joint": names[i], "t": float(t), "xi_hat": float(self.xi_hat[i]), "offset": float(self.offset[i]),
+                                       "test": "lock", "locked": True, "at_stop": bool(F[_DK.ONSTOP, i])})
+        for i in np.flatnonzero(F[_DK.NEW]):
+            self.declared_at[i] = t
+            self._declarations.append({"joint": names[i], "t": float(t), "xi_hat": float(self.xi_hat[i]), "offset": float(self.offset[i])})
 
     def _estimate_step(self, t: float) -> None:
         pass  # told, not estimated

@@ -1,0 +1,98 @@
+"""The compiled diagnoser of the recommended configuration (sensitivity test, lock test, tracking gate) against numpy.
+
+``rl_ppftc_fdi``'s default diagnoser (``dead_test = "sensitivity"``, ``lock_test``, a tracking gate) runs in
+:func:`ppgeneric.diagnosis._kernels.update_full`, meant to do the numpy path's operations in its order. Closed-loop
+Panda runs that go through every branch (a jammed joint: the lock test; a stuck joint and an outage: the
+sensitivity test, saturated commands; an outage resting on its hard stop: a dead joint locked; an intermittent
+jam: a release that withdraws the declaration; a measurement delay; no fault) must give the same diagnosis,
+telemetry and trajectory with either implementation.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import ppgeneric.diagnosis.residual as diagnosis
+from conftest import REPO
+from ppgeneric.api import run_setup
+from ppgeneric.scenario import build, load_scenario
+
+TOL = 1e-12
+
+
+def _panda(faults, horizon, hard_stops=True, delay=0, compiled=True, base="panda_nofault.toml"):
+    sc = load_scenario(REPO / "scenarios" / base)
+    spec = type(sc).model_fields["faults"].annotation.__args__[0]
+    upd = {"simulation": sc.simulation.model_copy(update={"horizon": horizon}),
+           "plant": sc.plant.model_copy(update={"hard_stops": hard_stops}),
+           "faults": [spec(**f) for f in faults]}
+    if delay:
+        upd["sensors"] = type(sc).model_fields["sensors"].annotation.__args__[0](delay_steps=delay)
+    sc = sc.model_copy(update=upd)
+    setup = build(sc)
+    diag = setup.controller.diagnoser
+    if not compiled:
+        diag.disable_compiled()
+    res = run_setup(setup)
+    assert diag._compiled is compiled and diag._full is compiled
+    return res, setup
+
+
+def _same(a, b):
+    assert a.completed and b.completed and len(a.t) == len(b.t)
+    da, db = a.controller_report["diagnosis"], b.controller_report["diagnosis"]
+    assert da["armed_at"] == db["armed_at"] is not None
+    assert da["declarations"] == db["declarations"]
+    assert da["releases"] == db["releases"]
+    assert a.controller_report["accommodation"] == b.controller_report["accommodation"]
+    assert list(a.signals) == list(b.signals)
+    worst = 0.0
+    pairs = [(key, a.signals[key], b.signals[key]) for key in a.signals]
+    pairs += [(key, getattr(a, key), getattr(b, key)) for key in ("q", "v", "commanded_torque", "applied_torque")]
+    for key, x, y in pairs:
+        assert x.shape == y.shape, key
+        fin = np.isfinite(x)
+        np.testing.assert_array_equal(np.isfinite(y), fin, err_msg=key)
+        np.testing.assert_array_equal(y[~fin], x[~fin], err_msg=key)  # the same inf, nan (a numpy run records nan before its start)
+        if fin.any():
+            err = np.max(np.abs(y[fin] - x[fin])) / (1.0 + np.max(np.abs(x[fin])))
+            assert err <= TOL, (key, err)
+            worst = max(worst, err)
+    print(f"largest relative difference {worst:.3g}")
+    return da["declarations"]
+
+
+CASES = {
+    "jammed": (dict(faults=[dict(joint="panda_joint2", mode="jammed", start=2.0)], horizon=2.4), "lock"),
+    "stuck": (dict(faults=[dict(joint="panda_joint6", mode="stuck", start=1.5)], horizon=2.5), "sensitivity"),
+    "outage_free": (dict(faults=[dict(joint="panda_joint4", mode="outage", start=2.0)], horizon=2.6, hard_stops=False),
+                    "sensitivity"),
+    "outage_on_stop": (dict(faults=[dict(joint="panda_joint4", mode="outage", start=2.0)], horizon=2.6), "already_dead"),
+    "jam_released": (dict(faults=[dict(joint="panda_joint2", mode="jammed", start=2.0, end=2.3)], horizon=2.6), "release"),
+    "delayed_jam": (dict(faults=[dict(joint="panda_joint2", mode="jammed", start=2.0)], horizon=2.4, delay=2), "lock"),
+    "fault_free": (dict(faults=[], horizon=2.0), None),
+}
+
+
+@pytest.mark.parametrize("case", list(CASES))
+def test_full_kernel_matches_numpy(case):
+    kw, branch = CASES[case]
+    a, sa = _panda(compiled=False, **kw)
+    b, sb = _panda(compiled=True, **kw)
+    decl = _same(a, b)
+    rel = a.controller_report["diagnosis"]["releases"]
+    if branch is None:
+        assert decl == [] and rel == []
+    elif branch == "lock":
+        assert decl and decl[0]["test"] == "lock" and "already_dead" not in decl[0]
+    elif branch == "sensitivity":
+        assert decl and "test" not in decl[0]
+    elif branch == "already_dead":
+        assert any(d.get("already_dead") for d in decl)
+    elif branch == "release":
+        assert rel and rel[0]["dead_withdrawn"]
+    if kw.get("delay"):
+        assert sb.controller.diagnoser.gains.delay_steps == kw["delay"]
+    # the recorded diagnosis keeps the numpy path's keys (sensitivity, noise, locks)
+    assert {"fdi_sensitivity", "fdi_noise", "fdi_locked"} <= set(b.signals)
