@@ -69,7 +69,7 @@ CASES = {
     "outage_free": (dict(faults=[dict(joint="panda_joint4", mode="outage", start=2.0)], horizon=2.6, hard_stops=False),
                     "sensitivity"),
     "outage_on_stop": (dict(faults=[dict(joint="panda_joint4", mode="outage", start=2.0)], horizon=2.6), "already_dead"),
-    "jam_released": (dict(faults=[dict(joint="panda_joint2", mode="jammed", start=2.0, end=2.3)], horizon=2.6), "release"),
+    "jam_released": (dict(faults=[dict(joint="panda_joint4", mode="jammed", start=2.0, end=2.2)], horizon=2.5), "release"),
     "delayed_jam": (dict(faults=[dict(joint="panda_joint2", mode="jammed", start=2.0)], horizon=2.4, delay=2), "lock"),
     "fault_free": (dict(faults=[], horizon=2.0), None),
 }
@@ -92,6 +92,9 @@ def test_full_kernel_matches_numpy(case):
         assert any(d.get("already_dead") for d in decl)
     elif branch == "release":
         assert rel and rel[0]["dead_withdrawn"]
+    if case == "stuck":  # the stuck wrist's command sits on its limit (the suspicion persists while saturated)
+        lim = sb.controller.diagnoser.torque_limit
+        assert np.any(np.abs(a.commanded_torque) >= lim)
     if kw.get("delay"):
         assert sb.controller.diagnoser.gains.delay_steps == kw["delay"]
     # the recorded diagnosis keeps the numpy path's keys (sensitivity, noise, locks)
