@@ -10,6 +10,12 @@ and ``data.g``. The only reassociation is in the two matrix-vector products
 Packed state ``X`` (rows, n): see :data:`ROWS`; flags ``F`` (bool, 3 x n):
 dead, excited, newly declared; scalars ``S``: armed (0/1), quiet time [s],
 t0 [s], armed_at [s]; gains ``G``: see :data:`GAINS`.
+
+:func:`update` is the xi_hat test alone (the paper presets). :func:`update_full` is the
+recommended configuration (the sensitivity test with its ring buffers and noise estimate, the
+lock test, the tracking gate) and is exact: it reproduces the numpy path to the bit (its matrix
+products go through ``np.dot``, the same BLAS routine on the same layouts as numpy's ``@``, and
+the ``tanh`` of the drive loss is numpy's, handed in), see ``tests/test_diagnosis_compiled_full.py``.
 """
 
 from __future__ import annotations

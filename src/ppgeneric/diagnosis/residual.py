@@ -161,7 +161,7 @@ class DiagnoserGains:
         noise_time: time constant [s] of each joint's residual-noise estimate
             (how much ``r`` moves over a window while the joint tracks).
         lock_test: run the locked-joint test (module docstring; needs
-            :meth:`Diagnoser.set_reference` each sample, and the numpy path).
+            :meth:`Diagnoser.set_reference` each sample).
         still_speed: [rad/s] below which a joint counts as still.
         move_speed: [rad/s] reference speed above which a joint should move; and the
             speed above which a locked joint counts as moving again.
@@ -343,7 +343,7 @@ class Diagnoser:
     _numpy_only = False
 
     def _pack(self) -> None:
-        """Move the state into the packed buffers of :mod:`._diagnosis_kernels`; the attributes become views."""
+        """Move the state into the packed buffers of :mod:`._kernels`; the attributes become views."""
         n, g = self.n, self.gains
         X = np.zeros((len(_DK.ROWS), n))
         for row, name in ((_DK.RES, "residual"), (_DK.UF, "u_filtered"), (_DK.XI, "xi_hat"), (_DK.OFF, "offset"), (_DK.BELOW, "_below"),
