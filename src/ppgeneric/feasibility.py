@@ -156,6 +156,7 @@ class _Partitioned:
         self.data = self.model.createData()
         self.n = self.model.nv
         self._lower = np.tril_indices(self.n, -1)
+        self._parts: dict = {}  # (passive, held) bytes -> _partition's tuple
 
     def solve(
         self,
@@ -185,33 +186,50 @@ class _Partitioned:
             return M @ a_H - f, a_H.copy(), held.copy()
         held = held.copy()
         for _ in range(self.n + 1):
-            P = np.flatnonzero(passive & ~held)
-            H = np.flatnonzero(~passive & ~held)
+            P, H, ix_PH, ix_PP, stops = self._partition(passive, held)
             a = np.zeros(self.n)
             a[H] = a_H[H]
             if P.size:
-                rhs = tau_P[P] + f[P] - M[np.ix_(P, H)] @ a_H[H]
-                a[P] = np.linalg.solve(M[np.ix_(P, P)], rhs)
-                pushed = self._pushed_into_stop(q, v, a, P)
-                if pushed.size:
+                rhs = tau_P[P] + f[P] - M[ix_PH] @ a_H[H]
+                a[P] = np.linalg.solve(M[ix_PP], rhs)
+                pushed = self._pushed_into_stop(q, v, a, stops)
+                if pushed:
                     held[pushed] = True
                     continue
             tau = M @ a - f
             return tau, a, held
         raise RuntimeError("partitioned solve did not settle")  # pragma: no cover
 
-    def _pushed_into_stop(self, q: np.ndarray, v: np.ndarray, a: np.ndarray, P: np.ndarray) -> np.ndarray:
-        plant = self.plant
-        if not plant._has_stops:
-            return np.zeros(0, dtype=int)
+    def _partition(self, passive: np.ndarray, held: np.ndarray) -> tuple:
+        """``(P, H, ix_PH, ix_PP, stops)`` of a passive/held split, cached (it changes only with the fault state or a hold).
+
+        ``stops``: ``(v index, q index, lower, upper)`` of the stops of the passive joints ``P``.
+        """
+        key = (passive.tobytes(), held.tobytes())
+        part = self._parts.get(key)
+        if part is None:
+            P = np.flatnonzero(passive & ~held)
+            H = np.flatnonzero(~passive & ~held)
+            plant = self.plant
+            stops = []
+            if plant._has_stops:
+                inP = set(P.tolist())
+                for k, i in enumerate(plant.stop_v):
+                    if int(i) in inP:
+                        stops.append((int(i), int(plant._stop_q[k]), float(plant.stop_lower[k]), float(plant.stop_upper[k])))
+            part = (P, H, np.ix_(P, H), np.ix_(P, P), tuple(stops))
+            self._parts[key] = part
+        return part
+
+    @staticmethod
+    def _pushed_into_stop(q: np.ndarray, v: np.ndarray, a: np.ndarray, stops: tuple) -> list[int]:
+        """The passive joints (of ``stops``, see :meth:`_partition`) resting on a stop whose acceleration ``a`` points into it."""
         out = []
-        for k, i in enumerate(plant.stop_v):
-            if i not in P:
-                continue
-            qi = q[plant._stop_q[k]]
-            if (qi >= plant.stop_upper[k] and v[i] >= 0 and a[i] > 0) or (qi <= plant.stop_lower[k] and v[i] <= 0 and a[i] < 0):
-                out.append(int(i))
-        return np.array(out, dtype=int)
+        for i, iq, lo, hi in stops:
+            qi, vi, ai = q[iq], v[i], a[i]
+            if (qi >= hi and vi >= 0 and ai > 0) or (qi <= lo and vi <= 0 and ai < 0):
+                out.append(i)
+        return out
 
 
 # ---------------------------------------------------------------------------
@@ -266,10 +284,17 @@ class OracleComputedTorque(Controller):
         #: change nothing (xi = 1, no bias, nothing dead), so the fault-free branch gives the same command
         self._fault_joints = sorted({f.joint for f in faults.faults}) if faults else []
         self._first_known = min(f.start for f in faults.faults) + max(self.delay, 0.0) if faults else math.inf
+        #: the fault state is constant between the times a fault start or end becomes known (unless a bias is
+        #: sinusoidal, or a stuck torque has not latched yet): :meth:`compute` keeps it per such interval
+        fl = faults.faults if faults else []
+        self._edges = np.array(sorted({f.start + self.delay for f in fl} | {f.end + self.delay for f in fl if f.end is not None}))
+        self._sinusoidal = any(f.mode == "bias" and f.amplitude != 0.0 for f in fl)
+        self._fs_key, self._fs = -1, None
 
     def reset(self, t0: float, state: State, dt: float) -> None:
         super().reset(t0, state, dt)
         self._u = np.zeros(self.n)
+        self._fs_key, self._fs = -1, None
 
     def compute(self, t: float, state: State, ref: RefSample) -> np.ndarray:
         faults = self.plant.faults
@@ -281,7 +306,7 @@ class OracleComputedTorque(Controller):
             passive = held = np.zeros(self.n, dtype=bool)
             tau_P = np.zeros(self.n)
         else:
-            fs = fault_state(faults, t, self.delay, self._fault_joints)
+            fs = self._fault_state(t)
             passive, held, tau_P = fs.passive, fs.locked, fs.passive_torque.copy()
             unlatched = np.isnan(tau_P)
             tau_P[unlatched] = self._u[unlatched]  # latches this step's command: keep the previous one
@@ -295,6 +320,19 @@ class OracleComputedTorque(Controller):
         u = np.minimum(np.maximum(u, -self.torque_limit), self.torque_limit)
         self._u = u
         return u
+
+
+    def _fault_state(self, t: float) -> FaultState:
+        """``fault_state(faults, t, delay, fault joints)``, reused while no fault start or end becomes known."""
+        key = int(np.searchsorted(self._edges, t, side="right"))
+        if key == self._fs_key and self._fs is not None:
+            return self._fs
+        fs = fault_state(self.plant.faults, t, self.delay, self._fault_joints)
+        if self._sinusoidal or np.isnan(fs.passive_torque).any():  # depends on t, or may latch: not reused
+            self._fs_key, self._fs = -1, None
+        else:
+            self._fs_key, self._fs = key, fs
+        return fs
 
 
 # ---------------------------------------------------------------------------
@@ -371,9 +409,13 @@ def torque_requirement(
     edges = np.array(sorted({f.start for f in schedule.faults} | {f.end for f in schedule.faults if f.end is not None}))
     sinusoidal = any(f.mode == "bias" and f.amplitude != 0.0 for f in schedule.faults)
     interval, fs = -1, None
-    for k, t in enumerate(times):
-        t = float(t)
-        ref = reference.sample(t)
+    # the reference at every sample in one call (the same numbers as reference.sample(t), as the simulation loop uses)
+    QR, VR, AR = np.empty((K, model.nq)), np.empty((K, n)), np.empty((K, n))
+    if K:
+        reference.sample_into(times, QR, VR, AR)
+    for k in range(K):
+        t = float(times[k])
+        ref = RefSample(QR[k], VR[k], AR[k])
         key = int(np.searchsorted(edges, t, side="right"))
         if key != interval or sinusoidal:
             fs, interval = fault_state(schedule, t), key
@@ -438,11 +480,9 @@ def torque_requirement(
         TAU[k] = tau
         if any_passive or not dead_idx.size:
             last_tau = np.where(dead, last_tau, tau)
-        if plant._has_stops:
-            qs = ref.q[plant._stop_q]
-            bad = (qs > plant.stop_upper + 1e-9) | (qs < plant.stop_lower - 1e-9)
-            if bad.any():
-                out_rng[k, plant.stop_v[bad]] = True
+    if plant._has_stops and K:  # the reference outside a joint's stops (all samples at once)
+        qs = QR[:, plant._stop_q]
+        out_rng[:, plant.stop_v] = (qs > plant.stop_upper + 1e-9) | (qs < plant.stop_lower - 1e-9)
     healthy = ~dead_rec
     out_rng &= healthy
     needed = np.where(healthy, np.abs(TAU - BIAS), np.nan)
