@@ -74,6 +74,10 @@ for name, (robot, faults) in extra.items():
 if action == "save":
     np.savez(path, **out)
 else:
+    import os
+    while not os.path.exists(path):  # the "save" run may still be going (run side by side)
+        time.sleep(5)
+    time.sleep(5)
     base = np.load(path, allow_pickle=True)
     bad = [k for k in out if k not in base or out[k].shape != base[k].shape or not (
         np.array_equal(out[k], base[k], equal_nan=out[k].dtype.kind == "f") if out[k].dtype != object else out[k].tolist() == base[k].tolist())]
