@@ -924,58 +924,6 @@ class OracleDiagnoser(Diagnoser):
         self._truth(t)  # also while the residual still waits for a delayed measurement
         return self.estimate()
 
-    def _update_full(self, t: float, state: State, u_prev: np.ndarray, estimate: bool = True,
-                     mass_gravity_fresh: bool = False, record_row: int = -1) -> Estimate | bool:
-        """:meth:`update` of the sensitivity and lock tests and the tracking gate in one kernel
-        (:func:`._kernels.update_full`: the numpy path's operations, in its order, to the bit).
-
-        Python only calls Pinocchio and writes down the declarations and releases the kernel flags.
-        """
-        X, delay = self._X, self.gains.delay_steps
-        if delay:
-            self._commands.append(np.clip(np.asarray(u_prev, dtype=float), -self.torque_limit, self.torque_limit))
-            if len(self._commands) <= delay:
-                return self.estimate() if estimate else False
-            X[_DK.U] = self._commands.pop(0)
-        else:
-            X[_DK.U] = u_prev  # clipped in the kernel
-        self._state = state
-        q = np.ascontiguousarray(state.q, dtype=float)
-        v = np.ascontiguousarray(state.v, dtype=float)
-        m, d = self.dyn.model, self.dyn.data
-        pin.computeCoriolisMatrix(m, d, q, v)
-        if not mass_gravity_fresh:
-            pin.computeGeneralizedGravity(m, d, q)
-            pin.crba(m, d, q)
-        if self.has_losses:  # numpy's tanh (numba's differs in the last bit)
-            X[_DK.TANH] = np.tanh(v / self.gains.friction_velocity)
-        recorded = record_row >= 0 and self._tel_full is not self._tel_none
-        T, i0, A, L = self._tel_full
-        events = _DK.update_full(X, self._F, self._S, self._G, self._H, self._W, d.M, d.C, d.g, q, v, float(t), self._STP,
-                                 record_row if recorded else -1, T, i0, A, L)
-        if not self.armed and self._S[_DK.S_ARMED]:
-            self.armed, self.armed_at = True, float(self._S[_DK.S_ARMEDAT])
-        if events:
-            self._write_events(t)
-        self._steps += 1
-        return self.estimate() if estimate else recorded
-
-    def _write_events(self, t: float) -> None:
-        """The declarations and releases :func:`._kernels.update_full` flagged, as the numpy path writes them."""
-        F, names = self._F, self.robot.joint_names
-        for i in np.flatnonzero(F[_DK.RELEASED]):
-            self._releases.append({"joint": names[i], "t": float(t), "dead_withdrawn": bool(F[_DK.WITHDRAWN, i])})
-        for i in np.flatnonzero(F[_DK.LOCKDEAD]):
-            self._declarations.append({"joint": names[i], "t": float(t), "xi_hat": 0.0, "offset": float(self.offset[i]),
-                                       "test": "lock", "locked": True, "at_stop": True, "already_dead": True})
-        for i in np.flatnonzero(F[_DK.NEWLOCK]):
-            self.declared_at[i] = t
-            self._declarations.append({"joint": names[i], "t": float(t), "xi_hat": float(self.xi_hat[i]), "offset": float(self.offset[i]),
-                                       "test": "lock", "locked": True, "at_stop": bool(F[_DK.ONSTOP, i])})
-        for i in np.flatnonzero(F[_DK.NEW]):
-            self.declared_at[i] = t
-            self._declarations.append({"joint": names[i], "t": float(t), "xi_hat": float(self.xi_hat[i]), "offset": float(self.offset[i])})
-
     def _estimate_step(self, t: float) -> None:
         pass  # told, not estimated
 
