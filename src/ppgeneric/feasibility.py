@@ -321,7 +321,6 @@ class OracleComputedTorque(Controller):
         self._u = u
         return u
 
-
     def _fault_state(self, t: float) -> FaultState:
         """``fault_state(faults, t, delay, fault joints)``, reused while no fault start or end becomes known."""
         key = int(np.searchsorted(self._edges, t, side="right"))
