@@ -57,9 +57,20 @@ def _ports_listened(ports: set[int]) -> set[int]:
     return {c.laddr.port for c in psutil.net_connections(kind="inet") if c.status == psutil.CONN_LISTEN and c.laddr.port in ports}
 
 
-def _start(results: Path, *extra: str, tty: bool = False):
-    """``ppgeneric replay RESULTS --speed 0.005 ...`` (60 s of replay: still playing when ended); (process, master fd or None)."""
-    cmd = [sys.executable, "-m", "ppgeneric.cli", "replay", str(results), "--speed", "0.005", *extra]
+#: Start the command as a shell starts a job: SIGINT at its default, whatever the test process inherited.
+#: A process started with SIGINT ignored (a background job of a non-interactive shell, ``(cmd &)``, and
+#: everything it starts, this test suite included) keeps it ignored across exec, and Python then installs no
+#: KeyboardInterrupt handler: the replay would play on, as Unix programs do (see the test below). The full
+#: suite run that way is what made the SIGINT case "hang" (it played its 60 s to the end).
+_AS_A_JOB = "import os, signal, sys; signal.signal(signal.SIGINT, signal.{}); os.execv(sys.executable, [sys.executable] + sys.argv[1:])"
+
+
+def _start(results: Path, *extra: str, tty: bool = False, sigint: str = "SIG_DFL"):
+    """``ppgeneric replay RESULTS --speed 0.005 ...`` (60 s of replay: still playing when ended); (process, master fd or None).
+
+    ``sigint``: the disposition the command inherits (``SIG_DFL``: a job of a terminal; ``SIG_IGN``: of a script's ``&``).
+    """
+    cmd = [sys.executable, "-c", _AS_A_JOB.format(sigint), "-m", "ppgeneric.cli", "replay", str(results), "--speed", "0.005", *extra]
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     if tty:  # a terminal: the replay asks before playing, and the end of input ends it
         master, slave = pty.openpty()
@@ -107,6 +118,16 @@ def _server_of(proc) -> tuple[psutil.Process, list[tuple[str, int]]]:
     raise AssertionError("the replay's meshcat server was not found listening")
 
 
+def _sigint_ignored_or_blocked(pid: int) -> bool:
+    """Whether the kernel's table says process ``pid`` ignores or blocks SIGINT (False where there is no /proc)."""
+    try:
+        fields = dict(line.split(":", 1) for line in Path(f"/proc/{pid}/status").read_text().splitlines() if ":" in line)
+    except OSError:
+        return False
+    bit = 1 << (signal.SIGINT - 1)
+    return any(int(fields.get(k, "0").strip(), 16) & bit for k in ("SigIgn", "SigBlk"))
+
+
 def _gone(server: psutil.Process, ports: set[int], timeout: float = 15.0) -> bool:
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
@@ -128,15 +149,7 @@ def _end(proc):
     proc.wait(timeout=10)
 
 
-#: SIGINT: a known bug, not fixed yet (issue 19's server item). In the full `-n 2` suite the command did not end
-#: within 60 s of SIGINT in 2 of 2 fresh-clone runs on 17 Dec 2026 (one idle), while it passes alone and with its
-#: module. Suspected: under load the KeyboardInterrupt lands inside meshcat's ZeroMQ request/reply of a frame,
-#: and closing the session then sends on a REQ socket still waiting for its reply. Recorded, not hidden:
-#: non-strict, so a pass shows as XPASS.
-_SIGINT_HANG = pytest.mark.xfail(strict=False, reason="known bug: SIGINT inside meshcat's ZeroMQ round trip can hang the close (full suite)")
-
-
-@pytest.mark.parametrize("sig", [signal.SIGTERM, pytest.param(signal.SIGINT, marks=_SIGINT_HANG), signal.SIGHUP, signal.SIGKILL],
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT, signal.SIGHUP, signal.SIGKILL],
                          ids=lambda s: s.name)
 def test_a_signal_stops_every_server_the_replay_started(results, sig):
     proc, _ = _start(results)
@@ -146,6 +159,7 @@ def test_a_signal_stops_every_server_the_replay_started(results, sig):
         ports = {p for _, p in listening}
         assert url.startswith("http://127.0.0.1:")
         assert int(url.split(":")[2].split("/")[0]) in ports
+        assert not _sigint_ignored_or_blocked(proc.pid)  # the harness: a job as a terminal starts it
         proc.send_signal(sig)
         proc.wait(timeout=EXIT_TIMEOUT)
         if sig in (signal.SIGTERM, signal.SIGHUP):  # an orderly end: the exit status of an interrupted command
@@ -153,6 +167,28 @@ def test_a_signal_stops_every_server_the_replay_started(results, sig):
         elif sig == signal.SIGINT:  # Ctrl-C stops playing, then the command ends as after the last play
             assert proc.returncode in (0, 130), proc.stdout.read()
         assert _gone(server, ports), f"after {sig.name} the server {server.pid} or one of its ports {sorted(ports)} is still there"
+    finally:
+        _end(proc)
+
+
+def test_a_sigint_the_command_inherited_as_ignored_stays_ignored_and_sigterm_still_stops_it(results):
+    """A script's background job (``ppgeneric replay DIR &``) starts with SIGINT ignored, so that Ctrl-C in the
+    terminal does not reach it: the replay keeps it so (it plays on), as Unix programs and Python do, and SIGTERM,
+    what a script or a supervisor sends, still stops it and every server it started."""
+    proc, _ = _start(results, sigint="SIG_IGN")
+    try:
+        _read_url(proc, None)
+        server, listening = _server_of(proc)
+        ports = {p for _, p in listening}
+        assert _sigint_ignored_or_blocked(proc.pid) or not Path("/proc").is_dir()
+        proc.send_signal(signal.SIGINT)
+        with pytest.raises(subprocess.TimeoutExpired):
+            proc.wait(timeout=3)  # still playing: 60 s of replay
+        assert server.is_running()
+        proc.send_signal(signal.SIGTERM)
+        proc.wait(timeout=EXIT_TIMEOUT)
+        assert proc.returncode == 130, proc.stdout.read()
+        assert _gone(server, ports), f"after SIGTERM the server {server.pid} or one of its ports {sorted(ports)} is still there"
     finally:
         _end(proc)
 

@@ -14,6 +14,9 @@ The page is served on 127.0.0.1 (this machine only) unless ``--host``
 names another address (``0.0.0.0`` for remote viewing). SIGINT, SIGTERM,
 SIGHUP or the end of input stop every server the command started (and a
 server whose parent dies anyhow, SIGKILL included, sees its stdin close and exits).
+A command started with SIGINT ignored (a background job of a script,
+``ppgeneric replay DIR &``) keeps it ignored, as Unix programs do, so that Ctrl-C
+in the terminal does not reach it; SIGTERM stops it.
 A server that cannot start (e.g. ``--port`` in use) is a
 :class:`~ppgeneric.errors.VisualizerError`: exit code 2 with the reason.
 
