@@ -70,8 +70,8 @@ def cmd_sweep(args: argparse.Namespace) -> int:
 
     previous = signal.signal(signal.SIGTERM, _term)
     try:
-            run = run_sweep(path, args.out, scheduler=args.scheduler, workers=args.workers, max_cases=args.max_cases,
-                        retry_failed=args.retry_failed, progress=not args.no_progress, security=security)
+        run = run_sweep(path, args.out, scheduler=args.scheduler, workers=args.workers, max_cases=args.max_cases,
+                       retry_failed=args.retry_failed, progress=not args.no_progress, security=security)
     finally:
         signal.signal(signal.SIGTERM, previous)
     _print_outcome(run)
