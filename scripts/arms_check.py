@@ -156,6 +156,11 @@ def run_case(case: dict) -> dict:
         dead = [names[j]] if case["mode"] in ("stuck", "outage", "jammed") else []
         starts = [f["start"] for f in data["faults"]]
         rec = recovery(result, starts, T_d, env, dead)
+        # tracking before any fault: RMS over [T_d, first fault) of each joint's error in units of its envelope, worst joint
+        tt = np.asarray(result.t)
+        win = (tt >= T_d) & (tt < (min(starts) if starts else np.inf))
+        if win.any():
+            row["track_rms"] = float(np.max(np.sqrt(np.mean((np.asarray(result.error)[win] / env) ** 2, axis=0))))
         row["torque_feasible"] = _torque_feasible(der, case["mode"], j, effort)
         row.update(diverged=rec.diverged, ratio=rec.excursion_ratio, recovered=rec.recovered, worst=rec.worst_joint,
                    worst_t=rec.worst_time, t_end=float(result.t[-1]) if len(result.t) else 0.0)
@@ -286,6 +291,13 @@ def main(argv=None) -> int:
             ok = sum(x is not None and x <= 0.5 for x in lat)
             print(f"  dead joints declared within 0.5 s: {ok}/{len(dead)}; never declared: {sum(x is None for x in lat)}; "
                   f"latencies [s] median {np.median([x for x in lat if x is not None]) if any(x is not None for x in lat) else float('nan'):.3f}")
+    tr = [r for r in rows if r.get("track_rms") is not None]
+    if tr:
+        by_arm = defaultdict(list)
+        for r in tr:
+            by_arm[r["arm"]].append(r["track_rms"])
+        print("tracking before the fault (RMS error / envelope, worst joint; median and max over the cases): "
+              + ", ".join(f"{a} {np.median(v):.3f}/{max(v):.3f}" for a, v in by_arm.items()))
     bad = [r for r in rows if not r["recovered"]]
     for r in bad[:40]:
         print("  FAIL", {k: (round(v, 3) if isinstance(v, float) else v) for k, v in r.items() if k not in ("controller",)})
