@@ -159,6 +159,15 @@ class RLPPFTCGains:
 #: the error clamped at its envelope and each joint's torque clipped by the plant.
 SPEC_SWITCHES = dict(torque_scaling=False, rearm=False)
 
+#: The framework's design (``preset = "default"``) where it departs from :class:`RLPPFTCGains`'
+#: field defaults (the spec's RL-PPFTC): the first layer's feedforward in closed form,
+#: ``U1 = -(varpi v_d + h)``, which needs only the reference velocity and the error
+#: transformation, both known to the controller, instead of learning it with the first identifier.
+#: Learned, it lags the reference by ``1/k1`` = 33 ms on every joint (docs/task_space.md: 1.9 mm on
+#: the Panda's circle, 0.25 mm in closed form). Measured before it became the default (docs/arms.md,
+#: "Feedforward"): 8 arms, fault-free over 10 plant seeds and 7 fault modes on 3 joints each.
+DEFAULT_SWITCHES = dict(exact_feedforward=True)
+
 #: The paper's own choices where the spec departs from it.
 PAPER_SWITCHES = dict(
     robust_fn="sign", robust_gain="scalar", velocity_saturation=False, anti_windup=False, braking_limit=False, torque_scaling=False,
@@ -641,8 +650,8 @@ PRESET_ENVELOPE = {"default": (0.2, 0.7), "spec": (0.78, 0.9), "paper": (0.78, 0
 class RLPPFTCParams(Params):
     """RL-PPFTC: envelope, presets, gains (any field of :class:`RLPPFTCGains`).
 
-    ``preset``: ``"default"`` (:class:`RLPPFTCGains` as defined, the envelope of
-    :data:`PRESET_ENVELOPE`), ``"spec"`` (the spec's choices: clamped error, no
+    ``preset``: ``"default"`` (:class:`RLPPFTCGains` as defined with :data:`DEFAULT_SWITCHES`,
+    the feedforward in closed form, and the envelope of :data:`PRESET_ENVELOPE`), ``"spec"`` (the spec's choices: clamped error, no
     torque scaling) or ``"paper"`` (the paper's: also scalar ``sign`` robust
     term, no saturation handling). Unset ``aleph_inf`` / ``clamp_fraction``
     come from the preset.
@@ -694,7 +703,7 @@ class RLPPFTCParams(Params):
 
 
 def rl_ppftc_gains(p: RLPPFTCParams, **overrides: Any) -> RLPPFTCGains:
-    base = dict(PAPER_SWITCHES) if p.preset == "paper" else dict(SPEC_SWITCHES) if p.preset == "spec" else {}
+    base = dict(PAPER_SWITCHES) if p.preset == "paper" else dict(SPEC_SWITCHES) if p.preset == "spec" else dict(DEFAULT_SWITCHES)
     base.update(overrides)
     base.update(p.gains)
     return RLPPFTCGains(**base)
