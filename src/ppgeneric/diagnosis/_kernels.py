@@ -60,6 +60,34 @@ def momentum(M, v, out):
 
 
 @njit(cache=True)
+def fit_joint(X, F, G, i, armed):
+    """The fit of joint ``i`` (numpy: ``Diagnoser._fit``) from its residual and filtered command in ``X``:
+    while calibrating, the offset follows the fit error and its 20 ms low-pass (returns whether the joint
+    is quiet); once armed, the normalised-gradient step of ``xi_hat`` and ``b_hat`` (returns True)."""
+    dt = G[0]
+    uf = X[UF, i]
+    theta = X[XI, i] - 1.0
+    eps = X[RES, i] - (theta * uf + X[OFF, i])
+    if not armed:
+        F[EXC, i] = False
+        X[OFF, i] = X[OFF, i] + dt * G[6] * eps
+        a = dt / (0.02 + dt)
+        lp = X[EPSLP, i] + a * (eps - X[EPSLP, i])
+        X[EPSLP, i] = lp
+        return abs(lp) <= G[8] + G[9] * abs(uf)
+    live = not F[DEAD, i]
+    exc = (abs(uf) >= G[10]) and live
+    F[EXC, i] = exc
+    ue2 = G[10] * G[10]
+    d_theta = dt * G[2] * uf * eps / (uf * uf + ue2) if exc else 0.0
+    theta = theta + d_theta - dt * G[11] * theta if live else -1.0
+    X[OFF, i] = X[OFF, i] + dt * (G[3] if live else G[6]) * eps
+    xi = 1.0 + theta
+    X[XI, i] = min(max(xi, 0.0), 1.0)
+    return True
+
+
+@njit(cache=True)
 def update(X, F, S, G, M, C, g, v, t, clip, losses):
     """One update from the live ``M, C, g`` at the measured state; returns the number of new declarations.
 
@@ -98,26 +126,8 @@ def update(X, F, S, G, M, C, g, v, t, clip, losses):
         X[BPREV, i] = beta
         uf = (X[UF, i] + KT * u) / (1.0 + KT)
         X[UF, i] = uf
-        theta = X[XI, i] - 1.0
-        eps = r - (theta * uf + X[OFF, i])
-        if not armed:
-            F[EXC, i] = False
-            X[OFF, i] = X[OFF, i] + dt * G[6] * eps
-            a = dt / (0.02 + dt)
-            lp = X[EPSLP, i] + a * (eps - X[EPSLP, i])
-            X[EPSLP, i] = lp
-            if not (abs(lp) <= G[8] + G[9] * abs(uf)):
-                all_quiet = False
-        else:
-            live = not F[DEAD, i]
-            exc = (abs(uf) >= G[10]) and live
-            F[EXC, i] = exc
-            ue2 = G[10] * G[10]
-            d_theta = dt * G[2] * uf * eps / (uf * uf + ue2) if exc else 0.0
-            theta = theta + d_theta - dt * G[11] * theta if live else -1.0
-            X[OFF, i] = X[OFF, i] + dt * (G[3] if live else G[6]) * eps
-            xi = 1.0 + theta
-            X[XI, i] = min(max(xi, 0.0), 1.0)
+        if not fit_joint(X, F, G, i, armed):
+            all_quiet = False
     if not armed:
         S[1] = S[1] + dt if all_quiet else 0.0
         elapsed = t - S[2]
@@ -218,27 +228,8 @@ def update_full(X, F, S, G, H, W, M, C, g, q, v, t, STP, k, T, i0, A, L):
     armed = S[S_ARMED] != 0.0
     all_quiet = True
     for i in range(n):
-        uf = X[UF, i]
-        theta = X[XI, i] - 1.0
-        eps = X[RES, i] - (theta * uf + X[OFF, i])
-        if not armed:
-            F[EXC, i] = False
-            X[OFF, i] = X[OFF, i] + dt * G[6] * eps
-            a = dt / (0.02 + dt)
-            lp = X[EPSLP, i] + a * (eps - X[EPSLP, i])
-            X[EPSLP, i] = lp
-            if not (abs(lp) <= G[8] + G[9] * abs(uf)):
-                all_quiet = False
-        else:
-            live = not F[DEAD, i]
-            exc = (abs(uf) >= G[10]) and live
-            F[EXC, i] = exc
-            ue2 = G[10] * G[10]
-            d_theta = dt * G[2] * uf * eps / (uf * uf + ue2) if exc else 0.0
-            theta = theta + d_theta - dt * G[11] * theta if live else -1.0
-            X[OFF, i] = X[OFF, i] + dt * (G[3] if live else G[6]) * eps
-            xi = 1.0 + theta
-            X[XI, i] = min(max(xi, 0.0), 1.0)
+        if not fit_joint(X, F, G, i, armed):
+            all_quiet = False
     if not armed:
         S[S_QUIET] = S[S_QUIET] + dt if all_quiet else 0.0
         elapsed = t - S[S_T0]
