@@ -451,17 +451,28 @@ class Diagnoser:
         self.update(t, state, u_prev)
         return False
 
-    def _update_compiled(self, t: float, state: State, u_prev: np.ndarray, estimate: bool = True,
-                         mass_gravity_fresh: bool = False, record_row: int = -1) -> Estimate | bool | None:
-        """:meth:`update` with the arithmetic in one kernel (the same operations, joint by joint)."""
+    def _load_command(self, u_prev: np.ndarray) -> bool:
+        """Put the command applied while the measured state evolved into the kernels' row ``U``.
+
+        With a measurement delay the commands wait in a queue (clipped here); False while the
+        measurement still shows the initial state. Without one, ``u_prev`` itself (clipped in the kernel).
+        """
         X, delay = self._X, self.gains.delay_steps
         if delay:
             self._commands.append(np.clip(np.asarray(u_prev, dtype=float), -self.torque_limit, self.torque_limit))
             if len(self._commands) <= delay:
-                return self.estimate() if estimate else False
+                return False
             X[_DK.U] = self._commands.pop(0)
         else:
             X[_DK.U] = u_prev  # clipped in the kernel
+        return True
+
+    def _update_compiled(self, t: float, state: State, u_prev: np.ndarray, estimate: bool = True,
+                         mass_gravity_fresh: bool = False, record_row: int = -1) -> Estimate | bool | None:
+        """:meth:`update` with the arithmetic in one kernel (the same operations, joint by joint)."""
+        X, delay = self._X, self.gains.delay_steps
+        if not self._load_command(u_prev):
+            return self.estimate() if estimate else False
         q, v = state.q, state.v
         m, d = self.dyn.model, self.dyn.data
         pin.computeCoriolisMatrix(m, d, q, v)
@@ -493,14 +504,9 @@ class Diagnoser:
 
         Python only calls Pinocchio and writes down the declarations and releases the kernel flags.
         """
-        X, delay = self._X, self.gains.delay_steps
-        if delay:
-            self._commands.append(np.clip(np.asarray(u_prev, dtype=float), -self.torque_limit, self.torque_limit))
-            if len(self._commands) <= delay:
-                return self.estimate() if estimate else False
-            X[_DK.U] = self._commands.pop(0)
-        else:
-            X[_DK.U] = u_prev  # clipped in the kernel
+        X = self._X
+        if not self._load_command(u_prev):
+            return self.estimate() if estimate else False
         self._state = state
         q = np.ascontiguousarray(state.q, dtype=float)
         v = np.ascontiguousarray(state.v, dtype=float)
