@@ -37,11 +37,15 @@ TARGET = {"jammed": 0.1, "stuck": 0.5, "outage": 0.5}
 ROBOTS = ["ur5", "panda", "kinova", "z1", "xarm7", "chain:6:1", "chain:10:1"]
 
 
-def _run(rb, robot: str, faults: list[dict], seed: int | None, horizon: float, track_gate: float | None = None):
+def _run(rb, robot: str, faults: list[dict], seed: int | None, horizon: float, track_gate: float | str | None = None,
+         sensitivity_command: str | None = None):
     d = dict(rb.data)
     d["faults"] = faults
     if track_gate is not None:  # a measurement of the gate's effect, not a per-arm setting
         d["controller"] = {**d["controller"], "accommodation": {**d["controller"].get("accommodation", {}), "track_gate": track_gate}}
+    if sensitivity_command is not None:  # the sensitivity test's command (a measurement of the option)
+        d["controller"] = {**d["controller"], "diagnosis": {**(d["controller"].get("diagnosis") or {}),
+                                                            "sensitivity_command": sensitivity_command}}
     if seed is not None:
         d["plant"] = {**d["plant"], "perturbation": {**d["plant"]["perturbation"], "seed": int(seed)}}
     d["simulation"] = {**d["simulation"], "horizon": horizon}
@@ -76,8 +80,10 @@ def main() -> None:
     ap.add_argument("--free-horizon", type=float, default=8.0)
     ap.add_argument("--no-faults", action="store_true", help="only the fault-free runs")
     ap.add_argument("--cases", nargs="+", help="rerun these saved campaign cases (TOML) instead")
-    ap.add_argument("--track-gate", type=float, default=None,
-                    help="the accommodation's track_gate (fraction of the envelope) instead of the preset's, to measure its effect")
+    ap.add_argument("--track-gate", type=lambda x: x if x == "off" else float(x), default=None,
+                    help="the accommodation's track_gate (fraction of the envelope, or 'off') instead of the preset's, to measure its effect")
+    ap.add_argument("--sensitivity-command", choices=("applied", "demand"), default=None,
+                    help="the diagnoser's sensitivity_command instead of the preset's, to measure its effect")
     a = ap.parse_args()
     if a.cases:
         return rerun_cases(a.cases)
@@ -89,7 +95,7 @@ def main() -> None:
         n = len(names)
         for seed in range(a.first_seed, a.first_seed + a.seeds):
             t0 = time.perf_counter()
-            setup, res = _run(rb, robot, [], seed, a.free_horizon, a.track_gate)
+            setup, res = _run(rb, robot, [], seed, a.free_horizon, a.track_gate, a.sensitivity_command)
             decl = res.controller_report["diagnosis"]["declarations"]
             free.append(dict(robot=robot, seed=seed, declared=[(x["joint"], round(x["t"], 3), x.get("test", "sensitivity")) for x in decl],
                              completed=res.completed))
@@ -100,7 +106,8 @@ def main() -> None:
         for mode in a.modes:
             for j in sorted({0, n // 2, n - 1}):
                 t0 = time.perf_counter()
-                setup, res = _run(rb, robot, [{"joint": names[j], "mode": mode, "start": a.start}], None, a.horizon, a.track_gate)
+                setup, res = _run(rb, robot, [{"joint": names[j], "mode": mode, "start": a.start}], None, a.horizon, a.track_gate,
+                                  a.sensitivity_command)
                 env = task_envelope(setup)[j]
                 i = setup.robot.joint_names.index(names[j])
                 after = res.t >= a.start

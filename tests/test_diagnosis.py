@@ -162,10 +162,32 @@ def test_calibration_arms_once_the_residual_is_quiet(two_link):
     assert busy.armed and 0.3 < busy.armed_at <= 1.0
 
 
-@pytest.mark.parametrize("bad", [dict(observer_gain=0.0), dict(dead_threshold=1.0), dict(dwell=-1.0), dict(delay_steps=0.5)])
+@pytest.mark.parametrize("bad", [dict(observer_gain=0.0), dict(dead_threshold=1.0), dict(dwell=-1.0), dict(delay_steps=0.5),
+                                 dict(sensitivity_command="uncancelled")])
 def test_invalid_gains_are_refused(bad):
     with pytest.raises(ValueError):
         DiagnoserGains(**bad)
+
+
+@pytest.mark.parametrize("delay", [0, 2])
+@pytest.mark.parametrize("compiled", [False, True])
+def test_demand_command_is_the_clipped_command_with_its_compensations_taken_out(two_link, delay, compiled):
+    """sensitivity_command = "demand": the test's command is divisor (clip(u) + cancelled), paired with the command it
+    came with (after the measurement delay), through the low-pass of u_f: a closed form for a held command."""
+    d = Diagnoser(two_link, DiagnoserGains(sensitivity_command="demand", delay_steps=delay), torque_limit=50.0)
+    if not compiled:
+        d.disable_compiled()
+    q = np.array([0.3, 0.2])
+    d.reset(0.0, State(q, np.zeros(2)), 1e-3)
+    u, c, xi = np.array([80.0, -10.0]), np.array([-5.0, 2.0]), np.array([0.5, 0.8])  # u[0] is clipped to 50
+    K, dt = d.gains.observer_gain, 1e-3
+    for k in range(1, 400):
+        d.command_issued(k * dt, u, c, xi)
+        d.update(k * dt, State(q, np.zeros(2)), u)
+    steps = 399 - delay  # commands that have arrived
+    target = xi * (np.clip(u, -50.0, 50.0) + c)
+    np.testing.assert_allclose(d.u_test_filtered, target * (1.0 - (1.0 + K * dt) ** -steps), rtol=1e-12)
+    np.testing.assert_allclose(d.u_filtered, np.clip(u, -50.0, 50.0) * (1.0 - (1.0 + K * dt) ** -steps), rtol=1e-12)
 
 
 # ---------------------------------------------------------------------------

@@ -21,7 +21,8 @@ from ppgeneric.scenario import build, load_scenario
 TOL = 1e-12
 
 
-def _panda(faults, horizon, hard_stops=True, delay=0, compiled=True, base="panda_nofault.toml"):
+def _panda(faults, horizon, hard_stops=True, delay=0, compiled=True, base="panda_nofault.toml", diagnosis_params=None,
+           accommodation_params=None):
     sc = load_scenario(REPO / "scenarios" / base)
     spec = type(sc).model_fields["faults"].annotation.__args__[0]
     upd = {"simulation": sc.simulation.model_copy(update={"horizon": horizon}),
@@ -29,6 +30,10 @@ def _panda(faults, horizon, hard_stops=True, delay=0, compiled=True, base="panda
            "faults": [spec(**f) for f in faults]}
     if delay:
         upd["sensors"] = type(sc).model_fields["sensors"].annotation.__args__[0](delay_steps=delay)
+    if diagnosis_params or accommodation_params:  # fields of the controller's [controller.diagnosis] / [controller.accommodation]
+        ctl = sc.controller
+        extra = {k: v for k, v in (("diagnosis", diagnosis_params), ("accommodation", accommodation_params)) if v}
+        upd["controller"] = type(ctl)(kind=ctl.kind, **{**ctl.params(), **extra})
     sc = sc.model_copy(update=upd)
     setup = build(sc)
     diag = setup.controller.diagnoser
@@ -72,6 +77,14 @@ CASES = {
     "jam_released": (dict(faults=[dict(joint="panda_joint4", mode="jammed", start=2.0, end=2.2)], horizon=2.5), "release"),
     "delayed_jam": (dict(faults=[dict(joint="panda_joint2", mode="jammed", start=2.0)], horizon=2.4, delay=2), "lock"),
     "fault_free": (dict(faults=[], horizon=2.0), None),
+    # the sensitivity test on the inner controller's demand (sensitivity_command = "demand", issue 17), no tracking gate
+    # (the stuck wrist's demand test stays undecided here: its command saturates 0.3 s after the fault, and a
+    # saturated command's demand moves only with its cancellation; the branches are exercised, the verdict is not asserted)
+    "demand_stuck": (dict(faults=[dict(joint="panda_joint6", mode="stuck", start=1.5)], horizon=2.5,
+                          diagnosis_params=dict(sensitivity_command="demand"), accommodation_params=dict(track_gate="off")), "any"),
+    "demand_delayed_outage": (dict(faults=[dict(joint="panda_joint4", mode="outage", start=2.0)], horizon=2.6, hard_stops=False,
+                                   delay=2, diagnosis_params=dict(sensitivity_command="demand"), accommodation_params=dict(track_gate="off")),
+                              "sensitivity"),
 }
 
 
@@ -92,10 +105,15 @@ def test_full_kernel_matches_numpy(case):
         assert any(d.get("already_dead") for d in decl)
     elif branch == "release":
         assert rel and rel[0]["dead_withdrawn"]
-    if case == "stuck":  # the stuck wrist's command sits on its limit (the suspicion persists while saturated)
+    if case in ("stuck", "demand_stuck"):  # the stuck wrist's command sits on its limit (the suspicion persists while saturated)
         lim = sb.controller.diagnoser.torque_limit
         assert np.any(np.abs(a.commanded_torque) >= lim)
     if kw.get("delay"):
         assert sb.controller.diagnoser.gains.delay_steps == kw["delay"]
+    if kw.get("diagnosis_params"):
+        diag = sb.controller.diagnoser
+        assert diag.gains.sensitivity_command == "demand"
+        # the demand differs from the applied command (the cancellation and xi_hat are taken out), so the option is exercised
+        assert np.max(np.abs(diag.u_test_filtered - diag.u_filtered)) > 1e-3
     # the recorded diagnosis keeps the numpy path's keys (sensitivity, noise, locks)
     assert {"fdi_sensitivity", "fdi_noise", "fdi_locked"} <= set(b.signals)

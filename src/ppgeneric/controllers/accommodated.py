@@ -251,22 +251,30 @@ class Accommodated(Controller):
         self.inner.set_effectiveness(xi)
         self.inner.telemetry_row = self.telemetry_row
         u = np.array(self.inner.compute(t, state, ref), dtype=float)
+        cancelled = np.zeros(self.n)  # what is subtracted from the inner controller's demand to cancel estimated disturbances
         if self.offset_compensation:
-            u = u - np.where(dead, 0.0, est.offset) / (1.0 if not self._inner_divides else xi)
+            ob = np.where(dead, 0.0, est.offset) / (1.0 if not self._inner_divides else xi)
+            u = u - ob
+            cancelled += ob
         if self.residual_compensation:
             # disturbance observer: the momentum residual is the torque the nominal model cannot
             # explain, (xi - 1) u + gamma + d + model error, low-passed at K_O; cancel what the
             # effectiveness estimate does not already explain (all of it when xi_hat is not used)
-            comp = est.residual - (xi - 1.0) * self.diagnoser.u_filtered if self.effectiveness_division else est.residual
-            comp = comp - self.diagnoser.loss_filtered  # the residual models the nominal drive loss: cancel it too, as before
+            dist = est.residual - (xi - 1.0) * self.diagnoser.u_filtered if self.effectiveness_division else est.residual
+            comp = dist - self.diagnoser.loss_filtered  # the residual models the nominal drive loss: cancel it too, as before
             if any_dead:
                 comp = np.where(dead, 0.0, comp)
+                dist = np.where(dead, 0.0, dist)
             u -= comp / xi if self.effectiveness_division else comp
+            # the disturbance estimate is what is cancelled; the drive loss is the nominal model's (a feedforward)
+            cancelled += dist / xi if self.effectiveness_division else dist
         if not self._inner_divides:
             u /= xi
+            cancelled /= xi
         if any_dead:
             u[dead] = 0.0
-        self.diagnoser.command_issued(t, u)
+            cancelled[dead] = 0.0
+        self.diagnoser.command_issued(t, u, cancelled, xi)
         self._u_prev = u
         if self._bound:
             self._record_diagnoser(self.telemetry_row)
@@ -404,6 +412,8 @@ class DiagnosisParams(BaseModel):
     window: float = DiagnoserGains.window
     significance: float = DiagnoserGains.significance
     dead_sensitivity: float = DiagnoserGains.dead_sensitivity
+    sensitivity_command: Literal["applied", "demand"] | None = Field(
+        default=None, description="the sensitivity test's command: 'applied' or 'demand' (issue 17); default: set by the controller's preset")
     delay_steps: int | Literal["sensor"] = "sensor"
     lock_test: bool | None = Field(default=None, description="locked-joint test (issue 17); default: set by the controller's preset")
     still_speed: float = DiagnoserGains.still_speed
@@ -418,6 +428,8 @@ class DiagnosisParams(BaseModel):
             d["dead_test"] = FDI_PRESETS.get(preset, FDI_PRESETS["spec"])["dead_test"]
         if d["lock_test"] is None:
             d["lock_test"] = FDI_PRESETS.get(preset, FDI_PRESETS["spec"])["lock_test"]
+        if d["sensitivity_command"] is None:
+            d["sensitivity_command"] = FDI_PRESETS.get(preset, FDI_PRESETS["spec"])["sensitivity_command"]
         if d["delay_steps"] == "sensor":
             d["delay_steps"] = int(ctx.get("measurement_delay_steps", 0))
         return DiagnoserGains(**d)
@@ -433,9 +445,12 @@ class DiagnosisParams(BaseModel):
 #: joint (jammed, or dead on its hard stop) from a free dead one and the accommodation holds it
 #: (``a = 0``); on in ``"default"``, off in the paper presets (their scenarios stay as the paper's).
 FDI_PRESETS: dict[str, dict] = {
-    "default": dict(residual_compensation=True, effectiveness_division=True, track_gate=0.5, dead_test="sensitivity", lock_test=True),
-    "spec": dict(residual_compensation=False, effectiveness_division=True, track_gate=None, dead_test="xi", lock_test=False),
-    "paper": dict(residual_compensation=False, effectiveness_division=True, track_gate=None, dead_test="xi", lock_test=False),
+    "default": dict(residual_compensation=True, effectiveness_division=True, track_gate=0.5, dead_test="sensitivity", lock_test=True,
+                    sensitivity_command="applied"),
+    "spec": dict(residual_compensation=False, effectiveness_division=True, track_gate=None, dead_test="xi", lock_test=False,
+                 sensitivity_command="applied"),
+    "paper": dict(residual_compensation=False, effectiveness_division=True, track_gate=None, dead_test="xi", lock_test=False,
+                  sensitivity_command="applied"),
 }
 
 

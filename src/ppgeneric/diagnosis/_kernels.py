@@ -29,13 +29,16 @@ ROWS = ("residual", "u_filtered", "xi_hat", "offset", "below", "eps_lp", "p0", "
         "damping", "friction", "loss_filtered", "loss_integral", "loss_prev",
         # the sensitivity and lock tests (:func:`update_full`)
         "sensitivity", "noise_dr2", "suspect_age", "u_last", "still_age", "should_age", "r_prev", "r_still0",
-        "saved_xi", "saved_offset", "ref_e", "ref_v", "tanh")
+        "saved_xi", "saved_offset", "ref_e", "ref_v", "tanh",
+        # the sensitivity test's command (sensitivity_command "demand"): the cancellation the command carried and
+        # the effectiveness it was divided by; the demand divisor (u + cancel) through the low-pass of u_f
+        "cancel", "demand_gain", "u_test_filtered")
 GAINS = ("dt", "observer_gain", "gamma_xi", "gamma_b", "calibration", "calibration_max", "gamma_calibration", "quiet_time",
          "quiet_band", "quiet_fraction", "excitation", "xi_leak", "dead_threshold", "dwell", "friction_velocity",
          "noise_time", "window", "significance", "dead_sensitivity", "still_speed", "move_speed", "lock_time",
          "stop_tolerance", "stop_margin")
 (RES, UF, XI, OFF, BELOW, EPSLP, P0, INTEG, BPREV, U, LIM, DAMP, FRIC, LOSSLP, LOSSINT, LOSSPREV,
- SENS, NOISE2, SAGE, ULAST, STILL, SHOULD, RPREV, RSTILL0, SAVXI, SAVOFF, REFE, REFV, TANH) = range(len(ROWS))
+ SENS, NOISE2, SAGE, ULAST, STILL, SHOULD, RPREV, RSTILL0, SAVXI, SAVOFF, REFE, REFV, TANH, CANC, DGAIN, UTF) = range(len(ROWS))
 #: flag rows: dead, excited, newly declared (the dead test), locked, declared by the lock test, off track (input),
 #: newly declared by the lock test, a dead joint newly locked on its stop, released, released with the declaration
 #: withdrawn, on a stop (this sample)
@@ -44,8 +47,9 @@ FLAGS = ("dead", "excited", "new", "locked", "lock_declared", "off_track", "new_
 DEAD, EXC, NEW, LOCKED, LOCKDECL, OFFT, NEWLOCK, LOCKDEAD, RELEASED, WITHDRAWN, ONSTOP = range(len(FLAGS))
 #: scalars: armed, quiet time, t0, armed_at, ring index, ring full, and the switches of :func:`update_full`
 SCALARS = ("armed", "quiet", "t0", "armed_at", "hist_k", "hist_full", "has_ref", "has_off", "clip", "losses", "sensitivity",
-           "lock")
-S_ARMED, S_QUIET, S_T0, S_ARMEDAT, S_HK, S_HFULL, S_HASREF, S_HASOFF, S_CLIP, S_LOSSES, S_SENS, S_LOCK = range(len(SCALARS))
+           "lock", "demand")
+(S_ARMED, S_QUIET, S_T0, S_ARMEDAT, S_HK, S_HFULL, S_HASREF, S_HASOFF, S_CLIP, S_LOSSES, S_SENS, S_LOCK,
+ S_DEMAND) = range(len(SCALARS))
 
 
 @njit(cache=True)
@@ -61,9 +65,11 @@ def momentum(M, v, out):
 
 @njit(cache=True)
 def fit_joint(X, F, G, i, armed):
-    """The fit of joint ``i`` (numpy: ``Diagnoser._fit``) from its residual and filtered command in ``X``:
-    while calibrating, the offset follows the fit error and its 20 ms low-pass (returns whether the joint
-    is quiet); once armed, the normalised-gradient step of ``xi_hat`` and ``b_hat`` (returns True)."""
+    """Fit joint ``i`` (numpy: ``Diagnoser._fit``) from its residual and filtered command in ``X``.
+
+    While calibrating, the offset follows the fit error and its 20 ms low-pass (returns whether the joint
+    is quiet); once armed, the normalised-gradient step of ``xi_hat`` and ``b_hat`` (returns True).
+    """
     dt = G[0]
     uf = X[UF, i]
     theta = X[XI, i] - 1.0
@@ -181,7 +187,8 @@ def update_full(X, F, S, G, H, W, M, C, g, q, v, t, STP, k, T, i0, A, L):
     Exact against numpy: ``M0 v`` and ``C0^T v`` by ``np.dot`` on arrays laid out as numpy's
     (``W[0]`` the symmetrised ``M0``, C order; ``W[1].T`` the copy of ``C0`` transposed, F order), which
     calls the same BLAS routine; ``tanh(v / v_c)`` is numpy's, handed in (row ``TANH``).
-    ``H`` (2, m, n): the sensitivity test's ring buffers of ``u_f`` and ``u_f + r``. ``STP`` (4, s): the
+    ``H`` (3, m, n): the sensitivity test's ring buffers of its command (``u_f``, or with ``S_DEMAND`` the
+    filtered demand, row ``UTF``), ``u_f + r`` and ``u_f``. ``STP`` (4, s): the
     hard stops (v index, q index, lower, upper). Switches in ``S`` (clip, losses, sensitivity test, lock
     test, has_ref, has_off). ``k >= 0``: then write sample ``k`` of the telemetry: ``T[i0 : i0 + 7, k]``
     residual, xi_hat, offset, dead, excited, sensitivity (capped at 1e3), noise; ``A[k]`` armed;
@@ -192,6 +199,7 @@ def update_full(X, F, S, G, H, W, M, C, g, q, v, t, STP, k, T, i0, A, L):
     KT = K * dt
     clip, losses = S[S_CLIP] != 0.0, S[S_LOSSES] != 0.0
     sens, lock = S[S_SENS] != 0.0, S[S_LOCK] != 0.0
+    unc = S[S_DEMAND] != 0.0
     # ---- the residual (numpy: Diagnoser.update)
     Ms, Cc = W[0], W[1]
     for i in range(n):
@@ -224,6 +232,9 @@ def update_full(X, F, S, G, H, W, M, C, g, q, v, t, STP, k, T, i0, A, L):
             X[LOSSINT, i] = lbase - dt * lf
             X[LOSSPREV, i] = loss
         X[UF, i] = (X[UF, i] + KT * u) / (1.0 + KT)
+        if unc:
+            ut = X[DGAIN, i] * (u + X[CANC, i])
+            X[UTF, i] = (X[UTF, i] + KT * ut) / (1.0 + KT)
     # ---- the fit (numpy: _fit)
     armed = S[S_ARMED] != 0.0
     all_quiet = True
@@ -316,10 +327,12 @@ def update_full(X, F, S, G, H, W, M, C, g, q, v, t, STP, k, T, i0, A, L):
         for i in range(n):
             uf = X[UF, i]
             tau = uf + X[RES, i]
-            du = uf - H[0, hk, i]
+            cmd = X[UTF, i] if unc else uf
+            du = cmd - H[0, hk, i]
             dtau = tau - H[1, hk, i]
-            H[0, hk, i], H[1, hk, i] = uf, tau
-            dr = dtau - du
+            duf = uf - H[2, hk, i]
+            H[0, hk, i], H[1, hk, i], H[2, hk, i] = cmd, tau, uf
+            dr = dtau - duf
             if not (full and armed):
                 if full:
                     X[NOISE2, i] = X[NOISE2, i] + a * (dr * dr - X[NOISE2, i])

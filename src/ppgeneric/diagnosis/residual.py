@@ -155,6 +155,16 @@ class DiagnoserGains:
             ``"xi"``: ``xi_hat`` below ``dead_threshold`` for ``dwell`` (the
             paper-preset scenarios).
         window: [s] of the sensitivity test.
+        sensitivity_command: the command whose move the sensitivity test compares the implied
+            torque's move with: ``"applied"`` (default), the command the drive was sent; or
+            ``"demand"`` (issue 17), the inner controller's demand before the wrapping controller's
+            estimate-based compensations: ``xi_hat (clip(u) + c)`` with ``c`` the part of ``u`` that
+            cancels the residual as a disturbance estimate and ``xi_hat`` the effectiveness ``u`` was
+            divided by (both told by :meth:`Diagnoser.command_issued`; with the clip, a saturated
+            command's demand moves only with its cancellation), through its own copy of the
+            low-pass of ``u_f``. A healthy joint whose command only moves to cancel a slowly varying
+            disturbance, or to follow a changing ``xi_hat``, then shows no excitation (and cannot
+            read as dead); a dead one still does, as the inner controller reacts to its error.
         dead_sensitivity: the implied torque must move by less than this
             fraction of the command's move [-] (a 20 % effectiveness is not dead).
         significance: command move, in units of the joint's residual noise, that counts [-].
@@ -192,6 +202,7 @@ class DiagnoserGains:
     window: float = 0.1
     significance: float = 3.0
     dead_sensitivity: float = 0.05
+    sensitivity_command: str = "applied"
     lock_test: bool = False
     still_speed: float = 2e-3
     move_speed: float = 0.02
@@ -208,6 +219,8 @@ class DiagnoserGains:
             raise ValueError(f"diagnoser move_speed ({self.move_speed}) must be above still_speed ({self.still_speed})")
         if self.dead_test not in ("sensitivity", "xi"):
             raise ValueError(f"diagnoser dead_test must be 'sensitivity' or 'xi', got {self.dead_test!r}")
+        if self.sensitivity_command not in ("applied", "demand"):
+            raise ValueError(f"diagnoser sensitivity_command must be 'applied' or 'demand', got {self.sensitivity_command!r}")
         if not 0 < self.dead_sensitivity < 1:
             raise ValueError(f"diagnoser dead_sensitivity must be in (0, 1), got {self.dead_sensitivity}")
         if not (self.window > 0 and self.significance > 0):
@@ -289,6 +302,11 @@ class Diagnoser:
         self.t0 = float(t0)
         self.residual = np.zeros(n)
         self.u_filtered = np.zeros(n)
+        #: the sensitivity test's command (``sensitivity_command``) through the low-pass of ``u_f``
+        self.u_test_filtered = np.zeros(n)
+        #: the cancellation and the effectiveness divisor of the last command issued (command_issued), (2, n)
+        self._demand_next = np.vstack([np.zeros(n), np.ones(n)])
+        self._demands: list[np.ndarray] = []
         self.xi_hat = np.ones(n)
         self.offset = np.zeros(n)
         self.dead = np.zeros(n, dtype=bool)
@@ -313,6 +331,7 @@ class Diagnoser:
         m = max(int(round(self.gains.window / self.dt)), 1)
         self._hist_u = np.zeros((m, n))
         self._hist_tau = np.zeros((m, n))
+        self._hist_uf = np.zeros((m, n))  # u_f (the residual's noise); the same as _hist_u with the applied command
         self._hist_k = 0
         self._hist_full = False
         self._noise_dr2 = np.zeros(n)
@@ -335,7 +354,8 @@ class Diagnoser:
         #: unless :meth:`disable_compiled` asked for the numpy reference
         self._compiled = _DK is not None and type(self) is Diagnoser and not self._numpy_only
         #: the compiled path runs :func:`._kernels.update_full` (the sensitivity test, the lock test, the
-        #: tracking gate: exactly the numpy operations); else :func:`._kernels.update` (the xi_hat test alone)
+        #: tracking gate: exactly the numpy operations); else :func:`._kernels.update` (the xi_hat test alone,
+        #: which has no use for the sensitivity test's command)
         self._full = self._compiled and (self.gains.dead_test == "sensitivity" or bool(self.gains.lock_test) or self._gated)
         if self._compiled:
             self._pack()
@@ -348,7 +368,8 @@ class Diagnoser:
         X = np.zeros((len(_DK.ROWS), n))
         for row, name in ((_DK.RES, "residual"), (_DK.UF, "u_filtered"), (_DK.XI, "xi_hat"), (_DK.OFF, "offset"), (_DK.BELOW, "_below"),
                           (_DK.EPSLP, "_eps_lp"), (_DK.P0, "_p0"), (_DK.INTEG, "_integral"), (_DK.BPREV, "_beta_prev"),
-                          (_DK.LOSSLP, "loss_filtered"), (_DK.LOSSINT, "_loss_integral"), (_DK.LOSSPREV, "_loss_prev")):
+                          (_DK.LOSSLP, "loss_filtered"), (_DK.LOSSINT, "_loss_integral"), (_DK.LOSSPREV, "_loss_prev"),
+                          (_DK.UTF, "u_test_filtered")):
             X[row] = getattr(self, name)
             setattr(self, name, X[row])
         X[_DK.LIM] = self.torque_limit
@@ -366,8 +387,8 @@ class Diagnoser:
         self.dead, self.excited = F[_DK.DEAD], F[_DK.EXC]
         self.locked, self._lock_declared = F[_DK.LOCKED], F[_DK.LOCKDECL]
         self._X, self._F = X, F
-        self._H = np.zeros((2,) + self._hist_u.shape)
-        self._hist_u, self._hist_tau = self._H[0], self._H[1]
+        self._H = np.zeros((3,) + self._hist_u.shape)
+        self._hist_u, self._hist_tau, self._hist_uf = self._H[0], self._H[1], self._H[2]
         self._W = np.zeros((2, n, n))
         iv, iq, lo, hi = self.stops
         self._STP = np.ascontiguousarray(np.array([iv, iq, lo, hi], dtype=float).reshape(4, len(iv)))
@@ -377,6 +398,7 @@ class Diagnoser:
         S[_DK.S_LOSSES] = float(self.has_losses)
         S[_DK.S_SENS] = float(g.dead_test == "sensitivity")
         S[_DK.S_LOCK] = float(bool(g.lock_test))
+        S[_DK.S_DEMAND] = float(g.sensitivity_command == "demand")
         self._S = S
         self._G = np.array([self.dt] + [float(getattr(g, k)) for k in _DK.GAINS[1:]])
         self._tel_full = self._tel_none = (np.zeros((7, 1, n)), 0, np.zeros(1), np.zeros((1, n)))
@@ -409,10 +431,16 @@ class Diagnoser:
                 return self._update_full(t, state, u_prev)
             return self._update_compiled(t, state, u_prev)
         g, dt = self.gains, self.dt
+        demand = g.sensitivity_command == "demand"
         self._commands.append(np.clip(np.asarray(u_prev, dtype=float), -self.torque_limit, self.torque_limit))
+        if demand:
+            self._demands.append(self._demand_next)
         if len(self._commands) <= g.delay_steps:
             return self.estimate()  # the measurement still shows the initial state
         u = self._commands.pop(0)  # the command applied while the measured state evolved
+        if demand:  # with the compensations it carried taken out: what the inner controller asked for
+            c = self._demands.pop(0)
+            u_test = c[1] * (u + c[0])
         self._u_last = u
         self._state = state
         # ---- generalised-momentum residual (implicit in r, trapezoidal in beta)
@@ -431,6 +459,8 @@ class Diagnoser:
             self._loss_prev = loss
         # the command through the same low-pass: r = (xi - 1) u_f + b exactly for constant xi, b
         self.u_filtered = (self.u_filtered + K * dt * u) / (1.0 + K * dt)
+        if demand:
+            self.u_test_filtered = (self.u_test_filtered + K * dt * u_test) / (1.0 + K * dt)
         self._estimate_step(t)
         self._steps += 1
         return self.estimate()
@@ -458,13 +488,20 @@ class Diagnoser:
         measurement still shows the initial state. Without one, ``u_prev`` itself (clipped in the kernel).
         """
         X, delay = self._X, self.gains.delay_steps
+        demand = self.gains.sensitivity_command == "demand"
         if delay:
             self._commands.append(np.clip(np.asarray(u_prev, dtype=float), -self.torque_limit, self.torque_limit))
+            if demand:
+                self._demands.append(self._demand_next)
             if len(self._commands) <= delay:
                 return False
             X[_DK.U] = self._commands.pop(0)
+            if demand:
+                X[_DK.CANC:_DK.DGAIN + 1] = self._demands.pop(0)
         else:
             X[_DK.U] = u_prev  # clipped in the kernel
+            if demand:
+                X[_DK.CANC:_DK.DGAIN + 1] = self._demand_next
         return True
 
     def _update_compiled(self, t: float, state: State, u_prev: np.ndarray, estimate: bool = True,
@@ -612,14 +649,17 @@ class Diagnoser:
         """Update the window of ``u_f`` and ``u_f + r``; return the joints that look dead now."""
         g = self.gains
         tau = self.u_filtered + self.residual  # the torque the observed motion implies (nominal model)
+        # the command it is compared with: the applied one, or the inner controller's demand (sensitivity_command)
+        cmd = self.u_test_filtered if g.sensitivity_command == "demand" else self.u_filtered
         k = self._hist_k
-        du = self.u_filtered - self._hist_u[k]
+        du = cmd - self._hist_u[k]
         dtau = tau - self._hist_tau[k]
-        self._hist_u[k], self._hist_tau[k] = self.u_filtered, tau
+        duf = self.u_filtered - self._hist_uf[k]
+        self._hist_u[k], self._hist_tau[k], self._hist_uf[k] = cmd, tau, self.u_filtered
         self._hist_k = (k + 1) % len(self._hist_u)
         if self._hist_k == 0:
             self._hist_full = True
-        dr = dtau - du
+        dr = dtau - duf  # the move of the residual r itself (its noise)
         a = self.dt / g.noise_time
         if not (self._hist_full and self.armed):
             if self._hist_full:
@@ -737,8 +777,22 @@ class Diagnoser:
             {"joint": self.robot.joint_names[i], "t": float(t), "xi_hat": float(self.xi_hat[i]), "offset": float(self.offset[i])}
         )
 
-    def command_issued(self, t: float, u: np.ndarray) -> None:
-        """The command the controller issued at ``t`` (the oracle uses it; the estimator does not)."""
+    def command_issued(self, t: float, u: np.ndarray, cancelled: np.ndarray | None = None,
+                       divisor: np.ndarray | None = None) -> None:
+        """The command the controller issued at ``t``, and the estimate-based compensations it carries.
+
+        The wrapping controller made ``u = demand / divisor - cancelled`` from the inner controller's
+        ``demand``: ``cancelled`` cancels the residual as a disturbance estimate (None: nothing),
+        ``divisor`` is the effectiveness the demand was divided by (None: 1). With
+        ``sensitivity_command = "demand"`` the sensitivity test compares the implied torque with
+        ``divisor (clip(u) + cancelled)`` (paired with ``u`` when it arrives, after any measurement
+        delay). The oracle latches ``u``.
+        """
+        if self.gains.sensitivity_command == "demand":
+            nxt = np.empty((2, self.n))
+            nxt[0] = 0.0 if cancelled is None else cancelled
+            nxt[1] = 1.0 if divisor is None else divisor
+            self._demand_next = nxt
 
     # ------------------------------------------------------------------ outputs
     def estimate(self) -> Estimate:
@@ -933,7 +987,8 @@ class OracleDiagnoser(Diagnoser):
     def _estimate_step(self, t: float) -> None:
         pass  # told, not estimated
 
-    def command_issued(self, t: float, u: np.ndarray) -> None:
+    def command_issued(self, t: float, u: np.ndarray, cancelled: np.ndarray | None = None,
+                       divisor: np.ndarray | None = None) -> None:
         """Latch the own command at a stuck fault's first sample (a stuck fault with no given value holds it)."""
         for k, f in enumerate(self.faults):
             if f["mode"] == "stuck" and f.get("value") is None and k not in self._latched and f["start"] <= t:
