@@ -117,3 +117,32 @@ def test_full_kernel_matches_numpy(case):
         assert np.max(np.abs(diag.u_test_filtered - diag.u_filtered)) > 1e-3
     # the recorded diagnosis keeps the numpy path's keys (sensitivity, noise, locks)
     assert {"fdi_sensitivity", "fdi_noise", "fdi_locked"} <= set(b.signals)
+
+
+def test_demand_is_the_implied_torque_plus_the_command_lag():
+    """The identity behind docs/campaigns/arms/controllers.md ("demand" section): with the residual cancelled,
+    the demand the wrapper reports, divisor (u + cancelled), equals u_f + r + divisor (u - u_f) at the sample it
+    is made (a property of the cancellation c = (r - (xi - 1) u_f) / xi, checked on a closed-loop Panda run)."""
+    import ppgeneric.diagnosis.residual as R
+
+    seen = []
+    orig = R.Diagnoser.command_issued
+
+    def spy(self, t, u, cancelled=None, divisor=None):
+        seen.append((np.array(u), np.array(cancelled), np.array(divisor), self.u_filtered.copy(), self.residual.copy()))
+        return orig(self, t, u, cancelled, divisor)
+
+    R.Diagnoser.command_issued = spy
+    try:
+        res, setup = _panda([], 1.5, diagnosis_params=dict(sensitivity_command="demand"))
+    finally:
+        R.Diagnoser.command_issued = orig
+    assert res.completed and len(seen) > 1000
+    worst, moved = 0.0, 0.0
+    for u, c, xi, uf, r in seen[1:]:
+        lhs = xi * (u + c)
+        rhs = uf + r + xi * (u - uf)
+        worst = max(worst, float(np.max(np.abs(lhs - rhs)) / (1.0 + np.max(np.abs(lhs)))))
+        moved = max(moved, float(np.max(np.abs(c))))
+    assert worst < 1e-12
+    assert moved > 0.1  # the cancellation is not zero (the identity is not trivially 0 = 0)
