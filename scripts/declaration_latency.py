@@ -38,14 +38,14 @@ ROBOTS = ["ur5", "panda", "kinova", "z1", "xarm7", "chain:6:1", "chain:10:1"]
 
 
 def _run(rb, robot: str, faults: list[dict], seed: int | None, horizon: float, track_gate: float | str | None = None,
-         sensitivity_command: str | None = None):
+         sensitivity_command: str | None = None, test_excitation_fraction: float | None = None):
     d = dict(rb.data)
     d["faults"] = faults
     if track_gate is not None:  # a measurement of the gate's effect, not a per-arm setting
         d["controller"] = {**d["controller"], "accommodation": {**d["controller"].get("accommodation", {}), "track_gate": track_gate}}
-    if sensitivity_command is not None:  # the sensitivity test's command (a measurement of the option)
-        d["controller"] = {**d["controller"], "diagnosis": {**(d["controller"].get("diagnosis") or {}),
-                                                            "sensitivity_command": sensitivity_command}}
+    for key, val in (("sensitivity_command", sensitivity_command), ("test_excitation_fraction", test_excitation_fraction)):
+        if val is not None:  # a diagnoser option (a measurement of it, not a per-arm setting)
+            d["controller"] = {**d["controller"], "diagnosis": {**(d["controller"].get("diagnosis") or {}), key: val}}
     if seed is not None:
         d["plant"] = {**d["plant"], "perturbation": {**d["plant"]["perturbation"], "seed": int(seed)}}
     d["simulation"] = {**d["simulation"], "horizon": horizon}
@@ -84,6 +84,8 @@ def main() -> None:
                     help="the accommodation's track_gate (fraction of the envelope, or 'off') instead of the preset's, to measure its effect")
     ap.add_argument("--sensitivity-command", choices=("applied", "demand"), default=None,
                     help="the diagnoser's sensitivity_command instead of the preset's, to measure its effect")
+    ap.add_argument("--test-excitation-fraction", type=float, default=None,
+                    help="the diagnoser's test_excitation_fraction (0: the absolute excitation), to measure its effect")
     a = ap.parse_args()
     if a.cases:
         return rerun_cases(a.cases)
@@ -95,7 +97,8 @@ def main() -> None:
         n = len(names)
         for seed in range(a.first_seed, a.first_seed + a.seeds):
             t0 = time.perf_counter()
-            setup, res = _run(rb, robot, [], seed, a.free_horizon, a.track_gate, a.sensitivity_command)
+            setup, res = _run(rb, robot, [], seed, a.free_horizon, a.track_gate, a.sensitivity_command,
+                              a.test_excitation_fraction)
             decl = res.controller_report["diagnosis"]["declarations"]
             free.append(dict(robot=robot, seed=seed, declared=[(x["joint"], round(x["t"], 3), x.get("test", "sensitivity")) for x in decl],
                              completed=res.completed))
@@ -107,7 +110,7 @@ def main() -> None:
             for j in sorted({0, n // 2, n - 1}):
                 t0 = time.perf_counter()
                 setup, res = _run(rb, robot, [{"joint": names[j], "mode": mode, "start": a.start}], None, a.horizon, a.track_gate,
-                                  a.sensitivity_command)
+                                  a.sensitivity_command, a.test_excitation_fraction)
                 env = task_envelope(setup)[j]
                 i = setup.robot.joint_names.index(names[j])
                 after = res.t >= a.start

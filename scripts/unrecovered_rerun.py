@@ -6,8 +6,8 @@ variant's fields set in the controller's ``diagnosis`` / ``accommodation`` table
 campaign's recovery assessor. Prints per case: recovered, excursion_ratio (and the campaign's), every
 declaration; then the count and the wall time. Measures only.
 
-    nice -n 10 python scripts/unrecovered_rerun.py docs/campaigns/arms/full/results.csv \\
-        [--sensitivity-command demand] [--track-gate off] [--rows feasible_unrecovered|ID,ID,...]
+    nice -n 10 python scripts/unrecovered_rerun.py docs/campaigns/arms/full/results.csv [--sensitivity-command demand]
+        [--track-gate off] [--test-excitation-fraction F] [--rows feasible_unrecovered|ID,ID,...]
 """
 
 from __future__ import annotations
@@ -23,7 +23,7 @@ from ppgeneric.scenario.assembly import build, run_setup
 from ppgeneric.scenario.schema import scenario_from_dict
 
 
-def build_case(row: dict, sensitivity_command: str | None, track_gate: str | None):
+def build_case(row: dict, sensitivity_command: str | None, track_gate: str | None, test_excitation_fraction: float | None = None):
     rb = derive_base(row["robot"], ".", {"horizon": 8.0, "T_d": 2.0})
     d = dict(rb.data)
     d["faults"] = [{"joint": row["fault_joint"], "mode": row["fault_mode"], "start": float(row["fault_start"])}]
@@ -31,6 +31,8 @@ def build_case(row: dict, sensitivity_command: str | None, track_gate: str | Non
     c = dict(d["controller"])
     if sensitivity_command is not None:
         c["diagnosis"] = {**(c.get("diagnosis") or {}), "sensitivity_command": sensitivity_command}
+    if test_excitation_fraction is not None:
+        c["diagnosis"] = {**(c.get("diagnosis") or {}), "test_excitation_fraction": test_excitation_fraction}
     if track_gate is not None:
         c["accommodation"] = {**(c.get("accommodation") or {}), "track_gate": track_gate if track_gate == "off" else float(track_gate)}
     d["controller"] = c
@@ -43,6 +45,7 @@ def main() -> None:
     ap.add_argument("--rows", default="feasible_unrecovered", help="'feasible_unrecovered' or comma-separated case ids")
     ap.add_argument("--sensitivity-command", choices=("applied", "demand"), default=None)
     ap.add_argument("--track-gate", default=None, help="a fraction of the envelope, or 'off'")
+    ap.add_argument("--test-excitation-fraction", type=float, default=None)
     a = ap.parse_args()
     rows = list(csv.DictReader(open(a.results)))
     if a.rows == "feasible_unrecovered":
@@ -57,7 +60,7 @@ def main() -> None:
             print(f"{r['case_id']}: fault mode {r['fault_mode']} is not rebuilt by this script, skipped")
             continue
         t0 = time.perf_counter()
-        setup = build_case(r, a.sensitivity_command, a.track_gate)
+        setup = build_case(r, a.sensitivity_command, a.track_gate, a.test_excitation_fraction)
         res = run_setup(setup)
         rec = recovery(setup, res, Metrics.of(res, setup.steady_from))
         ok += bool(rec["recovered"])

@@ -82,6 +82,9 @@ CASES = {
     # saturated command's demand moves only with its cancellation; the branches are exercised, the verdict is not asserted)
     "demand_stuck": (dict(faults=[dict(joint="panda_joint6", mode="stuck", start=1.5)], horizon=2.5,
                           diagnosis_params=dict(sensitivity_command="demand"), accommodation_params=dict(track_gate="off")), "any"),
+    # the tests' excitation as a fraction of each joint's torque limit (test_excitation_fraction, issue 17)
+    "scaled_excitation_outage": (dict(faults=[dict(joint="panda_joint4", mode="outage", start=2.0)], horizon=2.6, hard_stops=False,
+                                      diagnosis_params=dict(test_excitation_fraction=0.01)), "sensitivity"),
     "demand_delayed_outage": (dict(faults=[dict(joint="panda_joint4", mode="outage", start=2.0)], horizon=2.6, hard_stops=False,
                                    delay=2, diagnosis_params=dict(sensitivity_command="demand"), accommodation_params=dict(track_gate="off")),
                               "sensitivity"),
@@ -110,7 +113,11 @@ def test_full_kernel_matches_numpy(case):
         assert np.any(np.abs(a.commanded_torque) >= lim)
     if kw.get("delay"):
         assert sb.controller.diagnoser.gains.delay_steps == kw["delay"]
-    if kw.get("diagnosis_params"):
+    if (kw.get("diagnosis_params") or {}).get("test_excitation_fraction"):
+        diag = sb.controller.diagnoser  # per joint, 1 % of the limit: not the absolute 1 N m
+        np.testing.assert_array_equal(diag.test_excitation, 0.01 * diag.torque_limit)
+        assert np.any(diag.test_excitation != diag.gains.excitation)
+    if (kw.get("diagnosis_params") or {}).get("sensitivity_command"):
         diag = sb.controller.diagnoser
         assert diag.gains.sensitivity_command == "demand"
         # the demand differs from the applied command (the cancellation and xi_hat are taken out), so the option is exercised

@@ -414,6 +414,7 @@ class DiagnosisParams(BaseModel):
     dead_sensitivity: float = DiagnoserGains.dead_sensitivity
     sensitivity_command: Literal["applied", "demand"] | None = Field(
         default=None, description="the sensitivity test's command: 'applied' or 'demand' (issue 17); default: set by the controller's preset")
+    test_excitation_fraction: float = DiagnoserGains.test_excitation_fraction
     delay_steps: int | Literal["sensor"] = "sensor"
     lock_test: bool | None = Field(default=None, description="locked-joint test (issue 17); default: set by the controller's preset")
     still_speed: float = DiagnoserGains.still_speed

@@ -32,13 +32,15 @@ ROWS = ("residual", "u_filtered", "xi_hat", "offset", "below", "eps_lp", "p0", "
         "saved_xi", "saved_offset", "ref_e", "ref_v", "tanh",
         # the sensitivity test's command (sensitivity_command "demand"): the cancellation the command carried and
         # the effectiveness it was divided by; the demand divisor (u + cancel) through the low-pass of u_f
-        "cancel", "demand_gain", "u_test_filtered")
+        "cancel", "demand_gain", "u_test_filtered",
+        # the sensitivity and lock tests' excitation per joint (excitation, or test_excitation_fraction x the limit)
+        "test_excitation")
 GAINS = ("dt", "observer_gain", "gamma_xi", "gamma_b", "calibration", "calibration_max", "gamma_calibration", "quiet_time",
          "quiet_band", "quiet_fraction", "excitation", "xi_leak", "dead_threshold", "dwell", "friction_velocity",
          "noise_time", "window", "significance", "dead_sensitivity", "still_speed", "move_speed", "lock_time",
          "stop_tolerance", "stop_margin")
 (RES, UF, XI, OFF, BELOW, EPSLP, P0, INTEG, BPREV, U, LIM, DAMP, FRIC, LOSSLP, LOSSINT, LOSSPREV,
- SENS, NOISE2, SAGE, ULAST, STILL, SHOULD, RPREV, RSTILL0, SAVXI, SAVOFF, REFE, REFV, TANH, CANC, DGAIN, UTF) = range(len(ROWS))
+ SENS, NOISE2, SAGE, ULAST, STILL, SHOULD, RPREV, RSTILL0, SAVXI, SAVOFF, REFE, REFV, TANH, CANC, DGAIN, UTF, TEXC) = range(len(ROWS))
 #: flag rows: dead, excited, newly declared (the dead test), locked, declared by the lock test, off track (input),
 #: newly declared by the lock test, a dead joint newly locked on its stop, released, released with the declaration
 #: withdrawn, on a stop (this sample)
@@ -255,7 +257,7 @@ def update_full(X, F, S, G, H, W, M, C, g, q, v, t, STP, k, T, i0, A, L):
         F[LOCKDEAD, i] = False
         F[RELEASED, i] = False
         F[WITHDRAWN, i] = False
-    exc_g, sig = G[10], G[17]
+    sig = G[17]
     # ---- the lock test (numpy: _lock_step)
     if lock:
         has_ref = S[S_HASREF] != 0.0
@@ -303,7 +305,7 @@ def update_full(X, F, S, G, H, W, M, C, g, q, v, t, STP, k, T, i0, A, L):
                     events += 1
             for i in range(n):
                 long_still = X[STILL, i] >= G[21] - 1e-12
-                held = abs(X[RES, i] - X[RSTILL0, i]) > exc_g + sig * np.sqrt(X[NOISE2, i])
+                held = abs(X[RES, i] - X[RSTILL0, i]) > X[TEXC, i] + sig * np.sqrt(X[NOISE2, i])
                 if (not F[DEAD, i]) and long_still and (X[SHOULD, i] >= G[21] - 1e-12) and held:
                     X[SAVXI, i], X[SAVOFF, i] = X[XI, i], X[OFF, i]
                     X[OFF, i] = X[RES, i] + X[UF, i]
@@ -339,7 +341,7 @@ def update_full(X, F, S, G, H, W, M, C, g, q, v, t, STP, k, T, i0, A, L):
                 suspect = False
             else:
                 noise = np.sqrt(X[NOISE2, i])
-                thr = exc_g + sig * noise
+                thr = X[TEXC, i] + sig * noise
                 moved = abs(du) > thr
                 if moved:
                     X[SENS, i] = abs(dtau) / abs(du)

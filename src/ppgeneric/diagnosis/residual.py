@@ -165,6 +165,11 @@ class DiagnoserGains:
             low-pass of ``u_f``. A healthy joint whose command only moves to cancel a slowly varying
             disturbance, or to follow a changing ``xi_hat``, then shows no excitation (and cannot
             read as dead); a dead one still does, as the inner controller reacts to its error.
+        test_excitation_fraction: 0 (default): the sensitivity and lock tests count a move as
+            significant above ``excitation + significance`` x the joint's residual noise, with the
+            absolute ``excitation`` [N m]; > 0 (issue 17, an option): with ``excitation`` replaced,
+            per joint, by this fraction of the joint's torque limit (scale-free: the same on a light
+            wrist and a heavy shoulder). The fit's ``u_e`` stays ``excitation``.
         dead_sensitivity: the implied torque must move by less than this
             fraction of the command's move [-] (a 20 % effectiveness is not dead).
         significance: command move, in units of the joint's residual noise, that counts [-].
@@ -203,6 +208,7 @@ class DiagnoserGains:
     significance: float = 3.0
     dead_sensitivity: float = 0.05
     sensitivity_command: str = "applied"
+    test_excitation_fraction: float = 0.0
     lock_test: bool = False
     still_speed: float = 2e-3
     move_speed: float = 0.02
@@ -221,6 +227,8 @@ class DiagnoserGains:
             raise ValueError(f"diagnoser dead_test must be 'sensitivity' or 'xi', got {self.dead_test!r}")
         if self.sensitivity_command not in ("applied", "demand"):
             raise ValueError(f"diagnoser sensitivity_command must be 'applied' or 'demand', got {self.sensitivity_command!r}")
+        if not 0 <= self.test_excitation_fraction < 1:
+            raise ValueError(f"diagnoser test_excitation_fraction must be in [0, 1), got {self.test_excitation_fraction}")
         if not 0 < self.dead_sensitivity < 1:
             raise ValueError(f"diagnoser dead_sensitivity must be in (0, 1), got {self.dead_sensitivity}")
         if not (self.window > 0 and self.significance > 0):
@@ -332,6 +340,10 @@ class Diagnoser:
         self._hist_u = np.zeros((m, n))
         self._hist_tau = np.zeros((m, n))
         self._hist_uf = np.zeros((m, n))  # u_f (the residual's noise); the same as _hist_u with the applied command
+        #: the sensitivity and lock tests' excitation per joint [N m] (test_excitation_fraction)
+        f = self.gains.test_excitation_fraction
+        exc = np.full(n, float(self.gains.excitation))
+        self.test_excitation = np.where(np.isfinite(self.torque_limit), f * self.torque_limit, exc) if f > 0 else exc
         self._hist_k = 0
         self._hist_full = False
         self._noise_dr2 = np.zeros(n)
@@ -373,6 +385,7 @@ class Diagnoser:
             X[row] = getattr(self, name)
             setattr(self, name, X[row])
         X[_DK.LIM] = self.torque_limit
+        X[_DK.TEXC] = self.test_excitation
         X[_DK.DAMP], X[_DK.FRIC] = self.damping, self.friction
         # the sensitivity and lock tests' state (used by the full kernel)
         for row, name in ((_DK.SENS, "sensitivity"), (_DK.NOISE2, "_noise_dr2"), (_DK.SAGE, "_suspect_age"), (_DK.ULAST, "_u_last"),
@@ -666,7 +679,7 @@ class Diagnoser:
                 self._noise_dr2 = self._noise_dr2 + a * (dr * dr - self._noise_dr2)
             return np.zeros(self.n, dtype=bool)
         noise = np.sqrt(self._noise_dr2)
-        moved = np.abs(du) > g.excitation + g.significance * noise
+        moved = np.abs(du) > self.test_excitation + g.significance * noise
         with np.errstate(divide="ignore", invalid="ignore"):
             self.sensitivity = np.where(moved, np.abs(dtau) / np.abs(du), self.sensitivity)
         suspect = moved & (np.abs(dtau) < g.dead_sensitivity * np.abs(du))
@@ -680,7 +693,7 @@ class Diagnoser:
         suspect = self._suspect_age < g.window
         # the joint's own residual noise: how much r moves over a window while nothing is suspect
         calm = ~suspect if self.off_track is None else ~suspect & ~self.off_track
-        cap = (g.excitation + g.significance * noise) ** 2  # one outlier does not make the joint noisy
+        cap = (self.test_excitation + g.significance * noise) ** 2  # one outlier does not make the joint noisy
         self._noise_dr2 = np.where(calm, self._noise_dr2 + a * (np.minimum(dr * dr, cap) - self._noise_dr2), self._noise_dr2)
         return suspect
 
@@ -742,7 +755,7 @@ class Diagnoser:
             self.locked[i] = True
             self._declarations.append({"joint": self.robot.joint_names[i], "t": float(t), "xi_hat": 0.0, "offset": float(self.offset[i]),
                                        "test": "lock", "locked": True, "at_stop": True, "already_dead": True})
-        held = np.abs(self.residual - self._r_still0) > g.excitation + g.significance * np.sqrt(self._noise_dr2)
+        held = np.abs(self.residual - self._r_still0) > self.test_excitation + g.significance * np.sqrt(self._noise_dr2)
         new = ~self.dead & long_still & (self._should_age >= g.lock_time - 1e-12) & held
         for i in np.flatnonzero(new):
             self._saved[:, i] = self.xi_hat[i], self.offset[i]
