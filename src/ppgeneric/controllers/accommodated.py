@@ -446,7 +446,8 @@ class DiagnosisParams(BaseModel):
 #: joint (jammed, or dead on its hard stop) from a free dead one and the accommodation holds it
 #: (``a = 0``); on in ``"default"``, off in the paper presets (their scenarios stay as the paper's).
 #: ``sensitivity_command`` (issue 17): ``"applied"`` in every preset; ``"demand"`` (the inner controller's
-#: demand) was measured and is not better (docs/campaigns/arms/controllers.md, last section).
+#: demand) was measured and is not better; nor is ``test_excitation_fraction`` 0.01 (a scale-free significance) over
+#: the absolute 1 N m (docs/campaigns/arms/controllers.md, last two sections).
 FDI_PRESETS: dict[str, dict] = {
     "default": dict(residual_compensation=True, effectiveness_division=True, track_gate=0.5, dead_test="sensitivity", lock_test=True,
                     sensitivity_command="applied"),
