@@ -251,11 +251,14 @@ class Accommodated(Controller):
         self.inner.set_effectiveness(xi)
         self.inner.telemetry_row = self.telemetry_row
         u = np.array(self.inner.compute(t, state, ref), dtype=float)
-        cancelled = np.zeros(self.n)  # what is subtracted from the inner controller's demand to cancel estimated disturbances
+        # what is subtracted from the inner controller's demand to cancel estimated disturbances: tracked
+        # only for a diagnoser whose sensitivity test reads the demand (not in the per-step default path)
+        cancelled = np.zeros(self.n) if getattr(self.diagnoser, "reads_demand", False) else None
         if self.offset_compensation:
             ob = np.where(dead, 0.0, est.offset) / (1.0 if not self._inner_divides else xi)
             u = u - ob
-            cancelled += ob
+            if cancelled is not None:
+                cancelled += ob
         if self.residual_compensation:
             # disturbance observer: the momentum residual is the torque the nominal model cannot
             # explain, (xi - 1) u + gamma + d + model error, low-passed at K_O; cancel what the
@@ -264,16 +267,18 @@ class Accommodated(Controller):
             comp = dist - self.diagnoser.loss_filtered  # the residual models the nominal drive loss: cancel it too, as before
             if any_dead:
                 comp = np.where(dead, 0.0, comp)
-                dist = np.where(dead, 0.0, dist)
             u -= comp / xi if self.effectiveness_division else comp
-            # the disturbance estimate is what is cancelled; the drive loss is the nominal model's (a feedforward)
-            cancelled += dist / xi if self.effectiveness_division else dist
+            if cancelled is not None:  # the disturbance estimate is what is cancelled; the drive loss is the nominal model's
+                dist = np.where(dead, 0.0, dist) if any_dead else dist
+                cancelled += dist / xi if self.effectiveness_division else dist
         if not self._inner_divides:
             u /= xi
-            cancelled /= xi
+            if cancelled is not None:
+                cancelled /= xi
         if any_dead:
             u[dead] = 0.0
-            cancelled[dead] = 0.0
+            if cancelled is not None:
+                cancelled[dead] = 0.0
         self.diagnoser.command_issued(t, u, cancelled, xi)
         self._u_prev = u
         if self._bound:

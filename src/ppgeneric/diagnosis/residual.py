@@ -790,6 +790,11 @@ class Diagnoser:
             {"joint": self.robot.joint_names[i], "t": float(t), "xi_hat": float(self.xi_hat[i]), "offset": float(self.offset[i])}
         )
 
+    @property
+    def reads_demand(self) -> bool:
+        """The sensitivity test reads the inner controller's demand: :meth:`command_issued` needs ``cancelled``."""
+        return self.gains.sensitivity_command == "demand"
+
     def command_issued(self, t: float, u: np.ndarray, cancelled: np.ndarray | None = None,
                        divisor: np.ndarray | None = None) -> None:
         """The command the controller issued at ``t``, and the estimate-based compensations it carries.
@@ -801,7 +806,7 @@ class Diagnoser:
         ``divisor (clip(u) + cancelled)`` (paired with ``u`` when it arrives, after any measurement
         delay). The oracle latches ``u``.
         """
-        if self.gains.sensitivity_command == "demand":
+        if self.reads_demand:
             nxt = np.empty((2, self.n))
             nxt[0] = 0.0 if cancelled is None else cancelled
             nxt[1] = 1.0 if divisor is None else divisor
