@@ -129,6 +129,51 @@ def test_forward_kinematics_of_the_joint_reference_reproduces_the_path(circle_re
     assert np.allclose(np.linalg.norm(p - [0.40, 0.0, 0.50], axis=1), 0.05)
 
 
+def _sampled_error(ref, model, horizon):
+    ts = np.arange(0.0, horizon, 1e-3)  # 1 kHz: between the knots
+    q = np.array([ref.sample(t).q for t in ts])
+    pe, oe, _ = task_errors(model, ref.frame_id, ref.path, ts, q)
+    return pe.max(), oe.max()
+
+
+def test_a_smooth_path_keeps_the_first_knot_rate_and_its_spline_stays_on_the_path(panda):
+    # the default knots (50 Hz) on the scenario's circle: no refinement, and forward kinematics of the spline
+    # sampled at 1 kHz (independent of the midpoint check) within the knot tolerance's quarter
+    sc = _scenario(panda, horizon=3.0)
+    ref = build_reference(sc, panda[1])
+    assert ref.solution.rate == IKOptions().rate == 50.0
+    assert ref.solution.interpolation_error <= IKOptions().interpolation_tolerance
+    pe, oe = _sampled_error(ref, panda[1].model, 3.0)
+    assert pe < 5e-5 and oe < 5e-4  # [m], [rad] (measured 0.004 mm, 2e-6 rad)
+
+
+def test_a_path_with_corners_is_refined_until_its_spline_follows_it(panda):
+    # straight segments at constant speed (law "linear"): the velocity jumps at each waypoint, which a
+    # C2 spline through 50 Hz knots cuts by about 0.2 mm; the refinement doubles the knots until it is
+    # within the interpolation tolerance
+    pts = [[0.4, 0.05, 0.5], [0.4, 0.05, 0.55], [0.4, -0.05, 0.55], [0.4, -0.05, 0.5]]
+    sc = _scenario(panda, horizon=3.0, path="waypoints", points=pts, durations=[1.0, 1.0, 1.0], law="linear", centre=None)
+    ref = build_reference(sc, panda[1])
+    opts = IKOptions()
+    assert ref.solution.rate > opts.rate
+    assert ref.solution.interpolation_error <= opts.interpolation_tolerance
+    pe_refined, _ = _sampled_error(ref, panda[1].model, 3.0)
+    coarse = TaskReference.solve(panda[1].model, ref.home, ref.path, ref.frame, 3.0, IKOptions(max_rate=opts.rate))
+    assert coarse.solution.rate == opts.rate and coarse.solution.interpolation_error > opts.interpolation_tolerance
+    pe_coarse, _ = _sampled_error(coarse, panda[1].model, 3.0)
+    assert pe_refined < 6e-5 < 1e-4 < pe_coarse  # [m] (measured 0.047 and 0.19 mm)
+
+
+def test_a_spline_that_cannot_follow_the_path_at_the_highest_rate_is_refused_naming_the_time(panda):
+    pts = [[0.4, 0.05, 0.5], [0.4, 0.05, 0.55], [0.4, -0.05, 0.55]]
+    sc = _scenario(panda, horizon=2.0, path="waypoints", points=pts, durations=[1.0, 1.0], law="linear", centre=None)
+    ref = build_reference(sc, panda[1])  # refinable: accepted
+    opts = IKOptions(rate=10.0, max_rate=10.0)  # 10 Hz knots: the corner at 1 s is cut by about 1 mm
+    with pytest.raises(TaskPathError, match="between its knots") as e:
+        TaskReference.solve(panda[1].model, ref.home, ref.path, ref.frame, 2.0, opts)
+    assert abs(e.value.t - 1.0) < 0.1
+
+
 def test_joint_reference_velocity_and_acceleration_are_its_derivatives(circle_ref, panda):
     model = panda[1].model
     h = 1e-5
@@ -175,7 +220,7 @@ def test_joint_reference_stays_within_position_and_velocity_limits(circle_ref, p
     model = panda[1].model
     sol = circle_ref.solution
     assert np.all(sol.q >= model.lowerPositionLimit - 1e-9) and np.all(sol.q <= model.upperPositionLimit + 1e-9)
-    v = np.diff(sol.delta, axis=0) * circle_ref.options.rate
+    v = np.diff(sol.delta, axis=0) / np.diff(sol.t)[:, None]
     assert np.all(np.abs(v) <= model.velocityLimit + 1e-9)
 
 

@@ -45,7 +45,7 @@ class TaskSection(StrictModel):
     phase: FiniteFloat = 0.0
     ramp: FiniteFloat = 0.0
     orientation: Literal["hold", "free"] | tuple[FiniteFloat, FiniteFloat, FiniteFloat] = "hold"
-    ik_rate: FiniteFloat = Field(default=200.0, description="IK knots per second [Hz]")
+    ik_rate: FiniteFloat = Field(default=50.0, description="first IK knots per second [Hz], doubled until the spline between knots follows the path")
 
     @field_validator("points")
     @classmethod

@@ -50,7 +50,12 @@ class IKOptions:
     """Settings of the path IK (one set for every arm).
 
     Attributes:
-        rate: knots per second [Hz] (the joint reference is a C2 cubic spline through them).
+        rate: first knots per second [Hz] (the joint reference is a C2 cubic spline through them); doubled
+            until the spline between the knots follows the path (``interpolation_tolerance``).
+        max_rate: the highest knot rate the refinement goes to [Hz].
+        interpolation_tolerance: largest frame position error of the spline at a knot midpoint beyond its
+            neighbouring knots' own errors [m]: a quarter of ``position_tolerance``.
+        orientation_interpolation_tolerance: the same for the orientation [rad].
         posture_cost: weight of the posture task (redundancy resolution) [cost] / [rad].
         position_tolerance: largest frame position error at a knot [m] before the path is refused.
         orientation_tolerance: largest frame orientation error at a knot [rad] (pose paths).
@@ -61,10 +66,13 @@ class IKOptions:
         solver: the qpsolvers backend.
     """
 
-    rate: float = 200.0
+    rate: float = 50.0
     posture_cost: float = 1e-3
     position_tolerance: float = 2e-4
     orientation_tolerance: float = 2e-3
+    max_rate: float = 1600.0
+    interpolation_tolerance: float = 5e-5
+    orientation_interpolation_tolerance: float = 5e-4
     singular_threshold: float = 2e-3
     limit_margin: float = 1e-3
     start_iterations: int = 3000
@@ -85,6 +93,9 @@ class PathSolution:
         lost: task directions the reduced arm cannot move in, with the first time each is lost
             (``{"x": 4.0, ...}``; empty when the arm holds every direction of the task).
         fixed: tangent indices held fixed.
+        rate: the knot rate of this solution [Hz] (``IKOptions.rate`` or a refinement of it).
+        interpolation_error: largest position error of the spline at a knot midpoint beyond its knots' own [m].
+        interpolation_orientation_error: the same for the orientation [rad].
     """
 
     t: np.ndarray
@@ -95,6 +106,9 @@ class PathSolution:
     sigma_min: np.ndarray
     lost: dict[str, float] = field(default_factory=dict)
     fixed: tuple[int, ...] = ()
+    rate: float = 0.0
+    interpolation_error: float = 0.0
+    interpolation_orientation_error: float = 0.0
 
 
 def frame_id(model: pin.Model, frame: str | None) -> tuple[int, str]:
@@ -207,7 +221,14 @@ def solve_path(
     blend_offset: bool = False,
     orientation_weight: float = 1.0,
 ) -> PathSolution:
-    """Joint knots along ``path`` from ``t_start`` to ``horizon`` [s] at ``opts.rate``.
+    """Joint knots along ``path`` from ``t_start`` to ``horizon`` [s], from ``opts.rate`` refined until the spline follows the path.
+
+    The knots are solved at ``opts.rate``, then again at twice the rate while the
+    spline through them leaves the path between knots by more than
+    ``opts.interpolation_tolerance`` (position) or ``opts.orientation_interpolation_tolerance``
+    beyond the knots' own errors, up to ``opts.max_rate``. ``strict``: a path whose
+    spline still leaves it by more than ``opts.position_tolerance`` at ``max_rate`` is
+    refused (:class:`TaskPathError`, naming the time).
 
     Args:
         model: the nominal Pinocchio model.
@@ -225,11 +246,32 @@ def solve_path(
             instead of moving from the start position onto the path (``(1 - s) p_0 + s p(t)``): a start on the
             path then stays on it (a passive joint's re-solve, :mod:`ppgeneric.controllers.task_reconfig`).
     """
+    opts = opts or IKOptions()
+    if not (opts.rate > 0 and opts.max_rate >= opts.rate):
+        raise ValueError(f"IK rates must satisfy 0 < rate <= max_rate, got rate {opts.rate}, max_rate {opts.max_rate}")
+    rate = float(opts.rate)
+    while True:
+        sol, t_worst = _solve_at(model, frame, path, home, horizon, opts, rate, t_start, q_start, fixed, blend, strict,
+                                 blend_offset, orientation_weight)
+        fine = (sol.interpolation_error <= opts.interpolation_tolerance
+                and sol.interpolation_orientation_error <= opts.orientation_interpolation_tolerance)
+        if fine or 2 * rate > opts.max_rate:
+            break
+        rate *= 2
+    if strict and sol.interpolation_error > opts.position_tolerance:
+        _, fname = frame_id(model, frame)
+        raise TaskPathError(t_worst, f"between its knots the joint reference leaves the path by {sol.interpolation_error * 1e3:.3f} mm "
+                            f"even at {rate:g} knots per second (a corner or a path too fast for the spline)", fname)
+    return sol
+
+
+def _solve_at(model, frame, path, home, horizon, opts, rate, t_start, q_start, fixed, blend, strict, blend_offset,
+              orientation_weight) -> tuple[PathSolution, float]:
+    """:func:`solve_path` at one knot rate; also the time of the worst knot midpoint [s]."""
     import pink
     from pink.limits import ConfigurationLimit, VelocityLimit
     from pink.tasks import FrameTask, PostureTask
 
-    opts = opts or IKOptions()
     _, fname = frame_id(model, frame)
     orientation = path.has_orientation
     fixed = tuple(sorted(set(int(i) for i in fixed)))
@@ -258,7 +300,7 @@ def solve_path(
     posture = PostureTask(cost=opts.posture_cost)
     posture.set_target(home[q_map_a])
     limits = [ConfigurationLimit(work), VelocityLimit(work)]
-    dt = 1.0 / opts.rate
+    dt = 1.0 / rate
     R = path.rotation
 
     def target(p, rot=None):
@@ -273,14 +315,31 @@ def solve_path(
         config.integrate_inplace(v, dt_)
         return v
 
-    n_knots = int(np.floor((horizon - t_start) * opts.rate + 1e-9)) + 1
+    n_knots = int(np.floor((horizon - t_start) * rate + 1e-9)) + 1
     ts = t_start + np.arange(n_knots) * dt
     if ts[-1] < horizon - 1e-12:
         ts = np.append(ts, horizon)
     p_path, _ = path.positions(ts)
     M0 = config.get_transform_frame_to_world(fname).copy()
-    rotations = None
-    if q_start is None or blend <= 0:
+    converge = q_start is None or blend <= 0
+    p_first = p_path[0].copy()
+    w_blend = pin.log3(M0.rotation.T @ R) if (not converge and R is not None) else None
+
+    def targets_at(times: np.ndarray) -> tuple[np.ndarray, list | None]:
+        """The frame's target positions (K, 3) at ``times`` and its rotations (``None``: ``R`` throughout)."""
+        p_t, _ = path.positions(times)
+        if converge:
+            return p_t, None
+        # blend from the frame's pose at q_start onto the path (smoothstep over `blend` s)
+        x = np.clip((times - t_start) / blend, 0.0, 1.0)
+        sm = (10 * x**3 - 15 * x**4 + 6 * x**5)[:, None]
+        tg = p_t + (1 - sm) * (M0.translation - p_first) if blend_offset else (1 - sm) * M0.translation + sm * p_t
+        rots = None
+        if w_blend is not None:  # and the orientation, along the geodesic from the start's
+            rots = [M0.rotation @ pin.exp3(float(sk) * w_blend) for sk in sm[:, 0]]
+        return tg, rots
+
+    if converge:
         # converge onto the path's start before t_start
         for _ in range(opts.start_iterations):
             step(p_path[0], dt)
@@ -292,18 +351,9 @@ def solve_path(
                 v = np.zeros(model.nv)
                 raise TaskPathError(t_start, "the start of the path is not reached from the home posture: "
                                     + _reason(work, None, config.q, v, fid, p_path[0], moving, orientation, opts, data), fname)
-        targets = p_path
+        targets, rotations = p_path, None
     else:
-        # blend from the frame's pose at q_start onto the path (smoothstep over `blend` s)
-        x = np.clip((ts - t_start) / blend, 0.0, 1.0)
-        s = (10 * x**3 - 15 * x**4 + 6 * x**5)[:, None]
-        if blend_offset:
-            targets = p_path + (1 - s) * (M0.translation - p_path[0])
-        else:
-            targets = (1 - s) * M0.translation + s * p_path
-        if R is not None:  # and the orientation, along the geodesic from the start's
-            w = pin.log3(M0.rotation.T @ R)
-            rotations = [M0.rotation @ pin.exp3(float(sk) * w) for sk in s[:, 0]]
+        targets, rotations = targets_at(ts)
     qs = np.empty((len(ts), work.nq))
     vs = np.zeros((len(ts), work.nv))
     qs[0] = config.q
@@ -340,7 +390,40 @@ def solve_path(
     delta[0] = d0
     steps = vs[:-1] * np.diff(ts)[:, None]  # unwrapped: delta_{k+1} = delta_k + v_k dt
     delta[1:, v_map_a] = d0[v_map_a] + np.cumsum(steps, axis=0)
-    return PathSolution(ts, q_full, delta, pe, oe, smin, lost, fixed)
+    ie, ioe, t_worst = _interpolation_errors(model, fname, home, ts, delta, targets_at, R, pe, oe, orientation)
+    return PathSolution(ts, q_full, delta, pe, oe, smin, lost, fixed, float(rate), ie, ioe), t_worst
+
+
+def _interpolation_errors(model, fname, home, ts, delta, targets_at, R, pe, oe, orientation) -> tuple[float, float, float]:
+    """How far the C2 spline through the knots leaves the target between them (at the knot midpoints).
+
+    Returns the largest position error [m] and orientation error [rad] at a midpoint beyond the larger of
+    its two knots' own errors (a knot that misses the path, least squares, does not count twice), and the
+    time of the worst midpoint [s]. The spline is the one :class:`~ppgeneric.task.reference.TaskReference`
+    builds: ``q = integrate(home, spline(delta))``.
+    """
+    if len(ts) < 2:
+        return 0.0, 0.0, float(ts[0])
+    from scipy.interpolate import CubicSpline
+
+    tm = 0.5 * (ts[:-1] + ts[1:])
+    dm = CubicSpline(ts, delta, axis=0)(tm)
+    p_m, rots = targets_at(tm)
+    data = model.createData()
+    fid = model.getFrameId(fname)
+    pe_m = np.empty(len(tm))
+    oe_m = np.zeros(len(tm))
+    for k in range(len(tm)):
+        pin.forwardKinematics(model, data, pin.integrate(model, home, dm[k]))
+        M = pin.updateFramePlacement(model, data, fid)
+        pe_m[k] = np.linalg.norm(M.translation - p_m[k])
+        if orientation:
+            Rk = rots[k] if rots is not None else R
+            oe_m[k] = np.linalg.norm(pin.log3(Rk.T @ M.rotation))
+    excess = pe_m - np.maximum(pe[:-1], pe[1:])
+    excess_o = oe_m - np.maximum(oe[:-1], oe[1:])
+    k = int(np.argmax(excess))
+    return max(float(excess[k]), 0.0), max(float(excess_o.max()), 0.0), float(tm[k])
 
 
 __all__ = ["DIRECTIONS", "IKOptions", "PathSolution", "TaskPathError", "frame_errors", "frame_id", "lost_directions", "solve_path"]
