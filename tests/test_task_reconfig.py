@@ -196,3 +196,71 @@ def test_position_first_holds_the_position_where_a_direction_is_lost_and_names_a
     assert pe < 2e-4  # the position held within the IK's tolerance
     assert oe > 0.01  # a rotation given up instead
     assert lost and set(lost) <= {"rx", "ry", "rz"}
+
+
+def test_clip_to_limits_moves_only_the_moving_joints_past_a_limit_back_onto_it():
+    import numpy as np
+
+    from ppgeneric.controllers.task_reconfig import clip_to_limits
+
+    robot, _ = _circle_reference(0.2)
+    model = robot.model
+    lo, hi = model.lowerPositionLimit, model.upperPositionLimit
+    q = 0.5 * (lo + hi)
+    q[0], q[3], q[5] = lo[0] - 20.0, hi[3] + 0.3, hi[5] + 0.3  # joints 1 and 4 past a limit and moving; joint 6 past one, held
+    moving = np.ones(model.nv, dtype=bool)
+    moving[5] = False
+    out, clipped = clip_to_limits(model, q, moving)
+    assert out[0] == lo[0] and out[3] == hi[3] and out[5] == q[5]
+    assert clipped.tolist() == [True, False, False, True, False, False, False]
+    assert np.array_equal(np.delete(out, [0, 3]), np.delete(q, [0, 3]))
+
+
+def test_a_re_solve_that_fails_is_recorded_and_the_run_goes_on_with_the_reference_it_had(monkeypatch):
+    """A passive joint re-solved past its drift: the IK raising (pink's NoSolutionFound, here forced at every
+    re-solve after the first) must not end the run; the event says so and the wrapper keeps the last reference."""
+    import numpy as np
+
+    import ppgeneric.task.ik as ik
+    from ppgeneric.controllers.controller import Controller
+    from ppgeneric.controllers.task_reconfig import TaskReconfigured
+    from ppgeneric.dynamics import State
+
+    real = ik.solve_path
+    calls = []
+
+    def flaky(*a, **k):
+        calls.append(k.get("t_start"))
+        if len(calls) > 1:
+            raise RuntimeError("QP solver did not find a solution to the differential IK problem")
+        return real(*a, **k)
+
+    monkeypatch.setattr(ik, "solve_path", flaky)
+
+    class Follow(Controller):
+        def compute(self, t, state, ref):
+            self.last = ref
+            return np.zeros(self.n)
+
+    robot, ref = _circle_reference(1.0)
+    inner = Follow(robot)
+    w = TaskReconfigured(inner, ref, 1.0, blend=0.05, told=[(2, 0.2)], dead_joint="passive", told_passive=(2,))
+    s0 = ref.sample(0.0)
+    w.reset(0.0, State(s0.q, s0.v), 1e-3)
+    q = s0.q.copy()
+    for t in np.arange(0.0, 1.0, 2e-3):
+        v = np.zeros(robot.nv)
+        if t >= 0.2:
+            q[2] += 0.5 * 2e-3
+            v[2] = 0.5
+        w.compute(float(t), State(q.copy(), v), ref.sample(float(t)))
+        assert np.all(np.isfinite(inner.last.q))
+        q = np.where(np.arange(robot.nv) == 2, q, inner.last.q)
+    events = w.report()["task_reconfiguration"]["events"]
+    assert events[0]["why"] == "declaration" and "failed" not in events[0]
+    failed = [e for e in events if e.get("failed")]
+    assert failed and all(e["why"] == "passive drift" and "QP solver" in e["failed"] for e in failed)
+    assert all(e["kept"] == "the previous reference" for e in failed)
+    # at most one attempt per blend time, not one per step
+    times = [e["t"] for e in events]
+    assert np.all(np.diff(times) >= 0.05 - 1e-9)

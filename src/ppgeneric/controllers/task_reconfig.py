@@ -28,7 +28,8 @@ error, the first being ``-J_O^+ J_P dq_P`` for the drift ``dq_P`` from the value
 IK assumed; velocities ``dv_O = -J_O^+ J_P v_P``; ``J`` the task Jacobian, least
 squares), and the IK is solved again with the passive joint at its measured
 position whenever the drift exceeds ``replan_drift`` [rad] (so that the posture
-task and the joint limits act on the actual configuration).
+task and the joint limits act on the actual configuration), at most once per
+``blend`` seconds (a joint swinging faster is followed by the compensation alone).
 A locked joint (a jam, or a dead joint the diagnoser finds resting on a stop)
 is always held fixed.
 
@@ -47,9 +48,12 @@ solve.
 the scenario), it reconfigures at each total-loss fault's start instead of
 waiting for the diagnoser; it bounds what the diagnosis could achieve.
 
-Solving the remaining path takes a moment once per declaration (about 1 s
-of CPU for 8 s of path at 200 knots/s); it is done inside the control step,
-as an offline replan would be on a real arm.
+Solving the remaining path takes a moment once per declaration (about 0.25 s
+of CPU for 4 s of path at 50 knots/s); it is done inside the control step,
+as an offline replan would be on a real arm. The moving joints start the re-solve
+inside their position limits, and a passive joint's compensation never pushes a
+joint past one. A re-solve that fails (pink finds no feasible step) is recorded
+in the report (``events[].failed``) and the run goes on with the reference it had.
 """
 
 from __future__ import annotations
@@ -79,6 +83,24 @@ def passive_compensation(J: np.ndarray, moving: np.ndarray, passive: np.ndarray,
     joints move by ``x_p`` (a displacement or a velocity): least squares in the task rows of ``J`` (``rcond`` 1e-6)."""
     rhs = J[:, passive] @ x_p
     return -np.linalg.lstsq(J[:, moving], rhs, rcond=1e-6)[0]
+
+
+def clip_to_limits(model: pin.Model, q: np.ndarray, moving: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``q`` with the moving one-coordinate joints (tangent mask ``moving``) clipped into their finite position limits,
+    and the tangent mask of the joints that were clipped: an IK started from a configuration past a limit has no
+    feasible step (pink's configuration limit), and a reference past a limit is one the arm cannot follow."""
+    q = np.array(q, dtype=float)
+    clipped = np.zeros(model.nv, dtype=bool)
+    lo, hi = model.lowerPositionLimit, model.upperPositionLimit
+    for j in range(1, model.njoints):
+        jm = model.joints[j]
+        iv, iq = jm.idx_v, jm.idx_q
+        if jm.nq != 1 or jm.nv != 1 or not moving[iv] or not (np.isfinite(lo[iq]) and np.isfinite(hi[iq])):
+            continue
+        x = min(max(q[iq], lo[iq]), hi[iq])
+        if x != q[iq]:
+            q[iq], clipped[iv] = x, True
+    return q, clipped
 
 
 class TaskReconfigured(Controller):
@@ -129,6 +151,7 @@ class TaskReconfigured(Controller):
         self._ref = None
         self._events: list[dict] = []
         self._data = None
+        self._last_solve = -np.inf
 
     @property
     def oracle(self) -> bool:
@@ -142,6 +165,7 @@ class TaskReconfigured(Controller):
         self._assumed = np.zeros(self.n)
         self._ref = None
         self._events = []
+        self._last_solve = -np.inf
 
     def _free(self, t: float) -> np.ndarray:
         """Declared dead joints that are not locked (what ``dead_joint = "passive"`` treats as passive)."""
@@ -185,19 +209,34 @@ class TaskReconfigured(Controller):
         d_ref = pin.difference(model, task.home, ref.q)
         d_meas = pin.difference(model, task.home, state.q)
         d0 = np.where(fixed, d_meas, d_ref)
-        q_start = pin.integrate(model, task.home, d0)
+        # the moving joints start inside their limits (a reference pushed past one has no feasible IK step)
+        q_start, _ = clip_to_limits(model, pin.integrate(model, task.home, d0), ~fixed)
+        d0 = np.where(fixed, d0, pin.difference(model, task.home, q_start))
         idx = tuple(int(i) for i in np.flatnonzero(fixed))
         end = max(self.horizon, t + 2.0 / task.options.rate)
-        sol = solve_path(model, task.frame, task.path, task.home, end, task.options, t_start=t, q_start=q_start, fixed=idx,
-                         blend=self.blend, strict=False, blend_offset=why == "passive drift")
-        if sol.lost and self.lost_priority == "position" and task.path.has_orientation:
-            # solved again with the position first: the lost directions are then named by their rotations
-            sol = solve_path(model, task.frame, task.path, task.home, end, task.options, t_start=t, q_start=q_start,
-                             fixed=idx, blend=self.blend, strict=False, blend_offset=why == "passive drift",
-                             orientation_weight=POSITION_FIRST_WEIGHT)
+        try:
+            sol = solve_path(model, task.frame, task.path, task.home, end, task.options, t_start=t, q_start=q_start, fixed=idx,
+                             blend=self.blend, strict=False, blend_offset=why == "passive drift")
+            if sol.lost and self.lost_priority == "position" and task.path.has_orientation:
+                # solved again with the position first: the lost directions are then named by their rotations
+                sol = solve_path(model, task.frame, task.path, task.home, end, task.options, t_start=t, q_start=q_start,
+                                 fixed=idx, blend=self.blend, strict=False, blend_offset=why == "passive drift",
+                                 orientation_weight=POSITION_FIRST_WEIGHT)
+        except Exception as e:  # noqa: BLE001 - a re-solve that fails is recorded, and the run goes on with the reference it had
+            self._assumed = np.where(fixed, d_meas, self._assumed)  # the next attempt only after another replan_drift
+            self._last_solve = float(t)
+            self._events.append({
+                "t": float(t), "why": why, "failed": f"{type(e).__name__}: {e}",
+                "passive": [self.robot.joint_names[i] for i in np.flatnonzero(self._passive)],
+                "fixed": [self.robot.joint_names[i] for i in idx], "fixed_at": [float(d0[i]) for i in idx],
+                "lost_directions": {}, "kept": "the previous reference" if self._ref is not None else "the scenario's reference",
+                "source": "ORACLE (told the fault)" if self.oracle else "diagnoser",
+            })
+            return
         sol.delta[:] = sol.delta - sol.delta[0] + d0  # unwrapped offsets from the start's
         self._ref = TaskReference(model, task.home, task.path, task.frame, sol, task.options)
         self._assumed = d0.copy()
+        self._last_solve = float(t)
         settled = sol.t >= t + self.blend
         self._events.append({
             "t": float(t),
@@ -231,8 +270,10 @@ class TaskReconfigured(Controller):
         P = self._passive
         d_meas = pin.difference(self.task.model, self.task.home, state.q)
         corrected = self._corrected(ref, state, d_meas)
-        if np.max(np.abs(d_meas[P] - self._assumed[P])) > self.replan_drift:
-            # solve again from the corrected reference (on the path), the passive joints where they are measured
+        if np.max(np.abs(d_meas[P] - self._assumed[P])) > self.replan_drift and t >= self._last_solve + self.blend - 1e-12:
+            # solve again from the corrected reference (on the path), the passive joints where they are measured;
+            # at most once per blend time (a re-solve blends over `blend` s: a swinging joint re-solved more often
+            # would never let a blend finish, and costs a solve per step); in between, the compensation follows it
             self._reconfigure(t, state, corrected, self._fixed, why="passive drift")
             corrected = self._corrected(self._ref.sample(t), state, d_meas)
         return corrected
@@ -260,10 +301,12 @@ class TaskReconfigured(Controller):
             J = pin.computeFrameJacobian(model, data, q_c, fid, pin.LOCAL_WORLD_ALIGNED)[:rows]
             d[mov] -= np.linalg.lstsq(J[:, mov], err, rcond=1e-6)[0]
             q_c = pin.integrate(model, task.home, d)
+        q_c, clipped = clip_to_limits(model, q_c, mov)  # where the compensation would push a joint past its limit
         J = pin.computeFrameJacobian(model, data, q_c, fid, pin.LOCAL_WORLD_ALIGNED)[:rows]
         v = np.array(ref.v, dtype=float)
         v[P] = state.v[P]
         v[mov] += passive_compensation(J, mov, P, state.v[P])
+        v[clipped] = 0.0
         return RefSample(q_c, v, ref.a)
 
     # telemetry and report: the inner controller's, plus the reconfigurations
@@ -340,4 +383,4 @@ def _register() -> None:
 
 _register()
 
-__all__ = ["DEFAULT_BLEND", "DEFAULT_REPLAN_DRIFT", "POSITION_FIRST_WEIGHT", "TaskReconfigured", "passive_compensation"]
+__all__ = ["DEFAULT_BLEND", "DEFAULT_REPLAN_DRIFT", "POSITION_FIRST_WEIGHT", "TaskReconfigured", "clip_to_limits", "passive_compensation"]
