@@ -150,8 +150,9 @@ def test_ci_subset_runs_through_the_sweep_machinery(tmp_path):
     t = pd.read_csv(tmp_path / "out" / "results.csv")
     assert len(t) == 2 * (1 + 3) and set(t["robot"]) == {"ur5", "chain:3:1"}
     assert set(t["status"]) <= {"ok", "diverged", "failed"} and (t["status"] != "failed").all(), t[["status", "error"]]
-    for k in ("feasible", "feasibility_margin", "recovered", "excursion_ratio", "declared_dead", "first_declaration_s"):
-        assert k in t and (k in ("declared_dead", "first_declaration_s") or t[k].notna().all()), k
+    for k in ("feasible", "feasibility_margin", "recovered", "excursion_ratio", "declared_dead", "first_declaration_s", "first_off_track_s"):
+        assert k in t and (k in ("declared_dead", "first_declaration_s", "first_off_track_s") or t[k].notna().all()), k
+    assert t["first_off_track_s"].isna().all()  # no fault here kills a joint
     free = t[t["fault_mode"] == "normal"]
     assert len(free) == 2 and free["feasible"].astype(bool).all()
     assert free["recovered"].astype(bool).all(), free[["robot", "excursion_ratio"]]  # the defaults hold fault-free
@@ -211,3 +212,26 @@ def test_latency_targets_follow_the_issue_per_mode():
     pm = s.diagnosis["per_mode"].set_index("mode")
     assert pm.loc["jammed", "within 0.1 s"] == 1 and pm.loc["jammed", "within 0.5 s"] == 2
     assert pm.loc["outage", "within 0.5 s, of off track"] == 0
+
+
+def test_the_causal_latency_clock_starts_when_the_dead_joint_leaves_half_its_envelope():
+    """An outage declared 1 s after the fault but 0.2 s after the joint first left half its envelope is within 0.5 s on
+    the causal clock and late on the fault's; a case that never left it is not counted; a run without the column: no row."""
+    from ppgeneric.report.arms import summarize_arms
+
+    base = {"controller": "rl_ppftc_fdi", "robot": "ur5", "status": "ok", "fault_level": "", "fault_joint": "j1", "sample": 0,
+            "feasible": True, "feasible_informed": True, "feasibility_margin": 0.5, "recovered": True, "excursion_ratio": 0.5,
+            "wall_time_s": 1.0, "fault_start": 3.0}
+    rows = [{**base, "fault_mode": "outage", "declared_dead": "j1", "first_declaration_s": 4.0, "first_off_track_s": 3.8, "steady_MAE[j1]": 0.4},
+            {**base, "fault_mode": "stuck", "declared_dead": "j1", "first_declaration_s": 4.5, "first_off_track_s": 3.2, "steady_MAE[j1]": 0.4},
+            {**base, "fault_mode": "outage", "declared_dead": "", "first_declaration_s": None, "first_off_track_s": None, "steady_MAE[j1]": 0.02}]
+    s = summarize_arms(pd.DataFrame(rows))
+    causal = [x for x in s.targets if x["target"].startswith("(the same, on the causal clock)")]
+    fault_clock = [x for x in s.targets if x["target"].startswith("stuck/outage joint declared")]
+    assert causal and causal[0]["measured"].startswith("1/2") and causal[0]["verdict"] == "MISSED by 1 case(s)"
+    assert fault_clock[0]["measured"].startswith("0/2")
+    pm = s.diagnosis["per_mode"].set_index("mode")
+    assert pm.loc["outage", "within 0.5 s of leaving half its envelope"] == 1 and pm.loc["outage", "left half its envelope"] == 1
+    assert pm.loc["stuck", "within 0.5 s of leaving half its envelope"] == 0
+    old = summarize_arms(pd.DataFrame([{k: v for k, v in r.items() if k != "first_off_track_s"} for r in rows]))
+    assert not any(x["target"].startswith("(the same, on the causal clock)") for x in old.targets)

@@ -79,3 +79,15 @@ def test_a_diverged_or_nan_run_is_not_recovered():
 def test_no_sample_to_evaluate_is_recovered_with_ratio_zero():
     rec = recovery(_result(np.ones((100, 2))), [], 5.0, 0.1)  # run shorter than T_d
     assert rec.recovered and rec.samples == 0 and rec.excursion_ratio == 0.0
+
+
+def test_first_off_track_is_the_first_sample_past_the_threshold_from_the_start_on():
+    from ppgeneric.recovery import OFF_TRACK, first_off_track
+
+    t = np.arange(0.0, 2.0, 1e-3)
+    e = np.zeros((len(t), 2))
+    e[:, 1] = np.where(t < 0.5, 0.3, -0.2 * (t - 1.0))  # off track before the start (ignored), then a ramp through -0.1 at 1.5 s
+    assert OFF_TRACK == 0.1
+    assert abs(first_off_track(t, e, 1, 0.6) - 1.5) <= 1.5e-3
+    assert first_off_track(t, e, 1, 0.0) == 0.0
+    assert np.isnan(first_off_track(t, e, 0, 0.0))

@@ -41,6 +41,19 @@ class Recovery(NamedTuple):
     diverged: bool
 
 
+#: A dead joint "leaves half its envelope" (issue 17's declaration target) once ``|e| >`` this [rad]: the recommended
+#: controller's tracking gate (0.5) times its settled envelope (tan 0.2 rad on the default preset), about 0.1 rad.
+OFF_TRACK = 0.1
+
+
+def first_off_track(t: np.ndarray, error: np.ndarray, joint: int, start: float, threshold: float = OFF_TRACK) -> float:
+    """The first time ``t >= start`` at which joint ``joint``'s ``|error|`` exceeds ``threshold`` [s] (NaN: never)."""
+    t = np.asarray(t, dtype=float)
+    e = np.abs(np.asarray(error, dtype=float)[:, int(joint)])
+    hit = np.flatnonzero((t >= float(start) - 1e-12) & (e > threshold))
+    return float(t[hit[0]]) if hit.size else float("nan")
+
+
 def evaluation_mask(t: np.ndarray, fault_starts: Sequence[float], T_d: float) -> np.ndarray:
     """Boolean mask of the samples evaluated: ``t >= T_d`` outside every ``[t_f, t_f + T_d)``."""
     t = np.asarray(t, dtype=float)
@@ -117,4 +130,4 @@ def recovery(
     return Recovery(bool(worst <= 1.0), worst, joint, float(t[mask][k]), int(mask.sum()), False)
 
 
-__all__ = ["Recovery", "evaluation_mask", "recovery"]
+__all__ = ["OFF_TRACK", "Recovery", "evaluation_mask", "first_off_track", "recovery"]

@@ -61,6 +61,24 @@ def declarations(result) -> dict:
     return {"declared_dead": ";".join(names), "first_declaration_s": float(swaps[0]["t"]) if swaps else float("nan")}
 
 
+def off_track(case: Case, result) -> dict:
+    """``first_off_track_s``: when the first fault's joint, if the fault kills it (stuck, outage, jammed), first leaves half
+    its envelope (``|e| >`` :data:`ppgeneric.recovery.OFF_TRACK`) from the fault's start on [s] (NaN: never, or no such fault).
+
+    The clock of the diagnoser's latency that a causal detector is judged by: a dead joint that has not yet moved
+    off its reference has given little to detect.
+    """
+    from ..fault_modes import TOTAL_LOSS
+    from ..recovery import first_off_track
+
+    faults = [f for f in (case.scenario.get("faults") or []) if f.get("mode") in TOTAL_LOSS]
+    names = list(getattr(result, "joint_names", []) or [])
+    if not faults or faults[0].get("joint") not in names:
+        return {"first_off_track_s": float("nan")}
+    f = faults[0]
+    return {"first_off_track_s": first_off_track(result.t, result.error, names.index(f["joint"]), float(f.get("start", 0.0)))}
+
+
 def _summary(case: Case, rec: CaseRecord, result) -> dict:
     """The record's flat values: Table V (:func:`summarize`) and the success check against the sweep's bound."""
     if rec.metrics is None or result is None:
@@ -71,7 +89,7 @@ def _summary(case: Case, rec: CaseRecord, result) -> dict:
     s_all = success_of(result.t, result.error, T_d, bound, list(range(result.n)))
     s_act = success_of(result.t, result.error, T_d, bound, actuated)
     ok = result.completed
-    return summarize(rec.metrics) | declarations(result) | {
+    return summarize(rec.metrics) | declarations(result) | off_track(case, result) | {
         "success_bound": bound,
         "steady_max_error": s_all["max_error"],
         "steady_envelope_ratio": s_all["ratio"],

@@ -26,6 +26,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from ..recovery import OFF_TRACK as _OFF_TRACK
+
 #: fault modes where the faulty joint is dead (no command reaches it) for the rest of the run
 DEAD_MODES = ("stuck", "outage", "jammed")
 #: the recommended controller (its sections are the detailed ones of a multi-controller table)
@@ -40,7 +42,7 @@ TARGET_JAM_DECLARATION_S = 0.1
 TARGET_FREE_DEAD_SHARE = 0.95
 #: rl_ppftc_fdi's default dead test is gated by tracking: a joint may be declared dead only while
 #: |e| > track_gate (0.5) x its envelope (tan 0.2 rad for the default preset), about 0.1 rad
-OFF_TRACK = 0.1
+OFF_TRACK = _OFF_TRACK
 
 
 def _bool(s: pd.Series) -> pd.Series:
@@ -117,7 +119,10 @@ class ArmsSummary:
                   f"latency median {d['latency_median']}, max {d['latency_max']} s",
                   "", f"rl_ppftc_fdi's default dead test is gated by tracking (a joint may be declared dead only while |e| > 0.5 x "
                   f"its envelope, about {OFF_TRACK:g} rad): a dead joint that stays near its reference is not declared, by design. "
-                  "The faulty joint's largest |e| on t >= T_d is steady_MAE[joint] of results.csv.", "", _md(d["per_mode"])]
+                  "The faulty joint's largest |e| on t >= T_d is steady_MAE[joint] of results.csv; `first_off_track_s` (results "
+                  f"from this column on) is when it first left half its envelope (|e| > {OFF_TRACK:g} rad) after the fault, the clock "
+                  "of the column 'within ... of leaving half its envelope' (a declaration before that counts as within).", "",
+                  _md(d["per_mode"])]
         return "\n".join(L) + "\n"
 
 
@@ -275,11 +280,23 @@ def summarize_arms(results: str | Path | pd.DataFrame, controller: str | None = 
                        f"within {TARGET_DECLARATION_S:g} s, of off track": int(((lat.reindex(g.index) <= TARGET_DECLARATION_S) & off).sum()),
                        "latency median [s]": float(lg.median()) if len(lg) else float("nan"),
                        "latency max [s]": float(lg.max()) if len(lg) else float("nan")})
+        # the causal clock: from when the dead joint first left half its envelope (results from before this column: none)
+        off_s = (pd.to_numeric(dead["first_off_track_s"], errors="coerce") if "first_off_track_s" in dead.columns
+                 else pd.Series(np.nan, index=dead.index))
+        lat_off = (pd.to_numeric(dead["first_declaration_s"], errors="coerce") - off_s)[right] if len(dead) else pd.Series(dtype=float)
+        for row in pm:
+            g = dead[dead["fault_mode"] == row["mode"]]
+            row[f"within {TARGET_DECLARATION_S:g} s of leaving half its envelope"] = int(
+                (off_s[g.index].notna() & (lat_off.reindex(g.index) <= TARGET_DECLARATION_S)).sum())
+            row["left half its envelope"] = int(off_s[g.index].notna().sum())
         lat_all = lat.reindex(dead.index) if len(dead) else pd.Series(dtype=float)
         jam = dead["fault_mode"] == "jammed" if len(dead) else pd.Series(dtype=bool)
         free_off = (dead["fault_mode"].isin(["stuck", "outage"]) & (own > OFF_TRACK)) if len(dead) else pd.Series(dtype=bool)
         diagnosis.update({"jammed": int(jam.sum()), "jammed_within": int((jam & (lat_all <= TARGET_JAM_DECLARATION_S)).sum()),
                           "free_off": int(free_off.sum()), "free_off_within": int((free_off & (lat_all <= TARGET_DECLARATION_S)).sum())})
+        free_left = (dead["fault_mode"].isin(["stuck", "outage"]) & off_s.notna()) if len(dead) else pd.Series(dtype=bool)
+        diagnosis.update({"off_track_column": bool(off_s.notna().any()), "free_left": int(free_left.sum()),
+                          "free_left_within": int((free_left & (lat_off.reindex(dead.index) <= TARGET_DECLARATION_S)).sum())})
         diagnosis.update({"fault_free": int((ran["fault_mode"] == "normal").sum()),
                           "false_fault_free": int((declared & (ran["fault_mode"] == "normal")).sum()),
                           "partial": int(partial.sum()), "false_partial": int((declared & partial).sum()),
@@ -318,6 +335,14 @@ def summarize_arms(results: str | Path | pd.DataFrame, controller: str | None = 
                                   f"(its max abs(e) > {OFF_TRACK:g} rad)",
                         "measured": _rate(kf, nf),
                         "verdict": ("no case" if not nf else "met" if kf >= need else f"MISSED by {need - kf} case(s)")})
+        if diagnosis["off_track_column"]:
+            kc, nc = diagnosis["free_left_within"], diagnosis["free_left"]
+            need_c = math.ceil(TARGET_FREE_DEAD_SHARE * nc)
+            targets.append({"target": f"(the same, on the causal clock) stuck/outage joint declared within {TARGET_DECLARATION_S:g} s "
+                                      f"of first leaving half its envelope (abs(e) > {OFF_TRACK:g} rad), in >= "
+                                      f"{100 * TARGET_FREE_DEAD_SHARE:g} % of the cases where it leaves it",
+                            "measured": _rate(kc, nc),
+                            "verdict": ("no case" if not nc else "met" if kc >= need_c else f"MISSED by {need_c - kc} case(s)")})
         targets.append({"target": f"(for the record) dead/jammed joint declared within {TARGET_DECLARATION_S:g} s, any excursion",
                         "measured": f"{diagnosis['within']} of {diagnosis['dead']}", "verdict": "-"})
     k_inf = int((ran["feasible_informed_b"] & ~ran["feasible_b"] & (ran["fault_mode"] != "normal")).sum())
