@@ -320,3 +320,26 @@ def test_stats_and_windows_of_task_metrics(panda, circle_ref):
     # a run that ends before the settle time is not judged
     m = task_metrics(model, circle_ref.frame, circle_ref.path, ts, q_bad, 1.0, fault_starts=[2.0], settle=1.5)
     assert m["recovered_task"]["recovered"] is None and m["task"]["post_fault"][0]["after_settle"]["position"]["samples"] == 0
+
+
+def test_a_direction_the_reduced_arm_cannot_reach_is_named_lost_even_where_it_is_not_singular():
+    """xArm7, joint 4 locked at 4 s, position first: the reduced arm stays away from singularities (its smallest
+    singular value above the threshold throughout) yet cannot hold the orientation (a joint limit, not a rank loss);
+    the residual names the rotations lost, and the position is held."""
+    from ppgeneric.task.ik import IKOptions as Opts
+
+    p = SCENARIOS / "xarm7_task_circle.toml"
+    d = tomllib.loads(p.read_text())
+    d["simulation"]["horizon"] = 6.0
+    sc = scenario_from_dict(d, SCENARIOS)
+    robot = build_robot(sc)
+    ref = build_reference(sc, robot)
+    sol = solve_path(robot.model, ref.frame, ref.path, ref.home, 6.0, ref.options, t_start=4.0, q_start=ref.sample(4.0).q,
+                     fixed=(3,), blend=0.5, strict=False, orientation_weight=1e-3)
+    settled = sol.t >= 4.5
+    assert sol.sigma_min.min() >= Opts().singular_threshold  # no rank loss: the Jacobian test alone names nothing
+    assert sol.orientation_error[settled].max() > 0.1 and sol.position_error[settled].max() < Opts().position_tolerance
+    assert sol.lost and set(sol.lost) <= {"rx", "ry", "rz"}
+    first = min(sol.lost.values())
+    bad = np.flatnonzero(sol.orientation_error > Opts().orientation_tolerance)
+    assert first == pytest.approx(sol.t[bad[0]])  # from the first knot beyond the tolerance

@@ -245,6 +245,8 @@ class TaskReconfigured(Controller):
             "fixed": [self.robot.joint_names[i] for i in idx],
             "fixed_at": [float(d0[i]) for i in idx],
             "lost_directions": dict(sol.lost),
+            "ik_rate_hz": float(sol.rate),
+            "ik_interpolation_error_m": float(sol.interpolation_error),
             "ik_position_error_max_m": float(np.max(sol.position_error[settled])) if settled.any() else float("nan"),
             "ik_orientation_error_max_rad": float(np.max(sol.orientation_error[settled])) if settled.any() else float("nan"),
             "source": "ORACLE (told the fault)" if self.oracle else "diagnoser",

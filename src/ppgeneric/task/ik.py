@@ -17,8 +17,10 @@ limit, or a singular frame Jacobian.
 
 Joints can be held fixed (``fixed``: tangent indices held at their value in
 ``q_start``): the reduced arm that reconfiguration solves for after a joint
-locks. Then the directions the reduced arm cannot move in are reported as
-lost (:func:`lost_directions`), and the rest tracked in the least-squares sense.
+locks. Then the directions the reduced arm cannot move in (:func:`lost_directions`
+of its Jacobian) or cannot reach (a knot's residual beyond the knot tolerance,
+named by its largest world axis) are reported as lost, and the rest tracked in
+the least-squares sense.
 """
 
 from __future__ import annotations
@@ -374,6 +376,12 @@ def _solve_at(model, frame, path, home, horizon, opts, rate, t_start, q_start, f
         if smin[k] < opts.singular_threshold:
             for d in lost_directions(J, opts.singular_threshold, rotation_first=orientation_weight < 1.0):
                 lost.setdefault(d, float(ts[k]))
+    if not strict:
+        # a direction is also lost where the reduced arm cannot reach its target, singular or not (a joint limit,
+        # the workspace's edge): named by the world axis of the largest residual, from the first knot beyond tolerance
+        for d, when in _residual_losses(work, data, fid, qs, targets, rotations, R, orientation, ts, opts).items():
+            if when < lost.get(d, np.inf):
+                lost[d] = when
     if strict:
         bad = np.flatnonzero((pe > opts.position_tolerance) | (oe > opts.orientation_tolerance) | (smin < opts.singular_threshold))
         if bad.size:
@@ -390,8 +398,28 @@ def _solve_at(model, frame, path, home, horizon, opts, rate, t_start, q_start, f
     delta[0] = d0
     steps = vs[:-1] * np.diff(ts)[:, None]  # unwrapped: delta_{k+1} = delta_k + v_k dt
     delta[1:, v_map_a] = d0[v_map_a] + np.cumsum(steps, axis=0)
-    ie, ioe, t_worst = _interpolation_errors(model, fname, home, ts, delta, targets_at, R, pe, oe, orientation)
+    # the orientation of a position-first solve (orientation_weight < 1) is not tracked: its interpolation not judged
+    ie, ioe, t_worst = _interpolation_errors(model, fname, home, ts, delta, targets_at, R, pe, oe,
+                                             orientation and orientation_weight >= 1.0)
     return PathSolution(ts, q_full, delta, pe, oe, smin, lost, fixed, float(rate), ie, ioe), t_worst
+
+
+def _residual_losses(model, data, fid, qs, targets, rotations, R, orientation, ts, opts) -> dict[str, float]:
+    """``{direction: first time}`` of the knots whose IK residual exceeds the knot tolerance: the position residual
+    named by its largest world axis (x, y, z), the orientation residual ``log(R R_target^T)`` by its (rx, ry, rz)."""
+    out: dict[str, float] = {}
+    for k in range(len(ts)):
+        pin.forwardKinematics(model, data, qs[k])
+        M = pin.updateFramePlacement(model, data, fid)
+        r_p = M.translation - targets[k]
+        if np.linalg.norm(r_p) > opts.position_tolerance:
+            out.setdefault(DIRECTIONS[int(np.argmax(np.abs(r_p)))], float(ts[k]))
+        if orientation:
+            Rk = rotations[k] if rotations is not None else R
+            r_o = pin.log3(M.rotation @ Rk.T)  # world frame
+            if np.linalg.norm(r_o) > opts.orientation_tolerance:
+                out.setdefault(DIRECTIONS[3 + int(np.argmax(np.abs(r_o)))], float(ts[k]))
+    return out
 
 
 def _interpolation_errors(model, fname, home, ts, delta, targets_at, R, pe, oe, orientation) -> tuple[float, float, float]:
