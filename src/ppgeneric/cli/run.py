@@ -72,7 +72,7 @@ def _print_task(metrics: dict) -> None:
         print(row(f"after the fault at {s:g} s", w["after_fault"]))
         print(row(f"from {w['after_settle']['from']:g} s (1 s after it)", w["after_settle"]))
     for d, when in task.get("lost_directions", {}).items():
-        print(f"  task direction {d} lost from {when:.3f} s (the reduced arm cannot move the frame that way)")
+        print(f"  task direction {d} lost from {when:.3f} s (the reduced arm cannot move or reach the frame that way)")
     events = ((metrics.get("controller_report") or {}).get("task_reconfiguration") or {}).get("events", [])
     for e in (e for e in events if e.get("failed")):
         print(f"  the IK could not be solved again at {e['t']:.3f} s ({e['why']}): {e['failed']}; kept {e['kept']}")
