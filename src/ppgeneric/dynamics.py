@@ -8,12 +8,32 @@ knows about a plant, a fault or a controller.
 
 from __future__ import annotations
 
+import math
 from typing import NamedTuple
 
 import numpy as np
 import pinocchio as pin
+from numpy.linalg import _umath_linalg  # the gufunc behind np.linalg.solve (LAPACK gesv)
 
 from .model import Robot
+
+_solve1 = _umath_linalg.solve1
+
+
+def solve_small(A: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``np.linalg.solve(A, b)`` for a float64 square ``A`` and a 1-D float64 ``b``, bit for bit, without its wrapper.
+
+    The per-step partitioned solves (a principal block of a mass matrix, a few joints) spent most of
+    their time in the wrapper's checks and ``errstate``; this calls the same LAPACK gufunc with the
+    same signature, so the numbers are the same (``tests/test_accommodation.py`` checks it). A
+    non-finite result (singular ``A``, or NaN in the inputs) is redone by ``np.linalg.solve``, which
+    raises ``LinAlgError`` as before (the direct call may warn first).
+    """
+    x = _solve1(A, b, signature="dd->d")
+    for xi in x.tolist():  # a few values: cheaper than a numpy reduction
+        if not math.isfinite(xi):
+            return np.linalg.solve(A, b)
+    return x
 
 
 class State(NamedTuple):

@@ -42,6 +42,7 @@ sign-independent lower bound. Joints without a limit have margin 1.
 
 from __future__ import annotations
 
+import bisect
 import math
 from dataclasses import dataclass, field
 from typing import Sequence
@@ -50,6 +51,7 @@ import numpy as np
 import pinocchio as pin
 
 from .controllers.controller import Controller, State
+from .dynamics import solve_small
 from .fault_modes import LOCKING, PASSIVE
 from .reference import Reference, RefSample
 from .sim.faults import MODES, Fault, FaultSchedule
@@ -148,15 +150,21 @@ def fault_state(faults: FaultSchedule, t: float, delay: float = 0.0, joints: Seq
 
 
 class _Partitioned:
-    """``M``, ``nle`` of the true plant and the partitioned solve, with its own Pinocchio data."""
+    """``M``, ``nle`` of the true plant and the partitioned solve, with its own Pinocchio data.
+
+    Per step it makes the numpy calls of the plain formulas and no others: the index arrays of a
+    passive/held split are made once per split (:meth:`_partition`), the small solve calls LAPACK
+    without ``np.linalg.solve``'s wrapper (:func:`~ppgeneric.dynamics.solve_small`, the same numbers).
+    """
 
     def __init__(self, plant: Plant) -> None:
         self.plant = plant
         self.model = plant.model
         self.data = self.model.createData()
         self.n = self.model.nv
-        self._lower = np.tril_indices(self.n, -1)
+        self._lower = np.tri(self.n, self.n, -1, dtype=bool)  # strictly below the diagonal
         self._parts: dict = {}  # (passive, held) bytes -> _partition's tuple
+        self._none = np.zeros(self.n, dtype=bool).tobytes()
 
     def solve(
         self,
@@ -176,36 +184,43 @@ class _Partitioned:
         whose free acceleration points into it is added to ``held``.
         """
         plant = self.plant
-        M = np.array(pin.crba(self.model, self.data, q))
-        M[self._lower] = M.T[self._lower]
+        M = pin.crba(self.model, self.data, q)
+        if not (M.flags.owndata and M.flags.c_contiguous):  # Pinocchio 3 returns a fresh C array; else copy as before
+            M = np.array(M)
+        np.copyto(M, M.T, where=self._lower)  # the upper triangle mirrored (crba fills it): copies, no arithmetic
         h = pin.nonLinearEffects(self.model, self.data, q, v)
         f = (plant.disturbance(t) if d is None else d) - h
         if plant._has_friction:
             f = f - plant.friction(v)
-        if not (passive.any() or held.any()):  # every joint healthy: a = a_H (the loop below, without its bookkeeping)
+        pb, hb = passive.tobytes(), held.tobytes()
+        if pb == self._none and hb == self._none:  # every joint healthy: a = a_H (the loop below, without its bookkeeping)
             return M @ a_H - f, a_H.copy(), held.copy()
         held = held.copy()
         for _ in range(self.n + 1):
-            P, H, ix_PH, ix_PP, stops = self._partition(passive, held)
+            P, H, ix_PH, ix_PP, stops = self._partition(passive, held, pb, hb)
             a = np.zeros(self.n)
-            a[H] = a_H[H]
+            aHH = a_H[H]
+            a[H] = aHH
             if P.size:
-                rhs = tau_P[P] + f[P] - M[ix_PH] @ a_H[H]
-                a[P] = np.linalg.solve(M[ix_PP], rhs)
-                pushed = self._pushed_into_stop(q, v, a, stops)
-                if pushed:
-                    held[pushed] = True
-                    continue
+                rhs = tau_P[P] + f[P] - M[ix_PH] @ aHH
+                a[P] = solve_small(M[ix_PP], rhs)
+                if stops:
+                    pushed = self._pushed_into_stop(q, v, a, stops)
+                    if pushed:
+                        held[pushed] = True
+                        hb = held.tobytes()
+                        continue
             tau = M @ a - f
             return tau, a, held
         raise RuntimeError("partitioned solve did not settle")  # pragma: no cover
 
-    def _partition(self, passive: np.ndarray, held: np.ndarray) -> tuple:
+    def _partition(self, passive: np.ndarray, held: np.ndarray, pb: bytes | None = None, hb: bytes | None = None) -> tuple:
         """``(P, H, ix_PH, ix_PP, stops)`` of a passive/held split, cached (it changes only with the fault state or a hold).
 
         ``stops``: ``(v index, q index, lower, upper)`` of the stops of the passive joints ``P``.
+        ``pb``, ``hb``: ``passive.tobytes()``, ``held.tobytes()`` if the caller has them.
         """
-        key = (passive.tobytes(), held.tobytes())
+        key = (passive.tobytes() if pb is None else pb, held.tobytes() if hb is None else hb)
         part = self._parts.get(key)
         if part is None:
             P = np.flatnonzero(passive & ~held)
@@ -288,8 +303,12 @@ class OracleComputedTorque(Controller):
         #: sinusoidal, or a stuck torque has not latched yet): :meth:`compute` keeps it per such interval
         fl = faults.faults if faults else []
         self._edges = np.array(sorted({f.start + self.delay for f in fl} | {f.end + self.delay for f in fl if f.end is not None}))
+        self._edge_list = [float(x) for x in self._edges]
         self._sinusoidal = any(f.mode == "bias" and f.amplitude != 0.0 for f in fl)
         self._fs_key, self._fs = -1, None
+        self._no_joint = np.zeros(self.n, dtype=bool)
+        self._zero = np.zeros(self.n)
+        self._mask_cache: dict = {}
 
     def reset(self, t0: float, state: State, dt: float) -> None:
         super().reset(t0, state, dt)
@@ -303,35 +322,52 @@ class OracleComputedTorque(Controller):
         a_star = ref.a - self.kd * (v - ref.v) - self.kp * e
         if not faults or t < self._first_known:
             fs = None
-            passive = held = np.zeros(self.n, dtype=bool)
-            tau_P = np.zeros(self.n)
+            passive = held = self._no_joint  # read only (the solve copies ``held`` before it adds to it)
+            tau_P = self._zero
         else:
-            fs = self._fault_state(t)
-            passive, held, tau_P = fs.passive, fs.locked, fs.passive_torque.copy()
-            unlatched = np.isnan(tau_P)
-            tau_P[unlatched] = self._u[unlatched]  # latches this step's command: keep the previous one
+            fs, latched = self._fault_state(t)
+            passive, held = fs.passive, fs.locked
+            if latched:  # no stuck torque left to latch: read only
+                tau_P = fs.passive_torque
+            else:
+                tau_P = fs.passive_torque.copy()
+                unlatched = np.isnan(tau_P)
+                tau_P[unlatched] = self._u[unlatched]  # latches this step's command: keep the previous one
         tau, _, held = self._pd.solve(t, q, v, a_star, passive, held, tau_P)
-        u = tau.copy()
+        u = tau  # a fresh array of the solve's, not kept by it
         if fs is not None:
-            healthy = ~passive & ~held
+            healthy, dead, held_only = self._masks(passive, held)
             u[healthy] = (tau[healthy] - fs.bias[healthy]) / fs.xi[healthy]
-            u[passive] = tau_P[passive]
-            u[held & ~passive] = 0.0
-        u = np.minimum(np.maximum(u, -self.torque_limit), self.torque_limit)
+            u[dead] = tau_P[dead]
+            u[held_only] = 0.0
+        np.maximum(u, -self.torque_limit, out=u)
+        np.minimum(u, self.torque_limit, out=u)
         self._u = u
         return u
 
-    def _fault_state(self, t: float) -> FaultState:
-        """``fault_state(faults, t, delay, fault joints)``, reused while no fault start or end becomes known."""
-        key = int(np.searchsorted(self._edges, t, side="right"))
+    def _masks(self, passive: np.ndarray, held: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Indices of the healthy (``~passive & ~held``), the passive, and the held-not-passive joints, per split."""
+        key = (passive.tobytes(), held.tobytes())
+        m = self._mask_cache.get(key)
+        if m is None:
+            m = (np.flatnonzero(~passive & ~held), np.flatnonzero(passive), np.flatnonzero(held & ~passive))
+            self._mask_cache[key] = m
+        return m
+
+    def _fault_state(self, t: float) -> tuple[FaultState, bool]:
+        """``fault_state(faults, t, delay, fault joints)``, reused while no fault start or end becomes known.
+
+        And whether it is reused (no sinusoidal bias, every stuck torque latched).
+        """
+        key = bisect.bisect_right(self._edge_list, t)  # == np.searchsorted(edges, t, side="right")
         if key == self._fs_key and self._fs is not None:
-            return self._fs
+            return self._fs, True
         fs = fault_state(self.plant.faults, t, self.delay, self._fault_joints)
         if self._sinusoidal or np.isnan(fs.passive_torque).any():  # depends on t, or may latch: not reused
             self._fs_key, self._fs = -1, None
-        else:
-            self._fs_key, self._fs = key, fs
-        return fs
+            return fs, not np.isnan(fs.passive_torque).any()
+        self._fs_key, self._fs = key, fs
+        return fs, True
 
 
 # ---------------------------------------------------------------------------
@@ -412,10 +448,15 @@ def torque_requirement(
     QR, VR, AR = np.empty((K, model.nq)), np.empty((K, n)), np.empty((K, n))
     if K:
         reference.sample_into(times, QR, VR, AR)
+    # the friction of the reference velocity at every sample in one call: the healthy samples' (numpy's
+    # elementwise tanh gives each row the numbers of a per-sample call, scripts/feasibility_exactness.py)
+    FR = plant.friction(VR) if (plant._has_friction and K) else None
+    edge_list = [float(x) for x in edges]
+    stops_of: dict[bytes, list] = {}  # passive set -> (stop index, v index, q index, lower, upper) of its joints' stops
     for k in range(K):
         t = float(times[k])
         ref = RefSample(QR[k], VR[k], AR[k])
-        key = int(np.searchsorted(edges, t, side="right"))
+        key = bisect.bisect_right(edge_list, t)  # == np.searchsorted(edges, t, side="right")
         if key != interval or sinusoidal:
             fs, interval = fault_state(schedule, t), key
             dead = fs.dead
@@ -439,8 +480,9 @@ def torque_requirement(
         if not dead_idx.size:  # all healthy: plain inverse dynamics of the true plant
             d = plant.disturbance(t)
             tau = pin.rnea(model, data, ref.q, ref.v, ref.a) - d
-            if plant._has_friction:
-                tau += plant.friction(ref.v)
+            if FR is not None:
+                tau += FR[k]
+            last_tau = tau  # == np.where(dead, last_tau, tau) with nothing dead (tau is not changed after)
         elif not any_passive:  # jammed joints only: held, the others on the reference
             q, v, a = ref.q.copy(), ref.v.copy(), ref.a.copy()
             for i in dead_idx:
@@ -469,16 +511,19 @@ def torque_requirement(
                     iq, nq = idx_q[i]
                     q_dead[iq : iq + nq] = q_new[iq : iq + nq]
                 if plant._has_stops:  # inelastic stop (the passive joint alone: healthy joints are prescribed)
-                    for j, i in enumerate(plant.stop_v):
-                        if i in P:
-                            iq = plant._stop_q[j]
-                            if q_dead[iq] >= plant.stop_upper[j] or q_dead[iq] <= plant.stop_lower[j]:
-                                q_dead[iq] = min(max(q_dead[iq], plant.stop_lower[j]), plant.stop_upper[j])
-                                v_dead[i] = 0.0
+                    pk = P.tobytes()
+                    pstops = stops_of.get(pk)
+                    if pstops is None:  # the stops of the joints in P, in the order of plant.stop_v
+                        inP = set(P.tolist())
+                        pstops = stops_of[pk] = [(int(i), int(plant._stop_q[j]), plant.stop_lower[j], plant.stop_upper[j])
+                                                 for j, i in enumerate(plant.stop_v) if int(i) in inP]
+                    for i, iq, lo, hi in pstops:
+                        if q_dead[iq] >= hi or q_dead[iq] <= lo:
+                            q_dead[iq] = min(max(q_dead[iq], lo), hi)
+                            v_dead[i] = 0.0
             v_dead[held] = 0.0
-        TAU[k] = tau
-        if any_passive or not dead_idx.size:
             last_tau = np.where(dead, last_tau, tau)
+        TAU[k] = tau
     if plant._has_stops and K:  # the reference outside a joint's stops (all samples at once)
         qs = QR[:, plant._stop_q]
         out_rng[:, plant.stop_v] = (qs > plant.stop_upper + 1e-9) | (qs < plant.stop_lower - 1e-9)
