@@ -142,3 +142,15 @@ def saturate_record(k, S, u, lim, unlimited, R, D, j, P):
     record(k, S, u, R, D, j)
     _total(S, D, 3 * j, S[V], P[2] != 0.0, P[3])  # stage 0 (one specialisation of each kernel: no literal arguments)
     return ok
+
+
+@njit(cache=True)
+def beyond(q, lower, upper):
+    """Some ``q[i]`` outside ``[lower[i], upper[i]]`` (or NaN): :meth:`~ppgeneric.sim.plant.Plant.beyond_stops` compiled.
+
+    The same comparisons as its ``not ((lower <= q).all() and (q <= upper).all())``, without two reductions.
+    """
+    for i in range(q.shape[0]):
+        if not (lower[i] <= q[i] and q[i] <= upper[i]):
+            return True
+    return False

@@ -356,6 +356,10 @@ def _loop_compiled(plant, controller, reference, sensor, meas, q, v, K, control_
     tel_fn = None if (handed or plain) else controller.telemetry  # the base class records nothing
     divergence = None
     stops = plant.has_stops  # the free step is kept unless it ends beyond a stop (exactly as Plant.step decides)
+    # the plant's own test compiled (the same comparisons), unless a subclass or the instance replaces it
+    own_beyond = (type(plant).beyond_stops is Plant.beyond_stops and type(plant)._beyond is Plant._beyond
+                  and not {"beyond_stops", "_beyond"} & set(vars(plant)))
+    beyond, q_lo, q_hi = LK.beyond, plant._q_lower, plant._q_upper
     locking = has_faults and faults.has_locking
     k_done = 0
     for k in range(K):
@@ -422,7 +426,7 @@ def _loop_compiled(plant, controller, reference, sensor, meas, q, v, K, control_
                 stage(S, ddq, D, j, 3, P)
                 aba(model, data, Sqs, Sv4, Stot)
             ok = finish(S, ddq, h, max_speed)
-            if stops and plant.beyond_stops(Sq):  # a stop was reached (or is rested on): redo with the stops, as Plant.step
+            if stops and (beyond(Sq, q_lo, q_hi) if own_beyond else plant.beyond_stops(Sq)):  # a stop reached (or rested on): redo, as Plant.step
                 Sq[:], Sv[:] = plant.step(ts, q0, v0, Stau.copy(), h, integrator)
                 ok = _within(Sq, Sv, max_speed)
         if not ok:
