@@ -350,3 +350,71 @@ def test_locked_and_passive_joints_together(panda, rng):
         mask[k5] = False
         np.testing.assert_allclose(a[mask], a_star[keep][mask], atol=1e-9, rtol=0)
         np.testing.assert_allclose(a[k5], dyn.passive_acceleration[0], atol=1e-9, rtol=0)
+
+
+# ---------------------------------------------------------------------------
+# Issue 18: the per-step path without its numpy overhead gives the same numbers, bit for bit
+# ---------------------------------------------------------------------------
+
+
+def _partitioned_by_the_formulas(dyn, q, v, a):
+    """The partitioned torque as written before the index tuples were cached: fresh ``np.ix_`` and ``np.linalg.solve``."""
+    P, A, L = dyn._P, dyn._A, dyn._L
+    if L.size:
+        v = np.array(v, dtype=float)
+        v[L] = 0.0
+    M, h = dyn.mass(q), dyn.nonlinear(q, v)
+    a_A = np.asarray(a, dtype=float)[A]
+    tau = np.zeros(dyn.model.nv)
+    if P.size:
+        a_P = np.linalg.solve(M[np.ix_(P, P)], dyn.passive_torque - h[P] - M[np.ix_(P, A)] @ a_A)
+        tau[A] = M[np.ix_(A, A)] @ a_A + M[np.ix_(A, P)] @ a_P + h[A]
+        return tau, a_P
+    tau[A] = M[np.ix_(A, A)] @ a_A + h[A]
+    return tau, None
+
+
+def test_cached_partition_path_is_bitwise_the_formulas_on_random_masks(panda, rng):
+    model = panda.model
+    for _ in range(40):
+        dead = rng.random(model.nv) < 0.35
+        if not dead.any():
+            dead[rng.integers(model.nv)] = True
+        locked = dead & (rng.random(model.nv) < 0.4)
+        dyn = PartitionedDynamics(panda, dead, locked=locked)
+        dyn.set_passive_torque(rng.uniform(-3, 3, model.nv))  # the wrapper's (nv,) vector
+        q = random_configuration(model, rng)
+        v, a = rng.uniform(-2, 2, model.nv), rng.uniform(-5, 5, model.nv)
+        want, a_P = _partitioned_by_the_formulas(dyn, q, v, a)
+        got = dyn.inverse_dynamics(q, v, a)
+        assert got.tobytes() == want.tobytes()
+        if a_P is not None:
+            assert dyn.passive_acceleration.tobytes() == a_P.tobytes()
+
+
+def test_set_passive_torque_fast_path_is_the_general_one(panda, rng):
+    dead = np.zeros(panda.nv, dtype=bool)
+    dead[[2, 4]] = True
+    dyn = PartitionedDynamics(panda, dead)
+    full = rng.uniform(-3, 3, panda.nv)
+    dyn.set_passive_torque(full)
+    np.testing.assert_array_equal(dyn.passive_torque, full[[2, 4]])
+    full[2] = 99.0  # a copy, not a view of the caller's vector
+    assert dyn.passive_torque[0] != 99.0
+    dyn.set_passive_torque([1.0, 2.0])
+    np.testing.assert_array_equal(dyn.passive_torque, [1.0, 2.0])
+    dyn.set_passive_torque(0.5)
+    np.testing.assert_array_equal(dyn.passive_torque, [0.5, 0.5])
+
+
+def test_solve_small_is_np_linalg_solve_bitwise_and_raises_on_a_singular_matrix(rng):
+    from ppgeneric.dynamics import solve_small
+
+    for k in (1, 2, 3, 5, 7):
+        for _ in range(200):
+            B = rng.normal(size=(k, k)) * 10.0 ** rng.uniform(-3, 3)
+            A = B @ B.T + 1e-3 * np.eye(k)  # SPD, as a principal block of a mass matrix
+            b = rng.normal(size=k) * 10.0 ** rng.uniform(-3, 3)
+            assert solve_small(A, b).tobytes() == np.linalg.solve(A, b).tobytes()
+    with pytest.raises(np.linalg.LinAlgError), np.errstate(all="ignore"):
+        solve_small(np.zeros((2, 2)), np.ones(2))

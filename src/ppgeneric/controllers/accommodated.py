@@ -33,6 +33,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from ..diagnosis.residual import Diagnoser, DiagnoserGains, OracleDiagnoser
+from ..dynamics import solve_small
 from ..fault_modes import FaultSpec
 from ..model import Robot
 from ..performance import PredefinedTimeTan
@@ -81,16 +82,23 @@ class PartitionedDynamics(NominalDynamics):
         self._A = np.flatnonzero(self.actuated)
         self._L = np.flatnonzero(self.locked)
         self._passive_index = self._P
+        # the blocks' index tuples, made once (np.ix_ per call cost more than the solve); the same gathers
+        P, A = self._P, self._A
+        self._ix_PP, self._ix_PA, self._ix_AA, self._ix_AP = np.ix_(P, P), np.ix_(P, A), np.ix_(A, A), np.ix_(A, P)
         self.passive_torque = np.zeros(len(self._P))
         self.set_passive_torque(passive_torque)
         self.passive_acceleration = np.zeros(len(self._P))
 
     def set_passive_torque(self, tau: np.ndarray | float) -> None:
         """``tau_P`` [N m]: one value per passive joint, or a (nv,) vector to take them from."""
+        nv, nP = self.model.nv, len(self._P)
+        if tau.__class__ is np.ndarray and tau.dtype == np.float64 and tau.shape == (nv,) and nv != nP:
+            self.passive_torque = tau[self._P]  # a fresh copy (the general path's values)
+            return
         tau = np.asarray(tau, dtype=float)
-        if tau.ndim == 1 and tau.size == self.model.nv and tau.size != len(self._P):
+        if tau.ndim == 1 and tau.size == nv and tau.size != nP:
             tau = tau[self._P]
-        self.passive_torque = np.broadcast_to(tau, (len(self._P),)).copy()
+        self.passive_torque = np.broadcast_to(tau, (nP,)).copy()
 
     def inverse_dynamics(self, q: np.ndarray, v: np.ndarray, a: np.ndarray) -> np.ndarray:
         P, A, L = self._P, self._A, self._L
@@ -104,11 +112,11 @@ class PartitionedDynamics(NominalDynamics):
         a_A = np.asarray(a, dtype=float)[A]
         tau = np.zeros(self.model.nv)
         if P.size:
-            a_P = np.linalg.solve(M[np.ix_(P, P)], self.passive_torque - h[P] - M[np.ix_(P, A)] @ a_A)
+            a_P = solve_small(M[self._ix_PP], self.passive_torque - h[P] - M[self._ix_PA] @ a_A)
             self.passive_acceleration = a_P
-            tau[A] = M[np.ix_(A, A)] @ a_A + M[np.ix_(A, P)] @ a_P + h[A]
+            tau[A] = M[self._ix_AA] @ a_A + M[self._ix_AP] @ a_P + h[A]
         else:
-            tau[A] = M[np.ix_(A, A)] @ a_A + h[A]
+            tau[A] = M[self._ix_AA] @ a_A + h[A]
         return tau
 
 
