@@ -42,6 +42,7 @@ import numpy as np
 import pinocchio as pin
 
 from ..drives import Drives
+from ..dynamics import solve_small
 from ..errors import InvalidInertia, JointNotFound
 from ..model import (  # noqa: F401  (UNLIMITED, stop_joints: re-exported; yourdfpy without trimesh, model.py)
     UNLIMITED,
@@ -339,6 +340,7 @@ class Plant:
         self._q_lower[self._stop_q] = self.stop_lower
         self._q_upper[self._stop_q] = self.stop_upper
         self._lower_triangle = np.tril_indices(n, -1)
+        self._strictly_lower = np.tri(n, n, -1, dtype=bool)
         #: number of stop impacts and jam engagements so far (diagnostics)
         self.impacts = 0
 
@@ -418,20 +420,24 @@ class Plant:
     # ---------------------------------------------------------------- stops and locks
     def inverse_mass(self, q: np.ndarray) -> np.ndarray:
         """``M(q)^-1`` of the true arm (nv, nv), armature included (Pinocchio ``computeMinverse``)."""
-        W = np.array(pin.computeMinverse(self.model, self.data, q))
-        W[self._lower_triangle] = W.T[self._lower_triangle]  # older Pinocchio fills the upper triangle only
+        W = pin.computeMinverse(self.model, self.data, q)
+        if not (W.flags.owndata and W.flags.c_contiguous):  # Pinocchio 3 returns a fresh C array; else copy as before
+            W = np.array(W)
+        np.copyto(W, W.T, where=self._strictly_lower)  # older Pinocchio fills the upper triangle only
         return W
 
     def _held_acceleration(self, t, q, v, tau, d, locked: np.ndarray) -> np.ndarray:
         """Accelerations with the joints ``locked`` held: ``a = a_free + M^-1 E lambda``, ``a_locked = 0``."""
         a = self.acceleration(t, q, v, tau, d)
-        W = self.inverse_mass(q)
         if locked.size == 1:
-            i = locked[0]
-            a -= W[:, i] * (a[i] / W[i, i])
+            i = int(locked[0])
+            # column i of the symmetrised M^-1 from its upper triangle (what inverse_mass mirrors), unmirrored
+            W = pin.computeMinverse(self.model, self.data, q)
+            a -= np.concatenate((W[: i + 1, i], W[i, i + 1 :])) * (a[i] / W[i, i])
         else:
+            W = self.inverse_mass(q)
             WS = W[:, locked]
-            a -= WS @ np.linalg.solve(WS[locked], a[locked])
+            a -= WS @ solve_small(WS[locked], a[locked])
         a[locked] = 0.0
         return a
 
@@ -527,7 +533,7 @@ class Plant:
         W = self.inverse_mass(q)
         while cand:
             idx = np.array(list(locked) + cand, dtype=int)
-            lam = np.linalg.solve(W[np.ix_(idx, idx)], -a[idx])
+            lam = solve_small(W[np.ix_(idx, idx)], -a[idx])
             pull = {i: sign[i] * lam[len(locked) + k] for k, i in enumerate(cand)}
             worst = max(pull, key=pull.get)
             if pull[worst] <= 0.0:
