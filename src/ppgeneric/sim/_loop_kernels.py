@@ -154,3 +154,15 @@ def beyond(q, lower, upper):
         if not (lower[i] <= q[i] and q[i] <= upper[i]):
             return True
     return False
+
+
+@njit(cache=True)
+def within(q, v, max_speed):
+    """No runaway velocity and a finite ``q``: ``ppgeneric.sim.loop._within`` compiled (the same comparisons)."""
+    for i in range(v.shape[0]):
+        if not (abs(v[i]) <= max_speed[i]):
+            return False
+    for i in range(q.shape[0]):
+        if not math.isfinite(q[i]):
+            return False
+    return True

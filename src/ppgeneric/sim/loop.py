@@ -360,6 +360,7 @@ def _loop_compiled(plant, controller, reference, sensor, meas, q, v, K, control_
     own_beyond = (type(plant).beyond_stops is Plant.beyond_stops and type(plant)._beyond is Plant._beyond
                   and not {"beyond_stops", "_beyond"} & set(vars(plant)))
     beyond, q_lo, q_hi = LK.beyond, plant._q_lower, plant._q_upper
+    within = LK.within  # _within compiled: the divergence test after a step the plant redid
     locking = has_faults and faults.has_locking
     k_done = 0
     for k in range(K):
@@ -410,7 +411,7 @@ def _loop_compiled(plant, controller, reference, sensor, meas, q, v, K, control_
                 Stau[:] = plant.actuate(ts, u)
             if locking and faults.locked_joints(ts).size:  # a jammed joint: the plant's constrained step
                 Sq[:], Sv[:] = plant.step(ts, Sq.copy(), Sv.copy(), Stau.copy(), h, integrator)
-                ok = _within(Sq, Sv, max_speed)
+                ok = within(Sq, Sv, max_speed)
                 continue
             if stops:
                 q0, v0 = Sq.copy(), Sv.copy()
@@ -428,7 +429,7 @@ def _loop_compiled(plant, controller, reference, sensor, meas, q, v, K, control_
             ok = finish(S, ddq, h, max_speed)
             if stops and (beyond(Sq, q_lo, q_hi) if own_beyond else plant.beyond_stops(Sq)):  # a stop reached (or rested on): redo, as Plant.step
                 Sq[:], Sv[:] = plant.step(ts, q0, v0, Stau.copy(), h, integrator)
-                ok = _within(Sq, Sv, max_speed)
+                ok = within(Sq, Sv, max_speed)
         if not ok:
             divergence = _divergence_of(t + control_dt, Sq, Sv, max_speed, names)
             break
