@@ -199,3 +199,61 @@ def test_detection_delay_must_be_a_time():
 
     with pytest.raises(ValueError, match="detection_delay"):
         OracleComputedTorque(Plant(load_robot("urdf/two_link.urdf")), detection_delay=-0.1)
+
+
+def _solve_by_the_formulas(pd, t, q, v, a_H, passive, held, tau_P):
+    """``_Partitioned.solve`` as written before its overhead was removed (issue 18): a copy of crba's M mirrored by
+    fancy indexing, fresh index arrays and ``np.linalg.solve`` at every call."""
+    plant, n = pd.plant, pd.n
+    M = np.array(pin.crba(pd.model, pd.model.createData(), q))
+    low = np.tril_indices(n, -1)
+    M[low] = M.T[low]
+    h = pin.nonLinearEffects(pd.model, pd.model.createData(), q, v)
+    f = plant.disturbance(t) - h
+    if plant._has_friction:
+        f = f - plant.friction(v)
+    if not (passive.any() or held.any()):
+        return M @ a_H - f, a_H.copy(), held.copy()
+    held = held.copy()
+    while True:
+        P, H = np.flatnonzero(passive & ~held), np.flatnonzero(~passive & ~held)
+        a = np.zeros(n)
+        a[H] = a_H[H]
+        if P.size:
+            a[P] = np.linalg.solve(M[np.ix_(P, P)], tau_P[P] + f[P] - M[np.ix_(P, H)] @ a_H[H])
+            pushed = [int(i) for k, i in enumerate(plant.stop_v) if i in P and (
+                (q[plant._stop_q[k]] >= plant.stop_upper[k] and v[i] >= 0 and a[i] > 0)
+                or (q[plant._stop_q[k]] <= plant.stop_lower[k] and v[i] <= 0 and a[i] < 0))]
+            if pushed:
+                held[pushed] = True
+                continue
+        return M @ a - f, a, held
+
+
+def test_partitioned_solve_is_bitwise_the_formulas_on_random_splits(panda, rng):
+    """The ORACLE's per-step solve (cached splits, LAPACK without its wrapper) gives the plain formulas' numbers, bit for bit,
+    on random passive/held splits, some with a passive joint on a stop that pushes it (then held)."""
+    from ppgeneric.feasibility import _Partitioned
+    from ppgeneric.sim.disturbances import PaperDisturbance
+
+    plant = Plant(panda, Perturbation(random_size=0.2, seed=1, viscous=0.1, coulomb=0.05), PaperDisturbance(n=panda.nv))
+    pd = _Partitioned(plant)
+    n = panda.nv
+    pushed = 0
+    for trial in range(60):
+        passive = rng.random(n) < 0.3
+        held = ~passive & (rng.random(n) < 0.2)
+        q = rng.uniform(plant.stop_lower * 0.9, plant.stop_upper * 0.9)
+        v = rng.uniform(-1, 1, n)
+        if trial % 3 == 0 and passive.any():  # a passive joint resting on a stop
+            i = int(rng.choice(np.flatnonzero(passive)))
+            k = int(np.flatnonzero(plant.stop_v == i)[0])
+            q[plant._stop_q[k]] = plant.stop_upper[k] if trial % 2 else plant.stop_lower[k]
+            v[i] = 0.0
+        a_H, tau_P, t = rng.uniform(-5, 5, n), rng.uniform(-3, 3, n), float(rng.uniform(0, 5))
+        want = _solve_by_the_formulas(pd, t, q, v, a_H, passive, held, tau_P)
+        got = pd.solve(t, q, v, a_H, passive, held, tau_P)
+        for w, g in zip(want, got, strict=True):
+            assert g.tobytes() == w.tobytes()
+        pushed += bool((got[2] & ~held).any())
+    assert pushed  # the stop branch ran
