@@ -257,3 +257,48 @@ def test_partitioned_solve_is_bitwise_the_formulas_on_random_splits(panda, rng):
             assert g.tobytes() == w.tobytes()
         pushed += bool((got[2] & ~held).any())
     assert pushed  # the stop branch ran
+
+
+@pytest.mark.parametrize("robot, faults, substeps", [
+    ("ur5", [{"joint": "elbow_joint", "mode": "jammed", "start": 1.0}], 1),
+    ("ur5", [{"joint": "wrist_1_joint", "mode": "stuck", "start": 1.0},  # a stuck torque latched at the start, then a second fault
+             {"joint": "shoulder_lift_joint", "mode": "bias", "start": 1.3, "end": 1.6, "value": 2.0, "amplitude": 1.0, "omega": 5.0}], 1),
+    ("panda", [{"joint": "panda_joint2", "mode": "outage", "start": 0.8}], 1),  # falls into its stop
+    ("panda", [{"joint": "panda_joint4", "mode": "stuck", "start": 1.0005}], 2),  # a start between samples, two plant steps each
+    ("kinova", [{"joint": "j2s6s200_joint_2", "mode": "stuck", "start": 1.0}], 1),  # continuous joints: the numpy loop
+])
+def test_causal_oracle_continuing_the_informed_run_is_the_whole_run_bitwise(robot, faults, substeps):
+    """The causal ORACLE's run built from the informed one's fault-free samples (issue 18) is its whole run, bit for bit."""
+    from ppgeneric.campaigns.robot_base import derive_base
+    from ppgeneric.feasibility import DETECTION_DELAY, oracle_simulation, shared_samples
+    from ppgeneric.scenario.assembly import build
+    from ppgeneric.scenario.schema import scenario_from_dict
+
+    rb = derive_base(robot, ".", {"horizon": 2.0, "T_d": 0.5, "seed": 0})
+    d = rb.data
+    d["faults"] = faults
+    setup = build(scenario_from_dict(d, rb.base_dir, "x"))
+    p, dt = setup.plant, setup.control_dt
+    args = (p, setup.reference, setup.q0, setup.v0, 2.0, dt, substeps, setup.integrator, 20.0)
+    informed = oracle_simulation(*args, 0.0)
+    k = shared_samples(informed, p.faults)
+    assert k == int(np.floor(faults[0]["start"] / dt + 1e-9))  # the last sample at or before the first start
+    continued = oracle_simulation(*args, DETECTION_DELAY, informed)
+    whole = simulate(p, OracleComputedTorque(p, 20.0, DETECTION_DELAY), setup.reference, setup.q0, setup.v0, 2.0, dt, substeps,
+                     setup.integrator)
+    assert continued.completed and whole.completed
+    for key in ("t", "q", "v", "q_ref", "v_ref", "a_ref", "error", "commanded_torque", "applied_torque", "disturbance", "fault_mode"):
+        assert getattr(continued, key).tobytes() == getattr(whole, key).tobytes(), key
+    assert not np.array_equal(informed.commanded_torque, whole.commanded_torque)  # the two ORACLEs do differ after the start
+
+
+def test_simulate_from_a_later_sample_leaves_the_earlier_ones_nan(two_link):
+    plant = _plant(two_link)
+    ref = paper_reference(two_link.model)
+    s = ref.sample(0.3)
+    res = simulate(plant, OracleComputedTorque(plant), ref, s.q, s.v, 0.5, start_step=300)
+    assert res.completed and len(res.t) == 500
+    assert np.isnan(res.q[:300]).all() and np.isfinite(res.q[300:]).all()
+    np.testing.assert_array_equal(res.q[300], s.q)
+    with pytest.raises(ValueError, match="start_step"):
+        simulate(plant, OracleComputedTorque(plant), ref, s.q, s.v, 0.5, start_step=500)

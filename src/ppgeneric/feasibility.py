@@ -613,6 +613,49 @@ def counted_samples(t: np.ndarray, faults: FaultSchedule, T_d: float, dead: np.n
     return ok
 
 
+def shared_samples(prefix, faults: FaultSchedule) -> int:
+    """How many samples of ``prefix`` (an ORACLE run on the plant with ``faults``) any ORACLE run shares with it.
+
+    Until the first fault starts, an ORACLE, however late it is told, controls the fault-free plant
+    with the fault-free branch, and the plant has nothing to latch: two ORACLE runs from the same state
+    agree bit for bit up to the last sample ``k`` at or before the first start (every plant step before
+    it ends before the start), and the state there. 0: nothing to share (no fault, a fault from the
+    first sample, or ``prefix`` ended before ``k``).
+    """
+    if not faults or prefix is None:
+        return 0
+    first = min(f.start for f in faults.faults)
+    k = int(np.searchsorted(prefix.t, first, side="right")) - 1
+    return k if 1 <= k < len(prefix.t) else 0
+
+
+def oracle_simulation(plant: Plant, reference: Reference, q0: np.ndarray, v0: np.ndarray, horizon: float, control_dt: float,
+                      substeps: int, integrator: str, omega: float, delay: float, prefix=None):
+    """The ORACLE's closed loop (:class:`OracleComputedTorque` told the faults ``delay`` late) from ``(q0, v0)``.
+
+    With ``prefix``, another ORACLE's run of the same plant, task and initial state, the samples they share
+    (:func:`shared_samples`) are copied from it and the loop starts after them: the same result as the
+    whole run, bit for bit (``tests/test_feasibility.py``), without simulating the fault-free part twice.
+    """
+    from .sim.loop import simulate
+
+    controller = OracleComputedTorque(plant, omega, delay)
+    k = shared_samples(prefix, plant.faults)
+    if k:
+        try:
+            res = simulate(plant, controller, reference, prefix.q[k], prefix.v[k], horizon, control_dt, substeps, integrator,
+                           start_step=k)
+        except ValueError:  # e.g. a state the initial-state check refuses: run it whole
+            k = 0
+    if not k:
+        return simulate(plant, controller, reference, q0, v0, horizon, control_dt, substeps, integrator)
+    for key in ("q", "v", "q_ref", "v_ref", "a_ref", "error", "commanded_torque", "applied_torque", "disturbance", "fault_mode"):
+        getattr(res, key)[:k] = getattr(prefix, key)[:k]
+    for key, val in res.signals.items():
+        val[:k] = prefix.signals[key][:k]
+    return res
+
+
 def assess(
     plant: Plant,
     reference: Reference,
@@ -653,8 +696,6 @@ def assess(
     """
     import time
 
-    from .sim.loop import simulate
-
     names = plant.robot.joint_names
     n = plant.n
     env = np.broadcast_to(np.asarray(envelope, dtype=float), (n,))
@@ -691,9 +732,9 @@ def assess(
         q_init = s0.q.copy() if q0 is None else np.asarray(q0, dtype=float)
         v_init = s0.v.copy() if v0 is None else np.asarray(v0, dtype=float)
 
-        def oracle_run(delay: float):
-            res = simulate(plant, OracleComputedTorque(plant, omega, delay), reference, q_init, v_init, horizon,
-                           control_dt, substeps, integrator)
+        def oracle_run(delay: float, prefix=None):
+            res = oracle_simulation(plant, reference, q_init, v_init, horizon, control_dt, substeps, integrator, omega, delay,
+                                    prefix)
             dead = np.isin(res.fault_mode, [MODES.index(m) for m in PASSIVE_MODES + LOCKED_MODES])
             counted = counted_samples(res.t, plant.faults, T_d, dead)
             ratios = np.abs(res.error) / env
@@ -703,7 +744,8 @@ def assess(
         informed = oracle_run(0.0)
         ratio_informed, feasible_informed = informed[3], informed[4]
         delay = float(detection_delay)
-        causal = oracle_run(delay) if (plant.faults and delay > 0.0) else informed
+        # the causal ORACLE continues the informed one's run from the last sample before any fault (they agree until then)
+        causal = oracle_run(delay, informed[0]) if (plant.faults and delay > 0.0) else informed
         res, counted, ratios, ratio, tracked = causal
         t_loop = time.perf_counter() - t1
         details["oracle_completed"] = res.completed

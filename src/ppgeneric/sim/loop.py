@@ -136,6 +136,7 @@ def simulate(
     sensor: Sensor | None = None,
     max_speed: float | np.ndarray | None = None,
     progress: bool | Callable[[int], None] = False,
+    start_step: int = 0,
 ) -> SimulationResult:
     """Run the closed loop from ``(q0, v0)`` for ``horizon`` seconds.
 
@@ -152,6 +153,10 @@ def simulate(
         max_speed: speed beyond which the run counts as diverged [rad/s]; default
             ``max(50, 20 x velocity limit)`` per joint.
         progress: ``True`` for a progress bar, or a callback taking the step count.
+        start_step: begin at sample ``start_step`` (time ``start_step * control_dt``) with ``(q0, v0)``
+            the state there, the samples before it left NaN (the caller has them: a run that is known
+            to agree with another one up to there continues it; see :func:`ppgeneric.feasibility.assess`).
+            The plant is reset as for any run, so nothing of it may have happened before (a fault's latch).
 
     A run that diverges (NaN, inf or runaway velocity) stops at once; the result
     keeps the samples recorded until then and says when and in which joint.
@@ -184,6 +189,9 @@ def simulate(
     max_speed = np.ascontiguousarray(np.broadcast_to(np.asarray(max_speed, dtype=float), (nv,)))
 
     K = int(round(horizon / control_dt))
+    k0 = int(start_step)
+    if not 0 <= k0 < max(K, 1):
+        raise ValueError(f"start_step must be in [0, {K}) (the samples of the horizon), got {start_step}")
     n_sub = int(substeps)
     h = control_dt / n_sub
     # the float recordings of (K, nv) share one block (rows of it are contiguous (K, nv) arrays), so that
@@ -199,8 +207,9 @@ def simulate(
     rec = {key: rec[key] for key in ("t",) + REC_KEYS + ("fault_mode",)}
     plant.reset()
     meas = sensor or (lambda t, q, v: (q, v))
-    qm, vm = meas(0.0, q, v)
-    controller.reset(0.0, State(qm, vm), control_dt)
+    t0 = k0 * control_dt
+    qm, vm = meas(t0, q, v)
+    controller.reset(t0, State(qm, vm), control_dt)
     # telemetry: written by the controller into buffers it is handed, or copied from its dict
     layout = controller.telemetry_layout() if hasattr(controller, "telemetry_layout") else None  # duck-typed controllers copy
     signals: dict[str, np.ndarray] = {}
@@ -218,7 +227,7 @@ def simulate(
     loop = _loop_compiled if plant.compiled_step_supported() and _kernels() is not None else _loop_generic
     try:
         k_done, divergence, signals = loop(plant, controller, reference, sensor, meas, q, v, K, control_dt, n_sub, h,
-                                           integrator, max_speed, rec, signals, layout is not None, bar, callback)
+                                           integrator, max_speed, rec, signals, layout is not None, bar, callback, k0)
     finally:
         if layout is not None:
             controller.bind_telemetry(None)
@@ -227,6 +236,10 @@ def simulate(
 
     rec = {key: val[:k_done] for key, val in rec.items()}
     signals = {key: val[:k_done] for key, val in signals.items()}
+    if k0:  # the samples before the start are not this run's
+        for key, val in list(rec.items()) + list(signals.items()):
+            if key != "t":
+                val[:k0] = 0 if val.dtype.kind in "iub" else np.nan
     return SimulationResult(
         signals=signals,
         joint_names=names,
@@ -321,7 +334,7 @@ BLOCK = 256
 
 
 def _loop_compiled(plant, controller, reference, sensor, meas, q, v, K, control_dt, n_sub, h, integrator, max_speed, rec, signals,
-                   handed, bar, callback):
+                   handed, bar, callback, k0=0):
     """The closed loop with the plant's vector arithmetic in compiled kernels (revolute/prismatic arms).
 
     The same operations as :func:`_loop_generic` and :meth:`Plant.step`, in the same order: the
@@ -362,13 +375,14 @@ def _loop_compiled(plant, controller, reference, sensor, meas, q, v, K, control_
     beyond, q_lo, q_hi = LK.beyond, plant._q_lower, plant._q_upper
     within = LK.within  # _within compiled: the divergence test after a step the plant redid
     locking = has_faults and faults.has_locking
-    k_done = 0
-    for k in range(K):
+    k_done = k0
+    for k in range(k0, K):
         kb = k % BLOCK
-        if kb == 0:
-            k1 = min(k + BLOCK, K)
-            ts = rec["t"][k:k1]
-            reference.sample_into(ts, rqr[k:k1], rvr[k:k1], rar[k:k1])
+        if kb == 0 or k == k0:  # a block of samples (a run started inside one evaluates it whole, as a full run does)
+            kbs = k - kb
+            k1 = min(kbs + BLOCK, K)
+            ts = rec["t"][kbs:k1]
+            reference.sample_into(ts, rqr[kbs:k1], rvr[kbs:k1], rar[kbs:k1])
             tp = (ts[:, None] + sub[None, :]).ravel()  # t + s h, as in the per-step loop
             grid = np.stack([tp, tp + hh, tp + h], axis=1).ravel()
             D[: len(grid)] = plant.disturbance.many(grid)
@@ -441,15 +455,15 @@ def _loop_compiled(plant, controller, reference, sensor, meas, q, v, K, control_
 
 
 def _loop_generic(plant, controller, reference, sensor, meas, q, v, K, control_dt, n_sub, h, integrator, max_speed, rec, signals,
-                  handed, bar, callback):
+                  handed, bar, callback, k0=0):
     """The closed loop in numpy, for any plant (``pin.integrate`` / ``pin.difference`` where ``nq != nv``)."""
     model = plant.model
     names = plant.robot.joint_names
     flat = is_flat(model)
     has_faults = bool(plant.faults)
     divergence: Divergence | None = None
-    k_done = 0
-    for k in range(K):
+    k_done = k0
+    for k in range(k0, K):
         t = k * control_dt
         ref = reference.sample(t)
         qm, vm = meas(t, q, v)
