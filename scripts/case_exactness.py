@@ -12,16 +12,20 @@ repeats per component. Then execute_case once for the record. Compared: every ar
 references, error, commanded and applied torque, disturbance, fault modes, telemetry), the record's status,
 feasible, feasible_informed, feasibility_margin, recovered, excursion_ratio, and the metrics.
 """
-import sys, time, json
+import json
+import sys
+import time
+
 import numpy as np
-from ppgeneric.campaigns.engine import execute_case, Job, local_urdf, _cached_robot, run_assessors
+
 from ppgeneric.campaigns import assessors
+from ppgeneric.campaigns.engine import _cached_robot, execute_case, local_urdf
 from ppgeneric.campaigns.sweep import expand, load_sweep
 from ppgeneric.campaigns.sweep_runs import SWEEP_JOB
+from ppgeneric.feasibility import torque_requirement
+from ppgeneric.metrics import Metrics
 from ppgeneric.scenario.assembly import build, run_setup
 from ppgeneric.scenario.schema import scenario_from_dict
-from ppgeneric.metrics import Metrics
-from ppgeneric.feasibility import torque_requirement
 
 args = [a for a in sys.argv[1:] if not a.startswith("--")]
 opt = dict(a[2:].split("=") for a in sys.argv[1:] if a.startswith("--"))
