@@ -328,21 +328,19 @@ def summarize_arms(results: str | Path | pd.DataFrame, controller: str | None = 
         targets.append({"target": f"jammed joint declared within {TARGET_JAM_DECLARATION_S:g} s",
                         "measured": f"{kj} of {nj}",
                         "verdict": ("no case" if not nj else "met" if kj == nj else f"MISSED by {nj - kj} case(s)")})
-        kf, nf = diagnosis["free_off_within"], diagnosis["free_off"]
-        need = math.ceil(TARGET_FREE_DEAD_SHARE * nf)
-        targets.append({"target": f"stuck/outage joint declared within {TARGET_DECLARATION_S:g} s in >= "
-                                  f"{100 * TARGET_FREE_DEAD_SHARE:g} % of the cases where it leaves half its envelope "
-                                  f"(its max abs(e) > {OFF_TRACK:g} rad)",
-                        "measured": _rate(kf, nf),
-                        "verdict": ("no case" if not nf else "met" if kf >= need else f"MISSED by {need - kf} case(s)")})
+        def share_target(label: str, k: int, n: int) -> dict:
+            need = math.ceil(TARGET_FREE_DEAD_SHARE * n)
+            return {"target": label, "measured": _rate(k, n),
+                    "verdict": ("no case" if not n else "met" if k >= need else f"MISSED by {need - k} case(s)")}
+
+        targets.append(share_target(f"stuck/outage joint declared within {TARGET_DECLARATION_S:g} s in >= "
+                                    f"{100 * TARGET_FREE_DEAD_SHARE:g} % of the cases where it leaves half its envelope "
+                                    f"(its max abs(e) > {OFF_TRACK:g} rad)", diagnosis["free_off_within"], diagnosis["free_off"]))
         if diagnosis["off_track_column"]:
-            kc, nc = diagnosis["free_left_within"], diagnosis["free_left"]
-            need_c = math.ceil(TARGET_FREE_DEAD_SHARE * nc)
-            targets.append({"target": f"(the same, on the causal clock) stuck/outage joint declared within {TARGET_DECLARATION_S:g} s "
-                                      f"of first leaving half its envelope (abs(e) > {OFF_TRACK:g} rad), in >= "
-                                      f"{100 * TARGET_FREE_DEAD_SHARE:g} % of the cases where it leaves it",
-                            "measured": _rate(kc, nc),
-                            "verdict": ("no case" if not nc else "met" if kc >= need_c else f"MISSED by {need_c - kc} case(s)")})
+            targets.append(share_target(f"(the same, on the causal clock) stuck/outage joint declared within {TARGET_DECLARATION_S:g} s "
+                                        f"of first leaving half its envelope (abs(e) > {OFF_TRACK:g} rad), in >= "
+                                        f"{100 * TARGET_FREE_DEAD_SHARE:g} % of the cases where it leaves it",
+                                        diagnosis["free_left_within"], diagnosis["free_left"]))
         targets.append({"target": f"(for the record) dead/jammed joint declared within {TARGET_DECLARATION_S:g} s, any excursion",
                         "measured": f"{diagnosis['within']} of {diagnosis['dead']}", "verdict": "-"})
     k_inf = int((ran["feasible_informed_b"] & ~ran["feasible_b"] & (ran["fault_mode"] != "normal")).sum())
