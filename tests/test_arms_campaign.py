@@ -235,3 +235,14 @@ def test_the_causal_latency_clock_starts_when_the_dead_joint_leaves_half_its_env
     assert pm.loc["stuck", "within 0.5 s of leaving half its envelope"] == 0
     old = summarize_arms(pd.DataFrame([{k: v for k, v in r.items() if k != "first_off_track_s"} for r in rows]))
     assert not any(x["target"].startswith("(the same, on the causal clock)") for x in old.targets)
+
+
+def test_a_summary_without_fault_free_cases_says_no_case_rather_than_missed():
+    from ppgeneric.report.arms import summarize_arms
+
+    row = {"controller": "rl_ppftc_fdi", "robot": "ur5", "status": "ok", "fault_level": "", "fault_joint": "j1", "sample": 0,
+           "feasible": True, "feasible_informed": True, "feasibility_margin": 0.5, "recovered": True, "excursion_ratio": 0.5,
+           "wall_time_s": 1.0, "fault_start": 3.0, "fault_mode": "jammed", "declared_dead": "j1", "first_declaration_s": 3.05}
+    s = summarize_arms(pd.DataFrame([row]))
+    free = [x for x in s.targets if x["target"].startswith("fault-free: 100 %")][0]
+    assert free["measured"].startswith("0/0") and free["verdict"] == "no case"

@@ -310,7 +310,7 @@ def summarize_arms(results: str | Path | pd.DataFrame, controller: str | None = 
                     "verdict": "met" if n_div == 0 else f"MISSED by {n_div} run(s)"})
     k, n = int(free["recovered_b"].sum()), len(free)
     targets.append({"target": "fault-free: 100 % inside the envelope after T_d", "measured": _rate(k, n),
-                    "verdict": "met" if n and k == n else f"MISSED by {n - k} run(s)"})
+                    "verdict": "no case" if not n else "met" if k == n else f"MISSED by {n - k} run(s)"})
     rec = faulty_feas["recovered_b"]
     k, n = int(rec.sum()), len(faulty_feas)
     frac = k / n if n else float("nan")
