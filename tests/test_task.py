@@ -343,3 +343,14 @@ def test_a_direction_the_reduced_arm_cannot_reach_is_named_lost_even_where_it_is
     first = min(sol.lost.values())
     bad = np.flatnonzero(sol.orientation_error > Opts().orientation_tolerance)
     assert first == pytest.approx(sol.t[bad[0]])  # from the first knot beyond the tolerance
+
+
+def test_a_fast_path_whose_50_hz_knots_miss_it_is_solved_with_more_knots_not_refused(panda):
+    # a 10 cm circle in 0.4 s (0.79 m/s): at 50 Hz a knot's linearisation misses the path by 0.34 mm (beyond the
+    # 0.2 mm knot tolerance); the fixed 200 Hz of before accepted it, and so must the refinement
+    sc = _scenario(panda, horizon=1.0, period=0.4)
+    ref = build_reference(sc, panda[1])
+    assert ref.solution.rate >= 200.0
+    assert ref.solution.position_error.max() <= IKOptions().interpolation_tolerance
+    with pytest.raises(TaskPathError, match="from its target"):
+        TaskReference.solve(panda[1].model, ref.home, ref.path, ref.frame, 1.0, IKOptions(max_rate=50.0))

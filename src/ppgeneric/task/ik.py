@@ -228,7 +228,9 @@ def solve_path(
     The knots are solved at ``opts.rate``, then again at twice the rate while the
     spline through them leaves the path between knots by more than
     ``opts.interpolation_tolerance`` (position) or ``opts.orientation_interpolation_tolerance``
-    beyond the knots' own errors, up to ``opts.max_rate``. ``strict``: a path whose
+    beyond the knots' own errors, or (``strict``, the scenario's reference) a knot itself is
+    further than that from the path, up to ``opts.max_rate``; a knot beyond the knot tolerance
+    is tried again up to ``4 * opts.rate`` before the path is refused. ``strict``: a path whose
     spline still leaves it by more than ``opts.position_tolerance`` at ``max_rate`` is
     refused (:class:`TaskPathError`, naming the time).
 
@@ -253,10 +255,21 @@ def solve_path(
         raise ValueError(f"IK rates must satisfy 0 < rate <= max_rate, got rate {opts.rate}, max_rate {opts.max_rate}")
     rate = float(opts.rate)
     while True:
-        sol, t_worst = _solve_at(model, frame, path, home, horizon, opts, rate, t_start, q_start, fixed, blend, strict,
-                                 blend_offset, orientation_weight)
+        try:
+            sol, t_worst = _solve_at(model, frame, path, home, horizon, opts, rate, t_start, q_start, fixed, blend, strict,
+                                     blend_offset, orientation_weight)
+        except TaskPathError:
+            # a knot off the path may be the linearisation of too long a step (a fast path): tried again up to four
+            # times the first rate (the fixed 200 Hz of before) before the path is refused
+            if 2 * rate > min(opts.max_rate, 4 * opts.rate):
+                raise
+            rate *= 2
+            continue
         fine = (sol.interpolation_error <= opts.interpolation_tolerance
                 and sol.interpolation_orientation_error <= opts.orientation_interpolation_tolerance)
+        if strict:  # the scenario's reference: its knots as close to the path as the spline between them
+            fine = (fine and float(sol.position_error.max()) <= opts.interpolation_tolerance
+                    and float(sol.orientation_error.max()) <= opts.orientation_interpolation_tolerance)
         if fine or 2 * rate > opts.max_rate:
             break
         rate *= 2
