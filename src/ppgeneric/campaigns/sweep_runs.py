@@ -63,7 +63,8 @@ def declarations(result) -> dict:
 
 def off_track(case: Case, result) -> dict:
     """``first_off_track_s``: when the first fault's joint, if the fault kills it (stuck, outage, jammed), first leaves half
-    its envelope (``|e| >`` :data:`ppgeneric.recovery.OFF_TRACK`) from the fault's start on [s] (NaN: never, or no such fault).
+    its envelope (``|e| >`` :data:`ppgeneric.recovery.OFF_TRACK`) from the fault's start on [s] (``None``: never, or no
+    such fault; ``None`` rather than NaN so that two records of the same case compare equal).
 
     The clock of the diagnoser's latency that a causal detector is judged by: a dead joint that has not yet moved
     off its reference has given little to detect.
@@ -74,9 +75,10 @@ def off_track(case: Case, result) -> dict:
     faults = [f for f in (case.scenario.get("faults") or []) if f.get("mode") in TOTAL_LOSS]
     names = list(getattr(result, "joint_names", []) or [])
     if not faults or faults[0].get("joint") not in names:
-        return {"first_off_track_s": float("nan")}
+        return {"first_off_track_s": None}
     f = faults[0]
-    return {"first_off_track_s": first_off_track(result.t, result.error, names.index(f["joint"]), float(f.get("start", 0.0)))}
+    t = first_off_track(result.t, result.error, names.index(f["joint"]), float(f.get("start", 0.0)))
+    return {"first_off_track_s": None if np.isnan(t) else t}
 
 
 def _summary(case: Case, rec: CaseRecord, result) -> dict:
