@@ -36,6 +36,19 @@ def solve_small(A: np.ndarray, b: np.ndarray) -> np.ndarray:
     return x
 
 
+def mirror_upper(A: np.ndarray, strictly_lower: np.ndarray) -> np.ndarray:
+    """Symmetrise ``A``, a matrix Pinocchio filled in its upper triangle (``crba``, ``computeMinverse``), in place.
+
+    ``strictly_lower``: the boolean mask ``np.tri(n, n, -1, dtype=bool)``, made once by the caller. ``A`` is
+    used as it is when it is a fresh C array (Pinocchio 3 returns one), else copied first; the lower triangle
+    is copied from the upper one (no arithmetic).
+    """
+    if not (A.flags.owndata and A.flags.c_contiguous):
+        A = np.array(A)
+    np.copyto(A, A.T, where=strictly_lower)
+    return A
+
+
 class State(NamedTuple):
     """Measured state: configuration ``q`` (nq) [rad or m] and velocity ``v`` (nv) [rad/s or m/s]."""
 

@@ -51,7 +51,7 @@ import numpy as np
 import pinocchio as pin
 
 from .controllers.controller import Controller, State
-from .dynamics import solve_small
+from .dynamics import mirror_upper, solve_small
 from .fault_modes import LOCKING, PASSIVE
 from .reference import Reference, RefSample
 from .sim.faults import MODES, Fault, FaultSchedule
@@ -184,10 +184,7 @@ class _Partitioned:
         whose free acceleration points into it is added to ``held``.
         """
         plant = self.plant
-        M = pin.crba(self.model, self.data, q)
-        if not (M.flags.owndata and M.flags.c_contiguous):  # Pinocchio 3 returns a fresh C array; else copy as before
-            M = np.array(M)
-        np.copyto(M, M.T, where=self._lower)  # the upper triangle mirrored (crba fills it): copies, no arithmetic
+        M = mirror_upper(pin.crba(self.model, self.data, q), self._lower)  # crba fills the upper triangle
         h = pin.nonLinearEffects(self.model, self.data, q, v)
         f = (plant.disturbance(t) if d is None else d) - h
         if plant._has_friction:

@@ -167,6 +167,8 @@ class Accommodated(Controller):
             diagnoser.expect_off_track()  # the compiled observer then runs the kernel that knows the gate
         self.name = name or (f"{inner.name}_fdi" if accommodate else f"{inner.name}+diagnosis")
         self._inner_divides = _handles_effectiveness(inner)
+        #: the diagnoser's sensitivity test reads the inner demand: only then is the cancellation tracked per step
+        self._track_cancelled = bool(getattr(diagnoser, "reads_demand", False))
         self._nominal_dyn = inner.dyn
         self._u_prev = np.zeros(self.n)
         self._dead = np.zeros(self.n, dtype=bool)
@@ -261,7 +263,7 @@ class Accommodated(Controller):
         u = np.array(self.inner.compute(t, state, ref), dtype=float)
         # what is subtracted from the inner controller's demand to cancel estimated disturbances: tracked
         # only for a diagnoser whose sensitivity test reads the demand (not in the per-step default path)
-        cancelled = np.zeros(self.n) if getattr(self.diagnoser, "reads_demand", False) else None
+        cancelled = np.zeros(self.n) if self._track_cancelled else None
         if self.offset_compensation:
             ob = np.where(dead, 0.0, est.offset) / (1.0 if not self._inner_divides else xi)
             u = u - ob

@@ -85,21 +85,29 @@ def passive_compensation(J: np.ndarray, moving: np.ndarray, passive: np.ndarray,
     return -np.linalg.lstsq(J[:, moving], rhs, rcond=1e-6)[0]
 
 
-def clip_to_limits(model: pin.Model, q: np.ndarray, moving: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def limited_coordinates(model: pin.Model) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """``(v index, q index, lower, upper)`` of the one-coordinate joints with finite position limits (made once per model)."""
+    lo, hi = model.lowerPositionLimit, model.upperPositionLimit
+    rows = [(jm.idx_v, jm.idx_q) for jm in list(model.joints)[1:]
+            if jm.nq == 1 and jm.nv == 1 and np.isfinite(lo[jm.idx_q]) and np.isfinite(hi[jm.idx_q])]
+    iv = np.array([r[0] for r in rows], dtype=int)
+    iq = np.array([r[1] for r in rows], dtype=int)
+    return iv, iq, np.array(lo[iq], dtype=float), np.array(hi[iq], dtype=float)
+
+
+def clip_to_limits(model: pin.Model, q: np.ndarray, moving: np.ndarray, limited=None) -> tuple[np.ndarray, np.ndarray]:
     """``q`` with the moving one-coordinate joints (tangent mask ``moving``) clipped into their finite position limits,
     and the tangent mask of the joints that were clipped: an IK started from a configuration past a limit has no
-    feasible step (pink's configuration limit), and a reference past a limit is one the arm cannot follow."""
+    feasible step (pink's configuration limit), and a reference past a limit is one the arm cannot follow.
+    ``limited``: :func:`limited_coordinates` of ``model``, if the caller keeps it."""
+    iv, iq, lo, hi = limited_coordinates(model) if limited is None else limited
     q = np.array(q, dtype=float)
     clipped = np.zeros(model.nv, dtype=bool)
-    lo, hi = model.lowerPositionLimit, model.upperPositionLimit
-    for j in range(1, model.njoints):
-        jm = model.joints[j]
-        iv, iq = jm.idx_v, jm.idx_q
-        if jm.nq != 1 or jm.nv != 1 or not moving[iv] or not (np.isfinite(lo[iq]) and np.isfinite(hi[iq])):
-            continue
-        x = min(max(q[iq], lo[iq]), hi[iq])
-        if x != q[iq]:
-            q[iq], clipped[iv] = x, True
+    m = np.asarray(moving, dtype=bool)[iv]
+    x = np.minimum(np.maximum(q[iq], lo), hi)
+    changed = m & (x != q[iq])
+    q[iq[changed]] = x[changed]
+    clipped[iv[changed]] = True
     return q, clipped
 
 
@@ -152,6 +160,7 @@ class TaskReconfigured(Controller):
         self._events: list[dict] = []
         self._data = None
         self._last_solve = -np.inf
+        self._limited = None if task is None else limited_coordinates(task.model)
 
     @property
     def oracle(self) -> bool:
@@ -210,7 +219,7 @@ class TaskReconfigured(Controller):
         d_meas = pin.difference(model, task.home, state.q)
         d0 = np.where(fixed, d_meas, d_ref)
         # the moving joints start inside their limits (a reference pushed past one has no feasible IK step)
-        q_start, _ = clip_to_limits(model, pin.integrate(model, task.home, d0), ~fixed)
+        q_start, _ = clip_to_limits(model, pin.integrate(model, task.home, d0), ~fixed, self._limited)
         d0 = np.where(fixed, d0, pin.difference(model, task.home, q_start))
         idx = tuple(int(i) for i in np.flatnonzero(fixed))
         end = max(self.horizon, t + 2.0 / task.options.rate)
@@ -223,33 +232,29 @@ class TaskReconfigured(Controller):
                                  fixed=idx, blend=self.blend, strict=False, blend_offset=why == "passive drift",
                                  orientation_weight=POSITION_FIRST_WEIGHT)
         except Exception as e:  # noqa: BLE001 - a re-solve that fails is recorded, and the run goes on with the reference it had
+            sol = None
+            failure = f"{type(e).__name__}: {e}"
+        self._last_solve = float(t)
+        names = self.robot.joint_names
+        event = {"t": float(t), "why": why, "passive": [names[i] for i in np.flatnonzero(self._passive)],
+                 "fixed": [names[i] for i in idx], "fixed_at": [float(d0[i]) for i in idx],
+                 "source": "ORACLE (told the fault)" if self.oracle else "diagnoser"}
+        if sol is None:
             self._assumed = np.where(fixed, d_meas, self._assumed)  # the next attempt only after another replan_drift
-            self._last_solve = float(t)
-            self._events.append({
-                "t": float(t), "why": why, "failed": f"{type(e).__name__}: {e}",
-                "passive": [self.robot.joint_names[i] for i in np.flatnonzero(self._passive)],
-                "fixed": [self.robot.joint_names[i] for i in idx], "fixed_at": [float(d0[i]) for i in idx],
-                "lost_directions": {}, "kept": "the previous reference" if self._ref is not None else "the scenario's reference",
-                "source": "ORACLE (told the fault)" if self.oracle else "diagnoser",
-            })
+            self._events.append({**event, "failed": failure, "lost_directions": {},
+                                 "kept": "the previous reference" if self._ref is not None else "the scenario's reference"})
             return
         sol.delta[:] = sol.delta - sol.delta[0] + d0  # unwrapped offsets from the start's
         self._ref = TaskReference(model, task.home, task.path, task.frame, sol, task.options)
         self._assumed = d0.copy()
-        self._last_solve = float(t)
         settled = sol.t >= t + self.blend
         self._events.append({
-            "t": float(t),
-            "why": why,
-            "passive": [self.robot.joint_names[i] for i in np.flatnonzero(self._passive)],
-            "fixed": [self.robot.joint_names[i] for i in idx],
-            "fixed_at": [float(d0[i]) for i in idx],
+            **event,
             "lost_directions": dict(sol.lost),
             "ik_rate_hz": float(sol.rate),
             "ik_interpolation_error_m": float(sol.interpolation_error),
             "ik_position_error_max_m": float(np.max(sol.position_error[settled])) if settled.any() else float("nan"),
             "ik_orientation_error_max_rad": float(np.max(sol.orientation_error[settled])) if settled.any() else float("nan"),
-            "source": "ORACLE (told the fault)" if self.oracle else "diagnoser",
         })
 
     def compute(self, t: float, state: State, ref: RefSample) -> np.ndarray:
@@ -303,7 +308,7 @@ class TaskReconfigured(Controller):
             J = pin.computeFrameJacobian(model, data, q_c, fid, pin.LOCAL_WORLD_ALIGNED)[:rows]
             d[mov] -= np.linalg.lstsq(J[:, mov], err, rcond=1e-6)[0]
             q_c = pin.integrate(model, task.home, d)
-        q_c, clipped = clip_to_limits(model, q_c, mov)  # where the compensation would push a joint past its limit
+        q_c, clipped = clip_to_limits(model, q_c, mov, self._limited)  # where the compensation would push a joint past its limit
         J = pin.computeFrameJacobian(model, data, q_c, fid, pin.LOCAL_WORLD_ALIGNED)[:rows]
         v = np.array(ref.v, dtype=float)
         v[P] = state.v[P]
@@ -385,4 +390,5 @@ def _register() -> None:
 
 _register()
 
-__all__ = ["DEFAULT_BLEND", "DEFAULT_REPLAN_DRIFT", "POSITION_FIRST_WEIGHT", "TaskReconfigured", "clip_to_limits", "passive_compensation"]
+__all__ = ["DEFAULT_BLEND", "DEFAULT_REPLAN_DRIFT", "POSITION_FIRST_WEIGHT", "TaskReconfigured", "clip_to_limits", "limited_coordinates",
+           "passive_compensation"]

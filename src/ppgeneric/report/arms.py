@@ -269,6 +269,10 @@ def summarize_arms(results: str | Path | pd.DataFrame, controller: str | None = 
         within = int((lat <= TARGET_DECLARATION_S).sum())
         pm = []
         own = dead.apply(lambda r: pd.to_numeric(r.get(f"steady_MAE[{r['fault_joint']}]"), errors="coerce"), axis=1) if len(dead) else pd.Series(dtype=float)
+        # the causal clock: from when the dead joint first left half its envelope (results from before this column: none)
+        off_s = (pd.to_numeric(dead["first_off_track_s"], errors="coerce") if "first_off_track_s" in dead.columns
+                 else pd.Series(np.nan, index=dead.index))
+        lat_off = (pd.to_numeric(dead["first_declaration_s"], errors="coerce") - off_s)[right] if len(dead) else pd.Series(dtype=float)
         for m, g in dead.groupby("fault_mode"):
             rg = right[g.index]
             lg = lat.reindex(g.index).dropna()
@@ -279,16 +283,10 @@ def summarize_arms(results: str | Path | pd.DataFrame, controller: str | None = 
                        f"within {TARGET_DECLARATION_S:g} s": int((lg <= TARGET_DECLARATION_S).sum()),
                        f"within {TARGET_DECLARATION_S:g} s, of off track": int(((lat.reindex(g.index) <= TARGET_DECLARATION_S) & off).sum()),
                        "latency median [s]": float(lg.median()) if len(lg) else float("nan"),
-                       "latency max [s]": float(lg.max()) if len(lg) else float("nan")})
-        # the causal clock: from when the dead joint first left half its envelope (results from before this column: none)
-        off_s = (pd.to_numeric(dead["first_off_track_s"], errors="coerce") if "first_off_track_s" in dead.columns
-                 else pd.Series(np.nan, index=dead.index))
-        lat_off = (pd.to_numeric(dead["first_declaration_s"], errors="coerce") - off_s)[right] if len(dead) else pd.Series(dtype=float)
-        for row in pm:
-            g = dead[dead["fault_mode"] == row["mode"]]
-            row[f"within {TARGET_DECLARATION_S:g} s of leaving half its envelope"] = int(
-                (off_s[g.index].notna() & (lat_off.reindex(g.index) <= TARGET_DECLARATION_S)).sum())
-            row["left half its envelope"] = int(off_s[g.index].notna().sum())
+                       "latency max [s]": float(lg.max()) if len(lg) else float("nan"),
+                       f"within {TARGET_DECLARATION_S:g} s of leaving half its envelope": int(
+                           (off_s[g.index].notna() & (lat_off.reindex(g.index) <= TARGET_DECLARATION_S)).sum()),
+                       "left half its envelope": int(off_s[g.index].notna().sum())})
         lat_all = lat.reindex(dead.index) if len(dead) else pd.Series(dtype=float)
         jam = dead["fault_mode"] == "jammed" if len(dead) else pd.Series(dtype=bool)
         free_off = (dead["fault_mode"].isin(["stuck", "outage"]) & (own > OFF_TRACK)) if len(dead) else pd.Series(dtype=bool)

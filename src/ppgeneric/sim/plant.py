@@ -42,7 +42,7 @@ import numpy as np
 import pinocchio as pin
 
 from ..drives import Drives
-from ..dynamics import solve_small
+from ..dynamics import mirror_upper, solve_small
 from ..errors import InvalidInertia, JointNotFound
 from ..model import (  # noqa: F401  (UNLIMITED, stop_joints: re-exported; yourdfpy without trimesh, model.py)
     UNLIMITED,
@@ -339,7 +339,6 @@ class Plant:
         self._q_upper = np.full(self.model.nq, np.inf)
         self._q_lower[self._stop_q] = self.stop_lower
         self._q_upper[self._stop_q] = self.stop_upper
-        self._lower_triangle = np.tril_indices(n, -1)
         self._strictly_lower = np.tri(n, n, -1, dtype=bool)
         #: number of stop impacts and jam engagements so far (diagnostics)
         self.impacts = 0
@@ -420,11 +419,7 @@ class Plant:
     # ---------------------------------------------------------------- stops and locks
     def inverse_mass(self, q: np.ndarray) -> np.ndarray:
         """``M(q)^-1`` of the true arm (nv, nv), armature included (Pinocchio ``computeMinverse``)."""
-        W = pin.computeMinverse(self.model, self.data, q)
-        if not (W.flags.owndata and W.flags.c_contiguous):  # Pinocchio 3 returns a fresh C array; else copy as before
-            W = np.array(W)
-        np.copyto(W, W.T, where=self._strictly_lower)  # older Pinocchio fills the upper triangle only
-        return W
+        return mirror_upper(pin.computeMinverse(self.model, self.data, q), self._strictly_lower)  # the upper triangle is filled
 
     def _held_acceleration(self, t, q, v, tau, d, locked: np.ndarray) -> np.ndarray:
         """Accelerations with the joints ``locked`` held: ``a = a_free + M^-1 E lambda``, ``a_locked = 0``."""

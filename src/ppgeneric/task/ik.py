@@ -417,6 +417,13 @@ def _solve_at(model, frame, path, home, horizon, opts, rate, t_start, q_start, f
     return PathSolution(ts, q_full, delta, pe, oe, smin, lost, fixed, float(rate), ie, ioe), t_worst
 
 
+def joint_spline(ts: np.ndarray, delta: np.ndarray):
+    """Build the joint reference's C2 (not-a-knot) cubic spline through the knots' tangent offsets ``delta`` (K, nv) at ``ts``."""
+    from scipy.interpolate import CubicSpline
+
+    return CubicSpline(ts, delta, axis=0)
+
+
 def _residual_losses(model, data, fid, qs, targets, rotations, R, orientation, ts, opts) -> dict[str, float]:
     """``{direction: first time}`` of the knots whose IK residual exceeds the knot tolerance: the position residual
     named by its largest world axis (x, y, z), the orientation residual ``log(R R_target^T)`` by its (rx, ry, rz)."""
@@ -445,10 +452,8 @@ def _interpolation_errors(model, fname, home, ts, delta, targets_at, R, pe, oe, 
     """
     if len(ts) < 2:
         return 0.0, 0.0, float(ts[0])
-    from scipy.interpolate import CubicSpline
-
     tm = 0.5 * (ts[:-1] + ts[1:])
-    dm = CubicSpline(ts, delta, axis=0)(tm)
+    dm = joint_spline(ts, delta)(tm)
     p_m, rots = targets_at(tm)
     data = model.createData()
     fid = model.getFrameId(fname)
@@ -467,4 +472,5 @@ def _interpolation_errors(model, fname, home, ts, delta, targets_at, R, pe, oe, 
     return max(float(excess[k]), 0.0), max(float(excess_o.max()), 0.0), float(tm[k])
 
 
-__all__ = ["DIRECTIONS", "IKOptions", "PathSolution", "TaskPathError", "frame_errors", "frame_id", "lost_directions", "solve_path"]
+__all__ = ["DIRECTIONS", "IKOptions", "PathSolution", "TaskPathError", "frame_errors", "frame_id", "joint_spline", "lost_directions",
+           "solve_path"]

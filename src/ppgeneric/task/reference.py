@@ -13,10 +13,9 @@ from dataclasses import dataclass
 
 import numpy as np
 import pinocchio as pin
-from scipy.interpolate import CubicSpline
 
 from ..reference import Reference
-from .ik import IKOptions, PathSolution, frame_id, solve_path
+from .ik import IKOptions, PathSolution, frame_id, joint_spline, solve_path
 from .path import TaskPath
 
 
@@ -39,7 +38,7 @@ class TaskReference(Reference):
     def _set(self, solution: PathSolution) -> None:
         self.solution = solution
         self._t0, self._t1 = float(solution.t[0]), float(solution.t[-1])
-        self._spline = CubicSpline(solution.t, solution.delta, axis=0) if len(solution.t) > 1 else None
+        self._spline = joint_spline(solution.t, solution.delta) if len(solution.t) > 1 else None
         self._last = solution.delta[-1].copy()
 
     @classmethod
