@@ -143,3 +143,64 @@ def _slow_init(init):
         time.sleep(0.05)
 
     return wrapped
+
+
+def _ink_box(img: np.ndarray) -> np.ndarray:
+    ink = np.any(img[..., :3] < 0.999, axis=2)
+    rows, cols = np.flatnonzero(ink.any(axis=1)), np.flatnonzero(ink.any(axis=0))
+    return img[rows[0]:rows[-1] + 1, cols[0]:cols[-1] + 1]
+
+
+def test_a_plot_drawn_once_and_cropped_is_the_picture_of_matplotlibs_tight_box(tmp_path):
+    """``_save`` draws a figure once and crops it; ``savefig(bbox_inches="tight")`` draws it three times: the same picture."""
+    import matplotlib.image as mpimg
+    import matplotlib.pyplot as plt
+
+    from ppgeneric.api import run
+    from ppgeneric.report import plots
+
+    r = run(str(REPO / "scenarios" / "paper_2dof.toml"), horizon=3.0)
+    real = plots._save
+    for name in ("tight", "once"):
+        def save(fig, path, name=name):
+            if name == "once":
+                return real(fig, path)
+            fig.savefig(path, format="png", dpi=plots.DPI, bbox_inches="tight", pad_inches=plots.PAD)
+            plt.close(fig)
+        plots._save = save
+        try:
+            plots.plot_errors(tmp_path / f"{name}.png", r.result, 2.0)
+        finally:
+            plots._save = real
+    a, b = (mpimg.imread(tmp_path / f"{name}.png") for name in ("tight", "once"))
+    pad = round(plots.PAD * plots.DPI)
+    assert np.all(b[:pad - 1, :, :3] == 1.0) and np.all(b[:, :pad - 1, :3] == 1.0) and np.all(b[-pad + 1:, :, :3] == 1.0)
+    ia, ib = _ink_box(a), _ink_box(b)
+    assert abs(ia.shape[0] - ib.shape[0]) <= 2 and abs(ia.shape[1] - ib.shape[1]) <= 2, (ia.shape, ib.shape)
+    # the tight box's origin is a fraction of a pixel off the canvas's, so antialiased edges differ pixel by pixel:
+    # the pictures are compared in blocks of 4 x 4 pixels
+    k = 4
+    h, w = (min(ia.shape[0], ib.shape[0]) // k) * k, (min(ia.shape[1], ib.shape[1]) // k) * k
+    A, B = (x[:h, :w, :3].reshape(h // k, k, w // k, k, 3).mean(axis=(1, 3)) for x in (ia, ib))
+    differ = np.mean(np.any(np.abs(A - B) > 0.25, axis=-1))
+    assert differ < 0.01, f"{100 * differ:.2f} % of the blocks differ"
+
+
+def test_a_drawing_beyond_the_canvas_is_not_cut_off(tmp_path):
+    """Text outside the figure: the one-draw crop cannot see it, so matplotlib's tight box is used and the text is kept."""
+    import matplotlib.image as mpimg
+    import matplotlib.pyplot as plt
+
+    from ppgeneric.report import plots
+
+    def figure():
+        fig, ax = plt.subplots(figsize=(4, 3))
+        ax.plot([0, 1], [0, 1])
+        ax.text(1.4, 0.5, "OUTSIDE THE FIGURE", transform=ax.transAxes)
+        return fig
+
+    assert plots._cropped(figure()) is None
+    plots._save(figure(), tmp_path / "wide.png")
+    img = mpimg.imread(tmp_path / "wide.png")
+    assert img.shape[1] > 4 * plots.DPI  # wider than the canvas: the text was kept
+    plt.close("all")

@@ -57,9 +57,70 @@ def _line(ax, t, y, *args, **kwargs):
     return ax.plot(*decimated(t, y), *args, **kwargs)
 
 
+#: resolution of the PNG plots [dots per inch], and the white border left around what is drawn [in]
+DPI, PAD = 110, 0.1
+
+
+def _outside(fig, renderer) -> bool:
+    """Whether a title, label, text or legend of ``fig`` lies (partly) beyond its canvas (lines are clipped to their axes)."""
+    W, H = fig.canvas.get_width_height()
+    artists = list(fig.texts) + list(fig.legends)
+    for ax in fig.axes:
+        artists += [ax.title, ax._left_title, ax._right_title, ax.xaxis.label, ax.yaxis.label, *ax.texts]
+        if ax.get_legend() is not None:
+            artists.append(ax.get_legend())
+    for a in artists:
+        if not a.get_visible() or (hasattr(a, "get_text") and not a.get_text()):
+            continue
+        bb = a.get_window_extent(renderer)
+        if bb.x0 < 0 or bb.y0 < 0 or bb.x1 > W or bb.y1 > H:
+            return True
+    return False
+
+
+def _cropped(fig, dpi: float = DPI, pad: float = PAD) -> np.ndarray | None:
+    """The figure drawn once, as RGBA pixels cropped to what is drawn plus ``pad`` (None: it reaches beyond the canvas).
+
+    What ``savefig(bbox_inches="tight")`` gives when every artist lies inside the figure, for one draw instead of
+    three (a draw for the layout, the tight box, then the picture). A drawing that touches the canvas's edge, or a
+    text or legend beyond it, may extend further: the caller then lets matplotlib work out the box.
+    """
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.colors import to_rgba
+
+    fig.set_dpi(dpi)
+    canvas = FigureCanvasAgg(fig)
+    canvas.draw()
+    rgba = np.asarray(canvas.buffer_rgba())
+    background = np.round(np.array(to_rgba(fig.get_facecolor())) * 255).astype(np.uint8)
+    ink = np.any(rgba != background, axis=2)
+    rows, cols = np.flatnonzero(ink.any(axis=1)), np.flatnonzero(ink.any(axis=0))
+    if not rows.size:
+        return rgba.copy()
+    H, W = ink.shape
+    if rows[0] == 0 or cols[0] == 0 or rows[-1] == H - 1 or cols[-1] == W - 1 or _outside(fig, canvas.get_renderer()):
+        return None
+    p = int(round(pad * dpi))
+    box = rgba[max(rows[0] - p, 0):rows[-1] + 1 + p, max(cols[0] - p, 0):cols[-1] + 1 + p]
+    short = ((max(p - rows[0], 0), max(rows[-1] + 1 + p - H, 0)), (max(p - cols[0], 0), max(cols[-1] + 1 + p - W, 0)))
+    if not any(any(s) for s in short):
+        return box.copy()
+    out = np.empty((box.shape[0] + sum(short[0]), box.shape[1] + sum(short[1]), 4), dtype=np.uint8)
+    out[:] = background  # the border is ``pad`` wide on every side, as matplotlib's tight box leaves it
+    out[short[0][0]:short[0][0] + box.shape[0], short[1][0]:short[1][0] + box.shape[1]] = box
+    return out
+
+
 def _save(fig, path: Path) -> None:
+    """``path``: the figure as a PNG, cropped to what is drawn (written atomically); the figure is closed."""
+    import matplotlib.image
+
+    pixels = _cropped(fig)
     with atomic_path(path) as tmp:
-        fig.savefig(tmp, format="png", dpi=110, bbox_inches="tight")
+        if pixels is None:  # something reaches the canvas's edge: matplotlib's tight box (three draws)
+            fig.savefig(tmp, format="png", dpi=DPI, bbox_inches="tight", pad_inches=PAD)
+        else:
+            matplotlib.image.imsave(tmp, pixels, format="png", dpi=DPI)
     plt.close(fig)
 
 
