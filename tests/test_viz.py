@@ -117,6 +117,11 @@ def check_pose(keys_pos, keys_quat, index: int, T: np.ndarray) -> None:
     quat = pin.Quaternion(T[:3, :3]).coeffs()  # x, y, z, w like three.js
     value = np.array(keys_quat[index]["value"])
     assert min(np.linalg.norm(value - quat), np.linalg.norm(value + quat)) < 1e-9
+    x, y, z, w = value  # the rotation three.js builds from the key (its Matrix4.makeRotationFromQuaternion)
+    R = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                  [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                  [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+    assert np.allclose(R, T[:3, :3], atol=1e-9)
 
 
 # ---------------------------------------------------------------------------

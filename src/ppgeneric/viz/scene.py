@@ -306,11 +306,11 @@ class _Scene:
             with anim.at_frame(self.vis, frame) as f:
                 placements = self.place(q[k])
                 for i in self.drawn:
-                    f[f"{ROOT}/robot/{self.names[i]}"].set_transform(placements[i])
+                    _key_transform(f[f"{ROOT}/robot/{self.names[i]}"], placements[i])
                 if q_ref is not None and self.ghost_drawn:
                     ghost = self.place(q_ref[k])
                     for i in self.ghost_drawn:
-                        f[f"{ROOT}/ghost/{self.names[i]}"].set_transform(ghost[i])
+                        _key_transform(f[f"{ROOT}/ghost/{self.names[i]}"], ghost[i])
         if fault_mode is not None:
             active = _active_joints(self.robot, fault_mode)
             for j in range(1, active.shape[1]):
@@ -329,6 +329,17 @@ class _Scene:
                                 "visible", "boolean", not on
                             )
         return anim
+
+
+def _key_transform(frame, placement: np.ndarray) -> None:
+    """``frame.set_transform(placement)``, with the quaternion by Pinocchio (meshcat's own solves an eigenproblem per key).
+
+    The quaternion may be meshcat's negated: the same rotation, and three.js interpolates keys along the shorter arc.
+    """
+    clip = frame.get_clip()
+    x, y, z, w = pin.Quaternion(placement[:3, :3]).coeffs()
+    clip.set_property(frame.current_frame, "position", "vector3", [float(c) for c in placement[:3, 3]])
+    clip.set_property(frame.current_frame, "quaternion", "quaternion", [float(x), float(y), float(z), float(w)])
 
 
 def _check_run(robot, t, q, q_ref, fault_mode, fps):
