@@ -431,6 +431,32 @@ def _run_command(args: list[str], env: dict | None = None) -> tuple[float, float
     return (r1.children_user - r0.children_user) + (r1.children_system - r0.children_system), wall
 
 
+def _python_cpu(code: str) -> float:
+    """CPU time of ``python -c code`` in a new process [s]."""
+    r0 = os.times()
+    subprocess.run([sys.executable, "-c", code], check=True, capture_output=True, env={**os.environ, "PYTHONPATH": str(REPO / "src")})
+    r1 = os.times()
+    return (r1.children_user - r0.children_user) + (r1.children_system - r0.children_system)
+
+
+def cold_parts(scenario: str = "paper_2dof.toml", rounds: int = 2) -> dict:
+    """Where a cold ``ppgeneric run`` spends its CPU: each row a new process, best of ``rounds`` [s].
+
+    ``interpreter``: Python and numpy alone; ``imports``: what every run imports (numpy, pinocchio, numba, pydantic,
+    the package's run path); ``data``: the run writing its data only (``--no-plots --no-html``); ``plots``: with the
+    PNG plots; ``all``: with ``animation.html`` too (the default).
+    """
+    path = REPO / "scenarios" / scenario
+    out = {"interpreter": min(_python_cpu("import numpy") for _ in range(rounds)),
+           "imports": min(_python_cpu("import numpy, pinocchio, numba, pydantic\nimport ppgeneric.api, ppgeneric.sim.loop, "
+                                      "ppgeneric.controllers.rl_ppftc") for _ in range(rounds))}
+    with tempfile.TemporaryDirectory() as tmp:
+        base = ["run", str(path), "--no-progress", "--out", str(Path(tmp) / "run")]
+        for name, extra in (("data", ["--no-plots", "--no-html"]), ("plots", ["--no-html"]), ("all", [])):
+            out[name] = min(_run_command(base + extra)[0] for _ in range(rounds))
+    return out
+
+
 def cold_start(rounds: int = 3, scenario: str = "paper_2dof_nofault.toml", html: bool = False, first: bool = False) -> dict:
     """The whole ``ppgeneric run SCENARIO`` command in a new process against the warm in-process simulation [s].
 
@@ -670,6 +696,20 @@ def issue18_section(quick: bool) -> list[str]:
         target = "cold <= 2x warm; compiling <= 10 s" if scenario == "paper_2dof.toml" else "compiling <= 10 s"
         lines.append(f"| `{scenario}` | {r['horizon']:g} s | {r['first_cpu' if CLOCK == 'cpu' else 'first_wall']:.2f} s | "
                      f"{r['compile']:.2f} s | {r['cold_best']:.2f} s | {r['warm']:.2f} s | **{r['cold_best'] / r['warm']:.2f}x** | {target} |")
+    parts = cold_parts("paper_2dof.toml", 1 if quick else 2)
+    warm = rows["paper_2dof.toml"]["warm"]
+    lines += ["", "Where a cold `ppgeneric run paper_2dof.toml` spends its CPU (each a new process, kernels cached, best of rounds; "
+              "the increments are the differences between rows):", "",
+              "| part | CPU [s] | increment [s] |", "|---|---|---|",
+              f"| Python and numpy | {parts['interpreter']:.2f} | {parts['interpreter']:.2f} |",
+              f"| + pinocchio, numba, pydantic and the package's run path (imports only) | {parts['imports']:.2f} | "
+              f"{parts['imports'] - parts['interpreter']:.2f} |",
+              f"| + the run, writing its data only (`--no-plots --no-html`) | {parts['data']:.2f} | {parts['data'] - parts['imports']:.2f} |",
+              f"| + the PNG plots (`--no-html`) | {parts['plots']:.2f} | {parts['plots'] - parts['data']:.2f} |",
+              f"| + `animation.html` (the default outputs) | {parts['all']:.2f} | {parts['all'] - parts['plots']:.2f} |",
+              f"| (the warm simulation, in process) | {warm:.2f} | |", "",
+              f"The imports alone are {parts['imports'] / warm:.2f}x the warm simulation, and the run without plots or page "
+              f"{parts['data'] / warm:.2f}x: the target of 2x leaves {2 * warm - parts['imports']:.2f} s for the run and all its outputs.", ""]
     n = 4 if quick else 8
     c = campaign_throughput(n, 2, 8.0)
     full_s = c["per_case"] * c["total"]
@@ -689,8 +729,8 @@ def issue18_section(quick: bool) -> list[str]:
               "`update_full` kernel once: about 10 s of CPU more, measured at load 7 (issue 18; `np.dot` alone is about "
               "2.6 s of it). A cold run's remainder: "
               "the interpreter with numpy, pinocchio, pydantic and numba, numba loading each cached kernel, the plots "
-              "(matplotlib's axes, ticks and PNG writing, each figure drawn twice by `bbox_inches='tight'`; lines are drawn "
-              "with at most 4000 points) and, with `animation.html`, meshcat and Pinocchio's meshcat visualizer (loaded "
+              "(matplotlib's axes, ticks and PNG writing; each figure is drawn once and cropped, where `bbox_inches='tight'` "
+              "drew it three times; lines are drawn with at most 4000 points; `timeseries.npz` is not compressed) and, with `animation.html`, meshcat and Pinocchio's meshcat visualizer (loaded "
               "without `pinocchio.visualize`'s other visualizers, whose viser one imports trimesh). A run imports trimesh "
               "and scipy.spatial for no page, matplotlib only to plot, pandas and Dask only in campaigns.", ""]
     return lines
