@@ -335,17 +335,21 @@ def update_full(X, F, S, G, H, W, M, C, g, q, v, t, STP, k, T, i0, A, L):
             duf = uf - H[2, hk, i]
             H[0, hk, i], H[1, hk, i], H[2, hk, i] = cmd, tau, uf
             dr = dtau - duf
+            # the noise learns the move of r neither hypothesis explains (numpy: min(dr^2, dtau^2))
+            d2 = min(dr * dr, dtau * dtau)
             if not (full and armed):
                 if full:
-                    X[NOISE2, i] = X[NOISE2, i] + a * (dr * dr - X[NOISE2, i])
+                    X[NOISE2, i] = X[NOISE2, i] + a * (d2 - X[NOISE2, i])
                 suspect = False
             else:
                 noise = np.sqrt(X[NOISE2, i])
                 thr = X[TEXC, i] + sig * noise
                 moved = abs(du) > thr
-                if moved:
-                    X[SENS, i] = abs(dtau) / abs(du)
-                suspect = moved and (abs(dtau) < G[18] * abs(du))
+                along = 1.0
+                if moved:  # the implied torque's move along the command's (signed)
+                    along = dtau / du
+                    X[SENS, i] = along
+                suspect = moved and (along < G[18])
                 sa = X[SAGE, i]
                 saturated = abs(X[ULAST, i]) >= X[LIM, i]
                 age = sa if (saturated and (sa < G[16])) else sa + dt
@@ -357,7 +361,6 @@ def update_full(X, F, S, G, H, W, M, C, g, q, v, t, STP, k, T, i0, A, L):
                     calm = calm and not F[OFFT, i]
                 if calm:
                     cap = thr * thr
-                    d2 = dr * dr
                     X[NOISE2, i] = X[NOISE2, i] + a * (min(d2, cap) - X[NOISE2, i])
             below = suspect and not F[DEAD, i]
             if has_off:
@@ -396,7 +399,7 @@ def record_full(k, X, F, S, T, i0, A, L):
         T[i0 + 3, k, i] = 1.0 if F[DEAD, i] else 0.0
         T[i0 + 4, k, i] = 1.0 if F[EXC, i] else 0.0
         s = X[SENS, i]
-        T[i0 + 5, k, i] = 1e3 if s > 1e3 else s
+        T[i0 + 5, k, i] = 1e3 if s > 1e3 else (-1e3 if s < -1e3 else s)
         T[i0 + 6, k, i] = np.sqrt(X[NOISE2, i])
     A[k] = S[S_ARMED]
     if S[S_LOCK] != 0.0:

@@ -672,17 +672,29 @@ class Diagnoser:
         self._hist_k = (k + 1) % len(self._hist_u)
         if self._hist_k == 0:
             self._hist_full = True
-        dr = dtau - duf  # the move of the residual r itself (its noise)
+        dr = dtau - duf  # the move of the residual r itself
+        # what the noise estimate learns: the move of r that neither hypothesis explains. A live actuator
+        # explains the implied torque's move (r's own move is the noise: dr), a dead one the residual's
+        # (r moves by minus the command's move, the implied torque stays: dtau). The smaller of the two:
+        # a dead joint's residual, moving with the command it ignores, is the fault, not noise (issue 17:
+        # on chain:10's light last joint learning dr raised the noise 13-fold in the 0.3 s its command took
+        # to saturate, and the test's significance with it, and the dead joint was never declared)
+        d2 = np.minimum(dr * dr, dtau * dtau)
         a = self.dt / g.noise_time
         if not (self._hist_full and self.armed):
             if self._hist_full:
-                self._noise_dr2 = self._noise_dr2 + a * (dr * dr - self._noise_dr2)
+                self._noise_dr2 = self._noise_dr2 + a * (d2 - self._noise_dr2)
             return np.zeros(self.n, dtype=bool)
         noise = np.sqrt(self._noise_dr2)
         moved = np.abs(du) > self.test_excitation + g.significance * noise
+        # the implied torque's move along the command's (signed): an actuator of effectiveness xi >= 0 moves
+        # it by xi du, the same way; a move against the command is not the actuator's (an outage's own step,
+        # minus the torque lost, against the controller's push: issue 17, it hid the xArm7's and chain:6's
+        # outages until their commands saturated and stopped moving)
         with np.errstate(divide="ignore", invalid="ignore"):
-            self.sensitivity = np.where(moved, np.abs(dtau) / np.abs(du), self.sensitivity)
-        suspect = moved & (np.abs(dtau) < g.dead_sensitivity * np.abs(du))
+            along = np.where(moved, dtau / du, 1.0)
+        self.sensitivity = np.where(moved, along, self.sensitivity)
+        suspect = moved & (along < g.dead_sensitivity)
         # remembered for one window: the command may saturate (and stop moving) before the joint is off track;
         # a significant move that the torque did follow clears the suspicion
         # and it persists while the command sits on its limit (a saturated command cannot move: no new evidence;
@@ -694,7 +706,7 @@ class Diagnoser:
         # the joint's own residual noise: how much r moves over a window while nothing is suspect
         calm = ~suspect if self.off_track is None else ~suspect & ~self.off_track
         cap = (self.test_excitation + g.significance * noise) ** 2  # one outlier does not make the joint noisy
-        self._noise_dr2 = np.where(calm, self._noise_dr2 + a * (np.minimum(dr * dr, cap) - self._noise_dr2), self._noise_dr2)
+        self._noise_dr2 = np.where(calm, self._noise_dr2 + a * (np.minimum(d2, cap) - self._noise_dr2), self._noise_dr2)
         return suspect
 
     def set_reference(self, error: np.ndarray, v_ref: np.ndarray) -> None:
@@ -897,7 +909,7 @@ class Diagnoser:
             "fdi_offset": self.offset.copy(),
             "fdi_dead": self.dead.astype(np.int8),
             "fdi_excited": self.excited.astype(np.int8),
-            "fdi_sensitivity": np.minimum(self.sensitivity, 1e3),
+            "fdi_sensitivity": np.clip(self.sensitivity, -1e3, 1e3),
             "fdi_noise": np.sqrt(self._noise_dr2),
             "fdi_armed": np.int8(self.armed),
         }
