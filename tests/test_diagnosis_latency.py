@@ -1,0 +1,140 @@
+"""Issue 17: the dead-joint declarations the quick campaign's dead cases missed, as closed cases.
+
+Two design flaws of the recommended diagnoser, each shown on a case built here that fails on the code before:
+
+- the residual-noise estimate learnt a dead joint's residual (which moves by minus the command it ignores)
+  as noise: on a light joint, whose command winds up slowly, the significance threshold then outran the
+  command's move and the joint was never declared (chain:10's last joint, stuck and outage);
+- the sensitivity test's |dtau| < 5 % |du| counted an outage's own step of the implied torque (minus the lost
+  torque, against the controller's push) as the actuator following: by the time the step had left the
+  window the command sat on its limit and no longer moved (xArm7 joint 4, chain:6 j4, chain:3 j2);
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from ppgeneric.controllers.controller import State
+from ppgeneric.diagnosis import Diagnoser, DiagnoserGains
+
+DT = 1e-3
+
+
+def _gains(**kw) -> DiagnoserGains:
+    return DiagnoserGains(calibration=0.0, calibration_max=0.0, **kw)
+
+
+def test_a_slowly_winding_command_on_a_still_dead_joint_is_declared(two_link):
+    """The arm is held still (joint 2 dead, its torque not applied); joint 2's command winds up the way a
+    controller's does against a dead light joint (exponentially, 0.1 s time constant, to its 3 N m limit).
+    The residual moves by minus the command's move: that is the fault, not noise, and the joint is declared
+    once the command's move over the window is significant (before: the noise estimate grew with it, the
+    threshold stayed above the command's move, and the joint was never declared)."""
+    q = np.array([0.3, 0.2])
+    d = Diagnoser(two_link, _gains())
+    G = d.dyn.gravity(q)
+    lim = np.array([200.0, abs(G[1]) + 3.0])  # 3 N m of headroom above what holds the link
+    d = Diagnoser(two_link, _gains(), torque_limit=lim)
+    d.reset(0.0, State(q, np.zeros(2)), DT)
+    t_f = 1.0
+    for k in range(1, 2001):
+        t = k * DT
+        # before t_f the command is what holds the arm (a small move: the residual's own noise); then it winds up
+        w = 0.02 * np.sin(2 * np.pi * 3 * t)
+        push = 0.0 if t < t_f else min(0.03 * (np.exp((t - t_f) / 0.1) - 1.0), 3.0)
+        u = G + np.array([0.0, w + np.sign(G[1]) * push])
+        d.update(t, State(q, np.zeros(2)), u)
+    assert d.dead[1] and not d.dead[0]
+    assert t_f < d.declared_at[1] < t_f + 0.6
+    assert np.sqrt(d._noise_dr2[1]) < 0.1  # what r does while the joint is alive, not the fault's move
+
+
+def _outage(robot, diag: Diagnoser, u2_push, t_f: float, horizon: float):
+    """Simulate the arm from rest holding gravity; from t_f joint 2's actuator is out (applies 0) while its
+    command (what the diagnoser is told) is gravity plus ``u2_push(t - t_f)``."""
+    model, data = robot.model, robot.model.createData()
+    q = np.array([0.3, 0.6])
+    v = np.zeros(2)
+    diag.reset(0.0, State(q.copy(), v.copy()), DT)
+    for k in range(1, int(round(horizon / DT)) + 1):
+        t = k * DT
+        G = pin.computeGeneralizedGravity(model, data, q)
+        u = G.copy()
+        if t >= t_f:
+            u[1] = G[1] + u2_push(t - t_f)
+        applied = u.copy()
+        if t >= t_f:
+            applied[1] = 0.0
+        for _ in range(10):  # the plant: semi-implicit Euler at 0.1 ms
+            a = pin.aba(model, data, q, v, applied)
+            v = v + 1e-4 * a
+            q = q + 1e-4 * v
+        diag.update(t, State(q.copy(), v.copy()), u)
+    return diag
+
+
+def test_an_outage_whose_command_saturates_at_once_is_declared(two_link):
+    """Joint 2 loses its actuator while it holds its link against gravity: the implied torque steps from the
+    gravity torque to 0, against the controller's push (which saturates within 30 ms and then stops moving).
+    The implied torque's move *along* the command's is negative: dead (before: |dtau| / |du| ~ 0.4 while the
+    step was in the window, and no significant move of the command after it: never declared)."""
+    lim = np.array([200.0, 40.0])
+    d = Diagnoser(two_link, _gains(), torque_limit=lim)
+    G2 = pin.computeGeneralizedGravity(two_link.model, two_link.model.createData(), np.array([0.3, 0.6]))[1]
+    sign = np.sign(G2)
+    push = lambda s: sign * min(lim[1] - abs(G2), 1500.0 * s)  # noqa: E731 - to the limit in 30 ms or less
+    _outage(two_link, d, push, t_f=1.0, horizon=1.5)
+    assert abs(G2) > 2.0  # a gravity-loaded joint: the step is large
+    assert d.dead[1] and not d.dead[0]
+    assert 1.0 < d.declared_at[1] < 1.15
+
+
+def test_a_loss_of_effectiveness_is_not_dead_along_the_command(two_link):
+    """The signed test still reads a 20 % effectiveness as alive: the implied torque follows the command's
+    move by 0.2 of it, the same way."""
+    lim = np.array([200.0, 200.0])
+    d = Diagnoser(two_link, _gains(), torque_limit=lim)
+    q0 = np.array([0.3, 0.6])
+    model, data = two_link.model, two_link.model.createData()
+    q, v = q0.copy(), np.zeros(2)
+    d.reset(0.0, State(q.copy(), v.copy()), DT)
+    for k in range(1, 2001):
+        t = k * DT
+        G = pin.computeGeneralizedGravity(model, data, q)
+        # a command that moves a lot on joint 2 (a 2 Hz wave of 20 N m on top of gravity)
+        u = G + np.array([0.0, 20.0 * np.sin(2 * np.pi * 2 * t)])
+        applied = u.copy()
+        if t >= 1.0:
+            applied[1] = 0.2 * u[1]
+        for _ in range(10):
+            a = pin.aba(model, data, q, v, applied)
+            v = v + 1e-4 * a
+            q = q + 1e-4 * v
+        d.update(t, State(q.copy(), v.copy()), u)
+    assert not d.dead.any()
+
+
+
+@pytest.mark.parametrize("robot, joint, mode", [("chain:10:1", "j10", "stuck"), ("chain:3:1", "j2", "outage")])
+def test_the_campaigns_missed_dead_joints_are_declared_once_off_track(robot, joint, mode):
+    """The quick campaign's cases (the ``--robot`` defaults with drives, the fault at 3 s): chain:10's small last
+    link, stuck (never declared before), and chain:3's gravity-loaded middle joint, out (0.73-0.78 s after it
+    left half its envelope): declared within 0.1 s of the joint's first |e| > 0.1 rad, and no other joint."""
+    from ppgeneric.api import run_setup
+    from ppgeneric.campaigns.robot_base import derive_base
+    from ppgeneric.scenario.assembly import build
+    from ppgeneric.scenario.schema import scenario_from_dict
+
+    rb = derive_base(robot, ".", {"horizon": 4.2, "T_d": 2.0})
+    data = dict(rb.data)
+    data["faults"] = [{"joint": joint, "mode": mode, "start": 3.0}]
+    setup = build(scenario_from_dict(data, rb.base_dir, f"{robot} {joint} {mode}"))
+    res = run_setup(setup)
+    i = setup.robot.joint_names.index(joint)
+    k = np.flatnonzero((res.t >= 3.0) & (np.abs(res.error[:, i]) > 0.1))
+    assert k.size, "the dead joint never left half its envelope: the case is not the campaign's"
+    decl = res.controller_report["diagnosis"]["declarations"]
+    assert {d["joint"] for d in decl} == {joint}
+    assert 3.0 < decl[0]["t"] <= res.t[k[0]] + 0.1
