@@ -149,9 +149,12 @@ class DiagnoserGains:
         dead_test: ``"sensitivity"`` (default): a joint is dead when, over the
             last ``window`` seconds, its command moved significantly (more than
             ``excitation + significance`` times the joint's own residual noise)
-            and the torque the observed motion implies (``u_f + r``) moved by
-            less than ``dead_sensitivity`` times that, for ``dwell`` seconds (and
-            the joint is off track, if the wrapping controller says so);
+            and the torque the observed motion implies (``u_f + r``) moved *along*
+            the command's move by less than ``dead_sensitivity`` times it (signed,
+            ``dtau / du``: an effectiveness ``xi >= 0`` moves it by ``xi du``; a move
+            against the command, such as an outage's own step, is not the actuator's),
+            for ``dwell`` seconds (and the joint is off track, if the wrapping
+            controller says so);
             ``"xi"``: ``xi_hat`` below ``dead_threshold`` for ``dwell`` (the
             paper-preset scenarios).
         window: [s] of the sensitivity test.
@@ -174,7 +177,9 @@ class DiagnoserGains:
             fraction of the command's move [-] (a 20 % effectiveness is not dead).
         significance: command move, in units of the joint's residual noise, that counts [-].
         noise_time: time constant [s] of each joint's residual-noise estimate
-            (how much ``r`` moves over a window while the joint tracks).
+            (how much ``r`` moves over a window while the joint tracks, counting the
+            smaller of ``r``'s own move and the implied torque's: a dead joint's
+            residual moves by minus its command's move, which is the fault, not noise).
         lock_test: run the locked-joint test (module docstring; needs
             :meth:`Diagnoser.set_reference` each sample).
         still_speed: [rad/s] below which a joint counts as still.
