@@ -254,11 +254,14 @@ def _compiled(c) -> bool:
     return getattr(c, "backend", "numpy") == "numba"
 
 
-def controller_steps(horizon: float = 1.0) -> list[dict]:
+def controller_steps(horizon: float = 1.0, rounds: int = 3) -> list[dict]:
     """Every registered controller's ``compute`` [us per call] inside a closed-loop run of ``panda_nofault``.
 
     Each controller runs with its registry defaults (the scenario's controller table
-    replaced by ``kind`` alone), the call timed on :data:`CLOCK` around ``compute``.
+    replaced by ``kind`` alone), the call timed on :data:`CLOCK` around ``compute``. The
+    controllers take turns, ``rounds`` times (one run each per round), and each keeps its
+    best round: a slow spell of the machine then costs every controller a round, not one
+    controller its figure.
     """
     from .api import run_setup
     from .controllers.registry import REGISTRY
@@ -267,7 +270,7 @@ def controller_steps(horizon: float = 1.0) -> list[dict]:
     path = REPO / "scenarios" / "panda_nofault.toml"
     base = read_toml(path)
     clock = _clock()
-    rows = []
+    timed_setups = []
     for name in sorted(REGISTRY):
         sc = scenario_from_dict({**base, "controller": {"kind": name}}, path.parent.resolve(), name)
         setup = build(sc)
@@ -284,14 +287,20 @@ def controller_steps(horizon: float = 1.0) -> list[dict]:
             return u
 
         c.compute = timed
-        best = np.inf
-        for _ in range(2):
+        timed_setups.append((name, setup, spent))
+    best = {name: np.inf for name, _, _ in timed_setups}
+    completed = {}
+    for _ in range(rounds):
+        for name, setup, spent in timed_setups:
             spent[0], spent[1] = 0.0, 0
-            res = run_setup(setup, horizon=horizon)
-            best = min(best, spent[0] / max(spent[1], 1) * 1e6)
+            completed[name] = run_setup(setup, horizon=horizon).completed
+            best[name] = min(best[name], spent[0] / max(spent[1], 1) * 1e6)
+    rows = []
+    for name, setup, _ in timed_setups:
+        c = setup.controller
         del c.compute
-        rows.append({"name": name, "step": best, "compiled": _compiled(c), "wrapped": hasattr(c, "inner"),
-                     "completed": res.completed})
+        rows.append({"name": name, "step": best[name], "compiled": _compiled(c), "wrapped": hasattr(c, "inner"),
+                     "completed": completed[name]})
     return rows
 
 
