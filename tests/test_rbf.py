@@ -92,7 +92,19 @@ def test_gram_apply_equals_explicit_matrix_product(rng, mu):
 
 
 def _peak_rss_reset() -> int | None:
-    """Reset the process's peak resident set (Linux ``clear_refs``); its current size [B], or None."""
+    """Reset the process's peak resident set (Linux ``clear_refs``); its current size [B], or None.
+
+    First glibc's free heap pages go back to the system (``malloc_trim``): with an mmap threshold raised
+    (``mallopt``, by any library an earlier test loaded in this worker) a 72 MB temporary is served from
+    freed heap memory that is still resident, and the peak does not move (the positive control then
+    failed in a fresh-clone CI run, 0 B for 72 MB; reproduced with mallopt, and cured by the trim).
+    """
+    try:
+        import ctypes
+
+        ctypes.CDLL("libc.so.6").malloc_trim(0)
+    except (OSError, AttributeError):  # not glibc: nothing to trim
+        pass
     try:
         with open("/proc/self/clear_refs", "w") as f:
             f.write("5")
