@@ -430,22 +430,23 @@ def campaign_overhead(rounds: int = 3) -> list[dict]:
     return out
 
 
-def _run_command(args: list[str], env: dict | None = None) -> tuple[float, float]:
-    """CPU time of a child process and its wall time [s]."""
-    exe = Path(sys.executable).with_name("ppgeneric")
-    cmd = [str(exe)] if exe.exists() else [sys.executable, "-m", "ppgeneric.cli"]
+def _child(cmd: list[str], env: dict | None = None) -> tuple[float, float]:
+    """CPU time of a child process running ``cmd`` (this package's sources first on its path) and its wall time [s]."""
     r0, t0 = os.times(), time.perf_counter()
-    subprocess.run(cmd + args, check=True, capture_output=True, env={**os.environ, "PYTHONPATH": str(REPO / "src"), **(env or {})})
+    subprocess.run(cmd, check=True, capture_output=True, env={**os.environ, "PYTHONPATH": str(REPO / "src"), **(env or {})})
     wall, r1 = time.perf_counter() - t0, os.times()
     return (r1.children_user - r0.children_user) + (r1.children_system - r0.children_system), wall
 
 
+def _run_command(args: list[str], env: dict | None = None) -> tuple[float, float]:
+    """CPU time of a ``ppgeneric ARGS`` child process and its wall time [s]."""
+    exe = Path(sys.executable).with_name("ppgeneric")
+    return _child(([str(exe)] if exe.exists() else [sys.executable, "-m", "ppgeneric.cli"]) + args, env)
+
+
 def _python_cpu(code: str) -> float:
     """CPU time of ``python -c code`` in a new process [s]."""
-    r0 = os.times()
-    subprocess.run([sys.executable, "-c", code], check=True, capture_output=True, env={**os.environ, "PYTHONPATH": str(REPO / "src")})
-    r1 = os.times()
-    return (r1.children_user - r0.children_user) + (r1.children_system - r0.children_system)
+    return _child([sys.executable, "-c", code])[0]
 
 
 def cold_parts(scenario: str = "paper_2dof.toml", rounds: int = 2) -> dict:

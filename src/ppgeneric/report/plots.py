@@ -101,13 +101,10 @@ def _cropped(fig, dpi: float = DPI, pad: float = PAD) -> np.ndarray | None:
     if rows[0] == 0 or cols[0] == 0 or rows[-1] == H - 1 or cols[-1] == W - 1 or _outside(fig, canvas.get_renderer()):
         return None
     p = int(round(pad * dpi))
-    box = rgba[max(rows[0] - p, 0):rows[-1] + 1 + p, max(cols[0] - p, 0):cols[-1] + 1 + p]
-    short = ((max(p - rows[0], 0), max(rows[-1] + 1 + p - H, 0)), (max(p - cols[0], 0), max(cols[-1] + 1 + p - W, 0)))
-    if not any(any(s) for s in short):
-        return box.copy()
-    out = np.empty((box.shape[0] + sum(short[0]), box.shape[1] + sum(short[1]), 4), dtype=np.uint8)
+    r0, r1, c0, c1 = rows[0], rows[-1] + 1, cols[0], cols[-1] + 1
+    out = np.empty((r1 - r0 + 2 * p, c1 - c0 + 2 * p, 4), dtype=np.uint8)
     out[:] = background  # the border is ``pad`` wide on every side, as matplotlib's tight box leaves it
-    out[short[0][0]:short[0][0] + box.shape[0], short[1][0]:short[1][0] + box.shape[1]] = box
+    out[p:p + r1 - r0, p:p + c1 - c0] = rgba[r0:r1, c0:c1]
     return out
 
 
