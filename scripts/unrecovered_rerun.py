@@ -6,7 +6,7 @@ variant's fields set in the controller's ``diagnosis`` / ``accommodation`` table
 campaign's recovery assessor. Prints per case: recovered, excursion_ratio (and the campaign's), every
 declaration; then the count and the wall time. Measures only.
 
-    nice -n 10 python scripts/unrecovered_rerun.py docs/campaigns/arms/full/results.csv [--sensitivity-command demand]
+    nice -n 10 python scripts/unrecovered_rerun.py docs/campaigns/arms/full_4f87d02/results.csv [--sensitivity-command demand]
         [--track-gate off] [--test-excitation-fraction F] [--rows feasible_unrecovered|ID,ID,...]
 """
 
