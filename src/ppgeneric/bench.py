@@ -526,6 +526,48 @@ def campaign_throughput(cases: int = 8, workers: int = 2, horizon: float = 8.0) 
             "statuses": sorted({r.status for r in recs}), "per_case_worker": sum(r.wall_time_s or 0.0 for r in recs) / max(1, len(recs))}
 
 
+def campaign_record(folder: Path) -> dict:
+    """The measured time of a finished sweep, from its case records (``cases/*.json``).
+
+    ``wall``: from the first case's start to the last case's end [s] (the pool's start before the
+    first case is not in it; ``ppgeneric sweep`` prints the whole command's time); ``workers``: the
+    distinct worker processes that ran cases; ``share``: the cases' summed simulation time over
+    ``workers`` x ``wall``. Raises ``ValueError`` for a folder with no case record.
+    """
+    import json
+    from datetime import datetime
+
+    recs = []
+    for f in sorted(Path(folder).glob("cases/*.json")):
+        try:
+            recs.append(json.loads(f.read_text()))
+        except (OSError, ValueError) as e:
+            raise ValueError(f"campaign folder {folder}: unreadable case record {f.name} ({e})") from None
+    if not recs:
+        raise ValueError(f"campaign folder {folder}: no case records (cases/*.json); run `ppgeneric sweep ... --out {folder}` first")
+    start = min(datetime.fromisoformat(r["started_at"]) for r in recs)
+    end = max(datetime.fromisoformat(r["finished_at"]) for r in recs)
+    wall = (end - start).total_seconds()
+    workers = len({(r.get("host"), r.get("pid")) for r in recs})
+    statuses: dict[str, int] = {}
+    for r in recs:
+        statuses[r["status"]] = statuses.get(r["status"], 0) + 1
+    per_case = sorted(float(r.get("wall_time_s") or 0.0) for r in recs)
+    return {"folder": str(folder), "cases": len(recs), "wall": wall, "workers": workers, "statuses": statuses,
+            "share": sum(float(r.get("simulate_s") or 0.0) for r in recs) / max(workers * wall, 1e-9),
+            "median_case": per_case[len(per_case) // 2], "sweep": recs[0].get("sweep"),
+            "revisions": sorted({str(r.get("source_revision")) for r in recs})}
+
+
+def run_full_campaign(folder: Path, workers: int = 2) -> dict:
+    """Run ``ppgeneric sweep scenarios/arms_fault_campaign.toml`` into ``folder`` (its finished cases are kept) and read it."""
+    cmd = [sys.executable, "-m", "ppgeneric.cli", "sweep", str(REPO / "scenarios" / "arms_fault_campaign.toml"), "--out", str(folder),
+           "--workers", str(workers)]
+    print("running the full arms campaign:", " ".join(cmd), flush=True)
+    subprocess.run(cmd, check=True)
+    return campaign_record(folder)
+
+
 def machine() -> str:
     cpu = platform.processor() or platform.machine()
     try:
@@ -549,7 +591,8 @@ def _fmt(x: tuple[float, float]) -> str:
     return f"{x[0]:.1f} ± {x[1]:.1f}"
 
 
-def run_benchmarks(quick: bool = False) -> tuple[str, list[tuple[int, float, float]]]:
+def run_benchmarks(quick: bool = False, campaign: dict | None = None) -> tuple[str, list[tuple[int, float, float]]]:
+    """The whole benchmark as Markdown, and the scaling curve; ``campaign``: a full campaign's :func:`campaign_record`."""
     repeat = 300 if quick else 2000
     robots = [("two-link", load_robot(REPO / "urdf" / "two_link.urdf", gravity=9.8)), ("ur5", load_robot("ur5")), ("panda", load_robot("panda", None))]
     with tempfile.TemporaryDirectory() as tmp:
@@ -591,7 +634,7 @@ def run_benchmarks(quick: bool = False) -> tuple[str, list[tuple[int, float, flo
         f"- Peak traced memory of a {mem['samples'] / 1000:g} s run at 1 kHz with full recording: {mem['peak_MB']:.1f} MB, "
         f"for {mem['stored_MB']:.1f} MB of recorded arrays (the rest is the model, the controller and the interpreter's working set)."
     )
-    lines += issue13_section(quick, repeat)
+    lines += issue13_section(quick, repeat, campaign)
     lines += issue19_section(quick)
     ns = [2, 4, 7, 10, 15, 20] if not quick else [2, 7, 20]
     curve = scaling(ns, repeat)
@@ -607,7 +650,7 @@ def _load() -> str:
         return "unknown"
 
 
-def issue13_section(quick: bool, repeat: int) -> list[str]:
+def issue13_section(quick: bool, repeat: int, campaign: dict | None = None) -> list[str]:
     """The ratios of issue 13, all measured in this process: best of interleaved rounds."""
     H = 2.0 if quick else 10.0
     lines = ["", "## Closed loop against a hand-written Pinocchio loop (issue 13)", "",
@@ -662,7 +705,7 @@ def issue13_section(quick: bool, repeat: int) -> list[str]:
               f"{cs['cold_median']:.2f} s) for {cs['warm']:.2f} s of warm in-process simulation of its {cs['horizon']:g} s: "
               f"**{cs['cold_best'] / cs['warm']:.2f}x** (target <= 1.6x); wall time of the command {cs['wall_best']:.2f} s. "
               f"Load average at the end: {_load()}."]
-    lines += issue18_section(quick)
+    lines += issue18_section(quick, {"hand": lh["rk4"]["hand"], "runs": rt, "steps": steps}, campaign)
     # every target of issue 13 against what was measured above
     rl_us = base["us_per_step"]
     diag = rt["rl_ppftc+diagnosis"]["us_per_step"] / rl_us
@@ -683,15 +726,20 @@ def issue13_section(quick: bool, repeat: int) -> list[str]:
               f"| RL-PPFTC + diagnosis <= 1.3x RL-PPFTC | {diag:.2f}x | {verdict(diag <= 1.3, f'{diag / 1.3:.2f}x over')} |",
               f"| every controller compiled or <= 1.5x an RL-PPFTC step | worst uncompiled: "
               f"{worst['name'] if worst else '-'} {worst_ratio:.2f}x | {verdict(worst_ratio <= 1.5, 'the diagnosis wrappers (their accommodation logic is numpy, and the diagnoser adds its own Pinocchio calls)')} |",
-              f"| cold start <= 1.6x the warm simulation | {cold:.2f}x | {verdict(cold <= 1.6, 'the interpreter, numpy, pinocchio, pydantic and numba imports and numba loading each cached kernel (about 1.5 s together on an idle core), then the plots (matplotlib) and the CSV; trimesh, pandas and the study report are no longer imported by a run (issue 18)')} |",
+              f"| cold start <= 1.6x the warm simulation | {cold:.2f}x | {verdict(cold <= 1.6, 'the interpreter, numpy, pinocchio, pydantic and numba imports and numba loading each cached kernel (see the table of parts below), then the plots (matplotlib) and the CSV; trimesh, pandas and the study report are no longer imported by a run (issue 18)')} |",
               f"| campaign worker >= 90 % simulating (2 s cases) | {100 * sim_share:.0f} % (lowest case) | {verdict(sim_share >= 0.9, 'building the perturbed plant (URDF document round trip) and the scenario')} |",
               f"| cost linear in n, 2..20 | R^2 = {lin['r2']:.4f}, {100 * lin['max_rel_dev']:.1f} % off the line | "
               f"{verdict(lin['r2'] >= 0.99, 'not a straight line')} |"]
     return lines
 
 
-def issue18_section(quick: bool) -> list[str]:
-    """Issue 18: cold and warm ``ppgeneric run`` (paper scenario, ``panda_nofault``), compile time, campaign throughput."""
+def issue18_section(quick: bool, loops: dict | None = None, campaign: dict | None = None) -> list[str]:
+    """Issue 18: cold and warm ``ppgeneric run`` (paper scenario, ``panda_nofault``), compile time, campaign throughput, targets.
+
+    ``loops``: issue 13's figures of this run (``hand``: the hand RK4 loop [us/step], ``runs``:
+    :func:`realtime_runs`, ``steps``: :func:`controller_steps`), for the target table;
+    ``campaign``: a full campaign's :func:`campaign_record` (else its target says it was not measured).
+    """
     clock = "CPU time of the command's process (`--clock cpu`)" if CLOCK == "cpu" else "wall time"
     lines = ["", "## Cold start and campaign throughput (issue 18)", "",
              f"Load average at the start: {_load()}. Times are {clock}. `first run` is the command with an empty numba "
@@ -728,22 +776,68 @@ def issue18_section(quick: bool) -> list[str]:
               f"**{c['per_case']:.2f} s per case** of wall time ({c['per_case_worker']:.2f} s per case inside a worker; pool start "
               f"{c['startup']:.2f} s), **{100 * c['share']:.0f} % of the workers' time simulating**. "
               f"Extrapolated (not measured) to the full campaign's {c['total']} cases: {full_s / 60:.1f} min on {c['workers']} workers "
-              "(target 10 min, to be measured on the full campaign).", "",
+              "(with so few cases on a fresh pool, the workers' start, imports and kernel loading, is much of it; the target is judged "
+              "on a measured full campaign below).", "",
               "Where the first run's time goes: numba compiling every kernel the run uses, once per clone (`cache=True`; "
               "a second process loads them). RL-PPFTC's `packed_pre` and `packed_adapt` are each one kernel (their bodies "
               "were 48- and 43-argument callees, compiled alone and again around their caller) and the plant's stage and "
               "force kernels have one specialisation each (module constants passed as indices were numba literals, one "
-              "compile per value): about 6 s of CPU each for the two RL-PPFTC kernels and 2 s for the stage on a loaded "
-              "machine, numba's own front end rather than LLVM (`NUMBA_OPT=0` saves about a third). A run of the recommended "
+              "compile per value; on the slower VM under load, not in this run: about 6 s of CPU each for the two RL-PPFTC kernels "
+              "and 2 s for the stage), numba's own front end rather than LLVM (`NUMBA_OPT=0` saves about a third). A run of the recommended "
               "`rl_ppftc_fdi` (every arm scenario, `run --robot`; neither row above) also compiles the diagnoser's "
-              "`update_full` kernel once: about 10 s of CPU more, measured at load 7 (issue 18; `np.dot` alone is about "
-              "2.6 s of it). A cold run's remainder: "
+              "`update_full` kernel once (on the slower VM at load 7, not in this run: about 10 s of CPU more; `np.dot` alone "
+              "about 2.6 s of it). A cold run's remainder: "
               "the interpreter with numpy, pinocchio, pydantic and numba, numba loading each cached kernel, the plots "
               "(matplotlib's axes, ticks and PNG writing; each figure is drawn once and cropped, where `bbox_inches='tight'` "
               "drew it three times; lines are drawn with at most 4000 points; `timeseries.npz` is not compressed) and, with `animation.html`, meshcat and Pinocchio's meshcat visualizer (loaded "
               "without `pinocchio.visualize`'s other visualizers, whose viser one imports trimesh). A run imports trimesh "
               "and scipy.spatial for no page, matplotlib only to plot, pandas and Dask only in campaigns.", ""]
+    if campaign is not None:
+        st = ", ".join(f"{v} {k}" for k, v in sorted(campaign["statuses"].items()))
+        lines += [f"**The full campaign, measured:** `{campaign['folder']}` ({campaign['sweep']}, source revision "
+                  f"{', '.join(campaign['revisions'])}): {campaign['cases']} cases ({st}) in **{campaign['wall']:.1f} s** "
+                  f"({campaign['wall'] / 60:.1f} min) from the first case's start to the last one's end, on {campaign['workers']} "
+                  f"worker processes; median case {campaign['median_case']:.2f} s; {100 * campaign['share']:.0f} % of the workers' "
+                  "time in the cases' own simulations (the rest: each case's two feasibility-ORACLE runs, building and assessing).", ""]
+    if loops is not None:
+        lines += issue18_targets(rows, loops, campaign)
     return lines
+
+
+def issue18_targets(cold: dict, loops: dict, campaign: dict | None) -> list[str]:
+    """Issue 18's targets against the figures measured in this bench run (and a full campaign's record)."""
+    def verdict(ok: bool, miss: str) -> str:
+        return "met" if ok else f"**missed** by {miss}"
+
+    hand, runs, steps = loops["hand"], loops["runs"], loops["steps"]
+    by = {r["name"]: r["step"] for r in steps}
+    fdi_step = by["rl_ppftc_fdi"] / by["rl_ppftc"]
+    rl_loop = hand / runs["rl_ppftc"]["us_per_step"]
+    fdi_loop = hand / runs["rl_ppftc_fdi"]["us_per_step"]
+    paper, panda = cold["paper_2dof.toml"], cold["panda_nofault.toml"]
+    cw = paper["cold_best"] / paper["warm"]
+    compile_s = max(paper["compile"], panda["compile"])
+    rows = ["", "| target (issue 18) | measured in this run | verdict |", "|---|---|---|",
+            f"| `rl_ppftc_fdi` step <= 1.3x a plain RL-PPFTC step | {fdi_step:.2f}x ({by['rl_ppftc_fdi']:.1f} against "
+            f"{by['rl_ppftc']:.1f} us) | {verdict(fdi_step <= 1.3, f'{fdi_step / 1.3:.2f}x')} |",
+            f"| RL-PPFTC closed loop on `panda_nofault` >= 1.0x the hand RK4 loop | {rl_loop:.2f}x | "
+            f"{verdict(rl_loop >= 1.0, f'{1.0 / rl_loop:.2f}x')} |",
+            f"| the recommended `rl_ppftc_fdi` closed loop >= 0.8x the hand loop | {fdi_loop:.2f}x | "
+            f"{verdict(fdi_loop >= 0.8, f'{0.8 / fdi_loop:.2f}x')} |",
+            f"| cold `ppgeneric run` of the paper scenario <= 2x its warm simulation | {cw:.2f}x | "
+            f"{verdict(cw <= 2.0, f'{cw / 2.0:.2f}x (the imports alone are above it, see the table of parts)')} |",
+            f"| a fresh clone's first run compiles for <= 10 s | paper {paper['compile']:.2f} s, Panda {panda['compile']:.2f} s | "
+            f"{verdict(compile_s <= 10.0, f'{compile_s - 10.0:.2f} s')} |"]
+    if campaign is None:
+        rows.append("| the full arms campaign (832 cases) <= 10 min on 2 cores | not measured in this run "
+                    "(`ppgeneric bench --campaign DIR` reads a finished one, `--full-campaign` runs it) | not judged |")
+    else:
+        full = campaign["cases"] >= 832 and campaign["workers"] <= 2
+        rows.append(f"| the full arms campaign (832 cases) <= 10 min on 2 cores | {campaign['wall'] / 60:.1f} min, "
+                    f"{campaign['cases']} cases on {campaign['workers']} workers | "
+                    + (verdict(campaign["wall"] <= 600.0, f"{campaign['wall'] / 600.0:.2f}x") if full else "not judged (not the full campaign on 2 workers)")
+                    + " |")
+    return rows
 
 
 # --------------------------------------------------------------------------- issue 19: the IK's share of a task-space run
@@ -832,7 +926,12 @@ def plot_scaling(path: Path, curve: list[tuple[int, float, float]]) -> None:
 def cmd_bench(args: argparse.Namespace) -> int:
     global CLOCK
     CLOCK = getattr(args, "clock", "cpu") or "cpu"
-    text, curve = run_benchmarks(quick=args.quick)
+    campaign = None
+    if getattr(args, "full_campaign", None):
+        campaign = run_full_campaign(Path(args.full_campaign))
+    elif getattr(args, "campaign", None):
+        campaign = campaign_record(Path(args.campaign))
+    text, curve = run_benchmarks(quick=args.quick, campaign=campaign)
     print(text)
     if args.out:
         out = Path(args.out)
@@ -848,8 +947,13 @@ def add_subparser(sub) -> None:
     p.add_argument("--quick", action="store_true", help="fewer repetitions and shorter runs")
     p.add_argument("--clock", choices=("cpu", "wall"), default="cpu",
                    help="time the closed-loop comparisons on this process's CPU time (default; robust to other jobs) or wall time")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--campaign", metavar="DIR", default=None,
+                   help="a finished full arms campaign (ppgeneric sweep scenarios/arms_fault_campaign.toml --out DIR): report its measured time")
+    g.add_argument("--full-campaign", metavar="DIR", default=None,
+                   help="run the full arms campaign into DIR first (2 workers; needs the machine to itself, minutes), then report it")
     p.set_defaults(func=cmd_bench)
 
 
 if __name__ == "__main__":  # pragma: no cover
-    sys.exit(cmd_bench(argparse.Namespace(quick="--quick" in sys.argv, out=None, clock="cpu")))
+    sys.exit(cmd_bench(argparse.Namespace(quick="--quick" in sys.argv, out=None, clock="cpu", campaign=None, full_campaign=None)))
