@@ -246,3 +246,14 @@ def test_a_summary_without_fault_free_cases_says_no_case_rather_than_missed():
     s = summarize_arms(pd.DataFrame([row]))
     free = [x for x in s.targets if x["target"].startswith("fault-free: 100 %")][0]
     assert free["measured"].startswith("0/0") and free["verdict"] == "no case"
+
+
+def test_base_robot_drives_option_reaches_every_case(tmp_path):
+    """``drives = "bare"`` in base_robot_options derives the bare robot (the stress setting's campaign), "auto" the drives."""
+    bare = expand(sweep_from_dict(_sweep(tmp_path, base_robot_options={"horizon": 4.0, "T_d": 1.0, "drives": "bare"}),
+                                  base_dir=tmp_path))
+    auto = expand(sweep_from_dict(_sweep(tmp_path), base_dir=tmp_path))
+    assert {c.scenario["robot"]["drives"] for c in bare.cases} == {"bare"}
+    assert {c.scenario["robot"]["drives"] for c in auto.cases} == {"auto"}
+    with pytest.raises(ScenarioError, match="drives"):
+        expand(sweep_from_dict(_sweep(tmp_path, base_robot_options={"drives": "none"}), base_dir=tmp_path))

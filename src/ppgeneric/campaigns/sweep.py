@@ -317,7 +317,7 @@ class Sweep(StrictModel):
         description="instead of base: the --robot defaults of a robot (example-robot-data name, URDF path, \"chain:N:SEED\"), "
                     "or a list of them (a robot axis)")
     base_robot_options: dict[str, Any] = Field(
-        default_factory=dict, description="options of derive_scenario for base_robot: horizon, T_d, perturbation, seed, controller")
+        default_factory=dict, description="options of derive_scenario for base_robot: horizon, T_d, perturbation, seed, controller, gravity, criterion, drives")
 
     @field_validator("base_robot")
     @classmethod
@@ -339,7 +339,7 @@ class Sweep(StrictModel):
     @field_validator("base_robot_options")
     @classmethod
     def _robot_options(cls, v):
-        allowed = {"horizon", "T_d", "perturbation", "seed", "controller", "gravity", "criterion"}
+        allowed = {"horizon", "T_d", "perturbation", "seed", "controller", "gravity", "criterion", "drives"}
         extra = sorted(set(v) - allowed)
         if extra:
             raise ValueError(f"unknown option(s) {extra}; valid: {', '.join(sorted(allowed))}")
