@@ -153,3 +153,26 @@ def test_demand_is_the_implied_torque_plus_the_command_lag():
         moved = max(moved, float(np.max(np.abs(c))))
     assert worst < 1e-12
     assert moved > 0.1  # the cancellation is not zero (the identity is not trivially 0 = 0)
+
+
+def test_full_kernel_matches_numpy_on_a_light_joints_jam():
+    """The lock test's per-joint floor (issue 17: min(excitation, F0 + 2 K v_s M0_ii / (1 + K dt)), under 1 N m on a
+    light joint) decides the declaration of chain:3's last joint (5 N m, F0 = 0.17 N m) jammed: the same in both."""
+    from ppgeneric.campaigns.robot_base import derive_base
+    from ppgeneric.scenario.schema import scenario_from_dict
+
+    rb = derive_base("chain:3:1", ".", {"horizon": 3.2, "T_d": 2.0})
+    data = dict(rb.data)
+    data["faults"] = [{"joint": "j3", "mode": "jammed", "start": 3.0}]
+    runs = []
+    for compiled in (False, True):
+        setup = build(scenario_from_dict(data, rb.base_dir, "chain:3 j3 jammed"))
+        diag = setup.controller.diagnoser
+        if not compiled:
+            diag.disable_compiled()
+        runs.append(run_setup(setup))
+        assert diag._compiled is compiled and diag._full is compiled
+    floor = diag._lock_floor()
+    assert floor[2] < 0.2 and floor[0] == diag.test_excitation[0]  # the light joint's floor, the heavy one's 1 N m
+    decl = _same(*runs)
+    assert decl and decl[0]["joint"] == "j3" and decl[0]["test"] == "lock" and 3.0 < decl[0]["t"] <= 3.1

@@ -138,3 +138,110 @@ def test_the_campaigns_missed_dead_joints_are_declared_once_off_track(robot, joi
     decl = res.controller_report["diagnosis"]["declarations"]
     assert {d["joint"] for d in decl} == {joint}
     assert 3.0 < decl[0]["t"] <= res.t[k[0]] + 0.1
+
+
+# ---------------------------------------------------------------------------
+# The lock test's floor on light joints (issue 17: the campaign's last jams over 0.1 s)
+# ---------------------------------------------------------------------------
+
+CAMPAIGN_SEEDS = (1829338324, 1310344685)  # the arms campaign's two plant seeds (sweep seed 2026)
+
+
+@pytest.mark.parametrize("seed", CAMPAIGN_SEEDS)
+@pytest.mark.parametrize("robot, joint", [("chain:10:1", "j10"), ("chain:3:1", "j3")])
+def test_the_campaigns_light_jammed_joints_are_declared_within_a_tenth_of_a_second(robot, joint, seed):
+    """The full arms campaign on main 9ac2a1d: every jam within 0.1 s but chain:10's last joint (3 N m, 0.019 kg m^2:
+    0.150-0.151 s) and chain:3's (5 N m: 0.105-0.106 s). The lock test asked the residual to move by the absolute
+    1 N m (a third of j10's torque limit) plus 3 sigma, and the jam's push took that long to get there; its floor is
+    now what a healthy still joint can show (the drive's static friction, the momentum of a joint that reads still).
+    Declared locked within 0.1 s of the jam, no other joint declared."""
+    from ppgeneric.api import run_setup
+    from ppgeneric.campaigns.robot_base import derive_base
+    from ppgeneric.scenario.assembly import build
+    from ppgeneric.scenario.schema import scenario_from_dict
+
+    rb = derive_base(robot, ".", {"horizon": 3.2, "T_d": 2.0})
+    data = dict(rb.data)
+    data["faults"] = [{"joint": joint, "mode": "jammed", "start": 3.0}]
+    data["plant"] = {**data["plant"], "perturbation": {**data["plant"]["perturbation"], "seed": seed}}
+    setup = build(scenario_from_dict(data, rb.base_dir, f"{robot} {joint} jammed seed {seed}"))
+    res = run_setup(setup)
+    decl = res.controller_report["diagnosis"]["declarations"]
+    assert [d["joint"] for d in decl] == [joint]
+    assert 3.0 < decl[0]["t"] <= 3.1 and decl[0]["test"] == "lock" and decl[0]["locked"]
+
+
+def _still_arm(robot, diag: Diagnoser, steps: int, command, v_noise: float, should: int, seed: int = 7):
+    """Feed ``diag`` an arm held still at q (its measured velocity white noise, uniform +-``v_noise``) while joint
+    ``should``'s reference moves away from it (|e| grows at 0.05 rad/s); ``command(k, G)`` is the command."""
+    rng = np.random.default_rng(seed)
+    q = np.full(robot.nv, 0.3)
+    diag.reset(0.0, State(q, np.zeros(robot.nv)), DT)
+    G = diag.dyn.gravity(q)
+    v_ref = np.zeros(robot.nv)
+    v_ref[should] = 0.05
+    locked_at = None
+    for k in range(1, steps):
+        e = np.zeros(robot.nv)
+        e[should] = -0.05 * k * DT  # the reference runs away from the still joint
+        diag.set_reference(e, v_ref)
+        diag.update(k * DT, State(q, rng.uniform(-v_noise, v_noise, robot.nv)), command(k, G))
+        if locked_at is None and diag.locked.any():
+            locked_at = k * DT
+    return locked_at
+
+
+@pytest.mark.parametrize("compiled", [False, True])
+def test_a_still_healthy_joint_with_velocity_noise_is_not_locked(two_link, compiled):
+    """The guard that failed the earlier attempt (a floor of 3 sigma alone: locked at 0.25 s): the two-link arm
+    (no drives: no friction) held still from the start, balanced (the command is its gravity), with white velocity
+    noise of +-2e-4 rad/s, while joint 2's reference runs away from it. Its residual moves only with the noise
+    (K M0 dv: about 0.03 N m), and the noise estimate is still warming up; the floor's momentum term (a joint that reads
+    still, |v| < 2e-3 rad/s: 2 K v_s M0_22 / (1 + K dt) = 0.21 N m) covers it. Never locked in 2 s."""
+    d = Diagnoser(two_link, _gains(lock_test=True))
+    if not compiled:
+        d.disable_compiled()
+    assert not np.any(d.friction)
+    locked_at = _still_arm(two_link, d, 2000, lambda k, G: G, 2e-4, should=1)
+    assert locked_at is None and not d.dead.any()
+    floor = d._lock_floor()
+    assert 0.15 < floor[1] < 0.3  # the momentum term alone (no friction), under the 1 N m cap
+
+
+def _chain3():
+    from ppgeneric.campaigns.robot_base import chain_file
+    from ppgeneric.drives import with_drives
+    from ppgeneric.model import load_robot
+
+    return with_drives(load_robot(chain_file(3, 1)), "auto")
+
+
+@pytest.mark.parametrize("compiled", [False, True])
+def test_a_still_healthy_light_joint_held_by_its_static_friction_is_not_locked(compiled):
+    """chain:3's last joint (5 N m, nominal Coulomb friction F0 = 0.17 N m) is healthy and sticks: its drive's static
+    friction, which the nominal model (F0 tanh(v / v_c): 0 at rest) does not hold, keeps it still while the controller's
+    push grows to 90 % of F0 (then stays there: the joint has not broken away), its reference running away, white
+    velocity noise of +-2e-4 rad/s on every joint. The residual moves by the push (0.15 N m, about 20 times its noise):
+    what a constraint's torque looks like, but no more than static friction can hold, and the floor is F0 plus the
+    momentum term (not locked); a 3 sigma floor alone would lock it. A push past F0 (1.5 F0: only a constraint holds
+    that still) is locked within the lock time and the residual's lag."""
+    robot = _chain3()
+    i = robot.nv - 1
+    for push, locked in ((0.9, False), (1.5, True)):
+        d = Diagnoser(robot, _gains(lock_test=True))
+        if not compiled:
+            d.disable_compiled()
+        F0 = d.friction[i]
+        assert 0.1 < F0 < 0.2
+
+        def command(k, G):
+            u = G.copy()
+            u[i] += push * F0 * min(k * DT / 0.1, 1.0)  # to push x F0 in 0.1 s, then held
+            return u
+
+        locked_at = _still_arm(robot, d, 1000, command, 2e-4, should=i)
+        if locked:
+            assert locked_at is not None and locked_at < 0.25 and d.locked[i] and d.dead[i]
+            assert not d.locked[:i].any()
+        else:
+            assert locked_at is None and not d.dead.any()

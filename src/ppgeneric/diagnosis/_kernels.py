@@ -303,9 +303,12 @@ def update_full(X, F, S, G, H, W, M, C, g, q, v, t, STP, k, T, i0, A, L):
                     F[LOCKED, i] = True
                     F[LOCKDEAD, i] = True
                     events += 1
+            # the floor (numpy: Diagnoser._lock_floor): min(test_excitation, F0 + 2 K v_s M0_ii / (1 + K dt))
+            cm = 2.0 * K * G[19] / (1.0 + K * dt)
             for i in range(n):
                 long_still = X[STILL, i] >= G[21] - 1e-12
-                held = abs(X[RES, i] - X[RSTILL0, i]) > X[TEXC, i] + sig * np.sqrt(X[NOISE2, i])
+                floor = min(X[TEXC, i], X[FRIC, i] + cm * Ms[i, i])
+                held = abs(X[RES, i] - X[RSTILL0, i]) > floor + sig * np.sqrt(X[NOISE2, i])
                 if (not F[DEAD, i]) and long_still and (X[SHOULD, i] >= G[21] - 1e-12) and held:
                     X[SAVXI, i], X[SAVOFF, i] = X[XI, i], X[OFF, i]
                     X[OFF, i] = X[RES, i] + X[UF, i]

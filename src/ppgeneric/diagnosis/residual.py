@@ -84,12 +84,19 @@ grows; a healthy joint that lingers at a reversal of its motion while the
 reference comes back towards it is not locked: the UR5's elbow, fault-free, was
 declared so), or it rests on a stop with
 its reference more than ``stop_margin`` inside the range; and its residual
-has moved, since the sample before it came to rest, by more than the
-sensitivity test's significance (``excitation + significance`` x the joint's
-residual noise): the constraint that holds a locked joint takes the load the
-nominal model puts on the joint (the impulse of the stop, then the push of the
-controller); a healthy joint that only lingers, or one whose command is saturated,
-leaves its residual where it was. A healthy drive
+has moved, since the sample before it came to rest, by more than a floor plus
+``significance`` x the joint's residual noise: the constraint that holds a
+locked joint takes the load the nominal model puts on the joint (the impulse of
+the stop, then the push of the controller); a healthy joint that only lingers,
+or one whose command is saturated, leaves its residual where it was. The floor
+(:meth:`Diagnoser._lock_floor`, issue 17) is what a healthy still joint's
+residual can show without a constraint: its drive's static friction, which the
+nominal loss (0 at rest) does not hold, of the order of the nominal Coulomb
+friction ``F0``; and the momentum of a joint that reads still (``|v| <
+still_speed``), ``2 K still_speed M0_ii / (1 + K dt)``; capped at the
+sensitivity test's ``excitation`` (before, the floor was that 1 N m on every
+joint: a third of the torque limit of chain:10's last joint, whose jam took
+0.15 s to push its residual that far). A healthy drive
 would move such a joint, so a locked joint is also declared dead (its
 command does nothing). A joint already declared dead (free) that comes to
 rest on a stop is locked too. A locked joint is *released* as soon as it moves
@@ -168,9 +175,9 @@ class DiagnoserGains:
             low-pass of ``u_f``. A healthy joint whose command only moves to cancel a slowly varying
             disturbance, or to follow a changing ``xi_hat``, then shows no excitation (and cannot
             read as dead); a dead one still does, as the inner controller reacts to its error.
-        test_excitation_fraction: 0 (default): the sensitivity and lock tests count a move as
+        test_excitation_fraction: 0 (default): the sensitivity test counts a move as
             significant above ``excitation + significance`` x the joint's residual noise, with the
-            absolute ``excitation`` [N m]; > 0 (issue 17, an option): with ``excitation`` replaced,
+            absolute ``excitation`` [N m] (the lock test's floor is capped there); > 0 (issue 17, an option): with ``excitation`` replaced,
             per joint, by this fraction of the joint's torque limit (scale-free: the same on a light
             wrist and a heavy shoulder). The fit's ``u_e`` stays ``excitation``.
         dead_sensitivity: the implied torque must move by less than this
@@ -181,7 +188,9 @@ class DiagnoserGains:
             smaller of ``r``'s own move and the implied torque's: a dead joint's
             residual moves by minus its command's move, which is the fault, not noise).
         lock_test: run the locked-joint test (module docstring; needs
-            :meth:`Diagnoser.set_reference` each sample).
+            :meth:`Diagnoser.set_reference` each sample). Its floor is
+            ``min(test_excitation, F0 + 2 K still_speed M0_ii / (1 + K dt))`` per joint
+            (:meth:`Diagnoser._lock_floor`), plus ``significance`` x the residual noise.
         still_speed: [rad/s] below which a joint counts as still.
         move_speed: [rad/s] reference speed above which a joint should move; and the
             speed above which a locked joint counts as moving again.
@@ -330,7 +339,9 @@ class Diagnoser:
         self.armed_at: float | None = None
         self._quiet = 0.0
         self._eps_lp = np.zeros(n)
-        self._p0 = self.dyn.mass(state.q) @ state.v
+        M0 = self.dyn.mass(state.q)
+        self._p0 = M0 @ state.v
+        self._mass_diag = np.diag(M0).copy()
         self._integral = np.zeros(n)
         self._beta_prev = self._beta(state)
         #: the nominal drive loss through the residual's low-pass (zeros without losses), and its state
@@ -463,7 +474,9 @@ class Diagnoser:
         self._state = state
         # ---- generalised-momentum residual (implicit in r, trapezoidal in beta)
         beta = self._beta(state)
-        p = self.dyn.mass(state.q) @ state.v
+        M0 = self.dyn.mass(state.q)
+        p = M0 @ state.v
+        self._mass_diag = np.diag(M0).copy()  # M0_ii: the lock test's momentum resolution (_lock_floor)
         K = g.observer_gain
         base = self._integral + dt * (u + 0.5 * (beta + self._beta_prev))
         self.residual = K * (p - self._p0 - base) / (1.0 + K * dt)
@@ -772,7 +785,7 @@ class Diagnoser:
             self.locked[i] = True
             self._declarations.append({"joint": self.robot.joint_names[i], "t": float(t), "xi_hat": 0.0, "offset": float(self.offset[i]),
                                        "test": "lock", "locked": True, "at_stop": True, "already_dead": True})
-        held = np.abs(self.residual - self._r_still0) > self.test_excitation + g.significance * np.sqrt(self._noise_dr2)
+        held = np.abs(self.residual - self._r_still0) > self._lock_floor() + g.significance * np.sqrt(self._noise_dr2)
         new = ~self.dead & long_still & (self._should_age >= g.lock_time - 1e-12) & held
         for i in np.flatnonzero(new):
             self._saved[:, i] = self.xi_hat[i], self.offset[i]
@@ -780,6 +793,36 @@ class Diagnoser:
             self.locked[i] = True
             self._lock_declared[i] = True
             self._declarations[-1].update({"test": "lock", "locked": True, "at_stop": bool(on_stop[i])})
+
+    def _lock_floor(self) -> np.ndarray:
+        """The lock test's floor per joint [N m]: the most a healthy still joint's residual can move without a constraint.
+
+        ``min(test_excitation, F0 + 2 K v_s M0_ii / (1 + K dt))`` (issue 17), with ``F0`` the nominal drive's Coulomb
+        friction, ``K`` the observer gain, ``v_s`` = ``still_speed`` and ``M0_ii`` the nominal mass matrix's diagonal
+        (with the armature) at the measured ``q`` (the compiled kernel reads it from its own ``M0``; there
+        ``_mass_diag`` keeps the reset's). The lock test looks only at a joint that has been still for
+        ``lock_time`` while it should move; what its residual can then show without a constraint holding it:
+
+        - *static friction the nominal model does not hold*: the nominal loss ``F0 tanh(v / v_c)`` is 0 at rest, a
+          real drive sticks up to its breakaway torque, of the order of its Coulomb friction (``F0`` is the model's
+          value of it); and the plant's Coulomb friction, perturbed from ``F0`` (by 10 % in the campaigns), leaves
+          ``|F - F0| tanh(v / v_c) < F0`` in the residual as the joint comes to rest;
+        - *the momentum of a joint that reads still*: the residual reads ``K p / (1 + K dt)`` with ``p = M0 v``, and a
+          joint counts as still at ``|v| < v_s``: the measurement error of its own velocity (under ``v_s`` when it
+          reads still) at the two samples compared moves ``r`` by up to about ``2 K v_s M0_ii / (1 + K dt)`` (white velocity noise of
+          ``+-2e-4 rad/s`` on a 1.8 kg m^2 joint: 0.02 N m, against this term's 0.21 N m);
+        - model error that drifts while the joint is still (the gravity error as the other joints move, noise):
+          what ``significance`` x the residual noise, added by the test, bounds.
+
+        Capped at the sensitivity test's ``test_excitation`` (1 N m by default, as before on every joint whose bound
+        is above it: the heavy joints keep their floor). On a light joint the absolute 1 N m was a third of its torque
+        limit (chain:10's last joint: 3 N m, ``F0`` = 0.1 N m, ``M0_ii`` = 0.019 kg m^2): the jam's push took 0.15 s to
+        reach it; its floor is now 0.10 N m.
+        """
+        g = self.gains
+        K = g.observer_gain
+        c = 2.0 * K * g.still_speed / (1.0 + K * self.dt)
+        return np.minimum(self.test_excitation, self.friction + c * self._mass_diag)
 
     def _declare(self, t: float) -> None:
         g = self.gains
