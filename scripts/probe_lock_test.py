@@ -6,7 +6,8 @@
 Runs the case with the diagnoser's numpy path (the reference, bit-equal to the kernel) and records, at each
 lock step, per joint: ``|v|``, the still and should-move ages, the residual's move since the joint came to rest
 ``|r - r_still0|``, the noise ``sigma`` and the drive's nominal numbers (Coulomb friction ``F0``, effort limit, the
-mass matrix's diagonal ``M0_ii``). ``--joint``: print that joint's trace. Always prints, per joint, over the
+mass matrix's diagonal ``M0_ii``) and the floor the test compares with (``Diagnoser._lock_floor``, or on main before it
+the 1 N m ``test_excitation``). ``--joint``: print that joint's trace. Always prints, per joint, over the
 samples where the joint has been still AND should have moved for ``lock_time`` (the samples the lock test can
 fire on), the largest ``|r - r_still0| - significance sigma``: the floor a healthy joint needed not to be locked
 (on a fault-free run), or, on the faulty joint, when ``|r - r_still0|`` crossed each candidate floor.
@@ -33,11 +34,13 @@ def instrument(diag):
 
     def step(self, t):
         noise = np.sqrt(self._noise_dr2).copy()
+        # the floor the lock test compares with (main before issue 17's floor: test_excitation, 1 N m)
+        floor = self._lock_floor() if hasattr(self, "_lock_floor") else self.test_excitation.copy()
         orig(self, t)
         d = self.dyn
         M = d.mass(self._state.q)
         rows.append(dict(t=float(t), v=np.asarray(self._state.v, float).copy(), r=self.residual.copy(), r0=self._r_still0.copy(),
-                         still=self._still_age.copy(), should=self._should_age.copy(), noise=noise, uf=self.u_filtered.copy(),
+                         still=self._still_age.copy(), should=self._should_age.copy(), noise=noise, floor=floor, uf=self.u_filtered.copy(),
                          Mii=np.diag(M).copy(), locked=self.locked.copy(), dead=self.dead.copy(), armed=self.armed))
 
     diag._lock_step = step.__get__(diag)
@@ -103,13 +106,13 @@ def main() -> None:
             print(f"{nm:24s} {F0[i]:7.4f} {lim[i]:7.2f} {MII[0, i]:8.4f} {0:6d}")
     if a.joint:
         i = names.index(a.joint)
-        print(f"\n{a.joint}: F0 {F0[i]:.4g} N m, limit {lim[i]:.4g} N m; t |v| still should |r-r0| sigma thr(1+3s) uf r locked dead")
+        print(f"\n{a.joint}: F0 {F0[i]:.4g} N m, limit {lim[i]:.4g} N m; t |v| still should |r-r0| sigma floor thr(floor+3s) uf r locked dead")
         for k in range(0, len(rows), a.every):
             if not a.t_from <= T[k] <= a.t_to:
                 continue
             r = rows[k]
             print(f"{T[k]:.3f} {abs(V[k, i]):.2e} {ST[k, i]:.3f} {SH[k, i]:.3f} {DR[k, i]:.4f} {N[k, i]:.4f} "
-                  f"{diag.test_excitation[i] + g.significance * N[k, i]:.4f} {r['uf'][i]:+.4f} {r['r'][i]:+.4f} {int(r['locked'][i])} {int(r['dead'][i])}")
+                  f"{r['floor'][i]:.4f} {r['floor'][i] + g.significance * N[k, i]:.4f} {r['uf'][i]:+.4f} {r['r'][i]:+.4f} {int(r['locked'][i])} {int(r['dead'][i])}")
 
 
 if __name__ == "__main__":
