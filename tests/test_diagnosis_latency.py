@@ -221,9 +221,9 @@ def test_a_still_healthy_light_joint_held_by_its_static_friction_is_not_locked(c
     """chain:3's last joint (5 N m, nominal Coulomb friction F0 = 0.17 N m) is healthy and sticks: its drive's static
     friction, which the nominal model (F0 tanh(v / v_c): 0 at rest) does not hold, keeps it still while the controller's
     push grows to 90 % of F0 (then stays there: the joint has not broken away), its reference running away, white
-    velocity noise of +-2e-4 rad/s on every joint. The residual moves by the push (0.15 N m, about 20 times its noise):
+    velocity noise of +-2e-4 rad/s on every joint. The residual moves by the push (0.15 N m; its noise here is 3e-4 N m):
     what a constraint's torque looks like, but no more than static friction can hold, and the floor is F0 plus the
-    momentum term (not locked); a 3 sigma floor alone would lock it. A push past F0 (1.5 F0: only a constraint holds
+    momentum term (not locked, by 0.02 N m); a 3 sigma floor alone would lock it (at 0.06 s). A push past F0 (1.5 F0: only a constraint holds
     that still) is locked within the lock time and the residual's lag."""
     robot = _chain3()
     i = robot.nv - 1
