@@ -30,6 +30,7 @@ from __future__ import annotations
 from typing import Any, Literal
 
 import numpy as np
+import pinocchio as pin
 from pydantic import BaseModel, ConfigDict, Field
 
 from ..diagnosis.residual import Diagnoser, DiagnoserGains, OracleDiagnoser
@@ -40,6 +41,12 @@ from ..performance import PredefinedTimeTan
 from ..reference import RefSample
 from .computed_torque import ComputedTorque
 from .controller import Controller, NominalDynamics, State
+
+try:  # the fast path's kernels are optional: the general path below is the reference
+    from ..diagnosis import _kernels as _DK
+    from . import _accommodated_kernels as _AK
+except ImportError:  # pragma: no cover - numba missing
+    _DK = _AK = None
 
 ORACLE_LABEL = "ORACLE (told the fault schedule; an upper bound for comparison, not a controller one could build)"
 
@@ -120,6 +127,17 @@ class PartitionedDynamics(NominalDynamics):
         return tau
 
 
+class _FastPlan:
+    """The fast path's per-run constants and buffers (:meth:`Accommodated._fast_plan`)."""
+
+    full = flat = gated = locks = rl = share = False
+    tr: Any = None
+    live: tuple = ()
+    e = empty = xi = xi_inner = np.zeros(0)
+    xi_min_inner = 1.0
+    friction_velocity = 0.01
+
+
 def _handles_effectiveness(controller: Controller) -> bool:
     return type(controller).set_effectiveness is not Controller.set_effectiveness
 
@@ -149,6 +167,7 @@ class Accommodated(Controller):
         residual_compensation: bool = False,
         effectiveness_division: bool = True,
         track_gate: float | None = None,
+        fast: bool = True,
     ) -> None:
         super().__init__(inner.robot, inner.torque_limit)
         if not 0 < xi_min <= 1:
@@ -175,6 +194,8 @@ class Accommodated(Controller):
         self._locked = np.zeros(self.n, dtype=bool)
         self._tel: dict[str, np.ndarray] = {}
         self._swaps: list[dict] = []
+        #: run the compiled fast path where it applies (:meth:`_fast_plan`); False: always the general path (the reference)
+        self.fast = bool(fast)
 
     @property
     def oracle(self) -> bool:
@@ -193,8 +214,14 @@ class Accommodated(Controller):
         self._share = False
         self._any_dead = False
         self._settled_gate = None
+        self._plan = None
+        self._shared_data = None
 
     _any_dead = False
+    #: the fast path's plan for this run (:meth:`_fast_plan`; decided at the first sample), False: the general path
+    _plan: Any = None
+    #: the nominal ``data`` a fast run's partitioned dynamics share with the inner controller and the diagnoser
+    _shared_data: Any = None
 
     def _repartition(self, t: float, dead: np.ndarray, locked: np.ndarray | None = None) -> None:
         locked = np.zeros(self.n, dtype=bool) if locked is None else locked & dead
@@ -203,6 +230,8 @@ class Accommodated(Controller):
         self._any_dead = bool(np.any(dead))
         if np.any(dead):
             self.inner.dyn = PartitionedDynamics(self.robot, dead, locked=locked)
+            if self._shared_data is not None:  # the fast path: M0 and G0 evaluated once per sample, in one data
+                self.inner.dyn.data = self._shared_data
         else:
             self.inner.dyn = self._nominal_dyn
         names = self.robot.joint_names
@@ -223,15 +252,24 @@ class Accommodated(Controller):
             return None
         if e is None:
             e = self._nominal_dyn.error(state.q, ref.q)
+        return np.abs(e) > self._gate(t, tr)
+
+    def _gate(self, t: float, tr: Any) -> np.ndarray:
+        """``track_gate`` times the inner controller's nominal envelope at ``t`` (settled: computed once)."""
         gate = self._settled_gate
         if gate is None:
             bound = tr.nominal_envelope(t) if hasattr(tr, "nominal_envelope") else tr.envelope(t)  # not a restarted one
             gate = self.track_gate * bound
             if isinstance(tr, PredefinedTimeTan) and t >= tr.T_d:
                 self._settled_gate = gate
-        return np.abs(e) > gate
+        return gate
 
     def compute(self, t: float, state: State, ref: RefSample) -> np.ndarray:
+        plan = self._plan
+        if plan is None:
+            plan = self._plan = self._fast_plan()
+        if plan:
+            return self._compute_fast(t, state, ref, plan)
         locks = getattr(self.diagnoser, "locks", False)
         e = self._nominal_dyn.error(state.q, ref.q) if (locks or self.track_gate is not None) else None
         if self.track_gate is not None:
@@ -296,6 +334,129 @@ class Accommodated(Controller):
         else:
             tel = dict(self.inner.telemetry())
             tel.update(self.diagnoser.telemetry())
+            self._tel = tel
+        return u
+
+    # ------------------------------------------------------------------ the fast path (issue 18)
+    def _fast_plan(self) -> "_FastPlan | bool":
+        """What the compiled fast path needs for this run, or False where only the general path applies.
+
+        The fast path does the general path's operations in two kernels (:mod:`._accommodated_kernels`)
+        on the diagnoser's packed buffers: a compiled diagnoser (``update_full``, or the xi_hat test's
+        kernel), no offset compensation, no demand-reading sensitivity test; any residual compensation,
+        effectiveness division and inner controller. With RL-PPFTC's compiled step (braking limit) on the
+        same nominal model as the full-kernel diagnoser, the three share one Pinocchio ``data`` (also the
+        partitioned dynamics after a dead declaration): the diagnoser's ``crba`` and gravity of the
+        measured ``q`` are the inner controller's (the same ``q``: the same numbers), evaluated once.
+        """
+        D, inner = self.diagnoser, self.inner
+        if not (self.fast and self.accommodate and _AK is not None and type(D) is Diagnoser and D._compiled):
+            return False
+        if self.offset_compensation or self._track_cancelled or D.reads_demand:
+            return False
+        tr = getattr(inner, "transformation", None)
+        gated = self.track_gate is not None
+        if gated and tr is None:
+            return False
+        from .rl_ppftc import RLPPFTC
+
+        cls = type(inner)
+        rl = (isinstance(inner, RLPPFTC) and inner.backend == "numba" and cls.compute is RLPPFTC.compute
+              and cls._compute_compiled is RLPPFTC._compute_compiled and cls.set_effectiveness is RLPPFTC.set_effectiveness)
+        n = self.n
+        plan = _FastPlan()
+        plan.full = bool(D._full)
+        plan.flat = bool(self._nominal_dyn.flat)
+        plan.gated, plan.tr = gated, tr
+        plan.locks = bool(D.locks)
+        if (gated or plan.locks) and not plan.full:  # the xi_hat kernel knows neither (never the case: both select the full one)
+            return False
+        plan.rl = rl
+        plan.share = (rl and plan.full and inner._brake and type(inner.dyn) is NominalDynamics and inner.dyn is self._nominal_dyn
+                      and inner.dyn.model is D.dyn.model)
+        if plan.share:
+            D.dyn = inner.dyn
+            self._shared_data = inner.dyn.data
+        data = D.dyn.data
+        plan.live = (data.M, data.C, data.g)
+        plan.e = np.zeros(n)
+        plan.empty = np.zeros(0)
+        plan.xi = np.ones(n)
+        if rl:  # the belief written straight into the inner controller's packed row (its set_effectiveness's clip)
+            row = inner._rows["xi_hat"]
+            inner.xi_hat = row
+            inner._xi_changed = False
+            if "xi_hat" in inner._tel:
+                inner._tel["xi_hat"] = row
+            plan.xi_inner, plan.xi_min_inner = row, float(inner.xi_min)
+        else:
+            plan.xi_inner, plan.xi_min_inner = plan.empty, 1.0
+        plan.friction_velocity = float(D.gains.friction_velocity)
+        return plan
+
+    def _compute_fast(self, t: float, state: State, ref: RefSample, plan: "_FastPlan") -> np.ndarray:
+        """:meth:`compute`'s general path for the configurations of :meth:`_fast_plan`, the same numbers."""
+        D = self.diagnoser
+        X, F, S = D._X, D._F, D._S
+        started = self._started
+        row = self.telemetry_row if self._bound else -1
+        q, v = state.q, state.v
+        e = plan.e if plan.flat else self._nominal_dyn.error(q, ref.q)
+        gate = self._gate(t, plan.tr) if plan.gated else plan.empty
+        M, C, g = plan.live
+        recorded = run = False
+        T, i0, A, L = D._tel_full
+        k = -1
+        if plan.full:
+            run = started and D._load_command(self._u_prev)
+            if run:  # Diagnoser._update_full's Python part
+                D._state = state
+                q = np.ascontiguousarray(q, dtype=float)
+                v = np.ascontiguousarray(v, dtype=float)
+                m, d = D.dyn.model, D.dyn.data
+                pin.computeCoriolisMatrix(m, d, q, v)
+                pin.computeGeneralizedGravity(m, d, q)
+                pin.crba(m, d, q)
+                if D.has_losses:  # numpy's tanh (numba's differs in the last bit)
+                    X[_DK.TANH] = np.tanh(v / plan.friction_velocity)
+                if row >= 0 and D._tel_full is not D._tel_none:
+                    k = row
+        elif started:
+            recorded = bool(D._update_compiled(t, state, self._u_prev, False, False, row))
+        xi = plan.xi
+        rc = _AK.diagnose(X, F, S, D._G, D._H, D._W, M, C, g, q, v, float(t), D._STP, k, T, i0, A, L,
+                          e, ref.q, ref.v, gate, plan.flat, plan.gated, plan.locks, run, self._dead, self._locked,
+                          self.effectiveness_division, self.xi_min, plan.xi_min_inner, xi, plan.xi_inner)
+        if run:
+            if not D.armed and S[_DK.S_ARMED]:
+                D.armed, D.armed_at = True, float(S[_DK.S_ARMEDAT])
+            if rc > 1:
+                D._write_events(t)
+            D._steps += 1
+            recorded = k >= 0
+        self._started = True
+        if rc & 1:
+            self._repartition(t, D.dead, D.locked)
+        inner = self.inner
+        if self._any_dead:
+            inner.dyn.set_passive_torque(D.passive_torque())
+        inner.telemetry_row = self.telemetry_row
+        if plan.rl:
+            u_in = inner._compute_compiled(t, state, ref, plan.share and run, False)
+        else:
+            inner.set_effectiveness(xi.copy())
+            u_in = inner.compute(t, state, ref)
+            if not (u_in.__class__ is np.ndarray and u_in.dtype == np.float64 and u_in.ndim == 1 and u_in.flags.c_contiguous):
+                u_in = np.array(u_in, dtype=float)
+        u = np.empty(self.n)
+        _AK.command(u_in, u, X, F, xi, self.residual_compensation, self.effectiveness_division, self._inner_divides)
+        self._u_prev = u
+        if self._bound:
+            if not recorded:
+                self._record_diagnoser(self.telemetry_row)
+        else:
+            tel = dict(inner.telemetry())
+            tel.update(D.telemetry())
             self._tel = tel
         return u
 

@@ -347,8 +347,15 @@ class RLPPFTC(Controller):
             return self._compute_compiled(t, state, ref)
         return self._compute_numpy(t, state, ref)
 
-    def _compute_compiled(self, t: float, state: State, ref: RefSample) -> np.ndarray:
-        """The same step as :meth:`_compute_numpy`, its arithmetic in numba kernels."""
+    def _compute_compiled(self, t: float, state: State, ref: RefSample, mass_gravity_fresh: bool = False,
+                          copy: bool = True) -> np.ndarray:
+        """The same step as :meth:`_compute_numpy`, its arithmetic in numba kernels.
+
+        ``mass_gravity_fresh``: ``self.dyn.data`` already holds ``M0`` and ``G0`` at ``state.q`` (the
+        accommodation's diagnoser evaluated them this sample in the same data), so ``crba`` and the gravity
+        are not evaluated again (the same ``q``: the same numbers). ``copy=False``: return the packed row
+        of the command itself (valid until the next step).
+        """
         g, dyn, rows, V, B, P, F = self.gains, self.dyn, self._rows, self._V, self._B, self._P, self._F
         q, v = state.q, state.v
         e = rows["e"]
@@ -358,7 +365,7 @@ class RLPPFTC(Controller):
         live_g, live_M, live_tau = self._live
         brake = self._brake
         if dyn.flat:  # inputs straight from the state, the reference and Pinocchio's live data
-            if brake:  # braking limit needs the nominal G0 and diag(M0)
+            if brake and not mass_gravity_fresh:  # braking limit needs the nominal G0 and diag(M0)
                 pin.computeGeneralizedGravity(model, data, q)
                 pin.crba(model, data, q)
             _IO.load(V, self._IO, q, v, ref.q, ref.v, live_g, live_M, brake)
@@ -369,8 +376,12 @@ class RLPPFTC(Controller):
             rows["qd_t"][:] = dyn.tangent(ref.q)
             rows["q_t"][:] = dyn.tangent(q)
             if brake:
-                rows["gravity"][:] = dyn.gravity(q)
-                rows["m_diag"][:] = dyn.mass_diagonal(q)
+                if mass_gravity_fresh:
+                    rows["gravity"][:] = live_g
+                    rows["m_diag"][:] = live_M.diagonal()
+                else:
+                    rows["gravity"][:] = dyn.gravity(q)
+                    rows["m_diag"][:] = dyn.mass_diagonal(q)
         if self._steps == 0:
             self.transformation.check_initial(e)
             P[5] = self.dt
@@ -418,7 +429,7 @@ class RLPPFTC(Controller):
             self._clamped_i8[:] = B[0]
         self._steps += 1
         self._t_last = t
-        return rows["u"].copy()
+        return rows["u"].copy() if copy else rows["u"]
 
     # ------------------------------------------------------------------ telemetry buffers
     _TEL_KEYS = ("z1", "z2", "alpha", "envelope", "robust_gain", "index1", "index2", "xi_hat", "clamped", "weight_norms")
