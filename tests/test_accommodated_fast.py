@@ -171,3 +171,18 @@ def test_a_reused_fast_controller_gives_a_bit_identical_run():
     assert setup.controller._plan is False
     assert not _arrays_equal(first, general)
     assert first.controller_report == general.controller_report
+
+
+@pytest.mark.parametrize("kappa", [2.0, 2.5, 3.0])
+def test_nominal_envelopes_are_the_per_sample_envelopes_bit_for_bit(kappa):
+    """The fast path's tracking gate before T_d: a block of samples at once, the same numbers as one by one."""
+    from ppgeneric.performance import PredefinedTimeTan
+
+    rng = np.random.default_rng(7)
+    for n, T_d, dt in ((7, 1.0, 1e-3), (6, 2.0, 1e-3), (3, 0.7, 2.5e-4), (10, 1.3, 5e-4)):
+        tr = PredefinedTimeTan(n, T_d, rng.uniform(0.1, 1.2, n), kappa, 0.7)
+        ts = np.arange(int(T_d / dt) + 3) * dt
+        block = tr.nominal_envelopes(ts)
+        one = np.array([tr.nominal_envelope(t) for t in ts])
+        assert np.array_equal(block, one)
+        assert np.isinf(block[0]).all() and np.isfinite(block[-1]).all()

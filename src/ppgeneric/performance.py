@@ -161,6 +161,14 @@ class PredefinedTimeTan(Transformation):
         with np.errstate(over="ignore"):
             return np.where(a >= HALF_PI - 1e-15, np.inf, np.tan(a))
 
+    def nominal_envelopes(self, ts: np.ndarray) -> np.ndarray:
+        """:meth:`nominal_envelope` at each time of ``ts`` (m,), as rows (m, n): the same elementwise operations."""
+        T = np.empty((len(ts), self.n))
+        T[:] = np.asarray(ts, dtype=float)[:, None]
+        a = self.angle.value(T)
+        with np.errstate(over="ignore"):
+            return np.where(a >= HALF_PI - 1e-15, np.inf, np.tan(a))
+
     @property
     def T_d(self) -> float:
         return self.angle.T_d

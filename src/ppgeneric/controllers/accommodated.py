@@ -136,6 +136,8 @@ class _FastPlan:
     e = empty = xi = xi_inner = np.zeros(0)
     xi_min_inner = 1.0
     friction_velocity = 0.01
+    gate_t = gates = np.zeros(0)
+    gate_j = 0
 
 
 def _handles_effectiveness(controller: Controller) -> bool:
@@ -394,6 +396,28 @@ class Accommodated(Controller):
         plan.friction_velocity = float(D.gains.friction_velocity)
         return plan
 
+    #: samples of the tracking gate evaluated at once before ``T_d`` (:meth:`_gate_fast`)
+    GATE_BLOCK = 512
+
+    def _gate_fast(self, t: float, plan: "_FastPlan") -> np.ndarray:
+        """:meth:`_gate` at ``t``; before ``T_d``, a predefined-time envelope's gates for the next samples ``k dt``
+        at once (:meth:`PredefinedTimeTan.nominal_envelopes`: the same numbers), looked up when ``t`` is one of them."""
+        tr = plan.tr
+        if not isinstance(tr, PredefinedTimeTan) or t >= tr.T_d:
+            return self._gate(t, tr)
+        ts, gates = plan.gate_t, plan.gates
+        j = plan.gate_j
+        if j < len(ts) and ts[j] == t:
+            plan.gate_j = j + 1
+            return gates[j]
+        k = round(t / self.dt)
+        if k * self.dt != t:  # not on the sample grid: the general path's evaluation
+            return self._gate(t, tr)
+        ts = np.arange(k, k + self.GATE_BLOCK) * self.dt
+        ts = ts[ts < tr.T_d]
+        plan.gate_t, plan.gates, plan.gate_j = ts, self.track_gate * tr.nominal_envelopes(ts), 1
+        return plan.gates[0]
+
     def _compute_fast(self, t: float, state: State, ref: RefSample, plan: "_FastPlan") -> np.ndarray:
         """:meth:`compute`'s general path for the configurations of :meth:`_fast_plan`, the same numbers."""
         D = self.diagnoser
@@ -402,7 +426,7 @@ class Accommodated(Controller):
         row = self.telemetry_row if self._bound else -1
         q, v = state.q, state.v
         e = plan.e if plan.flat else self._nominal_dyn.error(q, ref.q)
-        gate = self._gate(t, plan.tr) if plan.gated else plan.empty
+        gate = (self._settled_gate if self._settled_gate is not None else self._gate_fast(t, plan)) if plan.gated else plan.empty
         M, C, g = plan.live
         recorded = run = False
         T, i0, A, L = D._tel_full
