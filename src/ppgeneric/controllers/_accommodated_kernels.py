@@ -39,18 +39,25 @@ def _clip(x, lo, hi):
     return x
 
 
+#: the per-run switches and clips of :func:`diagnose` (``K``)
+K_FLAT, K_GATED, K_LOCKS, K_EFFDIV, K_XIMIN, K_XIMIN_INNER = range(6)
+
+
 @njit(cache=True)
-def diagnose(X, F, S, G, H, W, M, C, g, q, v, t, STP, k, T, i0, A, L,
-             e, qr, vr, gate, flat, gated, locks, run, dead_was, locked_was, effdiv, xi_min, xi_min_inner, xi, xi_inner):
+def diagnose(X, F, S, G, H, W, M, C, g, q, v, t, STP, k, T, i0, A, L, qr, vr, gate, run, K, was, work, xi_inner):
     """Tell, update (``run``), compare the partition, the effectiveness; returns ``2 * events + changed``.
 
-    The first 18 arguments are :func:`~ppgeneric.diagnosis._kernels.update_full`'s. ``e`` (n,): the
-    tangent error, computed here as ``q - qr`` when ``flat`` (else given). ``gated``: write the off-track
-    flags ``|e| > gate``; ``locks``: write the lock test's reference. ``dead_was``, ``locked_was``: the
-    wrapper's partition (``changed``: the diagnoser's dead or locked joints differ from it). ``xi`` (n,):
-    the wrapper's divisor (ones without ``effdiv``); ``xi_inner`` (n,) or (0,): the inner controller's belief.
+    The first 18 arguments are :func:`~ppgeneric.diagnosis._kernels.update_full`'s. ``K``: the switches
+    (:data:`K_FLAT` ...: the model is flat, the tracking gate, the lock test, the effectiveness division) and
+    the clips ``xi_min``, ``xi_min_inner``. ``work`` (2, n): the tangent error ``e`` (computed here as
+    ``q - qr`` when flat, else given) and the wrapper's divisor ``xi`` (written; ones without the division).
+    The off-track flags ``|e| > gate`` and the lock test's reference ``e, v_ref`` go into the diagnoser's
+    buffers. ``was`` (2, n): the wrapper's dead and locked joints (``changed``: the diagnoser's differ).
+    ``xi_inner`` (n,) or (0,): the inner controller's belief ``clip(xi, xi_min_inner, 1)``.
     """
     n = v.shape[0]
+    flat, gated, locks = K[K_FLAT] != 0.0, K[K_GATED] != 0.0, K[K_LOCKS] != 0.0
+    e = work[0]
     for i in range(n):
         if flat:
             e[i] = q[i] - qr[i]
@@ -68,9 +75,12 @@ def diagnose(X, F, S, G, H, W, M, C, g, q, v, t, STP, k, T, i0, A, L,
         events = _DK.update_full(X, F, S, G, H, W, M, C, g, q, v, t, STP, k, T, i0, A, L)
     changed = 0
     for i in range(n):
-        if F[DEAD, i] != dead_was[i] or F[LOCKED, i] != locked_was[i]:
+        if F[DEAD, i] != was[0, i] or F[LOCKED, i] != was[1, i]:
             changed = 1
     inner = xi_inner.shape[0] == n
+    effdiv = K[K_EFFDIV] != 0.0
+    xi_min, xi_min_inner = K[K_XIMIN], K[K_XIMIN_INNER]
+    xi = work[1]
     for i in range(n):
         if effdiv:
             x = _clip(X[XI, i], xi_min, 1.0)

@@ -133,7 +133,8 @@ class _FastPlan:
     full = flat = gated = locks = rl = share = False
     tr: Any = None
     live: tuple = ()
-    e = empty = xi = xi_inner = np.zeros(0)
+    e = empty = xi = xi_inner = tanh_in = tanh_out = K = np.zeros(0)
+    work = was = np.zeros((2, 0))
     xi_min_inner = 1.0
     friction_velocity = 0.01
     gate_t = gates = np.zeros(0)
@@ -381,9 +382,13 @@ class Accommodated(Controller):
             self._shared_data = inner.dyn.data
         data = D.dyn.data
         plan.live = (data.M, data.C, data.g)
-        plan.e = np.zeros(n)
+        plan.work = np.zeros((2, n))
+        plan.e, plan.xi = plan.work
+        plan.was = np.zeros((2, n), dtype=np.bool_)  # the partition's dead and locked joints, for the kernel
+        plan.was[0], plan.was[1] = self._dead, self._locked
         plan.empty = np.zeros(0)
-        plan.xi = np.ones(n)
+        plan.tanh_in = np.zeros(n)
+        plan.tanh_out = D._X[_DK.TANH]
         if rl:  # the belief written straight into the inner controller's packed row (its set_effectiveness's clip)
             row = inner._rows["xi_hat"]
             inner.xi_hat = row
@@ -394,6 +399,10 @@ class Accommodated(Controller):
         else:
             plan.xi_inner, plan.xi_min_inner = plan.empty, 1.0
         plan.friction_velocity = float(D.gains.friction_velocity)
+        K = np.zeros(6)
+        K[_AK.K_FLAT], K[_AK.K_GATED], K[_AK.K_LOCKS] = plan.flat, plan.gated, plan.locks
+        K[_AK.K_EFFDIV], K[_AK.K_XIMIN], K[_AK.K_XIMIN_INNER] = self.effectiveness_division, self.xi_min, plan.xi_min_inner
+        plan.K = K
         return plan
 
     #: samples of the tracking gate evaluated at once before ``T_d`` (:meth:`_gate_fast`)
@@ -421,19 +430,21 @@ class Accommodated(Controller):
     def _compute_fast(self, t: float, state: State, ref: RefSample, plan: "_FastPlan") -> np.ndarray:
         """:meth:`compute`'s general path for the configurations of :meth:`_fast_plan`, the same numbers."""
         D = self.diagnoser
-        X, F, S = D._X, D._F, D._S
-        started = self._started
-        row = self.telemetry_row if self._bound else -1
         q, v = state.q, state.v
-        e = plan.e if plan.flat else self._nominal_dyn.error(q, ref.q)
-        gate = (self._settled_gate if self._settled_gate is not None else self._gate_fast(t, plan)) if plan.gated else plan.empty
+        if not plan.flat:
+            plan.e[:] = self._nominal_dyn.error(q, ref.q)
+        if plan.gated:
+            gate = self._settled_gate
+            if gate is None:
+                gate = self._gate_fast(t, plan)
+        else:
+            gate = plan.empty
         M, C, g = plan.live
         recorded = run = False
-        T, i0, A, L = D._tel_full
         k = -1
         if plan.full:
-            run = started and D._load_command(self._u_prev)
-            if run:  # Diagnoser._update_full's Python part
+            if self._started and D._load_command(self._u_prev):  # Diagnoser._update_full's Python part
+                run = True
                 D._state = state
                 q = np.ascontiguousarray(q, dtype=float)
                 v = np.ascontiguousarray(v, dtype=float)
@@ -441,30 +452,31 @@ class Accommodated(Controller):
                 pin.computeCoriolisMatrix(m, d, q, v)
                 pin.computeGeneralizedGravity(m, d, q)
                 pin.crba(m, d, q)
-                if D.has_losses:  # numpy's tanh (numba's differs in the last bit)
-                    X[_DK.TANH] = np.tanh(v / plan.friction_velocity)
-                if row >= 0 and D._tel_full is not D._tel_none:
-                    k = row
-        elif started:
-            recorded = bool(D._update_compiled(t, state, self._u_prev, False, False, row))
-        xi = plan.xi
-        rc = _AK.diagnose(X, F, S, D._G, D._H, D._W, M, C, g, q, v, float(t), D._STP, k, T, i0, A, L,
-                          e, ref.q, ref.v, gate, plan.flat, plan.gated, plan.locks, run, self._dead, self._locked,
-                          self.effectiveness_division, self.xi_min, plan.xi_min_inner, xi, plan.xi_inner)
+                if D.has_losses:  # numpy's tanh (numba's differs in the last bit), into its row
+                    np.tanh(np.divide(v, plan.friction_velocity, out=plan.tanh_in), out=plan.tanh_out)
+                if self._bound and D._tel_full is not D._tel_none:
+                    k = self.telemetry_row
+        elif self._started:
+            recorded = bool(D._update_compiled(t, state, self._u_prev, False, False, self.telemetry_row if self._bound else -1))
+        T, i0, A, L = D._tel_full
+        rc = _AK.diagnose(D._X, D._F, D._S, D._G, D._H, D._W, M, C, g, q, v, float(t), D._STP, k, T, i0, A, L,
+                          ref.q, ref.v, gate, run, plan.K, plan.was, plan.work, plan.xi_inner)
         if run:
-            if not D.armed and S[_DK.S_ARMED]:
-                D.armed, D.armed_at = True, float(S[_DK.S_ARMEDAT])
+            if not D.armed and D._S[_DK.S_ARMED]:
+                D.armed, D.armed_at = True, float(D._S[_DK.S_ARMEDAT])
             if rc > 1:
                 D._write_events(t)
             D._steps += 1
             recorded = k >= 0
         self._started = True
+        inner = self.inner
         if rc & 1:
             self._repartition(t, D.dead, D.locked)
-        inner = self.inner
+            plan.was[0], plan.was[1] = self._dead, self._locked
         if self._any_dead:
             inner.dyn.set_passive_torque(D.passive_torque())
         inner.telemetry_row = self.telemetry_row
+        xi = plan.xi
         if plan.rl:
             u_in = inner._compute_compiled(t, state, ref, plan.share and run, False)
         else:
@@ -473,7 +485,7 @@ class Accommodated(Controller):
             if not (u_in.__class__ is np.ndarray and u_in.dtype == np.float64 and u_in.ndim == 1 and u_in.flags.c_contiguous):
                 u_in = np.array(u_in, dtype=float)
         u = np.empty(self.n)
-        _AK.command(u_in, u, X, F, xi, self.residual_compensation, self.effectiveness_division, self._inner_divides)
+        _AK.command(u_in, u, D._X, D._F, xi, self.residual_compensation, self.effectiveness_division, self._inner_divides)
         self._u_prev = u
         if self._bound:
             if not recorded:
