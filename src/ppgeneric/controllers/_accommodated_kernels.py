@@ -118,3 +118,38 @@ def command(u_in, out, X, F, xi, resid, effdiv, inner_divides):
         if dead:
             u = 0.0
         out[i] = u
+
+
+@njit(cache=True)
+def partition_blocks(M, h, a, P, A, MPP, MPA, MAA, MAP, hP, hA, aA):
+    """The blocks ``PartitionedDynamics.inverse_dynamics`` takes of the symmetrised ``M0`` (``crba``'s upper
+    triangle mirrored, ``+ 0.0``: ``NominalDynamics.mass``) and of ``h``, ``a``: the same values, copied."""
+    nP, nA = P.shape[0], A.shape[0]
+    for r in range(nP):
+        i = P[r]
+        hP[r] = h[i]
+        for c in range(nP):
+            j = P[c]
+            MPP[r, c] = (M[i, j] if j >= i else M[j, i]) + 0.0
+        for c in range(nA):
+            j = A[c]
+            MPA[r, c] = (M[i, j] if j >= i else M[j, i]) + 0.0
+    for r in range(nA):
+        i = A[r]
+        hA[r] = h[i]
+        aA[r] = a[i]
+        for c in range(nA):
+            j = A[c]
+            MAA[r, c] = (M[i, j] if j >= i else M[j, i]) + 0.0
+        for c in range(nP):
+            j = P[c]
+            MAP[r, c] = (M[i, j] if j >= i else M[j, i]) + 0.0
+
+
+@njit(cache=True)
+def partition_torque(tau, A, y1, y2, hA, passive):
+    """``tau[A] = y1 + y2 + h_A`` (``passive``) or ``y1 + h_A``, 0 elsewhere."""
+    for i in range(tau.shape[0]):
+        tau[i] = 0.0
+    for r in range(A.shape[0]):
+        tau[A[r]] = (y1[r] + y2[r]) + hA[r] if passive else y1[r] + hA[r]

@@ -127,6 +127,49 @@ class PartitionedDynamics(NominalDynamics):
         return tau
 
 
+class _FastPartitionedDynamics(PartitionedDynamics):
+    """:class:`PartitionedDynamics` for the wrapper's fast path: the same operations, fewer of them in numpy.
+
+    The blocks of ``M0`` and ``h`` are copied by one kernel (:func:`._accommodated_kernels.partition_blocks`)
+    into arrays made once, the sums that assemble ``tau`` by another; the matrix products and the solve are
+    numpy's, as in the general path (the same BLAS and LAPACK calls on the same shapes). ``mass_fresh``
+    (set by the wrapper for one step): ``data.M`` already holds ``crba`` at this ``q``.
+    """
+
+    mass_fresh = False
+
+    def __init__(self, robot: Robot, passive: np.ndarray, passive_torque: np.ndarray | float = 0.0,
+                 locked: np.ndarray | None = None) -> None:
+        super().__init__(robot, passive, passive_torque, locked)
+        nP, nA = len(self._P), len(self._A)
+        self._MPP, self._MPA, self._MAA, self._MAP = np.zeros((nP, nP)), np.zeros((nP, nA)), np.zeros((nA, nA)), np.zeros((nA, nP))
+        self._hP, self._hA, self._aA = np.zeros(nP), np.zeros(nA), np.zeros(nA)
+        self._y2 = np.zeros(nA)
+
+    def inverse_dynamics(self, q: np.ndarray, v: np.ndarray, a: np.ndarray) -> np.ndarray:
+        P, A, L = self._P, self._A, self._L
+        if P.size == 0 and L.size == 0:
+            return NominalDynamics.inverse_dynamics(self, q, v, a)
+        if L.size:
+            v = np.array(v, dtype=float)
+            v[L] = 0.0
+        model, data = self.model, self.data
+        if not self.mass_fresh:
+            pin.crba(model, data, q)
+        h = pin.nonLinearEffects(model, data, q, v)
+        a = np.asarray(a, dtype=float)
+        _AK.partition_blocks(data.M, h, a, P, A, self._MPP, self._MPA, self._MAA, self._MAP, self._hP, self._hA, self._aA)
+        a_A = self._aA
+        tau = np.empty(self.model.nv)
+        if P.size:
+            a_P = solve_small(self._MPP, self.passive_torque - self._hP - self._MPA @ a_A)
+            self.passive_acceleration = a_P
+            _AK.partition_torque(tau, A, self._MAA @ a_A, self._MAP @ a_P, self._hA, True)
+        else:
+            _AK.partition_torque(tau, A, self._MAA @ a_A, self._y2, self._hA, False)
+        return tau
+
+
 class _FastPlan:
     """The fast path's per-run constants and buffers (:meth:`Accommodated._fast_plan`)."""
 
@@ -232,7 +275,10 @@ class Accommodated(Controller):
         self._locked = locked.copy()
         self._any_dead = bool(np.any(dead))
         if np.any(dead):
-            self.inner.dyn = PartitionedDynamics(self.robot, dead, locked=locked)
+            if self._plan:  # the fast path's (the same numbers)
+                self.inner.dyn = _FastPartitionedDynamics(self.robot, dead, locked=locked)
+            else:
+                self.inner.dyn = PartitionedDynamics(self.robot, dead, locked=locked)
             if self._shared_data is not None:  # the fast path: M0 and G0 evaluated once per sample, in one data
                 self.inner.dyn.data = self._shared_data
         else:
@@ -478,7 +524,12 @@ class Accommodated(Controller):
         inner.telemetry_row = self.telemetry_row
         xi = plan.xi
         if plan.rl:
-            u_in = inner._compute_compiled(t, state, ref, plan.share and run, False)
+            fresh = plan.share and run
+            if self._any_dead:
+                inner.dyn.mass_fresh = fresh
+            u_in = inner._compute_compiled(t, state, ref, fresh, False)
+            if self._any_dead:
+                inner.dyn.mass_fresh = False
         else:
             inner.set_effectiveness(xi.copy())
             u_in = inner.compute(t, state, ref)
