@@ -24,7 +24,7 @@ from numba import njit
 
 from ..diagnosis import _kernels as _DK
 
-RES, UF, XI, LOSSLP, REFE, REFV = _DK.RES, _DK.UF, _DK.XI, _DK.LOSSLP, _DK.REFE, _DK.REFV
+RES, UF, XI, LOSSLP, REFE, REFV, U = _DK.RES, _DK.UF, _DK.XI, _DK.LOSSLP, _DK.REFE, _DK.REFV, _DK.U
 DEAD, LOCKED, OFFT = _DK.DEAD, _DK.LOCKED, _DK.OFFT
 S_HASOFF, S_HASREF = _DK.S_HASOFF, _DK.S_HASREF
 
@@ -40,11 +40,11 @@ def _clip(x, lo, hi):
 
 
 #: the per-run switches and clips of :func:`diagnose` (``K``)
-K_FLAT, K_GATED, K_LOCKS, K_EFFDIV, K_XIMIN, K_XIMIN_INNER = range(6)
+K_FLAT, K_GATED, K_LOCKS, K_EFFDIV, K_XIMIN, K_XIMIN_INNER, K_LOAD = range(7)
 
 
 @njit(cache=True)
-def diagnose(X, F, S, G, H, W, M, C, g, q, v, t, STP, k, T, i0, A, L, qr, vr, gate, run, K, was, work, xi_inner):
+def diagnose(X, F, S, G, H, W, M, C, g, q, v, t, STP, k, T, i0, A, L, qr, vr, gate, run, K, was, work, xi_inner, u_prev):
     """Tell, update (``run``), compare the partition, the effectiveness; returns ``2 * events + changed``.
 
     The first 18 arguments are :func:`~ppgeneric.diagnosis._kernels.update_full`'s. ``K``: the switches
@@ -53,7 +53,9 @@ def diagnose(X, F, S, G, H, W, M, C, g, q, v, t, STP, k, T, i0, A, L, qr, vr, ga
     ``q - qr`` when flat, else given) and the wrapper's divisor ``xi`` (written; ones without the division).
     The off-track flags ``|e| > gate`` and the lock test's reference ``e, v_ref`` go into the diagnoser's
     buffers. ``was`` (2, n): the wrapper's dead and locked joints (``changed``: the diagnoser's differ).
-    ``xi_inner`` (n,) or (0,): the inner controller's belief ``clip(xi, xi_min_inner, 1)``.
+    ``xi_inner`` (n,) or (0,): the inner controller's belief ``clip(xi, xi_min_inner, 1)``. With ``run`` and
+    :data:`K_LOAD` (no measurement delay), the command ``u_prev`` goes into the row ``U`` first
+    (``Diagnoser._load_command``; with a delay Python loads it from its queue).
     """
     n = v.shape[0]
     flat, gated, locks = K[K_FLAT] != 0.0, K[K_GATED] != 0.0, K[K_LOCKS] != 0.0
@@ -72,6 +74,9 @@ def diagnose(X, F, S, G, H, W, M, C, g, q, v, t, STP, k, T, i0, A, L, qr, vr, ga
         S[S_HASREF] = 1.0
     events = 0
     if run:
+        if K[K_LOAD] != 0.0:
+            for i in range(n):
+                X[U, i] = u_prev[i]
         events = _DK.update_full(X, F, S, G, H, W, M, C, g, q, v, t, STP, k, T, i0, A, L)
     changed = 0
     for i in range(n):

@@ -173,9 +173,11 @@ class _FastPartitionedDynamics(PartitionedDynamics):
 class _FastPlan:
     """The fast path's per-run constants and buffers (:meth:`Accommodated._fast_plan`)."""
 
-    full = flat = gated = locks = rl = share = False
+    full = flat = gated = locks = rl = share = delay = losses = resid = effdiv = inner_divides = False
     tr: Any = None
-    live: tuple = ()
+    model: Any = None
+    data: Any = None
+    dbufs: tuple = ()
     e = empty = xi = xi_inner = tanh_in = tanh_out = K = np.zeros(0)
     work = was = np.zeros((2, 0))
     xi_min_inner = 1.0
@@ -427,7 +429,10 @@ class Accommodated(Controller):
             D.dyn = inner.dyn
             self._shared_data = inner.dyn.data
         data = D.dyn.data
-        plan.live = (data.M, data.C, data.g)
+        plan.model, plan.data = D.dyn.model, data
+        plan.dbufs = (D._X, D._F, D._S, D._G, D._H, D._W, D._STP, data.M, data.C, data.g)  # live views of Pinocchio's outputs
+        plan.losses = bool(D.has_losses)
+        plan.resid, plan.effdiv, plan.inner_divides = self.residual_compensation, self.effectiveness_division, self._inner_divides
         plan.work = np.zeros((2, n))
         plan.e, plan.xi = plan.work
         plan.was = np.zeros((2, n), dtype=np.bool_)  # the partition's dead and locked joints, for the kernel
@@ -445,8 +450,10 @@ class Accommodated(Controller):
         else:
             plan.xi_inner, plan.xi_min_inner = plan.empty, 1.0
         plan.friction_velocity = float(D.gains.friction_velocity)
-        K = np.zeros(6)
+        K = np.zeros(7)
         K[_AK.K_FLAT], K[_AK.K_GATED], K[_AK.K_LOCKS] = plan.flat, plan.gated, plan.locks
+        plan.delay = bool(D.gains.delay_steps)
+        K[_AK.K_LOAD] = not plan.delay
         K[_AK.K_EFFDIV], K[_AK.K_XIMIN], K[_AK.K_XIMIN_INNER] = self.effectiveness_division, self.xi_min, plan.xi_min_inner
         plan.K = K
         return plan
@@ -479,37 +486,38 @@ class Accommodated(Controller):
         q, v = state.q, state.v
         if not plan.flat:
             plan.e[:] = self._nominal_dyn.error(q, ref.q)
+        gate = plan.empty
         if plan.gated:
             gate = self._settled_gate
             if gate is None:
                 gate = self._gate_fast(t, plan)
-        else:
-            gate = plan.empty
-        M, C, g = plan.live
+        started = self._started
+        bound = self._bound
         recorded = run = False
         k = -1
         if plan.full:
-            if self._started and D._load_command(self._u_prev):  # Diagnoser._update_full's Python part
+            if started and (not plan.delay or D._load_command(self._u_prev)):  # Diagnoser._update_full's Python part
                 run = True
                 D._state = state
                 q = np.ascontiguousarray(q, dtype=float)
                 v = np.ascontiguousarray(v, dtype=float)
-                m, d = D.dyn.model, D.dyn.data
+                m, d = plan.model, plan.data
                 pin.computeCoriolisMatrix(m, d, q, v)
                 pin.computeGeneralizedGravity(m, d, q)
                 pin.crba(m, d, q)
-                if D.has_losses:  # numpy's tanh (numba's differs in the last bit), into its row
+                if plan.losses:  # numpy's tanh (numba's differs in the last bit), into its row
                     np.tanh(np.divide(v, plan.friction_velocity, out=plan.tanh_in), out=plan.tanh_out)
-                if self._bound and D._tel_full is not D._tel_none:
+                if bound and D._tel_full is not D._tel_none:
                     k = self.telemetry_row
-        elif self._started:
-            recorded = bool(D._update_compiled(t, state, self._u_prev, False, False, self.telemetry_row if self._bound else -1))
+        elif started:
+            recorded = bool(D._update_compiled(t, state, self._u_prev, False, False, self.telemetry_row if bound else -1))
+        X, F, S, G, H, W, STP, M, C, g = plan.dbufs
         T, i0, A, L = D._tel_full
-        rc = _AK.diagnose(D._X, D._F, D._S, D._G, D._H, D._W, M, C, g, q, v, float(t), D._STP, k, T, i0, A, L,
-                          ref.q, ref.v, gate, run, plan.K, plan.was, plan.work, plan.xi_inner)
+        rc = _AK.diagnose(X, F, S, G, H, W, M, C, g, q, v, float(t), STP, k, T, i0, A, L,
+                          ref.q, ref.v, gate, run, plan.K, plan.was, plan.work, plan.xi_inner, self._u_prev)
         if run:
-            if not D.armed and D._S[_DK.S_ARMED]:
-                D.armed, D.armed_at = True, float(D._S[_DK.S_ARMEDAT])
+            if not D.armed and S[_DK.S_ARMED]:
+                D.armed, D.armed_at = True, float(S[_DK.S_ARMEDAT])
             if rc > 1:
                 D._write_events(t)
             D._steps += 1
@@ -519,26 +527,28 @@ class Accommodated(Controller):
         if rc & 1:
             self._repartition(t, D.dead, D.locked)
             plan.was[0], plan.was[1] = self._dead, self._locked
-        if self._any_dead:
+        any_dead = self._any_dead
+        if any_dead:
             inner.dyn.set_passive_torque(D.passive_torque())
         inner.telemetry_row = self.telemetry_row
         xi = plan.xi
         if plan.rl:
             fresh = plan.share and run
-            if self._any_dead:
+            if any_dead:
                 inner.dyn.mass_fresh = fresh
-            u_in = inner._compute_compiled(t, state, ref, fresh, False)
-            if self._any_dead:
+                u_in = inner._compute_compiled(t, state, ref, fresh, False)
                 inner.dyn.mass_fresh = False
+            else:
+                u_in = inner._compute_compiled(t, state, ref, fresh, False)
         else:
             inner.set_effectiveness(xi.copy())
             u_in = inner.compute(t, state, ref)
             if not (u_in.__class__ is np.ndarray and u_in.dtype == np.float64 and u_in.ndim == 1 and u_in.flags.c_contiguous):
                 u_in = np.array(u_in, dtype=float)
         u = np.empty(self.n)
-        _AK.command(u_in, u, D._X, D._F, xi, self.residual_compensation, self.effectiveness_division, self._inner_divides)
+        _AK.command(u_in, u, X, F, xi, plan.resid, plan.effdiv, plan.inner_divides)
         self._u_prev = u
-        if self._bound:
+        if bound:
             if not recorded:
                 self._record_diagnoser(self.telemetry_row)
         else:

@@ -315,6 +315,7 @@ class RLPPFTC(Controller):
         self._brake = bool(self._F[5])
         self._live_of = None
         self._clamped_i8 = np.zeros(n, dtype=np.int8)
+        self._none_clamped = bytes(n)  # B[0].tobytes() with no joint clamped
         self._rows = {k: V[R[k]] for k in _K.ROWS}
         self._c1, self._c2 = self.feat1.centres, self.feat2.centres
         self._tel = {
@@ -396,10 +397,11 @@ class RLPPFTC(Controller):
         elif kind == "identity":
             _IO.identity(V, self._IO, B)
         filt = g.command_filter > 0
-        F[6] = filt and self._steps > 0
+        if filt:  # (else F[6] stays 0)
+            F[6] = self._steps > 0
         W1, W2, c1, c2, X1, X2, O1, O2 = self._W1, self._W2, self._c1, self._c2, self._X1, self._X2, self._Om1, self._Om2
         n_viol = _K.packed_pre(V, B, P, F, W1, W2, c1, c2, X1, X2, O1, O2)
-        if self._can_rearm and B[0].any():
+        if self._can_rearm and B[0].tobytes() != self._none_clamped:  # B[0].any(), without a numpy reduction
             self._rearm(t, e, B[0].copy())
             n_viol = _K.packed_pre(V, B, P, F, W1, W2, c1, c2, X1, X2, O1, O2)
         if filt and self._steps == 0:  # the filter starts at the first virtual velocity
