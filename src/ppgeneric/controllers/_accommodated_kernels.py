@@ -127,8 +127,11 @@ def command(u_in, out, X, F, xi, resid, effdiv, inner_divides):
 
 @njit(cache=True)
 def partition_blocks(M, h, a, P, A, MPP, MPA, MAA, MAP, hP, hA, aA):
-    """The blocks ``PartitionedDynamics.inverse_dynamics`` takes of the symmetrised ``M0`` (``crba``'s upper
-    triangle mirrored, ``+ 0.0``: ``NominalDynamics.mass``) and of ``h``, ``a``: the same values, copied."""
+    """Copy the blocks ``PartitionedDynamics.inverse_dynamics`` takes of ``M0``, ``h`` and ``a``.
+
+    ``M0`` symmetrised as ``NominalDynamics.mass`` does it (``crba``'s upper triangle mirrored, ``+ 0.0``):
+    the same values.
+    """
     nP, nA = P.shape[0], A.shape[0]
     for r in range(nP):
         i = P[r]

@@ -20,6 +20,15 @@ measured state and its own previous command, then
 With ``accommodate=False`` the wrapper only monitors: the diagnoser runs and
 is recorded, the inner controller's command passes unchanged.
 
+**Fast path (issue 18).** With a compiled diagnoser (no offset compensation, no demand-reading
+sensitivity test) :meth:`Accommodated.compute` runs :meth:`Accommodated._compute_fast`: the same
+operations in the same order, the wrapper's numpy arithmetic in two kernels of
+:mod:`._accommodated_kernels` on the diagnoser's packed buffers (no ``Estimate`` per step, no setters),
+RL-PPFTC's belief written into its packed row, and with RL-PPFTC's compiled step the diagnoser's
+``crba`` and gravity of the measured ``q`` shared with it in one Pinocchio ``data`` (also the partitioned
+dynamics' after a dead declaration). ``Accommodated(..., fast=False)`` (or ``.fast = False`` before a
+run) keeps the general path, the reference: ``tests/test_accommodated_fast.py`` checks the two bit for bit.
+
 Controllers never see the fault schedule; :data:`ORACLE_LABEL` marks the one
 variant that is told it (through its scenario parameters, as plain data), as a
 labelled upper bound for comparison.
@@ -201,6 +210,7 @@ class Accommodated(Controller):
         offset_compensation: also subtract the estimated offset ``b_hat`` of the
             actuated joints from their command (a disturbance observer; off by default).
         name: the controller's name in reports (default ``inner.name + "_fdi"``).
+        fast: run the compiled fast path where it applies (module docstring); False: the general path.
 
     """
 
@@ -462,8 +472,11 @@ class Accommodated(Controller):
     GATE_BLOCK = 512
 
     def _gate_fast(self, t: float, plan: "_FastPlan") -> np.ndarray:
-        """:meth:`_gate` at ``t``; before ``T_d``, a predefined-time envelope's gates for the next samples ``k dt``
-        at once (:meth:`PredefinedTimeTan.nominal_envelopes`: the same numbers), looked up when ``t`` is one of them."""
+        """:meth:`_gate` at ``t``, before ``T_d`` evaluated for a block of samples at once.
+
+        A predefined-time envelope's gates for the next samples ``k dt`` (:meth:`PredefinedTimeTan.nominal_envelopes`:
+        the same numbers), looked up while ``t`` is one of them.
+        """
         tr = plan.tr
         if not isinstance(tr, PredefinedTimeTan) or t >= tr.T_d:
             return self._gate(t, tr)
