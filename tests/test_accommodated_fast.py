@@ -42,19 +42,21 @@ def _setup(faults, horizon, hard_stops=True, delay=0, base="panda_nofault.toml",
     return setup
 
 
+def _bits(x, y) -> bool:
+    """The same array to the bit (also the sign of a zero and a NaN's payload)."""
+    x, y = np.asarray(x), np.asarray(y)
+    return x.shape == y.shape and x.dtype == y.dtype and np.ascontiguousarray(x).tobytes() == np.ascontiguousarray(y).tobytes()
+
+
 def _arrays_equal(a, b) -> list[str]:
     bad = []
     xa, xb = a.arrays(), b.arrays()
     if list(xa) != list(xb):
         return ["keys"]
-    for key in xa:
-        if not (xa[key].shape == xb[key].shape and xa[key].dtype == xb[key].dtype and np.array_equal(xa[key], xb[key], equal_nan=True)):
-            bad.append(key)
+    bad += [key for key in xa if not _bits(xa[key], xb[key])]
     if list(a.signals) != list(b.signals):
         bad.append("signal keys")
-    for key in a.signals:
-        if not np.array_equal(a.signals[key], b.signals.get(key), equal_nan=True):
-            bad.append(f"signals[{key}]")
+    bad += [f"signals[{key}]" for key in a.signals if key not in b.signals or not _bits(a.signals[key], b.signals[key])]
     return bad
 
 
@@ -184,5 +186,33 @@ def test_nominal_envelopes_are_the_per_sample_envelopes_bit_for_bit(kappa):
         ts = np.arange(int(T_d / dt) + 3) * dt
         block = tr.nominal_envelopes(ts)
         one = np.array([tr.nominal_envelope(t) for t in ts])
-        assert np.array_equal(block, one)
+        assert _bits(block, one)
         assert np.isinf(block[0]).all() and np.isfinite(block[-1]).all()
+
+
+@pytest.mark.parametrize("robot_fixture", ["panda", "two_link"])
+def test_fast_partitioned_dynamics_is_the_general_one_bit_for_bit(robot_fixture, request, rng):
+    """Random passive and locked masks (both together too), random states; M0 fresh in the data or not."""
+    import pinocchio as pin
+
+    from conftest import random_configuration
+    from ppgeneric.controllers.accommodated import PartitionedDynamics, _FastPartitionedDynamics
+
+    robot = request.getfixturevalue(robot_fixture)
+    n = robot.nv
+    for trial in range(40):
+        dead = rng.random(n) < 0.4
+        if not dead.any():
+            dead[rng.integers(n)] = True
+        locked = dead & (rng.random(n) < 0.5) if trial % 3 else np.zeros(n, dtype=bool)
+        tau_p = rng.uniform(-3, 3, n)
+        ref, fast = PartitionedDynamics(robot, dead, tau_p, locked), _FastPartitionedDynamics(robot, dead, tau_p, locked)
+        for _ in range(3):
+            q = random_configuration(robot.model, rng)
+            v, a = rng.uniform(-2, 2, n), rng.uniform(-5, 5, n)
+            fresh = bool(rng.integers(2))
+            if fresh:  # what the wrapper's fast path promises: crba at this q already in the data
+                pin.crba(fast.model, fast.data, q)
+            fast.mass_fresh = fresh
+            want, got = ref.inverse_dynamics(q, v, a), fast.inverse_dynamics(q, v, a)
+            assert _bits(want, got) and _bits(ref.passive_acceleration, fast.passive_acceleration)
