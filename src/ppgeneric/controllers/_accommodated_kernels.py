@@ -78,6 +78,14 @@ def diagnose(X, F, S, G, H, W, M, C, g, q, v, t, STP, k, T, i0, A, L, qr, vr, ga
             for i in range(n):
                 X[U, i] = u_prev[i]
         events = _DK.update_full(X, F, S, G, H, W, M, C, g, q, v, t, STP, k, T, i0, A, L)
+    return 2 * events + effectiveness(X, F, K, was, work, xi_inner)
+
+
+@njit(cache=True)
+def effectiveness(X, F, K, was, work, xi_inner):
+    """:func:`diagnose`'s last part (after another kernel's update): the divisors into ``work[1]`` and
+    ``xi_inner``; returns 1 if the diagnoser's dead or locked joints differ from ``was``, else 0."""
+    n = X.shape[1]
     changed = 0
     for i in range(n):
         if F[DEAD, i] != was[0, i] or F[LOCKED, i] != was[1, i]:
@@ -96,7 +104,7 @@ def diagnose(X, F, S, G, H, W, M, C, g, q, v, t, STP, k, T, i0, A, L, qr, vr, ga
         xi[i] = x
         if inner:
             xi_inner[i] = _clip(x, xi_min_inner, 1.0)
-    return 2 * events + changed
+    return changed
 
 
 @njit(cache=True)

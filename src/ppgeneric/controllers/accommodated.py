@@ -522,12 +522,15 @@ class Accommodated(Controller):
                     np.tanh(np.divide(v, plan.friction_velocity, out=plan.tanh_in), out=plan.tanh_out)
                 if bound and D._tel_full is not D._tel_none:
                     k = self.telemetry_row
-        elif started:
-            recorded = bool(D._update_compiled(t, state, self._u_prev, False, False, self.telemetry_row if bound else -1))
         X, F, S, G, H, W, STP, M, C, g = plan.dbufs
-        T, i0, A, L = D._tel_full
-        rc = _AK.diagnose(X, F, S, G, H, W, M, C, g, q, v, float(t), STP, k, T, i0, A, L,
-                          ref.q, ref.v, gate, run, plan.K, plan.was, plan.work, plan.xi_inner, self._u_prev)
+        if plan.full:
+            T, i0, A, L = D._tel_full
+            rc = _AK.diagnose(X, F, S, G, H, W, M, C, g, q, v, float(t), STP, k, T, i0, A, L,
+                              ref.q, ref.v, gate, run, plan.K, plan.was, plan.work, plan.xi_inner, self._u_prev)
+        else:  # the xi_hat test's kernel (nothing to tell it: no gate, no lock test)
+            if started:
+                recorded = bool(D._update_compiled(t, state, self._u_prev, False, False, self.telemetry_row if bound else -1))
+            rc = _AK.effectiveness(X, F, plan.K, plan.was, plan.work, plan.xi_inner)
         if run:
             if not D.armed and S[_DK.S_ARMED]:
                 D.armed, D.armed_at = True, float(S[_DK.S_ARMEDAT])
@@ -554,7 +557,8 @@ class Accommodated(Controller):
             else:
                 u_in = inner._compute_compiled(t, state, ref, fresh, False)
         else:
-            inner.set_effectiveness(xi.copy())
+            if plan.inner_divides:  # (else the base class's set_effectiveness: it ignores the belief)
+                inner.set_effectiveness(xi.copy())
             u_in = inner.compute(t, state, ref)
             if not (u_in.__class__ is np.ndarray and u_in.dtype == np.float64 and u_in.ndim == 1 and u_in.flags.c_contiguous):
                 u_in = np.array(u_in, dtype=float)
