@@ -43,7 +43,7 @@ def _setup(faults, horizon, hard_stops=True, delay=0, base="panda_nofault.toml",
 
 
 def _bits(x, y) -> bool:
-    """The same array to the bit (also the sign of a zero and a NaN's payload)."""
+    """Compare two arrays to the bit (also the sign of a zero and a NaN's payload)."""
     x, y = np.asarray(x), np.asarray(y)
     return x.shape == y.shape and x.dtype == y.dtype and np.ascontiguousarray(x).tobytes() == np.ascontiguousarray(y).tobytes()
 
@@ -216,3 +216,32 @@ def test_fast_partitioned_dynamics_is_the_general_one_bit_for_bit(robot_fixture,
             fast.mass_fresh = fresh
             want, got = ref.inverse_dynamics(q, v, a), fast.inverse_dynamics(q, v, a)
             assert _bits(want, got) and _bits(ref.passive_acceleration, fast.passive_acceleration)
+
+
+def test_the_fast_path_evaluates_m0_and_g0_once_per_sample(monkeypatch):
+    """RL-PPFTC and the diagnoser share crba and the gravity (the general path evaluates each twice a sample)."""
+    from collections import Counter
+
+    import pinocchio as pin
+
+    counted = ("crba", "computeGeneralizedGravity", "computeCoriolisMatrix", "rnea", "nonLinearEffects")
+    per = {}
+    for fast in (True, False):
+        setup = _setup(faults=[], horizon=0.3, fast=fast)
+        counts: Counter = Counter()
+        for name in counted:
+            orig = getattr(pin, name)
+
+            def wrapper(*a, _orig=orig, _name=name, **k):
+                counts[_name] += 1
+                return _orig(*a, **k)
+
+            monkeypatch.setattr(pin, name, wrapper)
+        res = run_setup(setup)
+        monkeypatch.undo()
+        steps = len(res.t)
+        per[fast] = {k: counts[k] / steps for k in counted}  # (the diagnoser's reset evaluates M0, C0, G0 once more)
+    fast, general = per[True], per[False]
+    assert fast["crba"] < 1.01 and fast["computeGeneralizedGravity"] < 1.01 and fast["computeCoriolisMatrix"] < 1.01, per
+    assert fast["rnea"] == 1.0 and fast["nonLinearEffects"] == 0, per
+    assert general["crba"] > 1.9 and general["computeGeneralizedGravity"] > 1.9, per

@@ -83,8 +83,11 @@ def diagnose(X, F, S, G, H, W, M, C, g, q, v, t, STP, k, T, i0, A, L, qr, vr, ga
 
 @njit(cache=True)
 def effectiveness(X, F, K, was, work, xi_inner):
-    """:func:`diagnose`'s last part (after another kernel's update): the divisors into ``work[1]`` and
-    ``xi_inner``; returns 1 if the diagnoser's dead or locked joints differ from ``was``, else 0."""
+    """Compare the partition and write the divisors (:func:`diagnose`'s last part, after any update).
+
+    The divisors go into ``work[1]`` and ``xi_inner``; returns 1 if the diagnoser's dead or locked joints
+    differ from ``was``, else 0.
+    """
     n = X.shape[1]
     changed = 0
     for i in range(n):
