@@ -1,18 +1,24 @@
 """Compiled steps of :class:`~ppgeneric.controllers.accommodated.Accommodated`'s fast path (issue 18).
 
-The wrapper's per-sample numpy arithmetic in two kernels, the same operations in the same order
+The wrapper's per-sample numpy arithmetic in small kernels, the same operations in the same order
 (elementwise: no reassociation, no fastmath), on the diagnoser's packed buffers of
 :mod:`ppgeneric.diagnosis._kernels`:
 
-* :func:`diagnose`: what the wrapper tells the diagnoser (the tangent error ``e = q - q_ref`` of a flat
-  model, the tracking gate's off-track flags ``|e| > gate``, the lock test's reference ``e, v_ref``), the
-  diagnoser's update (:func:`~ppgeneric.diagnosis._kernels.update_full` itself, when ``run``), whether the
-  dead or locked joints changed since the wrapper's last partition, and the effectiveness the torque is
-  divided by: ``xi = clip(xi_hat, xi_min, 1)`` with the dead joints 1, and the inner controller's belief
-  ``clip(xi, xi_min_inner, 1)`` (``RLPPFTC.set_effectiveness``' second clip);
+* :func:`tell`, before the diagnoser's update: what the wrapper tells it (the tangent error
+  ``e = q - q_ref`` of a flat model, the tracking gate's off-track flags ``|e| > gate``, the lock test's
+  reference ``e, v_ref``, the command);
+* :func:`effectiveness`, after it: whether the dead or locked joints changed since the wrapper's last
+  partition, and the effectiveness the torque is divided by: ``xi = clip(xi_hat, xi_min, 1)`` with the
+  dead joints 1, and the inner controller's belief ``clip(xi, xi_min_inner, 1)``
+  (``RLPPFTC.set_effectiveness``' second clip);
 * :func:`command`: the command from the inner controller's: the residual compensation
   ``u - (r - (xi - 1) u_f - loss_f) / xi`` (0 at a dead joint), the division by ``xi`` for an inner
-  controller that does not divide itself, 0 at a dead joint.
+  controller that does not divide itself, 0 at a dead joint;
+* :func:`partition_blocks`, :func:`partition_torque`: the partitioned dynamics' copies and sums.
+
+The diagnoser's update itself (:func:`~ppgeneric.diagnosis._kernels.update_full`) is called from Python,
+not from a kernel here: numba's cache does not follow a call into another file (a cached caller would
+keep an edited callee's old code).
 
 ``np.clip(x, lo, hi)`` is ``min(max(x, lo), hi)`` with NaN kept: written as the two comparisons below.
 ``tests/test_accommodated_fast.py`` checks the fast path against the general one, bit for bit.
@@ -20,13 +26,20 @@ The wrapper's per-sample numpy arithmetic in two kernels, the same operations in
 
 from __future__ import annotations
 
+import numpy as np
 from numba import njit
 
 from ..diagnosis import _kernels as _DK
 
-RES, UF, XI, LOSSLP, REFE, REFV, U = _DK.RES, _DK.UF, _DK.XI, _DK.LOSSLP, _DK.REFE, _DK.REFV, _DK.U
-DEAD, LOCKED, OFFT = _DK.DEAD, _DK.LOCKED, _DK.OFFT
-S_HASOFF, S_HASREF = _DK.S_HASOFF, _DK.S_HASREF
+#: the rows and flags of the diagnoser's buffers the kernels use, handed in as the index array ``ix``
+#: (:func:`indices`): a cached kernel keeps the values of another file's globals it was compiled with
+INDEX = ("RES", "UF", "XI", "LOSSLP", "REFE", "REFV", "U", "DEAD", "LOCKED", "OFFT", "S_HASOFF", "S_HASREF")
+RES, UF, XI, LOSSLP, REFE, REFV, U, DEAD, LOCKED, OFFT, S_HASOFF, S_HASREF = range(len(INDEX))
+
+
+def indices() -> np.ndarray:
+    """Return the kernels' index array ``ix``: :data:`INDEX` as :mod:`ppgeneric.diagnosis._kernels` defines them now."""
+    return np.array([getattr(_DK, k) for k in INDEX], dtype=np.int64)
 
 
 @njit(cache=True)
@@ -44,46 +57,39 @@ K_FLAT, K_GATED, K_LOCKS, K_EFFDIV, K_XIMIN, K_XIMIN_INNER, K_LOAD = range(7)
 
 
 @njit(cache=True)
-def diagnose(X, F, S, G, H, W, M, C, g, q, v, t, STP, k, T, i0, A, L, qr, vr, gate, run, K, was, work, xi_inner, u_prev):
-    """Tell, update (``run``), compare the partition, the effectiveness; returns ``2 * events + changed``.
+def tell(ix, X, F, S, K, work, q, qr, vr, gate, u_prev, run):
+    """Tell the diagnoser, before its update, what the wrapper knows (``set_off_track``, ``set_reference``, the command).
 
-    The first 18 arguments are :func:`~ppgeneric.diagnosis._kernels.update_full`'s. ``K``: the switches
-    (:data:`K_FLAT` ...: the model is flat, the tracking gate, the lock test, the effectiveness division) and
-    the clips ``xi_min``, ``xi_min_inner``. ``work`` (2, n): the tangent error ``e`` (computed here as
-    ``q - qr`` when flat, else given) and the wrapper's divisor ``xi`` (written; ones without the division).
-    The off-track flags ``|e| > gate`` and the lock test's reference ``e, v_ref`` go into the diagnoser's
-    buffers. ``was`` (2, n): the wrapper's dead and locked joints (``changed``: the diagnoser's differ).
-    ``xi_inner`` (n,) or (0,): the inner controller's belief ``clip(xi, xi_min_inner, 1)``. With ``run`` and
-    :data:`K_LOAD` (no measurement delay), the command ``u_prev`` goes into the row ``U`` first
+    ``K``: the switches (:data:`K_FLAT` ...: the model is flat, the tracking gate, the lock test, the
+    effectiveness division, the command loaded here) and the clips ``xi_min``, ``xi_min_inner``.
+    ``work[0]``: the tangent error ``e``, computed here as ``q - qr`` when flat (else given). The off-track
+    flags ``|e| > gate`` and the lock test's reference ``e, v_ref`` go into the diagnoser's buffers; with
+    ``run`` and :data:`K_LOAD` (no measurement delay), the command ``u_prev`` into the row ``U``
     (``Diagnoser._load_command``; with a delay Python loads it from its queue).
     """
-    n = v.shape[0]
+    n = work.shape[1]
     flat, gated, locks = K[K_FLAT] != 0.0, K[K_GATED] != 0.0, K[K_LOCKS] != 0.0
     e = work[0]
     for i in range(n):
         if flat:
             e[i] = q[i] - qr[i]
         if gated:
-            F[OFFT, i] = abs(e[i]) > gate[i]
+            F[ix[OFFT], i] = abs(e[i]) > gate[i]
         if locks:
-            X[REFE, i] = e[i]
-            X[REFV, i] = vr[i]
+            X[ix[REFE], i] = e[i]
+            X[ix[REFV], i] = vr[i]
     if gated:
-        S[S_HASOFF] = 1.0
+        S[ix[S_HASOFF]] = 1.0
     if locks:
-        S[S_HASREF] = 1.0
-    events = 0
-    if run:
-        if K[K_LOAD] != 0.0:
-            for i in range(n):
-                X[U, i] = u_prev[i]
-        events = _DK.update_full(X, F, S, G, H, W, M, C, g, q, v, t, STP, k, T, i0, A, L)
-    return 2 * events + effectiveness(X, F, K, was, work, xi_inner)
+        S[ix[S_HASREF]] = 1.0
+    if run and K[K_LOAD] != 0.0:
+        for i in range(n):
+            X[ix[U], i] = u_prev[i]
 
 
 @njit(cache=True)
-def effectiveness(X, F, K, was, work, xi_inner):
-    """Compare the partition and write the divisors (:func:`diagnose`'s last part, after any update).
+def effectiveness(ix, X, F, K, was, work, xi_inner):
+    """Compare the partition and write the divisors (after the diagnoser's update).
 
     The divisors go into ``work[1]`` and ``xi_inner``; returns 1 if the diagnoser's dead or locked joints
     differ from ``was``, else 0.
@@ -91,7 +97,7 @@ def effectiveness(X, F, K, was, work, xi_inner):
     n = X.shape[1]
     changed = 0
     for i in range(n):
-        if F[DEAD, i] != was[0, i] or F[LOCKED, i] != was[1, i]:
+        if F[ix[DEAD], i] != was[0, i] or F[ix[LOCKED], i] != was[1, i]:
             changed = 1
     inner = xi_inner.shape[0] == n
     effdiv = K[K_EFFDIV] != 0.0
@@ -99,8 +105,8 @@ def effectiveness(X, F, K, was, work, xi_inner):
     xi = work[1]
     for i in range(n):
         if effdiv:
-            x = _clip(X[XI, i], xi_min, 1.0)
-            if F[DEAD, i]:
+            x = _clip(X[ix[XI], i], xi_min, 1.0)
+            if F[ix[DEAD], i]:
                 x = 1.0
         else:
             x = 1.0
@@ -111,18 +117,18 @@ def effectiveness(X, F, K, was, work, xi_inner):
 
 
 @njit(cache=True)
-def command(u_in, out, X, F, xi, resid, effdiv, inner_divides):
+def command(ix, u_in, out, X, F, xi, resid, effdiv, inner_divides):
     """``out`` from the inner controller's ``u_in`` (``Accommodated.compute`` after the inner step)."""
     n = u_in.shape[0]
     for i in range(n):
         u = u_in[i]
-        dead = F[DEAD, i]
+        dead = F[ix[DEAD], i]
         if resid:
             if effdiv:
-                dist = X[RES, i] - (xi[i] - 1.0) * X[UF, i]
+                dist = X[ix[RES], i] - (xi[i] - 1.0) * X[ix[UF], i]
             else:
-                dist = X[RES, i]
-            comp = dist - X[LOSSLP, i]
+                dist = X[ix[RES], i]
+            comp = dist - X[ix[LOSSLP], i]
             if dead:
                 comp = 0.0
             if effdiv:

@@ -22,7 +22,7 @@ is recorded, the inner controller's command passes unchanged.
 
 **Fast path (issue 18).** With a compiled diagnoser (no offset compensation, no demand-reading
 sensitivity test) :meth:`Accommodated.compute` runs :meth:`Accommodated._compute_fast`: the same
-operations in the same order, the wrapper's numpy arithmetic in two kernels of
+operations in the same order, the wrapper's numpy arithmetic in small kernels of
 :mod:`._accommodated_kernels` on the diagnoser's packed buffers (no ``Estimate`` per step, no setters),
 RL-PPFTC's belief written into its packed row, and with RL-PPFTC's compiled step the diagnoser's
 ``crba`` and gravity of the measured ``q`` shared with it in one Pinocchio ``data`` (also the partitioned
@@ -188,6 +188,7 @@ class _FastPlan:
     data: Any = None
     dbufs: tuple = ()
     e = empty = xi = xi_inner = tanh_in = tanh_out = K = np.zeros(0)
+    ix = np.zeros(0, dtype=np.int64)
     work = was = np.zeros((2, 0))
     xi_min_inner = 1.0
     friction_velocity = 0.01
@@ -400,9 +401,9 @@ class Accommodated(Controller):
 
     # ------------------------------------------------------------------ the fast path (issue 18)
     def _fast_plan(self) -> "_FastPlan | bool":
-        """What the compiled fast path needs for this run, or False where only the general path applies.
+        """Plan the compiled fast path for this run, or return False where only the general path applies.
 
-        The fast path does the general path's operations in two kernels (:mod:`._accommodated_kernels`)
+        The fast path does the general path's operations in small kernels (:mod:`._accommodated_kernels`)
         on the diagnoser's packed buffers: a compiled diagnoser (``update_full``, or the xi_hat test's
         kernel), no offset compensation, no demand-reading sensitivity test; any residual compensation,
         effectiveness division and inner controller. With RL-PPFTC's compiled step (braking limit) on the
@@ -466,6 +467,7 @@ class Accommodated(Controller):
         K[_AK.K_LOAD] = not plan.delay
         K[_AK.K_EFFDIV], K[_AK.K_XIMIN], K[_AK.K_XIMIN_INNER] = self.effectiveness_division, self.xi_min, plan.xi_min_inner
         plan.K = K
+        plan.ix = _AK.indices()
         return plan
 
     #: samples of the tracking gate evaluated at once before ``T_d`` (:meth:`_gate_fast`)
@@ -523,24 +525,25 @@ class Accommodated(Controller):
                 if bound and D._tel_full is not D._tel_none:
                     k = self.telemetry_row
         X, F, S, G, H, W, STP, M, C, g = plan.dbufs
+        events = 0
         if plan.full:
-            T, i0, A, L = D._tel_full
-            rc = _AK.diagnose(X, F, S, G, H, W, M, C, g, q, v, float(t), STP, k, T, i0, A, L,
-                              ref.q, ref.v, gate, run, plan.K, plan.was, plan.work, plan.xi_inner, self._u_prev)
-        else:  # the xi_hat test's kernel (nothing to tell it: no gate, no lock test)
-            if started:
-                recorded = bool(D._update_compiled(t, state, self._u_prev, False, False, self.telemetry_row if bound else -1))
-            rc = _AK.effectiveness(X, F, plan.K, plan.was, plan.work, plan.xi_inner)
+            _AK.tell(plan.ix, X, F, S, plan.K, plan.work, q, ref.q, ref.v, gate, self._u_prev, run)
+            if run:
+                T, i0, A, L = D._tel_full
+                events = _DK.update_full(X, F, S, G, H, W, M, C, g, q, v, float(t), STP, k, T, i0, A, L)
+        elif started:  # the xi_hat test's kernel (nothing to tell it: no gate, no lock test)
+            recorded = bool(D._update_compiled(t, state, self._u_prev, False, False, self.telemetry_row if bound else -1))
+        changed = _AK.effectiveness(plan.ix, X, F, plan.K, plan.was, plan.work, plan.xi_inner)
         if run:
             if not D.armed and S[_DK.S_ARMED]:
                 D.armed, D.armed_at = True, float(S[_DK.S_ARMEDAT])
-            if rc > 1:
+            if events:
                 D._write_events(t)
             D._steps += 1
             recorded = k >= 0
         self._started = True
         inner = self.inner
-        if rc & 1:
+        if changed:
             self._repartition(t, D.dead, D.locked)
             plan.was[0], plan.was[1] = self._dead, self._locked
         any_dead = self._any_dead
@@ -563,7 +566,7 @@ class Accommodated(Controller):
             if not (u_in.__class__ is np.ndarray and u_in.dtype == np.float64 and u_in.ndim == 1 and u_in.flags.c_contiguous):
                 u_in = np.array(u_in, dtype=float)
         u = np.empty(self.n)
-        _AK.command(u_in, u, X, F, xi, plan.resid, plan.effdiv, plan.inner_divides)
+        _AK.command(plan.ix, u_in, u, X, F, xi, plan.resid, plan.effdiv, plan.inner_divides)
         self._u_prev = u
         if bound:
             if not recorded:
