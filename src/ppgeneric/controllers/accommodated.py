@@ -20,6 +20,15 @@ measured state and its own previous command, then
 With ``accommodate=False`` the wrapper only monitors: the diagnoser runs and
 is recorded, the inner controller's command passes unchanged.
 
+**Fast path (issue 18).** With a compiled diagnoser (no offset compensation, no demand-reading
+sensitivity test) :meth:`Accommodated.compute` runs :meth:`Accommodated._compute_fast`: the same
+operations in the same order, the wrapper's numpy arithmetic in small kernels of
+:mod:`._accommodated_kernels` on the diagnoser's packed buffers (no ``Estimate`` per step, no setters),
+RL-PPFTC's belief written into its packed row, and with RL-PPFTC's compiled step the diagnoser's
+``crba`` and gravity of the measured ``q`` shared with it in one Pinocchio ``data`` (also the partitioned
+dynamics' after a dead declaration). ``Accommodated(..., fast=False)`` (or ``.fast = False`` before a
+run) keeps the general path, the reference: ``tests/test_accommodated_fast.py`` checks the two bit for bit.
+
 Controllers never see the fault schedule; :data:`ORACLE_LABEL` marks the one
 variant that is told it (through its scenario parameters, as plain data), as a
 labelled upper bound for comparison.
@@ -30,6 +39,7 @@ from __future__ import annotations
 from typing import Any, Literal
 
 import numpy as np
+import pinocchio as pin
 from pydantic import BaseModel, ConfigDict, Field
 
 from ..diagnosis.residual import Diagnoser, DiagnoserGains, OracleDiagnoser
@@ -40,6 +50,12 @@ from ..performance import PredefinedTimeTan
 from ..reference import RefSample
 from .computed_torque import ComputedTorque
 from .controller import Controller, NominalDynamics, State
+
+try:  # the fast path's kernels are optional: the general path below is the reference
+    from ..diagnosis import _kernels as _DK
+    from . import _accommodated_kernels as _AK
+except ImportError:  # pragma: no cover - numba missing
+    _DK = _AK = None
 
 ORACLE_LABEL = "ORACLE (told the fault schedule; an upper bound for comparison, not a controller one could build)"
 
@@ -120,6 +136,66 @@ class PartitionedDynamics(NominalDynamics):
         return tau
 
 
+class _FastPartitionedDynamics(PartitionedDynamics):
+    """:class:`PartitionedDynamics` for the wrapper's fast path: the same operations, fewer of them in numpy.
+
+    The blocks of ``M0`` and ``h`` are copied by one kernel (:func:`._accommodated_kernels.partition_blocks`)
+    into arrays made once, the sums that assemble ``tau`` by another; the matrix products and the solve are
+    numpy's, as in the general path (the same BLAS and LAPACK calls on the same shapes). ``mass_fresh``
+    (set by the wrapper for one step): ``data.M`` already holds ``crba`` at this ``q``.
+    """
+
+    mass_fresh = False
+
+    def __init__(self, robot: Robot, passive: np.ndarray, passive_torque: np.ndarray | float = 0.0,
+                 locked: np.ndarray | None = None) -> None:
+        super().__init__(robot, passive, passive_torque, locked)
+        nP, nA = len(self._P), len(self._A)
+        self._MPP, self._MPA, self._MAA, self._MAP = np.zeros((nP, nP)), np.zeros((nP, nA)), np.zeros((nA, nA)), np.zeros((nA, nP))
+        self._hP, self._hA, self._aA = np.zeros(nP), np.zeros(nA), np.zeros(nA)
+        self._y2 = np.zeros(nA)
+
+    def inverse_dynamics(self, q: np.ndarray, v: np.ndarray, a: np.ndarray) -> np.ndarray:
+        P, A, L = self._P, self._A, self._L
+        if P.size == 0 and L.size == 0:
+            return NominalDynamics.inverse_dynamics(self, q, v, a)
+        if L.size:
+            v = np.array(v, dtype=float)
+            v[L] = 0.0
+        model, data = self.model, self.data
+        if not self.mass_fresh:
+            pin.crba(model, data, q)
+        h = pin.nonLinearEffects(model, data, q, v)
+        a = np.asarray(a, dtype=float)
+        _AK.partition_blocks(data.M, h, a, P, A, self._MPP, self._MPA, self._MAA, self._MAP, self._hP, self._hA, self._aA)
+        a_A = self._aA
+        tau = np.empty(self.model.nv)
+        if P.size:
+            a_P = solve_small(self._MPP, self.passive_torque - self._hP - self._MPA @ a_A)
+            self.passive_acceleration = a_P
+            _AK.partition_torque(tau, A, self._MAA @ a_A, self._MAP @ a_P, self._hA, True)
+        else:
+            _AK.partition_torque(tau, A, self._MAA @ a_A, self._y2, self._hA, False)
+        return tau
+
+
+class _FastPlan:
+    """The fast path's per-run constants and buffers (:meth:`Accommodated._fast_plan`)."""
+
+    full = flat = gated = locks = rl = share = delay = losses = resid = effdiv = inner_divides = False
+    tr: Any = None
+    model: Any = None
+    data: Any = None
+    dbufs: tuple = ()
+    e = empty = xi = xi_inner = tanh_in = tanh_out = K = np.zeros(0)
+    ix = np.zeros(0, dtype=np.int64)
+    work = was = np.zeros((2, 0))
+    xi_min_inner = 1.0
+    friction_velocity = 0.01
+    gate_t = gates = np.zeros(0)
+    gate_j = 0
+
+
 def _handles_effectiveness(controller: Controller) -> bool:
     return type(controller).set_effectiveness is not Controller.set_effectiveness
 
@@ -135,6 +211,7 @@ class Accommodated(Controller):
         offset_compensation: also subtract the estimated offset ``b_hat`` of the
             actuated joints from their command (a disturbance observer; off by default).
         name: the controller's name in reports (default ``inner.name + "_fdi"``).
+        fast: run the compiled fast path where it applies (module docstring); False: the general path.
 
     """
 
@@ -149,6 +226,7 @@ class Accommodated(Controller):
         residual_compensation: bool = False,
         effectiveness_division: bool = True,
         track_gate: float | None = None,
+        fast: bool = True,
     ) -> None:
         super().__init__(inner.robot, inner.torque_limit)
         if not 0 < xi_min <= 1:
@@ -175,6 +253,8 @@ class Accommodated(Controller):
         self._locked = np.zeros(self.n, dtype=bool)
         self._tel: dict[str, np.ndarray] = {}
         self._swaps: list[dict] = []
+        #: run the compiled fast path where it applies (:meth:`_fast_plan`); False: always the general path (the reference)
+        self.fast = bool(fast)
 
     @property
     def oracle(self) -> bool:
@@ -193,8 +273,14 @@ class Accommodated(Controller):
         self._share = False
         self._any_dead = False
         self._settled_gate = None
+        self._plan = None
+        self._shared_data = None
 
     _any_dead = False
+    #: the fast path's plan for this run (:meth:`_fast_plan`; decided at the first sample), False: the general path
+    _plan: Any = None
+    #: the nominal ``data`` a fast run's partitioned dynamics share with the inner controller and the diagnoser
+    _shared_data: Any = None
 
     def _repartition(self, t: float, dead: np.ndarray, locked: np.ndarray | None = None) -> None:
         locked = np.zeros(self.n, dtype=bool) if locked is None else locked & dead
@@ -202,7 +288,12 @@ class Accommodated(Controller):
         self._locked = locked.copy()
         self._any_dead = bool(np.any(dead))
         if np.any(dead):
-            self.inner.dyn = PartitionedDynamics(self.robot, dead, locked=locked)
+            if self._plan:  # the fast path's (the same numbers)
+                self.inner.dyn = _FastPartitionedDynamics(self.robot, dead, locked=locked)
+            else:
+                self.inner.dyn = PartitionedDynamics(self.robot, dead, locked=locked)
+            if self._shared_data is not None:  # the fast path: M0 and G0 evaluated once per sample, in one data
+                self.inner.dyn.data = self._shared_data
         else:
             self.inner.dyn = self._nominal_dyn
         names = self.robot.joint_names
@@ -223,15 +314,24 @@ class Accommodated(Controller):
             return None
         if e is None:
             e = self._nominal_dyn.error(state.q, ref.q)
+        return np.abs(e) > self._gate(t, tr)
+
+    def _gate(self, t: float, tr: Any) -> np.ndarray:
+        """``track_gate`` times the inner controller's nominal envelope at ``t`` (settled: computed once)."""
         gate = self._settled_gate
         if gate is None:
             bound = tr.nominal_envelope(t) if hasattr(tr, "nominal_envelope") else tr.envelope(t)  # not a restarted one
             gate = self.track_gate * bound
             if isinstance(tr, PredefinedTimeTan) and t >= tr.T_d:
                 self._settled_gate = gate
-        return np.abs(e) > gate
+        return gate
 
     def compute(self, t: float, state: State, ref: RefSample) -> np.ndarray:
+        plan = self._plan
+        if plan is None:
+            plan = self._plan = self._fast_plan()
+        if plan:
+            return self._compute_fast(t, state, ref, plan)
         locks = getattr(self.diagnoser, "locks", False)
         e = self._nominal_dyn.error(state.q, ref.q) if (locks or self.track_gate is not None) else None
         if self.track_gate is not None:
@@ -296,6 +396,184 @@ class Accommodated(Controller):
         else:
             tel = dict(self.inner.telemetry())
             tel.update(self.diagnoser.telemetry())
+            self._tel = tel
+        return u
+
+    # ------------------------------------------------------------------ the fast path (issue 18)
+    def _fast_plan(self) -> "_FastPlan | bool":
+        """Plan the compiled fast path for this run, or return False where only the general path applies.
+
+        The fast path does the general path's operations in small kernels (:mod:`._accommodated_kernels`)
+        on the diagnoser's packed buffers: a compiled diagnoser (``update_full``, or the xi_hat test's
+        kernel), no offset compensation, no demand-reading sensitivity test; any residual compensation,
+        effectiveness division and inner controller. With RL-PPFTC's compiled step (braking limit) on the
+        same nominal model as the full-kernel diagnoser, the three share one Pinocchio ``data`` (also the
+        partitioned dynamics after a dead declaration): the diagnoser's ``crba`` and gravity of the
+        measured ``q`` are the inner controller's (the same ``q``: the same numbers), evaluated once.
+        """
+        D, inner = self.diagnoser, self.inner
+        if not (self.fast and self.accommodate and _AK is not None and type(D) is Diagnoser and D._compiled):
+            return False
+        if self.offset_compensation or self._track_cancelled or D.reads_demand:
+            return False
+        tr = getattr(inner, "transformation", None)
+        gated = self.track_gate is not None
+        if gated and tr is None:
+            return False
+        from .rl_ppftc import RLPPFTC
+
+        cls = type(inner)
+        rl = (isinstance(inner, RLPPFTC) and inner.backend == "numba" and cls.compute is RLPPFTC.compute
+              and cls._compute_compiled is RLPPFTC._compute_compiled and cls.set_effectiveness is RLPPFTC.set_effectiveness)
+        n = self.n
+        plan = _FastPlan()
+        plan.full = bool(D._full)
+        plan.flat = bool(self._nominal_dyn.flat)
+        plan.gated, plan.tr = gated, tr
+        plan.locks = bool(D.locks)
+        if (gated or plan.locks) and not plan.full:  # the xi_hat kernel knows neither (never the case: both select the full one)
+            return False
+        plan.rl = rl
+        plan.share = (rl and plan.full and inner._brake and type(inner.dyn) is NominalDynamics and inner.dyn is self._nominal_dyn
+                      and inner.dyn.model is D.dyn.model)
+        if plan.share:
+            D.dyn = inner.dyn
+            self._shared_data = inner.dyn.data
+        data = D.dyn.data
+        plan.model, plan.data = D.dyn.model, data
+        plan.dbufs = (D._X, D._F, D._S, D._G, D._H, D._W, D._STP, data.M, data.C, data.g)  # live views of Pinocchio's outputs
+        plan.losses = bool(D.has_losses)
+        plan.resid, plan.effdiv, plan.inner_divides = self.residual_compensation, self.effectiveness_division, self._inner_divides
+        plan.work = np.zeros((2, n))
+        plan.e, plan.xi = plan.work
+        plan.was = np.zeros((2, n), dtype=np.bool_)  # the partition's dead and locked joints, for the kernel
+        plan.was[0], plan.was[1] = self._dead, self._locked
+        plan.empty = np.zeros(0)
+        plan.tanh_in = np.zeros(n)
+        plan.tanh_out = D._X[_DK.TANH]
+        if rl:  # the belief written straight into the inner controller's packed row (its set_effectiveness's clip)
+            row = inner._rows["xi_hat"]
+            inner.xi_hat = row
+            inner._xi_changed = False
+            if "xi_hat" in inner._tel:
+                inner._tel["xi_hat"] = row
+            plan.xi_inner, plan.xi_min_inner = row, float(inner.xi_min)
+        else:
+            plan.xi_inner, plan.xi_min_inner = plan.empty, 1.0
+        plan.friction_velocity = float(D.gains.friction_velocity)
+        K = np.zeros(7)
+        K[_AK.K_FLAT], K[_AK.K_GATED], K[_AK.K_LOCKS] = plan.flat, plan.gated, plan.locks
+        plan.delay = bool(D.gains.delay_steps)
+        K[_AK.K_LOAD] = not plan.delay
+        K[_AK.K_EFFDIV], K[_AK.K_XIMIN], K[_AK.K_XIMIN_INNER] = self.effectiveness_division, self.xi_min, plan.xi_min_inner
+        plan.K = K
+        plan.ix = _AK.indices()
+        return plan
+
+    #: samples of the tracking gate evaluated at once before ``T_d`` (:meth:`_gate_fast`)
+    GATE_BLOCK = 512
+
+    def _gate_fast(self, t: float, plan: "_FastPlan") -> np.ndarray:
+        """:meth:`_gate` at ``t``, before ``T_d`` evaluated for a block of samples at once.
+
+        A predefined-time envelope's gates for the next samples ``k dt`` (:meth:`PredefinedTimeTan.nominal_envelopes`:
+        the same numbers), looked up while ``t`` is one of them.
+        """
+        tr = plan.tr
+        if not isinstance(tr, PredefinedTimeTan) or t >= tr.T_d:
+            return self._gate(t, tr)
+        ts, gates = plan.gate_t, plan.gates
+        j = plan.gate_j
+        if j < len(ts) and ts[j] == t:
+            plan.gate_j = j + 1
+            return gates[j]
+        k = round(t / self.dt)
+        if k * self.dt != t:  # not on the sample grid: the general path's evaluation
+            return self._gate(t, tr)
+        ts = np.arange(k, k + self.GATE_BLOCK) * self.dt
+        ts = ts[ts < tr.T_d]
+        plan.gate_t, plan.gates, plan.gate_j = ts, self.track_gate * tr.nominal_envelopes(ts), 1
+        return plan.gates[0]
+
+    def _compute_fast(self, t: float, state: State, ref: RefSample, plan: "_FastPlan") -> np.ndarray:
+        """:meth:`compute`'s general path for the configurations of :meth:`_fast_plan`, the same numbers."""
+        D = self.diagnoser
+        q, v = state.q, state.v
+        if not plan.flat:
+            plan.e[:] = self._nominal_dyn.error(q, ref.q)
+        gate = plan.empty
+        if plan.gated:
+            gate = self._settled_gate
+            if gate is None:
+                gate = self._gate_fast(t, plan)
+        started = self._started
+        bound = self._bound
+        recorded = run = False
+        k = -1
+        if plan.full:
+            if started and (not plan.delay or D._load_command(self._u_prev)):  # Diagnoser._update_full's Python part
+                run = True
+                D._state = state
+                q = np.ascontiguousarray(q, dtype=float)
+                v = np.ascontiguousarray(v, dtype=float)
+                m, d = plan.model, plan.data
+                pin.computeCoriolisMatrix(m, d, q, v)
+                pin.computeGeneralizedGravity(m, d, q)
+                pin.crba(m, d, q)
+                if plan.losses:  # numpy's tanh (numba's differs in the last bit), into its row
+                    np.tanh(np.divide(v, plan.friction_velocity, out=plan.tanh_in), out=plan.tanh_out)
+                if bound and D._tel_full is not D._tel_none:
+                    k = self.telemetry_row
+        X, F, S, G, H, W, STP, M, C, g = plan.dbufs
+        events = 0
+        if plan.full:
+            _AK.tell(plan.ix, X, F, S, plan.K, plan.work, q, ref.q, ref.v, gate, self._u_prev, run)
+            if run:
+                T, i0, A, L = D._tel_full
+                events = _DK.update_full(X, F, S, G, H, W, M, C, g, q, v, float(t), STP, k, T, i0, A, L)
+        elif started:  # the xi_hat test's kernel (nothing to tell it: no gate, no lock test)
+            recorded = bool(D._update_compiled(t, state, self._u_prev, False, False, self.telemetry_row if bound else -1))
+        changed = _AK.effectiveness(plan.ix, X, F, plan.K, plan.was, plan.work, plan.xi_inner)
+        if run:
+            if not D.armed and S[_DK.S_ARMED]:
+                D.armed, D.armed_at = True, float(S[_DK.S_ARMEDAT])
+            if events:
+                D._write_events(t)
+            D._steps += 1
+            recorded = k >= 0
+        self._started = True
+        inner = self.inner
+        if changed:
+            self._repartition(t, D.dead, D.locked)
+            plan.was[0], plan.was[1] = self._dead, self._locked
+        any_dead = self._any_dead
+        if any_dead:
+            inner.dyn.set_passive_torque(D.passive_torque())
+        inner.telemetry_row = self.telemetry_row
+        xi = plan.xi
+        if plan.rl:
+            fresh = plan.share and run
+            if any_dead:
+                inner.dyn.mass_fresh = fresh
+                u_in = inner._compute_compiled(t, state, ref, fresh, False)
+                inner.dyn.mass_fresh = False
+            else:
+                u_in = inner._compute_compiled(t, state, ref, fresh, False)
+        else:
+            if plan.inner_divides:  # (else the base class's set_effectiveness: it ignores the belief)
+                inner.set_effectiveness(xi.copy())
+            u_in = inner.compute(t, state, ref)
+            if not (u_in.__class__ is np.ndarray and u_in.dtype == np.float64 and u_in.ndim == 1 and u_in.flags.c_contiguous):
+                u_in = np.array(u_in, dtype=float)
+        u = np.empty(self.n)
+        _AK.command(plan.ix, u_in, u, X, F, xi, plan.resid, plan.effdiv, plan.inner_divides)
+        self._u_prev = u
+        if bound:
+            if not recorded:
+                self._record_diagnoser(self.telemetry_row)
+        else:
+            tel = dict(inner.telemetry())
+            tel.update(D.telemetry())
             self._tel = tel
         return u
 
