@@ -138,3 +138,43 @@ def test_the_campaigns_missed_dead_joints_are_declared_once_off_track(robot, joi
     decl = res.controller_report["diagnosis"]["declarations"]
     assert {d["joint"] for d in decl} == {joint}
     assert 3.0 < decl[0]["t"] <= res.t[k[0]] + 0.1
+
+
+def test_the_excitation_floor_is_twice_the_static_friction_below_the_absolute_one(two_link):
+    """The sensitivity test's floor per joint: ``min(excitation, 2 F0)`` where the nominal drive has Coulomb
+    friction ``F0``, ``excitation`` on a bare joint (no drive data), and the option ``test_excitation_fraction``
+    unchanged (a fraction of the limit)."""
+    from ppgeneric.drives import Drives
+
+    robot = two_link.copy()
+    robot.drives = Drives(list(robot.joint_names), np.zeros(2), np.zeros(2), np.array([0.1, 3.0]), {}, "auto")
+    d = Diagnoser(robot, _gains())
+    d.reset(0.0, State(np.zeros(2), np.zeros(2)), DT)
+    assert np.array_equal(d.test_excitation, [0.2, 1.0])
+    bare = Diagnoser(two_link, _gains())
+    bare.reset(0.0, State(np.zeros(2), np.zeros(2)), DT)
+    assert np.array_equal(bare.test_excitation, [1.0, 1.0])
+    frac = Diagnoser(robot, _gains(test_excitation_fraction=0.1), torque_limit=np.array([5.0, 50.0]))
+    frac.reset(0.0, State(np.zeros(2), np.zeros(2)), DT)
+    assert np.allclose(frac.test_excitation, [0.5, 5.0])
+
+
+@pytest.mark.parametrize("mode, within", [("outage", 0.5), ("jammed", 0.1)])
+def test_a_joint_whose_limit_is_under_one_newton_metre_can_be_declared(mode, within):
+    """The Bravo 7's joint 6 (torque limit 0.59 N m, derived: its URDF gives none) in the arms-outside-the-campaign
+    check: with the absolute 1 N m floor its command could never move significantly, and its outage and jam were
+    never declared. Declared now (the outage within 0.5 s of the fault, the jam within 0.1 s), and no other joint."""
+    from ppgeneric.api import run_setup
+    from ppgeneric.campaigns.robot_base import derive_base
+    from ppgeneric.scenario.assembly import build
+    from ppgeneric.scenario.schema import scenario_from_dict
+
+    rb = derive_base("bravo7_no_ee", ".", {"horizon": 3.8, "T_d": 2.0})
+    data = dict(rb.data)
+    data["faults"] = [{"joint": "joint6", "mode": mode, "start": 3.0}]
+    setup = build(scenario_from_dict(data, rb.base_dir, f"bravo7 joint6 {mode}"))
+    assert setup.plant.torque_limit[5] < 1.0  # the case: a limit below the absolute floor
+    res = run_setup(setup)
+    decl = res.controller_report["diagnosis"]["declarations"]
+    assert {d["joint"] for d in decl} == {"joint6"}
+    assert 3.0 < decl[0]["t"] <= 3.0 + within

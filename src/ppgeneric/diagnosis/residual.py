@@ -345,10 +345,10 @@ class Diagnoser:
         self._hist_u = np.zeros((m, n))
         self._hist_tau = np.zeros((m, n))
         self._hist_uf = np.zeros((m, n))  # u_f (the residual's noise); the same as _hist_u with the applied command
-        #: the sensitivity and lock tests' excitation per joint [N m] (test_excitation_fraction)
+        #: the sensitivity and lock tests' excitation per joint [N m] (test_excitation_fraction; :meth:`_excitation_floor`)
         f = self.gains.test_excitation_fraction
         exc = np.full(n, float(self.gains.excitation))
-        self.test_excitation = np.where(np.isfinite(self.torque_limit), f * self.torque_limit, exc) if f > 0 else exc
+        self.test_excitation = np.where(np.isfinite(self.torque_limit), f * self.torque_limit, exc) if f > 0 else self._excitation_floor(exc)
         self._hist_k = 0
         self._hist_full = False
         self._noise_dr2 = np.zeros(n)
@@ -420,6 +420,22 @@ class Diagnoser:
         self._S = S
         self._G = np.array([self.dt] + [float(getattr(g, k)) for k in _DK.GAINS[1:]])
         self._tel_full = self._tel_none = (np.zeros((7, 1, n)), 0, np.zeros(1), np.zeros((1, n)))
+
+    def _excitation_floor(self, exc: np.ndarray) -> np.ndarray:
+        """The command move that counts as significant, without its noise term, per joint [N m] (issue 17).
+
+        ``min(excitation, 2 F0)`` on a joint whose nominal drive has Coulomb friction ``F0 > 0``, ``excitation``
+        elsewhere (a bare joint: no drive data to scale by). A live actuator moves the torque the motion
+        implies by ``xi du``; what can hide such a move on a healthy joint is its static friction, which holds
+        the joint over a band of ``2 F0`` (from ``-F0`` to ``F0``) that the nominal loss (0 at rest) does not
+        model; the residual's noise is the test's own ``significance`` term. The absolute 1 N m of before
+        stays the cap (every joint with ``2 F0`` above it keeps it). Below it, on a light joint, 1 N m could be
+        more than the command can move at all: the Bravo 7's joint 6 has a torque limit of 0.59 N m, so its
+        stuck, lost or jammed actuator was never declared (a command clipped to +-0.59 N m never moves by
+        1 N m + 3 sigma); its floor is now 2 x 0.020 N m.
+        """
+        has = self.friction > 0
+        return np.where(has, np.minimum(exc, 2.0 * self.friction), exc)
 
     def drive_loss(self, v: np.ndarray) -> np.ndarray:
         """``f0(v) = D0 v + F0 tanh(v / v_c)`` [N m]: the nominal drives' loss at the velocity ``v``."""
