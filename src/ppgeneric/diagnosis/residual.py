@@ -155,7 +155,7 @@ class DiagnoserGains:
             state is paired with the command that was applied when it was sampled.
         dead_test: ``"sensitivity"`` (default): a joint is dead when, over the
             last ``window`` seconds, its command moved significantly (more than
-            ``excitation + significance`` times the joint's own residual noise)
+            the floor ``min(excitation, 2 F0)`` + ``significance`` times the joint's own residual noise)
             and the torque the observed motion implies (``u_f + r``) moved *along*
             the command's move by less than ``dead_sensitivity`` times it (signed,
             ``dtau / du``: an effectiveness ``xi >= 0`` moves it by ``xi du``; a move
@@ -176,8 +176,10 @@ class DiagnoserGains:
             disturbance, or to follow a changing ``xi_hat``, then shows no excitation (and cannot
             read as dead); a dead one still does, as the inner controller reacts to its error.
         test_excitation_fraction: 0 (default): the sensitivity test counts a move as
-            significant above ``excitation + significance`` x the joint's residual noise, with the
-            absolute ``excitation`` [N m] (the lock test's floor is capped there); > 0 (issue 17, an option): with ``excitation`` replaced,
+            significant above a floor + ``significance`` x the joint's residual noise, the floor
+            ``min(excitation, 2 F0)`` where the nominal drive has Coulomb friction ``F0``, the absolute
+            ``excitation`` [N m] on a bare joint (:meth:`Diagnoser._excitation_floor`; the lock test's floor is
+            capped there); > 0 (issue 17, an option): with that floor replaced,
             per joint, by this fraction of the joint's torque limit (scale-free: the same on a light
             wrist and a heavy shoulder). The fit's ``u_e`` stays ``excitation``.
         dead_sensitivity: the implied torque must move by less than this
