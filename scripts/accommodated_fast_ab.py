@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ppgeneric.bench import time_compute
 from ppgeneric.campaigns.sweep import expand, load_sweep
 from ppgeneric.scenario import build, read_toml, scenario_from_dict
 from ppgeneric.scenario.assembly import run_setup
@@ -54,17 +55,7 @@ timed = []
 for name, s in setups():
     c = s.controller
     run_setup(s, horizon=0.05)  # load the kernels
-    spent = [0.0, 0]
-
-    def tm(t, st, ref, _f=c.compute, _s=spent):
-        t0 = clock()
-        u = _f(t, st, ref)
-        _s[0] += clock() - t0
-        _s[1] += 1
-        return u
-
-    c.compute = tm
-    timed.append((name, s, spent))
+    timed.append((name, s, time_compute(c, clock)))
 best = {n: np.inf for n, _, _ in timed}
 loop = {n: np.inf for n, _, _ in timed}
 for _ in range(rounds):

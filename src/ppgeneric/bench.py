@@ -247,11 +247,27 @@ def _compiled(c) -> bool:
     from .controllers.computed_torque import ComputedTorque as _CTC
     from .controllers.computed_torque import _desired
 
-    if getattr(c, "inner", None) is not None:  # the wrapper's own accommodation logic is numpy
-        return False
+    if getattr(c, "inner", None) is not None:  # a wrapper: its fast path (kernels) ran, and its inner controller is compiled
+        return bool(getattr(c, "_plan", None)) and _compiled(c.inner)
     if isinstance(c, _CTC):
         return _desired is not None and c.dyn.flat
     return getattr(c, "backend", "numpy") == "numba"
+
+
+def time_compute(controller, clock: Callable[[], float]) -> list:
+    """Wrap ``controller.compute`` with a timer; returns ``[seconds, calls]``, summed until reset (``del controller.compute`` undoes it)."""
+    spent = [0.0, 0]
+    compute = controller.compute
+
+    def timed(t, state, ref, _f=compute, _s=spent):
+        t0 = clock()
+        u = _f(t, state, ref)
+        _s[0] += clock() - t0
+        _s[1] += 1
+        return u
+
+    controller.compute = timed
+    return spent
 
 
 def controller_steps(horizon: float = 1.0, rounds: int = 3) -> list[dict]:
@@ -276,18 +292,7 @@ def controller_steps(horizon: float = 1.0, rounds: int = 3) -> list[dict]:
         setup = build(sc)
         c = setup.controller
         run_setup(setup, horizon=0.05)
-        spent = [0.0, 0]
-        compute = c.compute
-
-        def timed(t, state, ref, _f=compute, _s=spent):
-            t0 = clock()
-            u = _f(t, state, ref)
-            _s[0] += clock() - t0
-            _s[1] += 1
-            return u
-
-        c.compute = timed
-        timed_setups.append((name, setup, spent))
+        timed_setups.append((name, setup, time_compute(c, clock)))
     best = {name: np.inf for name, _, _ in timed_setups}
     completed = {}
     for _ in range(rounds):
@@ -710,6 +715,7 @@ def issue13_section(quick: bool, repeat: int, campaign: dict | None = None) -> l
     rl_us = base["us_per_step"]
     diag = rt["rl_ppftc+diagnosis"]["us_per_step"] / rl_us
     worst = max((r for r in steps if not r["compiled"]), key=lambda r: r["step"], default=None)
+    slow = [r["name"] for r in steps if not r["compiled"] and r["step"] / rl > 1.5]
     sim_share = min(c["share"] for c in camp)
 
     def verdict(ok: bool, miss: str) -> str:
@@ -725,7 +731,7 @@ def issue13_section(quick: bool, repeat: int, campaign: dict | None = None) -> l
               f"{lh['rk4']['hand']:.1f} us (issue's machine: 32 us) | {verdict(rl_us <= 33.0, f'{rl_us / 33.0:.2f}x over')} |",
               f"| RL-PPFTC + diagnosis <= 1.3x RL-PPFTC | {diag:.2f}x | {verdict(diag <= 1.3, f'{diag / 1.3:.2f}x over')} |",
               f"| every controller compiled or <= 1.5x an RL-PPFTC step | worst uncompiled: "
-              f"{worst['name'] if worst else '-'} {worst_ratio:.2f}x | {verdict(worst_ratio <= 1.5, 'the diagnosis wrappers (their accommodation logic is numpy, and the diagnoser adds its own Pinocchio calls)')} |",
+              f"{worst['name'] if worst else '-'} {worst_ratio:.2f}x | {verdict(worst_ratio <= 1.5, 'uncompiled over 1.5x: ' + ', '.join(slow) + ' (wrappers on their general numpy path: the fast path needs the compiled diagnoser and a plain inner controller)')} |",
               f"| cold start <= 1.6x the warm simulation | {cold:.2f}x | {verdict(cold <= 1.6, 'the interpreter, numpy, pinocchio, pydantic and numba imports and numba loading each cached kernel (see the table of parts below), then the plots (matplotlib) and the CSV; trimesh, pandas and the study report are no longer imported by a run (issue 18)')} |",
               f"| campaign worker >= 90 % simulating (2 s cases) | {100 * sim_share:.0f} % (lowest case) | {verdict(sim_share >= 0.9, 'building the perturbed plant (URDF document round trip) and the scenario')} |",
               f"| cost linear in n, 2..20 | R^2 = {lin['r2']:.4f}, {100 * lin['max_rel_dev']:.1f} % off the line | "

@@ -142,6 +142,12 @@ def command(ix, u_in, out, X, F, xi, resid, effdiv, inner_divides):
         out[i] = u
 
 
+@njit(cache=True, inline="always")
+def _sym(M, i, j):
+    """``M0[i, j]`` from ``crba``'s upper triangle, as ``NominalDynamics.mass`` mirrors it (``+ 0.0``)."""
+    return (M[i, j] if j >= i else M[j, i]) + 0.0
+
+
 @njit(cache=True)
 def partition_blocks(M, h, a, P, A, MPP, MPA, MAA, MAP, hP, hA, aA):
     """Copy the blocks ``PartitionedDynamics.inverse_dynamics`` takes of ``M0``, ``h`` and ``a``.
@@ -155,20 +161,20 @@ def partition_blocks(M, h, a, P, A, MPP, MPA, MAA, MAP, hP, hA, aA):
         hP[r] = h[i]
         for c in range(nP):
             j = P[c]
-            MPP[r, c] = (M[i, j] if j >= i else M[j, i]) + 0.0
+            MPP[r, c] = _sym(M, i, j)
         for c in range(nA):
             j = A[c]
-            MPA[r, c] = (M[i, j] if j >= i else M[j, i]) + 0.0
+            MPA[r, c] = _sym(M, i, j)
     for r in range(nA):
         i = A[r]
         hA[r] = h[i]
         aA[r] = a[i]
         for c in range(nA):
             j = A[c]
-            MAA[r, c] = (M[i, j] if j >= i else M[j, i]) + 0.0
+            MAA[r, c] = _sym(M, i, j)
         for c in range(nP):
             j = P[c]
-            MAP[r, c] = (M[i, j] if j >= i else M[j, i]) + 0.0
+            MAP[r, c] = _sym(M, i, j)
 
 
 @njit(cache=True)
