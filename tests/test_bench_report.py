@@ -68,3 +68,15 @@ def test_issue18_targets_judge_each_figure():
     assert "not judged" in part
     none = "\n".join(issue18_targets(_cold(0.7, 0.4, 9.0), _loops(13.0, 37.5), None))
     assert "not measured in this run" in none
+
+
+def test_the_cli_takes_the_campaign_options():
+    """``ppgeneric bench --campaign DIR`` / ``--full-campaign DIR`` reach the bench (one or the other)."""
+    from ppgeneric.cli.main import build_parser
+
+    p = build_parser()
+    a = p.parse_args(["bench", "--campaign", "results/arms_full", "--clock", "wall"])
+    assert a.campaign == "results/arms_full" and a.full_campaign is None and a.clock == "wall"
+    assert p.parse_args(["bench", "--full-campaign", "x"]).full_campaign == "x"
+    with pytest.raises(SystemExit):
+        p.parse_args(["bench", "--campaign", "a", "--full-campaign", "b"])
