@@ -148,6 +148,14 @@ def _sym(M, i, j):
     return (M[i, j] if j >= i else M[j, i]) + 0.0
 
 
+@njit(cache=True, inline="always")
+def _block(M, R, C, out):
+    """``out = M0[R][:, C]`` through :func:`_sym`."""
+    for r in range(R.shape[0]):
+        for c in range(C.shape[0]):
+            out[r, c] = _sym(M, R[r], C[c])
+
+
 @njit(cache=True)
 def partition_blocks(M, h, a, P, A, MPP, MPA, MAA, MAP, hP, hA, aA):
     """Copy the blocks ``PartitionedDynamics.inverse_dynamics`` takes of ``M0``, ``h`` and ``a``.
@@ -155,26 +163,15 @@ def partition_blocks(M, h, a, P, A, MPP, MPA, MAA, MAP, hP, hA, aA):
     ``M0`` symmetrised as ``NominalDynamics.mass`` does it (``crba``'s upper triangle mirrored, ``+ 0.0``):
     the same values.
     """
-    nP, nA = P.shape[0], A.shape[0]
-    for r in range(nP):
-        i = P[r]
-        hP[r] = h[i]
-        for c in range(nP):
-            j = P[c]
-            MPP[r, c] = _sym(M, i, j)
-        for c in range(nA):
-            j = A[c]
-            MPA[r, c] = _sym(M, i, j)
-    for r in range(nA):
-        i = A[r]
-        hA[r] = h[i]
-        aA[r] = a[i]
-        for c in range(nA):
-            j = A[c]
-            MAA[r, c] = _sym(M, i, j)
-        for c in range(nP):
-            j = P[c]
-            MAP[r, c] = _sym(M, i, j)
+    _block(M, P, P, MPP)
+    _block(M, P, A, MPA)
+    _block(M, A, A, MAA)
+    _block(M, A, P, MAP)
+    for r in range(P.shape[0]):
+        hP[r] = h[P[r]]
+    for r in range(A.shape[0]):
+        hA[r] = h[A[r]]
+        aA[r] = a[A[r]]
 
 
 @njit(cache=True)

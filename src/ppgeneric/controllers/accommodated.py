@@ -182,16 +182,13 @@ class _FastPartitionedDynamics(PartitionedDynamics):
 class _FastPlan:
     """The fast path's per-run constants and buffers (:meth:`Accommodated._fast_plan`)."""
 
-    full = flat = gated = locks = rl = share = delay = losses = resid = effdiv = inner_divides = False
+    full = flat = gated = locks = rl = share = delay = resid = effdiv = inner_divides = False
     tr: Any = None
-    model: Any = None
-    data: Any = None
     dbufs: tuple = ()
-    e = empty = xi = xi_inner = tanh_in = tanh_out = K = np.zeros(0)
+    e = empty = xi = xi_inner = K = np.zeros(0)
     ix = np.zeros(0, dtype=np.int64)
     work = was = np.zeros((2, 0))
     xi_min_inner = 1.0
-    friction_velocity = 0.01
     gate_t = gates = np.zeros(0)
     gate_j = 0
 
@@ -440,17 +437,13 @@ class Accommodated(Controller):
             D.dyn = inner.dyn
             self._shared_data = inner.dyn.data
         data = D.dyn.data
-        plan.model, plan.data = D.dyn.model, data
         plan.dbufs = (D._X, D._F, D._S, D._G, D._H, D._W, D._STP, data.M, data.C, data.g)  # live views of Pinocchio's outputs
-        plan.losses = bool(D.has_losses)
         plan.resid, plan.effdiv, plan.inner_divides = self.residual_compensation, self.effectiveness_division, self._inner_divides
         plan.work = np.zeros((2, n))
         plan.e, plan.xi = plan.work
         plan.was = np.zeros((2, n), dtype=np.bool_)  # the partition's dead and locked joints, for the kernel
         plan.was[0], plan.was[1] = self._dead, self._locked
         plan.empty = np.zeros(0)
-        plan.tanh_in = np.zeros(n)
-        plan.tanh_out = D._X[_DK.TANH]
         if rl:  # the belief written straight into the inner controller's packed row (its set_effectiveness's clip)
             row = inner._rows["xi_hat"]
             inner.xi_hat = row
@@ -460,7 +453,6 @@ class Accommodated(Controller):
             plan.xi_inner, plan.xi_min_inner = row, float(inner.xi_min)
         else:
             plan.xi_inner, plan.xi_min_inner = plan.empty, 1.0
-        plan.friction_velocity = float(D.gains.friction_velocity)
         K = np.zeros(7)
         K[_AK.K_FLAT], K[_AK.K_GATED], K[_AK.K_LOCKS] = plan.flat, plan.gated, plan.locks
         plan.delay = bool(D.gains.delay_steps)
@@ -513,15 +505,7 @@ class Accommodated(Controller):
         if plan.full:
             if started and (not plan.delay or D._load_command(self._u_prev)):  # Diagnoser._update_full's Python part
                 run = True
-                D._state = state
-                q = np.ascontiguousarray(q, dtype=float)
-                v = np.ascontiguousarray(v, dtype=float)
-                m, d = plan.model, plan.data
-                pin.computeCoriolisMatrix(m, d, q, v)
-                pin.computeGeneralizedGravity(m, d, q)
-                pin.crba(m, d, q)
-                if plan.losses:  # numpy's tanh (numba's differs in the last bit), into its row
-                    np.tanh(np.divide(v, plan.friction_velocity, out=plan.tanh_in), out=plan.tanh_out)
+                q, v = D._full_inputs(state)
                 if bound and D._tel_full is not D._tel_none:
                     k = self.telemetry_row
         X, F, S, G, H, W, STP, M, C, g = plan.dbufs
@@ -535,11 +519,7 @@ class Accommodated(Controller):
             recorded = bool(D._update_compiled(t, state, self._u_prev, False, False, self.telemetry_row if bound else -1))
         changed = _AK.effectiveness(plan.ix, X, F, plan.K, plan.was, plan.work, plan.xi_inner)
         if run:
-            if not D.armed and S[_DK.S_ARMED]:
-                D.armed, D.armed_at = True, float(S[_DK.S_ARMEDAT])
-            if events:
-                D._write_events(t)
-            D._steps += 1
+            D._full_done(t, events)
             recorded = k >= 0
         self._started = True
         inner = self.inner
@@ -553,12 +533,11 @@ class Accommodated(Controller):
         xi = plan.xi
         if plan.rl:
             fresh = plan.share and run
-            if any_dead:
+            if any_dead:  # the partitioned dynamics reuse this sample's M0 too
                 inner.dyn.mass_fresh = fresh
-                u_in = inner._compute_compiled(t, state, ref, fresh, False)
+            u_in = inner._compute_compiled(t, state, ref, fresh, False)
+            if any_dead:
                 inner.dyn.mass_fresh = False
-            else:
-                u_in = inner._compute_compiled(t, state, ref, fresh, False)
         else:
             if plan.inner_divides:  # (else the base class's set_effectiveness: it ignores the belief)
                 inner.set_effectiveness(xi.copy())

@@ -433,6 +433,7 @@ class Diagnoser:
         self._S = S
         self._G = np.array([self.dt] + [float(getattr(g, k)) for k in _DK.GAINS[1:]])
         self._tel_full = self._tel_none = (np.zeros((7, 1, n)), 0, np.zeros(1), np.zeros((1, n)))
+        self._tanh_in = np.zeros(n)  # v / v_c, the drive loss's tanh argument (_full_inputs)
 
     def _excitation_floor(self, exc: np.ndarray) -> np.ndarray:
         """The command move that counts as significant, without its noise term, per joint [N m] (issue 17).
@@ -590,9 +591,21 @@ class Diagnoser:
 
         Python only calls Pinocchio and writes down the declarations and releases the kernel flags.
         """
-        X = self._X
         if not self._load_command(u_prev):
             return self.estimate() if estimate else False
+        q, v = self._full_inputs(state, mass_gravity_fresh)
+        d = self.dyn.data
+        recorded = record_row >= 0 and self._tel_full is not self._tel_none
+        T, i0, A, L = self._tel_full
+        events = _DK.update_full(self._X, self._F, self._S, self._G, self._H, self._W, d.M, d.C, d.g, q, v, float(t), self._STP,
+                                 record_row if recorded else -1, T, i0, A, L)
+        self._full_done(t, events)
+        return self.estimate() if estimate else recorded
+
+    def _full_inputs(self, state: State, mass_gravity_fresh: bool = False) -> tuple[np.ndarray, np.ndarray]:
+        """What :func:`._kernels.update_full` reads besides the packed state: Pinocchio's ``C``, ``g`` and ``M`` at the
+        measured state in ``self.dyn.data`` (``mass_gravity_fresh``: ``g`` and ``M`` are there already) and the drive
+        loss's ``tanh(v / v_c)`` in its row (numpy's: numba's differs in the last bit). Returns ``q, v`` as the kernel takes them."""
         self._state = state
         q = np.ascontiguousarray(state.q, dtype=float)
         v = np.ascontiguousarray(state.v, dtype=float)
@@ -601,18 +614,17 @@ class Diagnoser:
         if not mass_gravity_fresh:
             pin.computeGeneralizedGravity(m, d, q)
             pin.crba(m, d, q)
-        if self.has_losses:  # numpy's tanh (numba's differs in the last bit)
-            X[_DK.TANH] = np.tanh(v / self.gains.friction_velocity)
-        recorded = record_row >= 0 and self._tel_full is not self._tel_none
-        T, i0, A, L = self._tel_full
-        events = _DK.update_full(X, self._F, self._S, self._G, self._H, self._W, d.M, d.C, d.g, q, v, float(t), self._STP,
-                                 record_row if recorded else -1, T, i0, A, L)
+        if self.has_losses:
+            np.tanh(np.divide(v, self.gains.friction_velocity, out=self._tanh_in), out=self._X[_DK.TANH])
+        return q, v
+
+    def _full_done(self, t: float, events: int) -> None:
+        """After :func:`._kernels.update_full`: the armed time, the declarations and releases it flagged, the step count."""
         if not self.armed and self._S[_DK.S_ARMED]:
             self.armed, self.armed_at = True, float(self._S[_DK.S_ARMEDAT])
         if events:
             self._write_events(t)
         self._steps += 1
-        return self.estimate() if estimate else recorded
 
     def _write_events(self, t: float) -> None:
         """The declarations and releases :func:`._kernels.update_full` flagged, as the numpy path writes them."""
