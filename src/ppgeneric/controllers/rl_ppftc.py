@@ -105,6 +105,15 @@ class RLPPFTCGains:
             desired acceleration (keeping its direction in joint space) so that
             ``M0 w + C0 v + G0`` fits, instead of letting the plant clip each
             joint independently (which distorts the direction and couples the joints).
+        saturation_partition: where a joint's command still exceeds its limit after the
+            scaling (its bias alone does, e.g. a joint believed nearly ineffective), plan
+            with what that joint can deliver: its command at the limit, ``xi_hat`` of it
+            applied, and the other joints' torques from the partitioned dynamics with that
+            joint's torque given (:class:`~.accommodated.PartitionedDynamics`), repeated
+            while another joint saturates. Without it the other joints' torques carry
+            ``M0_ij w_j`` for an acceleration ``w_j`` the joint cannot reach (issue 17:
+            chain:10's stuck joint 8 demands 100 rad/s^2, 3-5 N m on its light last joint
+            whose limit is 3 N m).
     """
 
     k1: float = 30.0
@@ -138,6 +147,7 @@ class RLPPFTCGains:
     braking_margin: float = 0.5
     torque_scaling: bool = True
     rearm: bool = True
+    saturation_partition: bool = True
 
     def __post_init__(self) -> None:
         positive = ("k1", "k2", "mu", "gamma_u1", "gamma_u2", "gamma_a", "gamma_c", "gamma_phi", "epsilon", "width", "centre_box")
@@ -157,7 +167,7 @@ class RLPPFTCGains:
 
 #: The spec document's choices (``preset = "spec"``) where today's defaults depart from them:
 #: the error clamped at its envelope and each joint's torque clipped by the plant.
-SPEC_SWITCHES = dict(torque_scaling=False, rearm=False)
+SPEC_SWITCHES = dict(torque_scaling=False, rearm=False, saturation_partition=False)
 
 #: The framework's design (``preset = "default"``) where it departs from :class:`RLPPFTCGains`'
 #: field defaults (the spec's RL-PPFTC): the first layer's feedforward in closed form,
@@ -171,7 +181,7 @@ DEFAULT_SWITCHES = dict(exact_feedforward=True)
 #: The paper's own choices where the spec departs from it.
 PAPER_SWITCHES = dict(
     robust_fn="sign", robust_gain="scalar", velocity_saturation=False, anti_windup=False, braking_limit=False, torque_scaling=False,
-    rearm=False,
+    rearm=False, saturation_partition=False,
 )
 
 
@@ -420,6 +430,9 @@ class RLPPFTC(Controller):
             u = rows["u"]
             hv = dyn.nonlinear(q, v) / self.xi_hat
             u[:] = hv + self._fit_scale(u - hv, hv) * (u - hv)
+        if saturated and g.saturation_partition:
+            u = rows["u"]
+            u[:] = self._partition_saturated(q, v, rows["w"], u)
         _K.packed_adapt(V, B, self._I, P, F, W1, W2, O1, O2, self._norms)
         bufs = self._tel_bufs
         if bufs is not None:
@@ -517,6 +530,8 @@ class RLPPFTC(Controller):
         if g.torque_scaling and np.any(u_sat):
             hv = dyn.nonlinear(q, v) / self.xi_hat
             u = hv + self._fit_scale(u - hv, hv) * (u - hv)
+        if g.saturation_partition and np.any(u_sat):
+            u = self._partition_saturated(q, v, w, u)
 
         # ---- adaptation (explicit Euler over the control period)
         if not g.exact_feedforward:
@@ -585,6 +600,45 @@ class RLPPFTC(Controller):
         for i in np.flatnonzero(joints):
             if len(self._rearms) < 1000:
                 self._rearms.append({"joint": names[i], "t": float(t), "error": float(e[i])})
+
+    def _partition_saturated(self, q: np.ndarray, v: np.ndarray, w: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """The command with every joint still over its limit planned at the limit (gain ``saturation_partition``).
+
+        The saturated set ``S`` starts as the joints with ``|u| > limit``; each is expected to
+        apply ``xi_hat`` of ``sign(u) limit`` (its own command is kept: over the limit, the plant
+        applies the limit either way). The other actuated joints' torques are
+        the partitioned inverse dynamics of ``w`` with ``S`` passive under that torque (with the current
+        dynamics' own passive and locked joints kept), divided by ``xi_hat``. A joint that then exceeds
+        its limit joins ``S``; at most ``n`` passes. With every actuated joint saturated, the command is
+        the clipped one.
+        """
+        from .accommodated import PartitionedDynamics  # a controller module, imported only on this rare path
+
+        dyn, lim, xi = self.dyn, self.torque_limit, self.xi_hat
+        n = self.n
+        passive0 = np.asarray(getattr(dyn, "passive", np.zeros(n, dtype=bool)), dtype=bool)
+        locked0 = np.asarray(getattr(dyn, "locked", np.zeros(n, dtype=bool)), dtype=bool)
+        actuated = ~passive0 & ~locked0
+        tau_pass = np.zeros(n)
+        if passive0.any():
+            tau_pass[passive0] = dyn.passive_torque
+        u = np.array(u, dtype=float)
+        S = actuated & (np.abs(u) > lim)
+        for _ in range(n):
+            if not S.any() or not (actuated & ~S).any():
+                break
+            clipped = np.sign(u[S]) * lim[S]
+            tau_pass[S] = xi[S] * clipped
+            part = PartitionedDynamics(self.robot, passive0 | S, tau_pass, locked=locked0)
+            new = part.inverse_dynamics(q, v, w) / xi
+            new[S] = u[S]  # its own command is kept: the plant applies its limit either way
+            new[~actuated] = u[~actuated]
+            u = new
+            more = actuated & ~S & (np.abs(u) > lim)
+            if not more.any():
+                break
+            S |= more
+        return u
 
     def _fit_scale(self, b: np.ndarray, c: np.ndarray) -> float:
         """Largest ``s`` in [0, 1] with ``|c + s b| <= limit`` for every joint that can fit."""
