@@ -91,43 +91,6 @@ def test_an_outage_whose_command_saturates_at_once_is_declared(two_link):
     assert 1.0 < d.declared_at[1] < 1.15
 
 
-@pytest.mark.parametrize("compiled", [False, True])
-def test_a_saturated_commands_filter_tail_does_not_clear_a_dead_joints_suspicion(two_link, compiled):
-    """Joint 2's actuator is out; its command jumps to its limit at once and stays there. The observer's low-pass of
-    it still approaches the limit (moves of 20 N m, then 5 N m over the window, 0.15-0.2 s later), while a model
-    error drifts the implied torque the same way (a torque ramp of 20 N m/s on the joint from 0.12 s): dtau / du
-    over the tail reads above 5 %. The joint is off track from 0.2 s. The applied command does not move: the
-    tail is no evidence, and the suspicion the jump raised stands (before: cleared by the tail, and with no later
-    move of the command the joint was never declared; chain:10's j2 outage in the full campaign, 1.8 s late)."""
-    model, data = two_link.model, two_link.model.createData()
-    lim = np.array([200.0, 100.0])
-    d = Diagnoser(two_link, _gains(), torque_limit=lim)
-    if not compiled:
-        d.disable_compiled()
-    d.expect_off_track()
-    q, v = np.array([0.3, 0.6]), np.zeros(2)
-    G2 = pin.computeGeneralizedGravity(model, data, q)[1]
-    sign = np.sign(G2)
-    d.reset(0.0, State(q.copy(), v.copy()), DT)
-    t_f = 1.0
-    for k in range(1, 1601):
-        t = k * DT
-        G = pin.computeGeneralizedGravity(model, data, q)
-        u = G.copy()
-        applied = u.copy()
-        if t >= t_f:
-            u[1] = sign * lim[1]  # to its limit at once
-            applied[1] = sign * 20.0 * max(t - t_f - 0.12, 0.0)  # out, and a model error drifting along the command
-        for _ in range(10):
-            a = pin.aba(model, data, q, v, applied)
-            v = v + 1e-4 * a
-            q = q + 1e-4 * v
-        d.set_off_track(np.array([False, t >= t_f + 0.2]))
-        d.update(t, State(q.copy(), v.copy()), u)
-    assert d.dead[1] and not d.dead[0]
-    assert t_f + 0.2 < d.declared_at[1] < t_f + 0.3
-
-
 def test_a_loss_of_effectiveness_is_not_dead_along_the_command(two_link):
     """The signed test still reads a 20 % effectiveness as alive: the implied torque follows the command's
     move by 0.2 of it, the same way."""

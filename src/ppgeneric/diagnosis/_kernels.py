@@ -356,8 +356,7 @@ def update_full(X, F, S, G, H, W, M, C, g, q, v, t, STP, k, T, i0, A, L):
                 sa = X[SAGE, i]
                 saturated = abs(X[ULAST, i]) >= X[LIM, i]
                 age = sa if (saturated and (sa < G[16])) else sa + dt
-                followed = moved and (not suspect) and (not saturated)  # no move clears it on the limit
-                sa = 0.0 if suspect else (INF if followed else age)
+                sa = 0.0 if suspect else (INF if moved else age)
                 X[SAGE, i] = sa
                 suspect = sa < G[16]
                 calm = not suspect

@@ -734,8 +734,7 @@ class Diagnoser:
                 self._noise_dr2 = self._noise_dr2 + a * (d2 - self._noise_dr2)
             return np.zeros(self.n, dtype=bool)
         noise = np.sqrt(self._noise_dr2)
-        thr = self.test_excitation + g.significance * noise
-        moved = np.abs(du) > thr
+        moved = np.abs(du) > self.test_excitation + g.significance * noise
         # the implied torque's move along the command's (signed): an actuator of effectiveness xi >= 0 moves
         # it by xi du, the same way; a move against the command is not the actuator's (an outage's own step,
         # minus the torque lost, against the controller's push: issue 17, it hid the xArm7's and chain:6's
@@ -750,16 +749,11 @@ class Diagnoser:
         # the UR5's stuck shoulder: dead by this test 0.2 s after the fault, off track only 1.5 s later)
         saturated = np.abs(self._u_last) >= self.torque_limit
         age = np.where(saturated & (self._suspect_age < g.window), self._suspect_age, self._suspect_age + self.dt)
-        # and a move cannot clear it while the command sits on its limit: the applied command is not moving, what
-        # moves is the observer's low-pass approaching it, and dtau / du is then the model error's (issue 17: on
-        # chain:10's j2 outage, that tail, 11 N m after moves of 1000 N m, over 0.6 N m of model error read 0.053
-        # and cleared the suspicion 10 ms before its dwell ended; the joint was declared 1.8 s later)
-        followed = moved & ~suspect & ~saturated
-        self._suspect_age = np.where(suspect, 0.0, np.where(followed, np.inf, age))
+        self._suspect_age = np.where(suspect, 0.0, np.where(moved, np.inf, age))
         suspect = self._suspect_age < g.window
         # the joint's own residual noise: how much r moves over a window while nothing is suspect
         calm = ~suspect if self.off_track is None else ~suspect & ~self.off_track
-        cap = thr**2  # one outlier does not make the joint noisy
+        cap = (self.test_excitation + g.significance * noise) ** 2  # one outlier does not make the joint noisy
         self._noise_dr2 = np.where(calm, self._noise_dr2 + a * (np.minimum(d2, cap) - self._noise_dr2), self._noise_dr2)
         return suspect
 
