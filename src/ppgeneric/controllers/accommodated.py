@@ -209,6 +209,8 @@ class Accommodated(Controller):
             actuated joints from their command (a disturbance observer; off by default).
         name: the controller's name in reports (default ``inner.name + "_fdi"``).
         fast: run the compiled fast path where it applies (module docstring); False: the general path.
+        gate_envelope: the envelope [rad] ``track_gate`` is a fraction of where the inner controller has no
+            envelope of its own (computed torque; ``ctc_fdi``'s ``--robot`` defaults); ignored where it has one.
 
     """
 
@@ -224,6 +226,7 @@ class Accommodated(Controller):
         effectiveness_division: bool = True,
         track_gate: float | None = None,
         fast: bool = True,
+        gate_envelope: float | None = None,
     ) -> None:
         super().__init__(inner.robot, inner.torque_limit)
         if not 0 < xi_min <= 1:
@@ -238,6 +241,10 @@ class Accommodated(Controller):
         if track_gate is not None and not track_gate > 0:
             raise ValueError(f"track_gate must be > 0 (a fraction of the envelope), got {track_gate}")
         self.track_gate = track_gate
+        if gate_envelope is not None and not gate_envelope > 0:
+            raise ValueError(f"gate_envelope must be > 0 rad, got {gate_envelope}")
+        #: the envelope [rad] of the track gate where the inner controller has none of its own (e.g. computed torque)
+        self.gate_envelope = None if gate_envelope is None else float(gate_envelope)
         if track_gate is not None and hasattr(diagnoser, "expect_off_track"):
             diagnoser.expect_off_track()  # the compiled observer then runs the kernel that knows the gate
         self.name = name or (f"{inner.name}_fdi" if accommodate else f"{inner.name}+diagnosis")
@@ -307,10 +314,12 @@ class Accommodated(Controller):
         once, at the first sample from ``T_d`` on, and reused (the same numbers).
         """
         tr = getattr(self.inner, "transformation", None)
-        if self.track_gate is None or tr is None:
+        if self.track_gate is None or (tr is None and self.gate_envelope is None):
             return None
         if e is None:
             e = self._nominal_dyn.error(state.q, ref.q)
+        if tr is None:  # an inner controller without an envelope: the gate's own (gate_envelope)
+            return np.abs(e) > self.track_gate * self.gate_envelope
         return np.abs(e) > self._gate(t, tr)
 
     def _gate(self, t: float, tr: Any) -> np.ndarray:
@@ -744,6 +753,9 @@ class AccommodationParams(BaseModel):
     residual_compensation: bool | None = None
     effectiveness_division: bool | None = None
     track_gate: float | Literal["off"] | None = None
+    envelope: float | None = Field(default=None, gt=0, description=(
+        "the envelope [rad] track_gate is a fraction of, for an inner controller without one (ctc_fdi); "
+        "default: none (no gate for such a controller)"))
 
     def resolved(self, preset: str | None) -> dict:
         """The fields with the preset's defaults filled in (``track_gate`` None = no gate)."""
@@ -781,6 +793,27 @@ def attach_diagnosis(controller: Controller, robot: Robot, params: DiagnosisPara
         return controller
     diag = Diagnoser(robot, params.gains(ctx), torque_limit=controller.torque_limit)
     return Accommodated(controller, diag, accommodate=False)
+
+
+#: The dead-joint declaration of the ``ctc_fdi`` comparison's ``run --robot`` defaults (issue 17, item 5;
+#: docs/arms.md "Comparison controllers on any arm"): the recommended controller's (:data:`FDI_PRESETS`
+#: ``"default"``), a joint is declared dead when it does not respond to its torque (the sensitivity test) and
+#: only while it is off track, ``|e| > track_gate x`` the ``--robot`` envelope (``tan 0.2`` rad, the RL-PPFTC
+#: preset ``"default"``'s; computed torque has no envelope of its own). The ``"spec"`` preset's ``xi_hat <
+#: dead_threshold``, ungated, reads a model error as a dead joint where the joint's torque passes through zero
+#: (the full arms campaign: fault-free, the 10-link chain's j6 and j5 declared dead at 4.56 s, excursion 11.7),
+#: and a bias as a dead joint; the sensitivity test ungated declares a joint at 20 % effectiveness dead.
+CTC_FDI_DECLARATION: dict = {"dead_test": FDI_PRESETS["default"]["dead_test"], "track_gate": FDI_PRESETS["default"]["track_gate"]}
+
+
+def ctc_fdi_robot_defaults(robot: Robot, home: np.ndarray) -> dict:
+    """``ctc_fdi``'s ``run --robot`` table: CTC's bandwidth rule and the recommended declaration (:data:`CTC_FDI_DECLARATION`)."""
+    from .registry import comparison_bandwidth
+    from .rl_ppftc import PRESET_ENVELOPE
+
+    envelope = float(np.tan(PRESET_ENVELOPE["default"][0]))  # the --robot envelope, tan(0.2) = 0.2027 rad
+    return {"omega": comparison_bandwidth(), "diagnosis": {"dead_test": CTC_FDI_DECLARATION["dead_test"]},
+            "accommodation": {"track_gate": CTC_FDI_DECLARATION["track_gate"], "envelope": envelope}}
 
 
 def _register() -> None:
@@ -827,8 +860,11 @@ def _register() -> None:
 
     def ctc_fdi(robot: Robot, p: CTCFDIParams, ctx: dict) -> Controller:
         inner = ComputedTorque(robot, reg._arr(p.omega), torque_limit=ctx.get("torque_limit"))
-        return Accommodated(inner, _make_diagnoser(robot, p, ctx, inner), xi_min=p.accommodation.xi_min,
-                            offset_compensation=p.accommodation.offset_compensation, name="ctc_fdi")
+        a = p.accommodation
+        gate = None if a.track_gate in (None, "off") else a.track_gate
+        return Accommodated(inner, _make_diagnoser(robot, p, ctx, inner), xi_min=a.xi_min,
+                            offset_compensation=a.offset_compensation, name="ctc_fdi",
+                            track_gate=gate if a.envelope is not None else None, gate_envelope=a.envelope)
 
     reg.register("rl_ppftc_fdi", RLPPFTCFDIParams, rl_ppftc_fdi,
                  "RL-PPFTC + fault diagnosis (momentum residual, effectiveness, dead joints) + accommodation (spec section 10)",
@@ -837,7 +873,7 @@ def _register() -> None:
                  f"RL-PPFTC + accommodation, {ORACLE_LABEL}", display="RL-PPFTC+oracle")
     reg.register("ctc_fdi", CTCFDIParams, ctc_fdi,
                  "computed torque + fault diagnosis + accommodation (torque divided by xi_hat, partitioned dynamics)",
-                 display="CTC+FDI", robot_defaults=lambda robot, home: {"omega": reg.comparison_bandwidth()})
+                 display="CTC+FDI", robot_defaults=ctc_fdi_robot_defaults)
 
 
 _register()

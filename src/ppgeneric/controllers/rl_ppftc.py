@@ -105,6 +105,17 @@ class RLPPFTCGains:
             desired acceleration (keeping its direction in joint space) so that
             ``M0 w + C0 v + G0`` fits, instead of letting the plant clip each
             joint independently (which distorts the direction and couples the joints).
+        drive_compensation: add the nominal drives' loss along the reference, ``f0(v_d) = D0 v_d +
+            F0 tanh(v_d / v_c)`` (the viscous damping ``D0`` and Coulomb friction ``F0`` the nominal robot
+            carries, ``robot.drives``; ``v_c`` = :data:`FRICTION_VELOCITY`), to the torque:
+            ``u = (M0 w + C0 v + G0 + f0(v_d)) / xi_hat``. A feedforward of the reference velocity, not of
+            the measured one: it closes no loop, so a plant whose damping or friction is below the nominal
+            is not left with a negative one (``f0(v)`` of the measured ``v`` was measured: it limit-cycles on a
+            UR5 seed, the elbow's 200 N m s/rad and ``F0 / v_c`` = 500 N m s/rad near rest, sampled at 1 kHz);
+            the loss of the deviation ``v - v_d`` stays the damping it physically is. Off (the family's
+            default) the second identifier and the robust term must learn the loss, up to 59 N m at the UR5's
+            elbow along the reference, and drift (docs/arms.md, "Comparison controllers on any arm"). On in
+            ``rl_ppftc``'s ``--robot`` defaults only.
     """
 
     k1: float = 30.0
@@ -138,6 +149,7 @@ class RLPPFTCGains:
     braking_margin: float = 0.5
     torque_scaling: bool = True
     rearm: bool = True
+    drive_compensation: bool = False
 
     def __post_init__(self) -> None:
         positive = ("k1", "k2", "mu", "gamma_u1", "gamma_u2", "gamma_a", "gamma_c", "gamma_phi", "epsilon", "width", "centre_box")
@@ -154,6 +166,10 @@ class RLPPFTCGains:
         if self.robust_gain not in ("per_joint", "scalar"):
             raise ValueError(f"robust_gain must be 'per_joint' or 'scalar', got {self.robust_gain!r}")
 
+
+#: ``v_c`` [rad/s] of the nominal Coulomb friction ``F0 tanh(v / v_c)`` in the drive-loss feedforward
+#: (gains ``drive_compensation``): the plant's default smoothing (``coulomb_velocity``), the diagnoser's ``friction_velocity``.
+FRICTION_VELOCITY = 0.01
 
 #: The spec document's choices (``preset = "spec"``) where today's defaults depart from them:
 #: the error clamped at its envelope and each joint's torque clipped by the plant.
@@ -214,6 +230,12 @@ class RLPPFTC(Controller):
         super().__init__(robot, torque_limit)
         n = self.n
         self.gains = gains or RLPPFTCGains()
+        drives = getattr(robot, "drives", None)
+        #: the nominal drives' (D0, F0) of the loss feedforward (gains ``drive_compensation``), or None: no feedforward
+        self._drive_loss = None
+        if self.gains.drive_compensation and drives is not None and (np.any(drives.damping) or np.any(drives.friction)):
+            self._drive_loss = (np.asarray(drives.damping, dtype=float).reshape(n).copy(),
+                                np.asarray(drives.friction, dtype=float).reshape(n).copy())
         self.transformation = transformation or PredefinedTimeTan(n, T_d, aleph_inf, kappa, clamp_fraction)
         g = self.gains
         self.feat1 = RBFFeatures(halton_centres(g.r1, 4, -g.centre_box, g.centre_box, g.centre_seed), g.width)
@@ -410,15 +432,16 @@ class RLPPFTC(Controller):
             n_viol = _K.packed_pre(V, B, P, F, W1, W2, c1, c2, X1, X2, O1, O2)
         if n_viol or self._open:
             self._track_envelope(t, e, rows["bound"], B[1])
+        ff = None if self._drive_loss is None else self.drive_feedforward(ref.v)
         if type(dyn) is NominalDynamics:
             pin.rnea(model, data, q, v, rows["w"])
-            saturated = _IO.finish(V, B, self._IO, live_tau)
+            saturated = _IO.finish(V, B, self._IO, live_tau if ff is None else live_tau + ff)
         else:  # e.g. the partitioned dynamics of a dead joint (accommodation)
-            rows["u"][:] = dyn.inverse_dynamics(q, v, rows["w"])
+            rows["u"][:] = dyn.inverse_dynamics(q, v, rows["w"]) if ff is None else dyn.inverse_dynamics(q, v, rows["w"]) + ff
             saturated = _K.finish_torque(V, B)
         if saturated and g.torque_scaling:
             u = rows["u"]
-            hv = dyn.nonlinear(q, v) / self.xi_hat
+            hv = (dyn.nonlinear(q, v) if ff is None else dyn.nonlinear(q, v) + ff) / self.xi_hat
             u[:] = hv + self._fit_scale(u - hv, hv) * (u - hv)
         _K.packed_adapt(V, B, self._I, P, F, W1, W2, O1, O2, self._norms)
         bufs = self._tel_bufs
@@ -512,10 +535,14 @@ class RLPPFTC(Controller):
             s = np.zeros(self.n)
             robust = 0.0
         w = alpha_dot - g.k2 * z2 - varpi * z1 - 0.5 * A2 - U2 - robust
-        u = dyn.inverse_dynamics(q, v, w) / self.xi_hat
+        ff = self.drive_feedforward(ref.v)
+        if ff is None:
+            u = dyn.inverse_dynamics(q, v, w) / self.xi_hat
+        else:
+            u = (dyn.inverse_dynamics(q, v, w) + ff) / self.xi_hat
         u_sat = np.abs(u) > self.torque_limit
         if g.torque_scaling and np.any(u_sat):
-            hv = dyn.nonlinear(q, v) / self.xi_hat
+            hv = (dyn.nonlinear(q, v) if ff is None else dyn.nonlinear(q, v) + ff) / self.xi_hat
             u = hv + self._fit_scale(u - hv, hv) * (u - hv)
 
         # ---- adaptation (explicit Euler over the control period)
@@ -577,6 +604,14 @@ class RLPPFTC(Controller):
             "clamped": tr.clamped.astype(np.int8),
         }
         return u
+
+    def drive_feedforward(self, v_d: np.ndarray) -> np.ndarray | None:
+        """``f0(v_d) = D0 v_d + F0 tanh(v_d / v_c)`` [N m], the nominal drives' loss along the reference
+        (gains ``drive_compensation``); None when off or the robot has no drive loss."""
+        if self._drive_loss is None:
+            return None
+        D0, F0 = self._drive_loss
+        return D0 * v_d + F0 * np.tanh(v_d / FRICTION_VELOCITY)
 
     def _rearm(self, t: float, e: np.ndarray, joints: np.ndarray) -> None:
         """Restart the envelope of ``joints`` at ``t`` (gains ``rearm``) and record it."""
@@ -746,10 +781,17 @@ def _rl_ppftc(robot: Robot, p: RLPPFTCParams, ctx: dict) -> Controller:
     return RLPPFTC(robot, gains=rl_ppftc_gains(p), **_envelope_kwargs(p, ctx), **_family_kwargs(p, ctx))
 
 
-#: ``run --robot`` defaults: none beyond the kind; the RL-PPFTC family runs on its own defaults
-#: (preset "default": envelope tan(0.2) = 0.2 rad, restarted at 70 % of it, torque scaling), nothing per arm.
+#: ``run --robot`` defaults of the RL-PPFTC family (PPC too): none beyond the kind; the family runs on its own
+#: defaults (preset "default": envelope tan(0.2) = 0.2 rad, restarted at 70 % of it, torque scaling), nothing per arm.
 ROBOT_DEFAULTS: dict = {}
+
+#: ``run --robot`` defaults of the plain ``rl_ppftc`` comparison: the family's, and the torque also supplies the
+#: nominal drive loss its model carries (``gains.drive_compensation``; docs/arms.md "Comparison controllers on any
+#: arm": without it the UR5's 200 N m s/rad drives leave it outside its envelope fault-free). Only this kind:
+#: ``rl_ppftc_fdi`` cancels the loss through its diagnoser's residual and keeps its behaviour. A controller table
+#: with its own ``gains`` replaces this one (the tables merge one level deep): add ``drive_compensation = true`` to it.
+RL_PPFTC_ROBOT_DEFAULTS: dict = {"gains": {"drive_compensation": True}}
 
 register("rl_ppftc", RLPPFTCParams, _rl_ppftc,
          "RL-PPFTC (spec sections 3-7): predefined-time envelope, identifier-critic-actor, robust fault term",
-         display="RL-PPFTC", robot_defaults=ROBOT_DEFAULTS)
+         display="RL-PPFTC", robot_defaults=RL_PPFTC_ROBOT_DEFAULTS)
