@@ -112,6 +112,13 @@ CASES = {
     "ctc_fdi_delayed_loe": (dict(faults=[dict(joint="panda_joint2", mode="loe", effectiveness=0.3, start=1.0)], horizon=2.0,
                                  kind="ctc_fdi", delay=2), "any"),
     "oracle_stuck": (dict(faults=[dict(joint="panda_joint6", mode="stuck", start=1.5)], horizon=2.2, kind="rl_ppftc_oracle"), "any"),
+    # ctc_fdi as its --robot defaults declare (issue 17 item 5): the sensitivity test, gated on a constant envelope
+    "ctc_fdi_gated_stuck": (dict(faults=[dict(joint="panda_joint6", mode="stuck", start=1.0)], horizon=2.2, kind="ctc_fdi",
+                                 diagnosis_params=dict(dead_test="sensitivity"),
+                                 accommodation_params=dict(track_gate=0.5, envelope=0.2027100355086725)), "any"),
+    "ctc_fdi_gated_outage": (dict(faults=[dict(joint="panda_joint4", mode="outage", start=1.0)], horizon=2.0, kind="ctc_fdi",
+                                  diagnosis_params=dict(dead_test="sensitivity"),
+                                  accommodation_params=dict(track_gate=0.5, envelope=0.2027100355086725)), "any"),
 }
 
 
@@ -126,7 +133,7 @@ def test_fast_path_is_the_general_path_bit_for_bit(case):
         assert plan is False  # the oracle's diagnoser is told, not compiled: the general path
     else:
         assert plan, "the fast path did not run"
-        assert plan.full == (kind != "ctc_fdi")
+        assert plan.full == (kind != "ctc_fdi" or "diagnosis_params" in kw)  # the gated ctc_fdi: the full kernel
         assert plan.share == (kind is None)  # RL-PPFTC and the diagnoser share M0, G0
     diag = rep["diagnosis"]
     decl, rel = diag["declarations"], diag["releases"]

@@ -424,7 +424,7 @@ class Accommodated(Controller):
             return False
         tr = getattr(inner, "transformation", None)
         gated = self.track_gate is not None
-        if gated and tr is None:
+        if gated and tr is None and self.gate_envelope is None:
             return False
         from .rl_ppftc import RLPPFTC
 
@@ -481,6 +481,9 @@ class Accommodated(Controller):
         the same numbers), looked up while ``t`` is one of them.
         """
         tr = plan.tr
+        if tr is None:  # an inner controller without an envelope: the gate's own, constant (set once, as _settled_gate)
+            self._settled_gate = np.full(self.n, self.track_gate * self.gate_envelope)
+            return self._settled_gate
         if not isinstance(tr, PredefinedTimeTan) or t >= tr.T_d:
             return self._gate(t, tr)
         ts, gates = plan.gate_t, plan.gates
