@@ -8,7 +8,7 @@ A comparison against a broken baseline proves nothing. Two failures of the full 
   grew without converging and the elbow left its envelope (excursion 1.04 / 1.17 at 8 s). Its
   ``--robot`` defaults now feed the nominal drive loss forward along the reference
   (``gains.drive_compensation``), and only this kind's: ``rl_ppftc_fdi`` is unchanged.
-- ``ctc_fdi`` on the random 10-link chain, plant seed 2 of the campaign: fault-free, the ``xi``
+- ``ctc_fdi`` on the random 10-link chain, the campaign's sample 1 (its second plant seed): fault-free, the ``xi``
   dead test (the ``"spec"`` preset, xi_hat < 0.1 for 50 ms, ungated) declared j6 then j5 dead at
   4.56 s (the model error, learned as an offset during calibration, is explained by xi_hat as j6's
   torque passes through zero) and the arm fell (excursion 11.7). Its ``--robot`` defaults now declare
