@@ -135,3 +135,23 @@ def test_chain10s_stuck_joint8_no_longer_drags_its_light_last_joint_off_track():
     e = np.abs(res.error[:, j10])
     assert e[(res.t >= 3.0) & (res.t < 5.0)].max() < 0.5  # before: 1.85 rad
     assert e[res.t >= 5.0].max() < np.tan(0.2)  # its settled envelope (before: 0.72 rad)
+
+
+def test_with_a_drive_loss_feedforward_the_loss_is_taken_out_of_what_the_saturated_joint_applies(panda):
+    """``drive_compensation`` adds the nominal loss ``ff`` to every command: the plant applies ``xi clip(u)`` and loses
+    ``ff``; the unsaturated joints still get exactly their accelerations."""
+    model, data = panda.model, panda.model.createData()
+    rng = np.random.default_rng(7)
+    q = random_configuration(model, rng)
+    v = rng.uniform(-1.0, 1.0, model.nv)
+    w = rng.uniform(-5.0, 5.0, model.nv)
+    w[2] = 400.0
+    xi = np.ones(model.nv)
+    ff = rng.uniform(-3.0, 3.0, model.nv)
+    u0 = NominalDynamics(panda).inverse_dynamics(q, v, w) + ff
+    limit = np.full(model.nv, 1e6)
+    limit[2] = 0.2 * abs(u0[2])
+    u = _controller(panda, limit, xi)._partition_saturated(q, v, w, u0, ff)
+    A = np.arange(model.nv) != 2
+    a = pin.aba(model, data, q, v, _applied(u, limit, xi) - ff)
+    np.testing.assert_allclose(a[A], w[A], atol=1e-8, rtol=0)
