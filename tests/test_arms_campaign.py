@@ -188,6 +188,8 @@ def test_summary_of_several_controllers_has_a_table_per_controller():
     assert set(s.table["controller"]) == {"rl_ppftc_fdi"}  # the detailed sections: the recommended controller only
     md = s.markdown()
     assert "## Every controller on the same cases" in md and "### pdg: per arm" in md
+    # the header names the whole table before the detailed controller's counts (it read "3 cases ... Controllers: rl_ppftc_fdi")
+    assert "6 cases in results.csv over 2 controllers (pdg, rl_ppftc_fdi)" in md.splitlines()[2]
     assert any("informed ORACLE" in x["target"] and x["measured"] == "1" for x in s.targets)
 
 

@@ -72,10 +72,18 @@ class ArmsSummary:
     controllers: pd.DataFrame | None = None
     per_controller: dict = field(default_factory=dict)
     detailed: str | None = None
+    #: with several controllers: the whole table's case count and controllers (``table`` is ``detailed``'s rows)
+    all_cases: int | None = None
+    all_controllers: list | None = None
 
     def markdown(self, title: str = "Arms fault campaign: summary") -> str:
         t = self.table
-        L = [f"# {title}", "",
+        scope = []
+        if self.all_controllers:
+            scope = [f"{self.all_cases} cases in results.csv over {len(self.all_controllers)} controllers "
+                     f"({', '.join(self.all_controllers)}); the sections after the per-controller tables are "
+                     f"{self.detailed}'s, and so are the counts of the next line.", ""]
+        L = [f"# {title}", "", *scope,
              f"{len(t)} cases in results.csv: " + ", ".join(f"{n} {k}" for k, n in t["status"].value_counts().items()) + ".",
              f"Controllers: {', '.join(sorted(t['controller'].dropna().astype(str).unique()))}. "
              f"Total wall time of the cases {t['wall_time_s'].sum() / 60:.1f} min (sum over workers).", "",
@@ -212,7 +220,10 @@ def summarize_arms(results: str | Path | pd.DataFrame, controller: str | None = 
         detailed = controller or (RECOMMENDED if RECOMMENDED in names else names[0])
         if detailed not in names:
             raise ValueError(f"controller {detailed!r} is not in the table; it has {', '.join(names)}")
+        all_cases, all_controllers = len(t), names
         t = t[t["controller"].astype(str) == detailed].copy()
+    else:
+        all_cases, all_controllers = None, None
     ran = t[t["status"].isin(["ok", "diverged"])]
 
     per_robot = _success_rows(t[t["fault_mode"] != "normal"], "robot")
@@ -345,7 +356,7 @@ def summarize_arms(results: str | Path | pd.DataFrame, controller: str | None = 
     targets.append({"target": "(for the record) faulty cases feasible only for the informed ORACLE", "measured": str(k_inf),
                     "verdict": "not counted as feasible (causal feasibility, docs/physics.md)"})
     return ArmsSummary(t, per_robot, per_mode, matrix, infeasible, diverged, failed, excursion, diagnosis, targets,
-                       comparison, per_controller, detailed)
+                       comparison, per_controller, detailed, all_cases, all_controllers)
 
 
 def write_arms_summary(out: str | Path, dest: str | Path | None = None) -> Path:
