@@ -8,6 +8,7 @@ imported with ``from conftest import ...``.
 
 from __future__ import annotations
 
+from collections import Counter
 from pathlib import Path
 
 import numpy as np
@@ -81,6 +82,25 @@ def rng() -> np.random.Generator:
 # ---------------------------------------------------------------------------
 # Helpers
 # ---------------------------------------------------------------------------
+
+
+def count_pinocchio_calls(monkeypatch, names, run) -> tuple[Counter, object]:
+    """Run ``run()`` with each of Pinocchio's functions ``names`` counted: the counts by name and what ``run``
+    returned (the test's monkeypatches are undone after it)."""
+    counts: Counter = Counter()
+    for name in names:
+        orig = getattr(pin, name)
+
+        def wrapper(*a, _orig=orig, _name=name, **k):
+            counts[_name] += 1
+            return _orig(*a, **k)
+
+        monkeypatch.setattr(pin, name, wrapper)
+    try:
+        result = run()
+    finally:
+        monkeypatch.undo()
+    return counts, result
 
 
 def random_configuration(model: pin.Model, rng: np.random.Generator, spread: float = np.pi) -> np.ndarray:

@@ -14,7 +14,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from conftest import REPO
+from conftest import REPO, count_pinocchio_calls
 from ppgeneric.api import run_setup
 from ppgeneric.controllers.accommodated import Accommodated
 from ppgeneric.scenario import build, load_scenario
@@ -227,25 +227,11 @@ def test_fast_partitioned_dynamics_is_the_general_one_bit_for_bit(robot_fixture,
 
 def test_the_fast_path_evaluates_m0_and_g0_once_per_sample(monkeypatch):
     """RL-PPFTC and the diagnoser share crba and the gravity (the general path evaluates each twice a sample)."""
-    from collections import Counter
-
-    import pinocchio as pin
-
     counted = ("crba", "computeGeneralizedGravity", "computeCoriolisMatrix", "rnea", "nonLinearEffects")
     per = {}
     for fast in (True, False):
         setup = _setup(faults=[], horizon=0.3, fast=fast)
-        counts: Counter = Counter()
-        for name in counted:
-            orig = getattr(pin, name)
-
-            def wrapper(*a, _orig=orig, _name=name, **k):
-                counts[_name] += 1
-                return _orig(*a, **k)
-
-            monkeypatch.setattr(pin, name, wrapper)
-        res = run_setup(setup)
-        monkeypatch.undo()
+        counts, res = count_pinocchio_calls(monkeypatch, counted, lambda: run_setup(setup))
         steps = len(res.t)
         per[fast] = {k: counts[k] / steps for k in counted}  # (the diagnoser's reset evaluates M0, C0, G0 once more)
     fast, general = per[True], per[False]

@@ -24,7 +24,8 @@ from ppgeneric.api import build, run_setup
 from ppgeneric.campaigns.sweep import expand, sweep_from_dict
 from ppgeneric.controllers import RLPPFTC, State
 from ppgeneric.controllers.registry import REGISTRY
-from ppgeneric.controllers.rl_ppftc import FRICTION_VELOCITY, RLPPFTCGains
+from ppgeneric.controllers.rl_ppftc import RLPPFTCGains
+from ppgeneric.drives import FRICTION_VELOCITY
 from ppgeneric.scenario.schema import scenario_from_dict
 
 ENVELOPE = 0.2  # rad: the --robot defaults' envelope tan(0.2) ~ 0.2 rad (the campaign's excursion ratio divides by it)

@@ -7,12 +7,12 @@ more of it, whatever the machine's speed.
 from __future__ import annotations
 
 import tracemalloc
-from collections import Counter
 
 import numpy as np
 import pinocchio as pin
 import pytest
 
+from conftest import count_pinocchio_calls
 from ppgeneric.controllers import RLPPFTC, ComputedTorque
 from ppgeneric.model import load_robot
 from ppgeneric.reference import SinusoidReference
@@ -33,17 +33,7 @@ def _setup(name):
 
 
 def _count_calls(monkeypatch, run):
-    counts: Counter = Counter()
-    for name in COUNTED:
-        orig = getattr(pin, name)
-
-        def wrapper(*a, _orig=orig, _name=name, **k):
-            counts[_name] += 1
-            return _orig(*a, **k)
-
-        monkeypatch.setattr(pin, name, wrapper)
-    run()
-    return counts
+    return count_pinocchio_calls(monkeypatch, COUNTED, run)[0]
 
 
 @pytest.mark.parametrize("integrator, aba_per_step", [("rk4", 4), ("euler", 1)])

@@ -110,6 +110,15 @@ def rule_constants(table: dict[str, dict[str, CitedDrive]] | None = None) -> tup
 
 RULE_ACCELERATION, RULE_DAMPING_SPEED, RULE_FRICTION_FRACTION = rule_constants()
 
+#: ``v_c`` [rad/s] of Coulomb friction ``F tanh(v / v_c)``: the plant's default smoothing, and what the nominal
+#: models (the diagnoser's residual, RL-PPFTC's drive-loss feedforward) assume.
+FRICTION_VELOCITY = 0.01
+
+
+def drive_loss(damping: np.ndarray, friction: np.ndarray, v: np.ndarray, v_c: float = FRICTION_VELOCITY) -> np.ndarray:
+    """``D v + F tanh(v / v_c)`` [N m]: the drives' loss at the velocity ``v``."""
+    return damping * v + friction * np.tanh(v / v_c)
+
 
 @dataclass
 class Drives:

@@ -44,6 +44,7 @@ import numpy as np
 import pinocchio as pin
 from pydantic import Field, field_validator
 
+from ..drives import drive_loss
 from ..model import Robot
 from ..performance import ExponentialFunnel, Identity, PredefinedTimeTan, Transformation
 from ..rbf import RBFFeatures, column_dot, gram_apply, halton_centres
@@ -116,7 +117,7 @@ class RLPPFTCGains:
             whose limit is 3 N m).
         drive_compensation: add the nominal drives' loss along the reference, ``f0(v_d) = D0 v_d +
             F0 tanh(v_d / v_c)`` (the viscous damping ``D0`` and Coulomb friction ``F0`` the nominal robot
-            carries, ``robot.drives``; ``v_c`` = :data:`FRICTION_VELOCITY`), to the torque:
+            carries, ``robot.drives``; ``v_c`` = :data:`ppgeneric.drives.FRICTION_VELOCITY`), to the torque:
             ``u = (M0 w + C0 v + G0 + f0(v_d)) / xi_hat``. A feedforward of the reference velocity, not of
             the measured one: it closes no loop, so a plant whose damping or friction is below the nominal
             is not left with a negative one (``f0(v)`` of the measured ``v`` was measured: it limit-cycles on a
@@ -176,10 +177,6 @@ class RLPPFTCGains:
         if self.robust_gain not in ("per_joint", "scalar"):
             raise ValueError(f"robust_gain must be 'per_joint' or 'scalar', got {self.robust_gain!r}")
 
-
-#: ``v_c`` [rad/s] of the nominal Coulomb friction ``F0 tanh(v / v_c)`` in the drive-loss feedforward
-#: (gains ``drive_compensation``): the plant's default smoothing (``coulomb_velocity``), the diagnoser's ``friction_velocity``.
-FRICTION_VELOCITY = 0.01
 
 #: The spec document's choices (``preset = "spec"``) where today's defaults depart from them:
 #: the error clamped at its envelope and each joint's torque clipped by the plant.
@@ -447,15 +444,11 @@ class RLPPFTC(Controller):
             pin.rnea(model, data, q, v, rows["w"])
             saturated = _IO.finish(V, B, self._IO, live_tau if ff is None else live_tau + ff)
         else:  # e.g. the partitioned dynamics of a dead joint (accommodation)
-            rows["u"][:] = dyn.inverse_dynamics(q, v, rows["w"]) if ff is None else dyn.inverse_dynamics(q, v, rows["w"]) + ff
+            tau = dyn.inverse_dynamics(q, v, rows["w"])
+            rows["u"][:] = tau if ff is None else tau + ff
             saturated = _K.finish_torque(V, B)
-        if saturated and g.torque_scaling:
-            u = rows["u"]
-            hv = (dyn.nonlinear(q, v) if ff is None else dyn.nonlinear(q, v) + ff) / self.xi_hat
-            u[:] = hv + self._fit_scale(u - hv, hv) * (u - hv)
-        if saturated and g.saturation_partition:
-            u = rows["u"]
-            u[:] = self._partition_saturated(q, v, rows["w"], u, ff)
+        if saturated:
+            rows["u"][:] = self._saturated(q, v, rows["w"], rows["u"], ff)
         _K.packed_adapt(V, B, self._I, P, F, W1, W2, O1, O2, self._norms)
         bufs = self._tel_bufs
         if bufs is not None:
@@ -549,16 +542,11 @@ class RLPPFTC(Controller):
             robust = 0.0
         w = alpha_dot - g.k2 * z2 - varpi * z1 - 0.5 * A2 - U2 - robust
         ff = self.drive_feedforward(ref.v)
-        if ff is None:
-            u = dyn.inverse_dynamics(q, v, w) / self.xi_hat
-        else:
-            u = (dyn.inverse_dynamics(q, v, w) + ff) / self.xi_hat
+        tau = dyn.inverse_dynamics(q, v, w)
+        u = (tau if ff is None else tau + ff) / self.xi_hat
         u_sat = np.abs(u) > self.torque_limit
-        if g.torque_scaling and np.any(u_sat):
-            hv = (dyn.nonlinear(q, v) if ff is None else dyn.nonlinear(q, v) + ff) / self.xi_hat
-            u = hv + self._fit_scale(u - hv, hv) * (u - hv)
-        if g.saturation_partition and np.any(u_sat):
-            u = self._partition_saturated(q, v, w, u, ff)
+        if np.any(u_sat):
+            u = self._saturated(q, v, w, u, ff)
 
         # ---- adaptation (explicit Euler over the control period)
         if not g.exact_feedforward:
@@ -625,8 +613,7 @@ class RLPPFTC(Controller):
         (gains ``drive_compensation``); None when off or the robot has no drive loss."""
         if self._drive_loss is None:
             return None
-        D0, F0 = self._drive_loss
-        return D0 * v_d + F0 * np.tanh(v_d / FRICTION_VELOCITY)
+        return drive_loss(*self._drive_loss, v_d)
 
     def _rearm(self, t: float, e: np.ndarray, joints: np.ndarray) -> None:
         """Restart the envelope of ``joints`` at ``t`` (gains ``rearm``) and record it."""
@@ -635,6 +622,17 @@ class RLPPFTC(Controller):
         for i in np.flatnonzero(joints):
             if len(self._rearms) < 1000:
                 self._rearms.append({"joint": names[i], "t": float(t), "error": float(e[i])})
+
+    def _saturated(self, q: np.ndarray, v: np.ndarray, w: np.ndarray, u: np.ndarray, ff: np.ndarray | None) -> np.ndarray:
+        """The command ``u`` (some joint over its limit) after the torque scaling and the saturation partition
+        (gains ``torque_scaling``, ``saturation_partition``); ``ff``: the drive-loss feedforward in ``u``, or None."""
+        g = self.gains
+        if g.torque_scaling:
+            hv = (self.dyn.nonlinear(q, v) if ff is None else self.dyn.nonlinear(q, v) + ff) / self.xi_hat
+            u = hv + self._fit_scale(u - hv, hv) * (u - hv)
+        if g.saturation_partition:
+            u = self._partition_saturated(q, v, w, u, ff)
+        return u
 
     def _partition_saturated(self, q: np.ndarray, v: np.ndarray, w: np.ndarray, u: np.ndarray,
                              ff: np.ndarray | None = None) -> np.ndarray:

@@ -117,6 +117,7 @@ from typing import NamedTuple, Sequence
 import numpy as np
 import pinocchio as pin
 
+from ..drives import FRICTION_VELOCITY, drive_loss
 from ..dynamics import NominalDynamics, State, torque_limits
 from ..fault_modes import TOTAL_LOSS
 from ..model import Robot
@@ -231,7 +232,7 @@ class DiagnoserGains:
     lock_time: float = 0.06
     stop_tolerance: float = 1e-3
     stop_margin: float = 0.05
-    friction_velocity: float = 0.01
+    friction_velocity: float = FRICTION_VELOCITY
 
     def __post_init__(self) -> None:
         for name in ("friction_velocity", "still_speed", "move_speed", "lock_time", "stop_tolerance", "stop_margin"):
@@ -456,7 +457,7 @@ class Diagnoser:
         if not self.has_losses:
             return np.zeros(self.n)
         v = np.asarray(v, dtype=float)
-        return self.damping * v + self.friction * np.tanh(v / self.gains.friction_velocity)
+        return drive_loss(self.damping, self.friction, v, self.gains.friction_velocity)
 
     def _beta(self, state: State) -> np.ndarray:
         """``C0(q, v)^T v - G0(q) - f0(v)`` [N m]."""

@@ -41,7 +41,7 @@ from typing import Sequence
 import numpy as np
 import pinocchio as pin
 
-from ..drives import Drives
+from ..drives import FRICTION_VELOCITY, Drives
 from ..dynamics import mirror_upper, solve_small
 from ..errors import InvalidInertia, JointNotFound
 from ..model import (  # noqa: F401  (UNLIMITED, stop_joints: re-exported; yourdfpy without trimesh, model.py)
@@ -99,7 +99,7 @@ class Perturbation:
     seed: int = 0
     viscous: Sequence[float] | float = 0.0
     coulomb: Sequence[float] | float = 0.0
-    coulomb_velocity: float = 0.01
+    coulomb_velocity: float = FRICTION_VELOCITY
 
     def is_identity(self) -> bool:
         return not self.links and self.random_size == 0.0
