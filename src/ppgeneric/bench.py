@@ -309,6 +309,77 @@ def controller_steps(horizon: float = 1.0, rounds: int = 3) -> list[dict]:
     return rows
 
 
+def fdi_step_parts(horizon: float = 0.5, repeat: int = 2000) -> dict:
+    """Where the recommended ``rl_ppftc_fdi`` step's time beyond a plain RL-PPFTC step goes, on ``panda_nofault`` [us].
+
+    Both steps are timed as :func:`controller_steps` times them (``compute`` inside a closed-loop run, best of
+    rounds). The wrapper's fast path adds: Pinocchio's Coriolis matrix (the momentum observer's ``C0^T v``;
+    its ``crba`` and gravity are the inner step's, shared, so not an addition), the drive loss's
+    ``tanh(v / v_c)`` (numpy's, the numpy path's bits), and four kernels (``tell``, the diagnoser's
+    ``update_full``, ``effectiveness``, ``command``). Each is timed alone, on copies of the arguments a real
+    step gave it; the rest of the difference is the wrapper's Python. The issue's 1.3x leaves
+    ``0.3 x`` the RL-PPFTC step for all of it: ``floor`` is the Coriolis matrix, the tanh and ``update_full``,
+    what the diagnoser cannot do without while its numbers stay exact.
+    """
+    from .api import run_setup
+    from .controllers import _accommodated_kernels as AK
+    from .diagnosis import _kernels as DK
+    from .scenario import build, read_toml, scenario_from_dict
+
+    path = REPO / "scenarios" / "panda_nofault.toml"
+    base = read_toml(path)
+    clock = _clock()
+    steps, setups = {}, {}
+    for name in ("rl_ppftc", "rl_ppftc_fdi"):
+        setup = build(scenario_from_dict({**base, "controller": {"kind": name}}, path.parent.resolve(), name))
+        run_setup(setup, horizon=0.05)
+        setups[name] = (setup, time_compute(setup.controller, clock))
+    for name in setups:
+        steps[name] = np.inf
+    for _ in range(3):
+        for name, (setup, spent) in setups.items():
+            spent[0], spent[1] = 0.0, 0
+            run_setup(setup, horizon=horizon)
+            steps[name] = min(steps[name], spent[0] / max(spent[1], 1) * 1e6)
+    captured: dict[str, tuple] = {}
+    patched = [(AK, "tell"), (AK, "effectiveness"), (AK, "command"), (DK, "update_full")]
+    originals = [getattr(mod, name) for mod, name in patched]
+
+    def capture(name, f):
+        def wrapper(*a):
+            captured[name] = (f, a)  # the last call's (armed): copied below
+            return f(*a)
+        return wrapper
+
+    setup, _ = setups["rl_ppftc_fdi"]
+    try:
+        for (mod, name), f in zip(patched, originals):
+            setattr(mod, name, capture(name, f))
+        run_setup(setup, horizon=1.0)  # past the diagnoser's arming (at 0.5 s at the earliest): update_full runs its whole test
+    finally:
+        for (mod, name), f in zip(patched, originals):
+            setattr(mod, name, f)
+    parts = {}
+    for name in ("tell", "update_full", "effectiveness", "command"):
+        if name in captured:
+            f, args = captured[name]
+            args = tuple(x.copy() if isinstance(x, np.ndarray) else x for x in args)  # timed on copies: the run's state stays
+            parts[name] = timeit(lambda f=f, a=args: f(*a), repeat, 5)[0]
+    D = setup.controller.diagnoser
+    m, d = D.dyn.model, D.dyn.data
+    rng = np.random.default_rng(0)
+    q, v = pin.randomConfiguration(m), rng.uniform(-1.0, 1.0, m.nv)
+    parts["coriolis"] = timeit(lambda: pin.computeCoriolisMatrix(m, d, q, v), repeat, 5)[0]
+    if D.has_losses:
+        buf, row = np.empty(m.nv), np.empty(m.nv)
+        vc = D.gains.friction_velocity
+        parts["tanh"] = timeit(lambda: np.tanh(np.divide(v, vc, out=buf), out=row), repeat, 5)[0]
+    extra = steps["rl_ppftc_fdi"] - steps["rl_ppftc"]
+    floor = parts["coriolis"] + parts.get("tanh", 0.0) + parts.get("update_full", 0.0)
+    return {"steps": steps, "parts": parts, "extra": extra, "python": extra - sum(parts.values()), "floor": floor,
+            "budget": 0.3 * steps["rl_ppftc"]}
+
+
 def realtime_runs(horizon: float, rounds: int = 2) -> dict:
     """Real-time factor and per-step cost of RL-PPFTC on ``panda_nofault``, with and without diagnosis."""
     from .api import run_setup
@@ -807,6 +878,28 @@ def issue18_section(quick: bool, loops: dict | None = None, campaign: dict | Non
                   "time in the cases' own simulations (the rest: each case's two feasibility-ORACLE runs, building and assessing).", ""]
     if loops is not None:
         lines += issue18_targets(rows, loops, campaign)
+    lines += fdi_parts_lines(fdi_step_parts(0.3 if quick else 1.0, 300 if quick else 2000))
+    return lines
+
+
+def fdi_parts_lines(f: dict) -> list[str]:
+    """:func:`fdi_step_parts` as a table and its reading."""
+    labels = {"coriolis": "Pinocchio's Coriolis matrix (`C0^T v`)", "tanh": "the drive loss's `tanh(v / v_c)` (numpy)",
+              "tell": "kernel `tell` (gate, reference, command into the diagnoser)", "update_full": "kernel `update_full` (the diagnoser)",
+              "effectiveness": "kernel `effectiveness` (partition check, divisors)", "command": "kernel `command` (compensation, division)"}
+    st = f["steps"]
+    lines = ["", "Where the recommended controller's step goes beyond a plain RL-PPFTC step (Panda, `panda_nofault`; the two steps "
+             f"timed in closed loop, each part alone on a real step's arguments, medians): `rl_ppftc_fdi` {st['rl_ppftc_fdi']:.1f} us "
+             f"against `rl_ppftc` {st['rl_ppftc']:.1f} us, **{f['extra']:.1f} us more** ({st['rl_ppftc_fdi'] / st['rl_ppftc']:.2f}x).", "",
+             "| part | us per step | share of the extra |", "|---|---|---|"]
+    for k, v in f["parts"].items():
+        lines.append(f"| {labels.get(k, k)} | {v:.2f} | {100 * v / f['extra']:.0f} % |")
+    lines.append(f"| the wrapper's Python (the rest) | {f['python']:.2f} | {100 * f['python'] / f['extra']:.0f} % |")
+    lines += ["", f"The 1.3x target leaves {f['budget']:.1f} us (0.3 x the RL-PPFTC step) for all of it. The Coriolis matrix, the tanh "
+              f"and the diagnoser's kernel alone take {f['floor']:.1f} us: "
+              + ("within it." if f["floor"] <= f["budget"] else
+                 f"{f['floor'] / f['budget']:.2f}x the budget before any glue, so the target needs a diagnoser that does not "
+                 "evaluate `C0(q, v)` (another residual, other numbers), not a faster wrapper.") ]
     return lines
 
 
