@@ -83,7 +83,7 @@ def test_the_cli_takes_the_campaign_options():
 
 
 def _parts(coriolis, tanh, kernel, python):
-    parts = {"tell": 0.5, "update_full": kernel, "effectiveness": 0.4, "command": 0.4, "coriolis": coriolis, "tanh": tanh}
+    parts = {"fast_step": kernel, "command": 0.4, "coriolis": coriolis, "tanh": tanh}
     extra = sum(parts.values()) + python
     return {"steps": {"rl_ppftc": 10.0, "rl_ppftc_fdi": 10.0 + extra}, "parts": parts, "extra": extra, "python": python,
             "floor": coriolis + tanh + kernel, "budget": 3.0}
@@ -91,8 +91,8 @@ def _parts(coriolis, tanh, kernel, python):
 
 def test_the_fdi_step_breakdown_sums_to_the_measured_difference_and_says_whether_the_floor_fits():
     over = "\n".join(fdi_parts_lines(_parts(1.6, 0.8, 1.7, 2.0)))
-    assert "7.4 us more" in over and "(1.74x)" in over
-    assert "| the wrapper's Python (the rest) | 2.00 | 27 % |" in over
+    assert "6.5 us more" in over and "(1.65x)" in over
+    assert "| the wrapper's Python (the rest) | 2.00 | 31 % |" in over
     assert "4.1 us" in over and "1.37x the budget" in over  # 1.6 + 0.8 + 1.7 against 0.3 x 10 us
     within = "\n".join(fdi_parts_lines(_parts(1.0, 0.5, 1.0, 0.2)))
     assert "within it" in within and "the budget before" not in within

@@ -315,11 +315,11 @@ def fdi_step_parts(horizon: float = 0.5, repeat: int = 2000) -> dict:
     Both steps are timed as :func:`controller_steps` times them (``compute`` inside a closed-loop run, best of
     rounds). The wrapper's fast path adds: Pinocchio's Coriolis matrix (the momentum observer's ``C0^T v``;
     its ``crba`` and gravity are the inner step's, shared, so not an addition), the drive loss's
-    ``tanh(v / v_c)`` (numpy's, the numpy path's bits), and four kernels (``tell``, the diagnoser's
-    ``update_full``, ``effectiveness``, ``command``). Each is timed alone, on copies of the arguments a real
-    step gave it; the rest of the difference is the wrapper's Python. The issue's 1.3x leaves
-    ``0.3 x`` the RL-PPFTC step for all of it: ``floor`` is the Coriolis matrix, the tanh and ``update_full``,
-    what the diagnoser cannot do without while its numbers stay exact.
+    ``tanh(v / v_c)`` (numpy's, the numpy path's bits), and two kernels (the diagnoser's ``fast_step``:
+    what the wrapper tells it, its update and the divisors; ``command``). Each is timed alone, on copies of
+    the arguments a real step gave it; the rest of the difference is the wrapper's Python. The issue's 1.3x
+    leaves ``0.3 x`` the RL-PPFTC step for all of it: ``floor`` is the Coriolis matrix, the tanh and
+    ``fast_step``, what the diagnoser cannot do without while its numbers stay exact.
     """
     from .api import run_setup
     from .controllers import _accommodated_kernels as AK
@@ -342,7 +342,7 @@ def fdi_step_parts(horizon: float = 0.5, repeat: int = 2000) -> dict:
             run_setup(setup, horizon=horizon)
             steps[name] = min(steps[name], spent[0] / max(spent[1], 1) * 1e6)
     captured: dict[str, tuple] = {}
-    patched = [(AK, "tell"), (AK, "effectiveness"), (AK, "command"), (DK, "update_full")]
+    patched = [(DK, "fast_step"), (AK, "command")]
     originals = [getattr(mod, name) for mod, name in patched]
 
     def capture(name, f):
@@ -360,7 +360,7 @@ def fdi_step_parts(horizon: float = 0.5, repeat: int = 2000) -> dict:
         for (mod, name), f in zip(patched, originals):
             setattr(mod, name, f)
     parts = {}
-    for name in ("tell", "update_full", "effectiveness", "command"):
+    for name in ("fast_step", "command"):
         if name in captured:
             f, args = captured[name]
             args = tuple(x.copy() if isinstance(x, np.ndarray) else x for x in args)  # timed on copies: the run's state stays
@@ -375,7 +375,7 @@ def fdi_step_parts(horizon: float = 0.5, repeat: int = 2000) -> dict:
         vc = D.gains.friction_velocity
         parts["tanh"] = timeit(lambda: np.tanh(np.divide(v, vc, out=buf), out=row), repeat, 5)[0]
     extra = steps["rl_ppftc_fdi"] - steps["rl_ppftc"]
-    floor = parts["coriolis"] + parts.get("tanh", 0.0) + parts.get("update_full", 0.0)
+    floor = parts["coriolis"] + parts.get("tanh", 0.0) + parts.get("fast_step", 0.0)
     return {"steps": steps, "parts": parts, "extra": extra, "python": extra - sum(parts.values()), "floor": floor,
             "budget": 0.3 * steps["rl_ppftc"]}
 
@@ -885,8 +885,8 @@ def issue18_section(quick: bool, loops: dict | None = None, campaign: dict | Non
 def fdi_parts_lines(f: dict) -> list[str]:
     """:func:`fdi_step_parts` as a table and its reading."""
     labels = {"coriolis": "Pinocchio's Coriolis matrix (`C0^T v`)", "tanh": "the drive loss's `tanh(v / v_c)` (numpy)",
-              "tell": "kernel `tell` (gate, reference, command into the diagnoser)", "update_full": "kernel `update_full` (the diagnoser)",
-              "effectiveness": "kernel `effectiveness` (partition check, divisors)", "command": "kernel `command` (compensation, division)"}
+              "fast_step": "kernel `fast_step` (gate, reference and command into the diagnoser; its update; partition check, divisors)",
+              "command": "kernel `command` (compensation, division)"}
     st = f["steps"]
     lines = ["", "Where the recommended controller's step goes beyond a plain RL-PPFTC step (Panda, `panda_nofault`; the two steps "
              f"timed in closed loop, each part alone on a real step's arguments, medians): `rl_ppftc_fdi` {st['rl_ppftc_fdi']:.1f} us "
@@ -896,7 +896,7 @@ def fdi_parts_lines(f: dict) -> list[str]:
         lines.append(f"| {labels.get(k, k)} | {v:.2f} | {100 * v / f['extra']:.0f} % |")
     lines.append(f"| the wrapper's Python (the rest) | {f['python']:.2f} | {100 * f['python'] / f['extra']:.0f} % |")
     lines += ["", f"The 1.3x target leaves {f['budget']:.1f} us (0.3 x the RL-PPFTC step) for all of it. The Coriolis matrix, the tanh "
-              f"and the diagnoser's kernel alone take {f['floor']:.1f} us: "
+              f"and the diagnoser's kernel (`fast_step`) alone take {f['floor']:.1f} us: "
               + ("within it." if f["floor"] <= f["budget"] else
                  f"{f['floor'] / f['budget']:.2f}x the budget before any glue, so the target needs a diagnoser that does not "
                  "evaluate `C0(q, v)` (another residual, other numbers), not a faster wrapper.") ]

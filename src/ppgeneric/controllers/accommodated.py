@@ -463,10 +463,10 @@ class Accommodated(Controller):
         else:
             plan.xi_inner, plan.xi_min_inner = plan.empty, 1.0
         K = np.zeros(7)
-        K[_AK.K_FLAT], K[_AK.K_GATED], K[_AK.K_LOCKS] = plan.flat, plan.gated, plan.locks
+        K[_DK.K_FLAT], K[_DK.K_GATED], K[_DK.K_LOCKS] = plan.flat, plan.gated, plan.locks
         plan.delay = bool(D.gains.delay_steps)
-        K[_AK.K_LOAD] = not plan.delay
-        K[_AK.K_EFFDIV], K[_AK.K_XIMIN], K[_AK.K_XIMIN_INNER] = self.effectiveness_division, self.xi_min, plan.xi_min_inner
+        K[_DK.K_LOAD] = not plan.delay
+        K[_DK.K_EFFDIV], K[_DK.K_XIMIN], K[_DK.K_XIMIN_INNER] = self.effectiveness_division, self.xi_min, plan.xi_min_inner
         plan.K = K
         plan.ix = _AK.indices()
         return plan
@@ -522,14 +522,14 @@ class Accommodated(Controller):
                     k = self.telemetry_row
         X, F, S, G, H, W, STP, M, C, g = plan.dbufs
         events = 0
-        if plan.full:
-            _AK.tell(plan.ix, X, F, S, plan.K, plan.work, q, ref.q, ref.v, gate, self._u_prev, run)
-            if run:
-                T, i0, A, L = D._tel_full
-                events = _DK.update_full(X, F, S, G, H, W, M, C, g, q, v, float(t), STP, k, T, i0, A, L)
-        elif started:  # the xi_hat test's kernel (nothing to tell it: no gate, no lock test)
-            recorded = bool(D._update_compiled(t, state, self._u_prev, False, False, self.telemetry_row if bound else -1))
-        changed = _AK.effectiveness(plan.ix, X, F, plan.K, plan.was, plan.work, plan.xi_inner)
+        if plan.full:  # tell the diagnoser, its update (when run), the partition check and the divisors: one kernel
+            T, i0, A, L = D._tel_full
+            events, changed = _DK.fast_step(X, F, S, G, H, W, M, C, g, q, v, float(t), STP, k, T, i0, A, L, plan.K, plan.work,
+                                            ref.q, ref.v, gate, self._u_prev, run, plan.was, plan.xi_inner)
+        else:
+            if started:  # the xi_hat test's kernel (nothing to tell it: no gate, no lock test)
+                recorded = bool(D._update_compiled(t, state, self._u_prev, False, False, self.telemetry_row if bound else -1))
+            changed = _DK.effectiveness(X, F, plan.K, plan.was, plan.work, plan.xi_inner)
         if run:
             D._full_done(t, events)
             recorded = k >= 0

@@ -409,3 +409,93 @@ def record_full(k, X, F, S, T, i0, A, L):
     if S[S_LOCK] != 0.0:
         for i in range(n):
             L[k, i] = 1.0 if F[LOCKED, i] else 0.0
+
+
+# --------------------------------------------------------------------------- the wrapper's fast path around an update
+# (Accommodated._compute_fast, issue 18): what it tells the diagnoser before the update and reads after it, in one
+# call with the update. Here, beside update_full, because numba's cache does not follow a call into another file.
+
+#: the wrapper's per-run switches and clips (``K``): the model is flat, the tracking gate, the lock test, the
+#: effectiveness division, ``xi_min``, the inner controller's ``xi_min``, the command loaded here (no delay)
+K_FLAT, K_GATED, K_LOCKS, K_EFFDIV, K_XIMIN, K_XIMIN_INNER, K_LOAD = range(7)
+
+
+@njit(cache=True)
+def _clip1(x, lo, hi):
+    """``np.clip`` of one float (NaN stays NaN)."""
+    if x < lo:
+        x = lo
+    if x > hi:
+        x = hi
+    return x
+
+
+@njit(cache=True)
+def tell(X, F, S, K, work, q, qr, vr, gate, u_prev, run):
+    """Tell the diagnoser, before its update, what the wrapper knows (``set_off_track``, ``set_reference``, the command).
+
+    ``work[0]``: the tangent error ``e``, computed here as ``q - qr`` when flat (else given). The off-track
+    flags ``|e| > gate`` and the lock test's reference ``e, v_ref`` go into the buffers; with ``run`` and
+    :data:`K_LOAD` (no measurement delay), the command ``u_prev`` into the row ``U``
+    (``Diagnoser._load_command``; with a delay Python loads it from its queue).
+    """
+    n = work.shape[1]
+    flat, gated, locks = K[K_FLAT] != 0.0, K[K_GATED] != 0.0, K[K_LOCKS] != 0.0
+    e = work[0]
+    for i in range(n):
+        if flat:
+            e[i] = q[i] - qr[i]
+        if gated:
+            F[OFFT, i] = abs(e[i]) > gate[i]
+        if locks:
+            X[REFE, i] = e[i]
+            X[REFV, i] = vr[i]
+    if gated:
+        S[S_HASOFF] = 1.0
+    if locks:
+        S[S_HASREF] = 1.0
+    if run and K[K_LOAD] != 0.0:
+        for i in range(n):
+            X[U, i] = u_prev[i]
+
+
+@njit(cache=True)
+def effectiveness(X, F, K, was, work, xi_inner):
+    """After the update: whether the dead or locked joints differ from the wrapper's partition ``was`` (1, else 0),
+    and the divisors: ``work[1] = clip(xi_hat, xi_min, 1)`` (1 at a dead joint, and everywhere without the
+    division), ``xi_inner = clip(work[1], xi_min_inner, 1)`` (``RLPPFTC.set_effectiveness``' second clip)
+    where ``xi_inner`` has a row's length."""
+    n = X.shape[1]
+    changed = 0
+    for i in range(n):
+        if F[DEAD, i] != was[0, i] or F[LOCKED, i] != was[1, i]:
+            changed = 1
+    inner = xi_inner.shape[0] == n
+    effdiv = K[K_EFFDIV] != 0.0
+    xi_min, xi_min_inner = K[K_XIMIN], K[K_XIMIN_INNER]
+    xi = work[1]
+    for i in range(n):
+        if effdiv:
+            x = _clip1(X[XI, i], xi_min, 1.0)
+            if F[DEAD, i]:
+                x = 1.0
+        else:
+            x = 1.0
+        xi[i] = x
+        if inner:
+            xi_inner[i] = _clip1(x, xi_min_inner, 1.0)
+    return changed
+
+
+@njit(cache=True)
+def fast_step(X, F, S, G, H, W, M, C, g, q, v, t, STP, k, T, i0, A, L, K, work, qr, vr, gate, u_prev, run, was, xi_inner):
+    """:func:`tell`, :func:`update_full` when ``run``, then :func:`effectiveness`: one call where the wrapper made three.
+
+    Returns ``(events, changed)``: :func:`update_full`'s event count (0 without ``run``) and
+    :func:`effectiveness`' flag.
+    """
+    tell(X, F, S, K, work, q, qr, vr, gate, u_prev, run)
+    events = 0
+    if run:
+        events = update_full(X, F, S, G, H, W, M, C, g, q, v, t, STP, k, T, i0, A, L)
+    return events, effectiveness(X, F, K, was, work, xi_inner)
