@@ -696,7 +696,6 @@ class DiagnosisParams(BaseModel):
     window: float = DiagnoserGains.window
     significance: float = DiagnoserGains.significance
     dead_sensitivity: float = DiagnoserGains.dead_sensitivity
-    clear_sensitivity: float = DiagnoserGains.clear_sensitivity
     sensitivity_command: Literal["applied", "demand"] | None = Field(
         default=None, description="the sensitivity test's command: 'applied' or 'demand' (issue 17); default: set by the controller's preset")
     test_excitation_fraction: float = DiagnoserGains.test_excitation_fraction

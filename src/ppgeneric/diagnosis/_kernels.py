@@ -38,7 +38,7 @@ ROWS = ("residual", "u_filtered", "xi_hat", "offset", "below", "eps_lp", "p0", "
 GAINS = ("dt", "observer_gain", "gamma_xi", "gamma_b", "calibration", "calibration_max", "gamma_calibration", "quiet_time",
          "quiet_band", "quiet_fraction", "excitation", "xi_leak", "dead_threshold", "dwell", "friction_velocity",
          "noise_time", "window", "significance", "dead_sensitivity", "still_speed", "move_speed", "lock_time",
-         "stop_tolerance", "stop_margin", "clear_sensitivity")
+         "stop_tolerance", "stop_margin")
 (RES, UF, XI, OFF, BELOW, EPSLP, P0, INTEG, BPREV, U, LIM, DAMP, FRIC, LOSSLP, LOSSINT, LOSSPREV,
  SENS, NOISE2, SAGE, ULAST, STILL, SHOULD, RPREV, RSTILL0, SAVXI, SAVOFF, REFE, REFV, TANH, CANC, DGAIN, UTF, TEXC) = range(len(ROWS))
 #: flag rows: dead, excited, newly declared (the dead test), locked, declared by the lock test, off track (input),
@@ -356,8 +356,7 @@ def update_full(X, F, S, G, H, W, M, C, g, q, v, t, STP, k, T, i0, A, L):
                 sa = X[SAGE, i]
                 saturated = abs(X[ULAST, i]) >= X[LIM, i]
                 age = sa if (saturated and (sa < G[16])) else sa + dt
-                followed = moved and (along >= G[24])  # numpy: cleared above clear_sensitivity only
-                sa = 0.0 if suspect else (INF if followed else age)
+                sa = 0.0 if suspect else (INF if moved else age)
                 X[SAGE, i] = sa
                 suspect = sa < G[16]
                 calm = not suspect

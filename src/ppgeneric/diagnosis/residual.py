@@ -185,13 +185,6 @@ class DiagnoserGains:
             wrist and a heavy shoulder). The fit's ``u_e`` stays ``excitation``.
         dead_sensitivity: the implied torque must move by less than this
             fraction of the command's move [-] (a 20 % effectiveness is not dead).
-        clear_sensitivity: a suspicion (a move below ``dead_sensitivity``, remembered for
-            ``window``) is cleared by a later significant move only where the implied torque
-            followed it by at least this fraction [-] (>= ``dead_sensitivity``; default twice it: a
-            hysteresis). A dead joint's implied torque still moves with the model error as it swings;
-            over a saturated command's small moves that can read just above the dead line (0.053 on
-            chain:10:1's stuck j4, issue 17), and it cleared the suspicion 10 ms before the dwell ended.
-            A move between the two neither clears nor renews the suspicion.
         significance: command move, in units of the joint's residual noise, that counts [-].
         noise_time: time constant [s] of each joint's residual-noise estimate
             (how much ``r`` moves over a window while the joint tracks, counting the
@@ -231,7 +224,6 @@ class DiagnoserGains:
     window: float = 0.1
     significance: float = 3.0
     dead_sensitivity: float = 0.05
-    clear_sensitivity: float = 0.1
     sensitivity_command: str = "applied"
     test_excitation_fraction: float = 0.0
     lock_test: bool = False
@@ -256,9 +248,6 @@ class DiagnoserGains:
             raise ValueError(f"diagnoser test_excitation_fraction must be in [0, 1), got {self.test_excitation_fraction}")
         if not 0 < self.dead_sensitivity < 1:
             raise ValueError(f"diagnoser dead_sensitivity must be in (0, 1), got {self.dead_sensitivity}")
-        if not self.dead_sensitivity <= self.clear_sensitivity < 1:
-            raise ValueError(f"diagnoser clear_sensitivity must be in [dead_sensitivity, 1) = [{self.dead_sensitivity}, 1), "
-                             f"got {self.clear_sensitivity}")
         if not (self.window > 0 and self.significance > 0):
             raise ValueError(f"diagnoser window and significance must be > 0, got {self.window}, {self.significance}")
         if not self.noise_time > 0:
@@ -761,9 +750,7 @@ class Diagnoser:
         # the UR5's stuck shoulder: dead by this test 0.2 s after the fault, off track only 1.5 s later)
         saturated = np.abs(self._u_last) >= self.torque_limit
         age = np.where(saturated & (self._suspect_age < g.window), self._suspect_age, self._suspect_age + self.dt)
-        # cleared by a move the implied torque followed by at least clear_sensitivity (a hysteresis above the dead line)
-        followed = moved & (along >= g.clear_sensitivity)
-        self._suspect_age = np.where(suspect, 0.0, np.where(followed, np.inf, age))
+        self._suspect_age = np.where(suspect, 0.0, np.where(moved, np.inf, age))
         suspect = self._suspect_age < g.window
         # the joint's own residual noise: how much r moves over a window while nothing is suspect
         calm = ~suspect if self.off_track is None else ~suspect & ~self.off_track
