@@ -191,6 +191,9 @@ class _FastPlan:
     xi_min_inner = 1.0
     gate_t = gates = np.zeros(0)
     gate_j = 0
+    losses = False
+    v_c = 0.0
+    tanh_in = tanh_row = np.zeros(0)
 
 
 def _handles_effectiveness(controller: Controller) -> bool:
@@ -447,6 +450,8 @@ class Accommodated(Controller):
             self._shared_data = inner.dyn.data
         data = D.dyn.data
         plan.dbufs = (D._X, D._F, D._S, D._G, D._H, D._W, D._STP, data.M, data.C, data.g)  # live views of Pinocchio's outputs
+        # what Diagnoser._full_inputs reads, for its inline copy in _compute_fast
+        plan.losses, plan.v_c, plan.tanh_in, plan.tanh_row = bool(D.has_losses), D.gains.friction_velocity, D._tanh_in, D._X[_DK.TANH]
         plan.resid, plan.effdiv, plan.inner_divides = self.residual_compensation, self.effectiveness_division, self._inner_divides
         plan.work = np.zeros((2, n))
         plan.e, plan.xi = plan.work
@@ -514,25 +519,38 @@ class Accommodated(Controller):
         bound = self._bound
         recorded = run = False
         k = -1
+        X, F, S, G, H, W, STP, M, C, g = plan.dbufs
         if plan.full:
             if started and (not plan.delay or D._load_command(self._u_prev)):  # Diagnoser._update_full's Python part
                 run = True
-                q, v = D._full_inputs(state)
+                # Diagnoser._full_inputs, inline: Pinocchio's C, g, M at the measured state, numpy's tanh(v / v_c)
+                D._state = state
+                q = np.ascontiguousarray(state.q, dtype=float)
+                v = np.ascontiguousarray(state.v, dtype=float)
+                dyn = D.dyn
+                m, d = dyn.model, dyn.data
+                pin.computeCoriolisMatrix(m, d, q, v)
+                pin.computeGeneralizedGravity(m, d, q)
+                pin.crba(m, d, q)
+                if plan.losses:
+                    np.tanh(np.divide(v, plan.v_c, out=plan.tanh_in), out=plan.tanh_row)
                 if bound and D._tel_full is not D._tel_none:
                     k = self.telemetry_row
-        X, F, S, G, H, W, STP, M, C, g = plan.dbufs
-        events = 0
-        if plan.full:  # tell the diagnoser, its update (when run), the partition check and the divisors: one kernel
+            # tell the diagnoser, its update (when run), the partition check and the divisors: one kernel
             T, i0, A, L = D._tel_full
             events, changed = _DK.fast_step(X, F, S, G, H, W, M, C, g, q, v, float(t), STP, k, T, i0, A, L, plan.K, plan.work,
                                             ref.q, ref.v, gate, self._u_prev, run, plan.was, plan.xi_inner)
+            if run:  # Diagnoser._full_done, inline
+                if not D.armed and S[_DK.S_ARMED]:
+                    D.armed, D.armed_at = True, float(S[_DK.S_ARMEDAT])
+                if events:
+                    D._write_events(t)
+                D._steps += 1
+                recorded = k >= 0
         else:
             if started:  # the xi_hat test's kernel (nothing to tell it: no gate, no lock test)
                 recorded = bool(D._update_compiled(t, state, self._u_prev, False, False, self.telemetry_row if bound else -1))
             changed = _DK.effectiveness(X, F, plan.K, plan.was, plan.work, plan.xi_inner)
-        if run:
-            D._full_done(t, events)
-            recorded = k >= 0
         self._started = True
         inner = self.inner
         if changed:
