@@ -191,9 +191,6 @@ class _FastPlan:
     xi_min_inner = 1.0
     gate_t = gates = np.zeros(0)
     gate_j = 0
-    losses = False
-    v_c = 0.0
-    tanh_in = tanh_row = np.zeros(0)
 
 
 def _handles_effectiveness(controller: Controller) -> bool:
@@ -214,6 +211,7 @@ class Accommodated(Controller):
         fast: run the compiled fast path where it applies (module docstring); False: the general path.
         gate_envelope: the envelope [rad] ``track_gate`` is a fraction of where the inner controller has no
             envelope of its own (computed torque; ``ctc_fdi``'s ``--robot`` defaults); ignored where it has one.
+            With neither, there is no gate (``track_gate`` becomes None).
 
     """
 
@@ -243,9 +241,11 @@ class Accommodated(Controller):
         self.effectiveness_division = bool(effectiveness_division)
         if track_gate is not None and not track_gate > 0:
             raise ValueError(f"track_gate must be > 0 (a fraction of the envelope), got {track_gate}")
-        self.track_gate = track_gate
         if gate_envelope is not None and not gate_envelope > 0:
             raise ValueError(f"gate_envelope must be > 0 rad, got {gate_envelope}")
+        if getattr(inner, "transformation", None) is None and gate_envelope is None:
+            track_gate = None  # a gate is a fraction of an envelope: the inner controller has none, and none was given
+        self.track_gate = track_gate
         #: the envelope [rad] of the track gate where the inner controller has none of its own (e.g. computed torque)
         self.gate_envelope = None if gate_envelope is None else float(gate_envelope)
         if track_gate is not None and hasattr(diagnoser, "expect_off_track"):
@@ -317,7 +317,7 @@ class Accommodated(Controller):
         once, at the first sample from ``T_d`` on, and reused (the same numbers).
         """
         tr = getattr(self.inner, "transformation", None)
-        if self.track_gate is None or (tr is None and self.gate_envelope is None):
+        if self.track_gate is None:
             return None
         if e is None:
             e = self._nominal_dyn.error(state.q, ref.q)
@@ -427,8 +427,6 @@ class Accommodated(Controller):
             return False
         tr = getattr(inner, "transformation", None)
         gated = self.track_gate is not None
-        if gated and tr is None and self.gate_envelope is None:
-            return False
         from .rl_ppftc import RLPPFTC
 
         cls = type(inner)
@@ -450,8 +448,6 @@ class Accommodated(Controller):
             self._shared_data = inner.dyn.data
         data = D.dyn.data
         plan.dbufs = (D._X, D._F, D._S, D._G, D._H, D._W, D._STP, data.M, data.C, data.g)  # live views of Pinocchio's outputs
-        # what Diagnoser._full_inputs reads, for its inline copy in _compute_fast
-        plan.losses, plan.v_c, plan.tanh_in, plan.tanh_row = bool(D.has_losses), D.gains.friction_velocity, D._tanh_in, D._X[_DK.TANH]
         plan.resid, plan.effdiv, plan.inner_divides = self.residual_compensation, self.effectiveness_division, self._inner_divides
         plan.work = np.zeros((2, n))
         plan.e, plan.xi = plan.work
@@ -523,29 +519,15 @@ class Accommodated(Controller):
         if plan.full:
             if started and (not plan.delay or D._load_command(self._u_prev)):  # Diagnoser._update_full's Python part
                 run = True
-                # Diagnoser._full_inputs, inline: Pinocchio's C, g, M at the measured state, numpy's tanh(v / v_c)
-                D._state = state
-                q = np.ascontiguousarray(state.q, dtype=float)
-                v = np.ascontiguousarray(state.v, dtype=float)
-                dyn = D.dyn
-                m, d = dyn.model, dyn.data
-                pin.computeCoriolisMatrix(m, d, q, v)
-                pin.computeGeneralizedGravity(m, d, q)
-                pin.crba(m, d, q)
-                if plan.losses:
-                    np.tanh(np.divide(v, plan.v_c, out=plan.tanh_in), out=plan.tanh_row)
+                q, v = D._full_inputs(state)
                 if bound and D._tel_full is not D._tel_none:
                     k = self.telemetry_row
             # tell the diagnoser, its update (when run), the partition check and the divisors: one kernel
             T, i0, A, L = D._tel_full
             events, changed = _DK.fast_step(X, F, S, G, H, W, M, C, g, q, v, float(t), STP, k, T, i0, A, L, plan.K, plan.work,
                                             ref.q, ref.v, gate, self._u_prev, run, plan.was, plan.xi_inner)
-            if run:  # Diagnoser._full_done, inline
-                if not D.armed and S[_DK.S_ARMED]:
-                    D.armed, D.armed_at = True, float(S[_DK.S_ARMEDAT])
-                if events:
-                    D._write_events(t)
-                D._steps += 1
+            if run:
+                D._full_done(t, events)
                 recorded = k >= 0
         else:
             if started:  # the xi_hat test's kernel (nothing to tell it: no gate, no lock test)
@@ -885,7 +867,7 @@ def _register() -> None:
         gate = None if a.track_gate in (None, "off") else a.track_gate
         return Accommodated(inner, _make_diagnoser(robot, p, ctx, inner), xi_min=a.xi_min,
                             offset_compensation=a.offset_compensation, name="ctc_fdi",
-                            track_gate=gate if a.envelope is not None else None, gate_envelope=a.envelope)
+                            track_gate=gate, gate_envelope=a.envelope)
 
     reg.register("rl_ppftc_fdi", RLPPFTCFDIParams, rl_ppftc_fdi,
                  "RL-PPFTC + fault diagnosis (momentum residual, effectiveness, dead joints) + accommodation (spec section 10)",

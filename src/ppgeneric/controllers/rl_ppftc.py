@@ -628,7 +628,8 @@ class RLPPFTC(Controller):
         (gains ``torque_scaling``, ``saturation_partition``); ``ff``: the drive-loss feedforward in ``u``, or None."""
         g = self.gains
         if g.torque_scaling:
-            hv = (self.dyn.nonlinear(q, v) if ff is None else self.dyn.nonlinear(q, v) + ff) / self.xi_hat
+            h = self.dyn.nonlinear(q, v)
+            hv = (h if ff is None else h + ff) / self.xi_hat
             u = hv + self._fit_scale(u - hv, hv) * (u - hv)
         if g.saturation_partition:
             u = self._partition_saturated(q, v, w, u, ff)
@@ -662,10 +663,11 @@ class RLPPFTC(Controller):
         for _ in range(n):
             if not S.any() or not (actuated & ~S).any():
                 break
-            clipped = np.sign(u[S]) * lim[S]
-            tau_pass[S] = xi[S] * clipped if ff is None else xi[S] * clipped - ff[S]  # what is left after the drive loss
+            applied = xi[S] * (np.sign(u[S]) * lim[S])
+            tau_pass[S] = applied if ff is None else applied - ff[S]  # what is left after the drive loss
             part = PartitionedDynamics(self.robot, passive0 | S, tau_pass, locked=locked0)
-            new = (part.inverse_dynamics(q, v, w) if ff is None else part.inverse_dynamics(q, v, w) + ff) / xi
+            tau = part.inverse_dynamics(q, v, w)
+            new = (tau if ff is None else tau + ff) / xi
             new[S] = u[S]  # its own command is kept: the plant applies its limit either way
             new[~actuated] = u[~actuated]
             u = new
