@@ -109,6 +109,24 @@ def test_a_joint_that_tracks_is_never_declared_dead(two_link, gate, declared):
     assert not d.dead[0]
 
 
+@pytest.mark.parametrize("compiled", [False, True])
+@pytest.mark.parametrize("arm_gate, declared", [(True, True), (False, False)])
+def test_a_dead_joint_that_tracks_is_declared_while_another_joint_is_off_track(two_link, compiled, arm_gate, declared):
+    """Issue 17 (chain:12:7's stuck j1): a dead joint that stays near its reference while another joint is off track
+    is declared with the arm gate (the default), not with the joint's own gate; numpy and the full kernel alike."""
+    d = Diagnoser(two_link, DiagnoserGains(calibration=0.0, calibration_max=0.0, arm_gate=arm_gate))
+    d.expect_off_track()
+    if not compiled:
+        d.disable_compiled()
+    q = np.array([0.3, 0.2])
+    d.reset(0.0, State(q, np.zeros(2)), 1e-3)
+    assert d._full is compiled
+    G = d.dyn.gravity(q)
+    _fed(d, 900, lambda k: G + np.array([0.0, 20.0 if k > 500 else 0.0]), np.array([True, False]), q)
+    assert bool(d.dead[1]) is declared
+    assert not d.dead[0]  # off track, but its actuator answers (its command does not move: no evidence)
+
+
 def test_sensitivity_parameters_are_checked():
     for bad in (dict(dead_sensitivity=0.0), dict(window=0.0), dict(dead_test="guess"), dict(noise_time=0.0)):
         with pytest.raises(ValueError):

@@ -706,6 +706,7 @@ class DiagnosisParams(BaseModel):
     lock_time: float = DiagnoserGains.lock_time
     stop_tolerance: float = DiagnoserGains.stop_tolerance
     stop_margin: float = DiagnoserGains.stop_margin
+    arm_gate: bool = DiagnoserGains.arm_gate
 
     def gains(self, ctx: dict, preset: str | None = None) -> DiagnoserGains:
         d = self.model_dump()
@@ -724,7 +725,8 @@ class DiagnosisParams(BaseModel):
 #: docs/controller.md). ``"default"``, the design that holds on every arm: the torque is divided by
 #: xi_hat and the part of the momentum residual that xi_hat does not explain is cancelled as a
 #: disturbance estimate (in torque, so the same on a 0.001 and a 2 kg m^2 joint); a joint is declared
-#: dead only by the sensitivity test and only while it is off track (|e| > track_gate x envelope).
+#: dead only by the sensitivity test and only while the arm is off track (some joint's |e| > track_gate x
+#: its envelope; the diagnoser's ``arm_gate``, issue 17; with ``arm_gate = false`` the joint's own |e|).
 #: ``"spec"`` / ``"paper"`` (the paper's two-link scenarios, spec section 10): xi_hat divides the
 #: torque, dead when xi_hat < dead_threshold. ``lock_test`` (issue 17): the diagnoser tells a locked
 #: joint (jammed, or dead on its hard stop) from a free dead one and the accommodation holds it
@@ -747,7 +749,8 @@ class AccommodationParams(BaseModel):
 
     ``residual_compensation``: subtract the momentum residual (a disturbance observer);
     ``effectiveness_division``: divide the torque by ``xi_hat``; ``track_gate``: a joint
-    may be declared dead only while ``|e| > track_gate x`` its envelope (``"off"``: no gate).
+    may be declared dead only while ``|e| > track_gate x`` its envelope at some joint (the diagnoser's
+    ``arm_gate``; at the joint itself with ``arm_gate = false``; ``"off"``: no gate).
     """
 
     model_config = ConfigDict(extra="forbid", allow_inf_nan=False)

@@ -38,7 +38,7 @@ ROWS = ("residual", "u_filtered", "xi_hat", "offset", "below", "eps_lp", "p0", "
 GAINS = ("dt", "observer_gain", "gamma_xi", "gamma_b", "calibration", "calibration_max", "gamma_calibration", "quiet_time",
          "quiet_band", "quiet_fraction", "excitation", "xi_leak", "dead_threshold", "dwell", "friction_velocity",
          "noise_time", "window", "significance", "dead_sensitivity", "still_speed", "move_speed", "lock_time",
-         "stop_tolerance", "stop_margin")
+         "stop_tolerance", "stop_margin", "arm_gate")
 (RES, UF, XI, OFF, BELOW, EPSLP, P0, INTEG, BPREV, U, LIM, DAMP, FRIC, LOSSLP, LOSSINT, LOSSPREV,
  SENS, NOISE2, SAGE, ULAST, STILL, SHOULD, RPREV, RSTILL0, SAVXI, SAVOFF, REFE, REFV, TANH, CANC, DGAIN, UTF, TEXC) = range(len(ROWS))
 #: flag rows: dead, excited, newly declared (the dead test), locked, declared by the lock test, off track (input),
@@ -320,6 +320,10 @@ def update_full(X, F, S, G, H, W, M, C, g, q, v, t, STP, k, T, i0, A, L):
                     events += 1
     # ---- the dead test (numpy: _sensitivity_step or xi_hat, then _declare)
     has_off = S[S_HASOFF] != 0.0
+    arm_off = False  # gains arm_gate: any joint off track opens every joint's gate
+    if has_off and G[24] != 0.0:
+        for i in range(n):
+            arm_off = arm_off or F[OFFT, i]
     if sens:
         m = H.shape[1]
         hk = int(S[S_HK])
@@ -367,7 +371,7 @@ def update_full(X, F, S, G, H, W, M, C, g, q, v, t, STP, k, T, i0, A, L):
                     X[NOISE2, i] = X[NOISE2, i] + a * (min(d2, cap) - X[NOISE2, i])
             below = suspect and not F[DEAD, i]
             if has_off:
-                below = below and F[OFFT, i]
+                below = below and (F[OFFT, i] or arm_off)
             X[BELOW, i] = X[BELOW, i] + dt if below else 0.0
             if below and X[BELOW, i] >= G[13] - 1e-12:
                 F[NEW, i] = True
@@ -376,7 +380,7 @@ def update_full(X, F, S, G, H, W, M, C, g, q, v, t, STP, k, T, i0, A, L):
         for i in range(n):
             below = X[XI, i] < G[12] and not F[DEAD, i]
             if has_off:
-                below = below and F[OFFT, i]
+                below = below and (F[OFFT, i] or arm_off)
             X[BELOW, i] = X[BELOW, i] + dt if below else 0.0
             if below and X[BELOW, i] >= G[13] - 1e-12:
                 F[NEW, i] = True

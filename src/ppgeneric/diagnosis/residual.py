@@ -202,6 +202,13 @@ class DiagnoserGains:
         stop_margin: [rad or m] a joint on its stop should move when its reference is this far inside.
         friction_velocity: ``v_c`` [rad/s] of the nominal Coulomb friction ``F0 tanh(v / v_c)``
             in the residual's drive loss (the plant's default smoothing).
+        arm_gate: where the wrapping controller gates the declarations by tracking
+            (:meth:`Diagnoser.set_off_track`): True (default), a joint may be declared while it or
+            any other joint is off track; False, only while it is itself. A dead joint whose
+            stuck torque about holds it near its reference throws its neighbours off instead,
+            through the couplings of a plan that counts on its torque (issue 17: chain:12:7's
+            stuck j1 kept within 0.1 rad for 3.9 s while j12 left its envelope); the arm's
+            tracking, not the joint's own, says that its failure matters.
 
     """
 
@@ -233,6 +240,7 @@ class DiagnoserGains:
     stop_tolerance: float = 1e-3
     stop_margin: float = 0.05
     friction_velocity: float = FRICTION_VELOCITY
+    arm_gate: bool = True
 
     def __post_init__(self) -> None:
         for name in ("friction_velocity", "still_speed", "move_speed", "lock_time", "stop_tolerance", "stop_margin"):
@@ -689,10 +697,10 @@ class Diagnoser:
     def set_off_track(self, off_track: np.ndarray | None) -> None:
         """Which joints are failing to track (told by the controller that wraps the diagnoser).
 
-        While set, a joint is declared dead only while it is also off track: a
-        command that cancels a slowly varying disturbance reads, in closed loop,
-        exactly like a dead actuator (the residual is minus the command), but a
-        joint that tracks needs no accommodation. ``None``: no such gate.
+        While set, a joint is declared dead only while it is also off track, or (gains ``arm_gate``) while
+        any joint is: a command that cancels a slowly varying disturbance reads, in closed loop,
+        exactly like a dead actuator (the residual is minus the command), but an
+        arm that tracks needs no accommodation. ``None``: no such gate.
         """
         self.off_track = None if off_track is None else np.asarray(off_track, dtype=bool)
         if self._compiled:
@@ -864,7 +872,7 @@ class Diagnoser:
         else:
             below = (self.xi_hat < g.dead_threshold) & ~self.dead
         if self.off_track is not None:
-            below &= self.off_track
+            below &= self.off_track | (g.arm_gate and bool(self.off_track.any()))
         self._below = np.where(below, self._below + self.dt, 0.0)
         new = below & (self._below >= g.dwell - 1e-12)
         for i in np.flatnonzero(new):
