@@ -259,3 +259,26 @@ def test_base_robot_drives_option_reaches_every_case(tmp_path):
     assert {c.scenario["robot"]["drives"] for c in auto.cases} == {"auto"}
     with pytest.raises(ScenarioError, match="drives"):
         expand(sweep_from_dict(_sweep(tmp_path, base_robot_options={"drives": "none"}), base_dir=tmp_path))
+
+
+@pytest.mark.parametrize("name", ["arms_unseen_check.toml", "arms_unseen_check2.toml"])
+def test_the_unseen_checks_share_no_arm_chain_or_plant_seed_with_the_campaign(name):
+    """Issue 17: "arms outside the campaign meet the same targets". A check that ran a robot model, chain or plant
+    seed of the campaign would not be one (``ur5_limited``, the UR5 with its limited joint ranges, is another model
+    and URDF); the second check also shares none with the first, nor a fault level or fault time with either."""
+    import tomllib
+
+    def read(n):
+        return tomllib.loads((ROOT / "scenarios" / n).read_text())
+
+    camp, check = read("arms_fault_campaign.toml"), read(name)
+    assert not set(check["base_robot"]) & set(camp["base_robot"])
+    assert check["random"]["seed"] != camp["random"]["seed"]
+    if name == "arms_unseen_check2.toml":
+        first = read("arms_unseen_check.toml")
+        assert not set(check["base_robot"]) & set(first["base_robot"])
+        assert check["random"]["seed"] != first["random"]["seed"]
+        for mode in ("loe", "bias"):
+            levels = {tuple(sorted(p.items())) for c in (camp, first) for p in c["grid"]["faults"]["params"][mode]}
+            assert not {tuple(sorted(p.items())) for p in check["grid"]["faults"]["params"][mode]} & levels
+        assert set(check["grid"]["faults"]["starts"]).isdisjoint(camp["grid"]["faults"]["starts"] + first["grid"]["faults"]["starts"])

@@ -92,7 +92,7 @@ def test_panda_outage_is_declared_within_half_a_second_when_it_rests_on_its_stop
 def _fed(d, steps, command, off_track=None, q=np.array([0.3, 0.2])):
     """Hold the arm still while the command ramps: the implied torque does not follow (a dead actuator)."""
     for k in range(1, steps):
-        d.set_off_track(off_track)
+        d.set_off_track(off_track(k) if callable(off_track) else off_track)
         d.update(k * 1e-3, State(q, np.zeros(2)), command(k))
 
 
@@ -110,10 +110,12 @@ def test_a_joint_that_tracks_is_never_declared_dead(two_link, gate, declared):
 
 
 @pytest.mark.parametrize("compiled", [False, True])
-@pytest.mark.parametrize("arm_gate, declared", [(True, True), (False, False)])
-def test_a_dead_joint_that_tracks_is_declared_while_another_joint_is_off_track(two_link, compiled, arm_gate, declared):
-    """Issue 17 (chain:12:7's stuck j1): a dead joint that stays near its reference while another joint is off track
-    is declared with the arm gate (the default), not with the joint's own gate; numpy and the full kernel alike."""
+@pytest.mark.parametrize("arm_gate, other_off_from, declared", [(True, 650, True), (False, 650, False), (True, 1, False), (True, 500, False)])
+def test_a_dead_joint_that_tracks_is_declared_while_another_joint_is_off_track(two_link, compiled, arm_gate, other_off_from, declared):
+    """Issue 17 (chain:12:7's stuck j1): a dead joint that stays near its reference is declared while another joint
+    is off track with the arm gate (the default), if it was suspected before that joint went off: not with the
+    joint's own gate, nor when the other joint was off first (from the start, or from the sample before the
+    command's step, the first evidence); numpy and the full kernel alike."""
     d = Diagnoser(two_link, DiagnoserGains(calibration=0.0, calibration_max=0.0, arm_gate=arm_gate))
     d.expect_off_track()
     if not compiled:
@@ -122,7 +124,7 @@ def test_a_dead_joint_that_tracks_is_declared_while_another_joint_is_off_track(t
     d.reset(0.0, State(q, np.zeros(2)), 1e-3)
     assert d._full is compiled
     G = d.dyn.gravity(q)
-    _fed(d, 900, lambda k: G + np.array([0.0, 20.0 if k > 500 else 0.0]), np.array([True, False]), q)
+    _fed(d, 900, lambda k: G + np.array([0.0, 20.0 if k > 500 else 0.0]), lambda k: np.array([k >= other_off_from, False]), q)
     assert bool(d.dead[1]) is declared
     assert not d.dead[0]  # off track, but its actuator answers (its command does not move: no evidence)
 

@@ -34,13 +34,16 @@ ROWS = ("residual", "u_filtered", "xi_hat", "offset", "below", "eps_lp", "p0", "
         # the effectiveness it was divided by; the demand divisor (u + cancel) through the low-pass of u_f
         "cancel", "demand_gain", "u_test_filtered",
         # the sensitivity and lock tests' excitation per joint (excitation, or test_excitation_fraction x the limit)
-        "test_excitation")
+        "test_excitation",
+        # since when the dead test has suspected the joint without a break (inf: not suspected; the arm gate)
+        "suspect_since")
 GAINS = ("dt", "observer_gain", "gamma_xi", "gamma_b", "calibration", "calibration_max", "gamma_calibration", "quiet_time",
          "quiet_band", "quiet_fraction", "excitation", "xi_leak", "dead_threshold", "dwell", "friction_velocity",
          "noise_time", "window", "significance", "dead_sensitivity", "still_speed", "move_speed", "lock_time",
          "stop_tolerance", "stop_margin", "arm_gate")
 (RES, UF, XI, OFF, BELOW, EPSLP, P0, INTEG, BPREV, U, LIM, DAMP, FRIC, LOSSLP, LOSSINT, LOSSPREV,
- SENS, NOISE2, SAGE, ULAST, STILL, SHOULD, RPREV, RSTILL0, SAVXI, SAVOFF, REFE, REFV, TANH, CANC, DGAIN, UTF, TEXC) = range(len(ROWS))
+ SENS, NOISE2, SAGE, ULAST, STILL, SHOULD, RPREV, RSTILL0, SAVXI, SAVOFF, REFE, REFV, TANH, CANC, DGAIN, UTF, TEXC,
+ SUSP0) = range(len(ROWS))
 #: flag rows: dead, excited, newly declared (the dead test), locked, declared by the lock test, off track (input),
 #: newly declared by the lock test, a dead joint newly locked on its stop, released, released with the declaration
 #: withdrawn, on a stop (this sample)
@@ -48,10 +51,11 @@ FLAGS = ("dead", "excited", "new", "locked", "lock_declared", "off_track", "new_
          "on_stop")
 DEAD, EXC, NEW, LOCKED, LOCKDECL, OFFT, NEWLOCK, LOCKDEAD, RELEASED, WITHDRAWN, ONSTOP = range(len(FLAGS))
 #: scalars: armed, quiet time, t0, armed_at, ring index, ring full, and the switches of :func:`update_full`
+#: (and since when some joint has been off track without a break: inf while none is; the arm gate)
 SCALARS = ("armed", "quiet", "t0", "armed_at", "hist_k", "hist_full", "has_ref", "has_off", "clip", "losses", "sensitivity",
-           "lock", "demand")
+           "lock", "demand", "arm_off_since")
 (S_ARMED, S_QUIET, S_T0, S_ARMEDAT, S_HK, S_HFULL, S_HASREF, S_HASOFF, S_CLIP, S_LOSSES, S_SENS, S_LOCK,
- S_DEMAND) = range(len(SCALARS))
+ S_DEMAND, S_ARMOFF0) = range(len(SCALARS))
 
 
 @njit(cache=True)
@@ -320,10 +324,12 @@ def update_full(X, F, S, G, H, W, M, C, g, q, v, t, STP, k, T, i0, A, L):
                     events += 1
     # ---- the dead test (numpy: _sensitivity_step or xi_hat, then _declare)
     has_off = S[S_HASOFF] != 0.0
-    arm_off = False  # gains arm_gate: any joint off track opens every joint's gate
+    # gains arm_gate: while some joint is off track, the gate is open for a joint suspected since before then
+    arm_off = False
     if has_off and G[24] != 0.0:
         for i in range(n):
             arm_off = arm_off or F[OFFT, i]
+        S[S_ARMOFF0] = min(S[S_ARMOFF0], t) if arm_off else INF
     if sens:
         m = H.shape[1]
         hk = int(S[S_HK])
@@ -369,18 +375,21 @@ def update_full(X, F, S, G, H, W, M, C, g, q, v, t, STP, k, T, i0, A, L):
                 if calm:
                     cap = thr * thr
                     X[NOISE2, i] = X[NOISE2, i] + a * (min(d2, cap) - X[NOISE2, i])
+            X[SUSP0, i] = min(X[SUSP0, i], t) if suspect else INF
             below = suspect and not F[DEAD, i]
             if has_off:
-                below = below and (F[OFFT, i] or arm_off)
+                below = below and (F[OFFT, i] or (arm_off and X[SUSP0, i] < S[S_ARMOFF0]))
             X[BELOW, i] = X[BELOW, i] + dt if below else 0.0
             if below and X[BELOW, i] >= G[13] - 1e-12:
                 F[NEW, i] = True
                 events += 1
     else:
         for i in range(n):
-            below = X[XI, i] < G[12] and not F[DEAD, i]
+            suspect = X[XI, i] < G[12]
+            X[SUSP0, i] = min(X[SUSP0, i], t) if suspect else INF
+            below = suspect and not F[DEAD, i]
             if has_off:
-                below = below and (F[OFFT, i] or arm_off)
+                below = below and (F[OFFT, i] or (arm_off and X[SUSP0, i] < S[S_ARMOFF0]))
             X[BELOW, i] = X[BELOW, i] + dt if below else 0.0
             if below and X[BELOW, i] >= G[13] - 1e-12:
                 F[NEW, i] = True

@@ -203,12 +203,15 @@ class DiagnoserGains:
         friction_velocity: ``v_c`` [rad/s] of the nominal Coulomb friction ``F0 tanh(v / v_c)``
             in the residual's drive loss (the plant's default smoothing).
         arm_gate: where the wrapping controller gates the declarations by tracking
-            (:meth:`Diagnoser.set_off_track`): True (default), a joint may be declared while it or
-            any other joint is off track; False, only while it is itself. A dead joint whose
-            stuck torque about holds it near its reference throws its neighbours off instead,
-            through the couplings of a plan that counts on its torque (issue 17: chain:12:7's
-            stuck j1 kept within 0.1 rad for 3.9 s while j12 left its envelope); the arm's
-            tracking, not the joint's own, says that its failure matters.
+            (:meth:`Diagnoser.set_off_track`): True (default), a joint may be declared while it is
+            off track, or while another joint is and the test has suspected this one, without a
+            break, since before that joint went off (the cause before its effect); False, only
+            while it is itself off track. A dead joint whose stuck torque about holds it near its
+            reference throws its neighbours off instead, through the couplings of a plan that
+            counts on its torque (issue 17: chain:12:7's stuck j1, suspected from 4.1 s, within
+            0.1 rad until 7.9 s, while j12 left its envelope at 6 s). A suspicion that starts only
+            with another joint's excursion is read through that excursion's model error (a bare
+            light joint's runaway makes a healthy shoulder read as dead) and stays gated.
 
     """
 
@@ -375,6 +378,8 @@ class Diagnoser:
         self._hist_full = False
         self._noise_dr2 = np.zeros(n)
         self._suspect_age = np.full(n, np.inf)
+        self._suspect_since = np.full(n, np.inf)  # the arm gate: since when each joint is suspected without a break
+        self._arm_off_since = np.inf  # and since when some joint is off track
         self._u_last = np.zeros(n)
         self.sensitivity = np.ones(n)
         self.locked = np.zeros(n, dtype=bool)
@@ -415,7 +420,7 @@ class Diagnoser:
         X[_DK.TEXC] = self.test_excitation
         X[_DK.DAMP], X[_DK.FRIC] = self.damping, self.friction
         # the sensitivity and lock tests' state (used by the full kernel)
-        for row, name in ((_DK.SENS, "sensitivity"), (_DK.NOISE2, "_noise_dr2"), (_DK.SAGE, "_suspect_age"), (_DK.ULAST, "_u_last"),
+        for row, name in ((_DK.SENS, "sensitivity"), (_DK.NOISE2, "_noise_dr2"), (_DK.SAGE, "_suspect_age"), (_DK.SUSP0, "_suspect_since"), (_DK.ULAST, "_u_last"),
                           (_DK.STILL, "_still_age"), (_DK.SHOULD, "_should_age"), (_DK.RPREV, "_r_prev"), (_DK.RSTILL0, "_r_still0")):
             X[row] = getattr(self, name)
             setattr(self, name, X[row])
@@ -439,6 +444,7 @@ class Diagnoser:
         S[_DK.S_SENS] = float(g.dead_test == "sensitivity")
         S[_DK.S_LOCK] = float(bool(g.lock_test))
         S[_DK.S_DEMAND] = float(g.sensitivity_command == "demand")
+        S[_DK.S_ARMOFF0] = self._arm_off_since
         self._S = S
         self._G = np.array([self.dt] + [float(getattr(g, k)) for k in _DK.GAINS[1:]])
         self._tel_full = self._tel_none = (np.zeros((7, 1, n)), 0, np.zeros(1), np.zeros((1, n)))
@@ -867,12 +873,17 @@ class Diagnoser:
         g = self.gains
         if g.lock_test:
             self._lock_step(t)
-        if g.dead_test == "sensitivity":
-            below = self._sensitivity_step() & ~self.dead
-        else:
-            below = (self.xi_hat < g.dead_threshold) & ~self.dead
+        suspect = self._sensitivity_step() if g.dead_test == "sensitivity" else self.xi_hat < g.dead_threshold
+        self._suspect_since[:] = np.where(suspect, np.minimum(self._suspect_since, t), np.inf)
+        below = suspect & ~self.dead
         if self.off_track is not None:
-            below &= self.off_track | (g.arm_gate and bool(self.off_track.any()))
+            gate = self.off_track
+            if g.arm_gate:  # while some joint is off track, open for a joint suspected since before then
+                arm_off = bool(self.off_track.any())
+                self._arm_off_since = min(self._arm_off_since, t) if arm_off else np.inf
+                if arm_off:
+                    gate = gate | (self._suspect_since < self._arm_off_since)
+            below &= gate
         self._below = np.where(below, self._below + self.dt, 0.0)
         new = below & (self._below >= g.dwell - 1e-12)
         for i in np.flatnonzero(new):
