@@ -725,8 +725,8 @@ class DiagnosisParams(BaseModel):
 #: docs/controller.md). ``"default"``, the design that holds on every arm: the torque is divided by
 #: xi_hat and the part of the momentum residual that xi_hat does not explain is cancelled as a
 #: disturbance estimate (in torque, so the same on a 0.001 and a 2 kg m^2 joint); a joint is declared
-#: dead only by the sensitivity test and only while the arm is off track (some joint's |e| > track_gate x
-#: its envelope; the diagnoser's ``arm_gate``, issue 17; with ``arm_gate = false`` the joint's own |e|).
+#: dead only by the sensitivity test and only while it is off track (|e| > track_gate x envelope), or another
+#: joint is and the test suspected this one since before (the diagnoser's ``arm_gate``, issue 17).
 #: ``"spec"`` / ``"paper"`` (the paper's two-link scenarios, spec section 10): xi_hat divides the
 #: torque, dead when xi_hat < dead_threshold. ``lock_test`` (issue 17): the diagnoser tells a locked
 #: joint (jammed, or dead on its hard stop) from a free dead one and the accommodation holds it
@@ -749,8 +749,8 @@ class AccommodationParams(BaseModel):
 
     ``residual_compensation``: subtract the momentum residual (a disturbance observer);
     ``effectiveness_division``: divide the torque by ``xi_hat``; ``track_gate``: a joint
-    may be declared dead only while ``|e| > track_gate x`` its envelope at some joint (the diagnoser's
-    ``arm_gate``; at the joint itself with ``arm_gate = false``; ``"off"``: no gate).
+    may be declared dead only while ``|e| > track_gate x`` its envelope, or while another joint's is and the
+    joint was suspected since before (the diagnoser's ``arm_gate``; ``"off"``: no gate).
     """
 
     model_config = ConfigDict(extra="forbid", allow_inf_nan=False)

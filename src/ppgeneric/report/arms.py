@@ -41,7 +41,8 @@ TARGET_DECLARATION_S = 0.5
 TARGET_JAM_DECLARATION_S = 0.1
 TARGET_FREE_DEAD_SHARE = 0.95
 #: rl_ppftc_fdi's default dead test is gated by tracking: a joint may be declared dead only while
-#: |e| > track_gate (0.5) x its envelope (tan 0.2 rad for the default preset), about 0.1 rad
+#: |e| > track_gate (0.5) x its envelope (tan 0.2 rad for the default preset), about 0.1 rad, or while another
+#: joint's is and the joint was suspected since before (the diagnoser's arm gate)
 OFF_TRACK = _OFF_TRACK
 
 
@@ -126,7 +127,8 @@ class ArmsSummary:
                   f"{d['declared_right']}, within {TARGET_DECLARATION_S:g} s of the fault in {d['within']}; "
                   f"latency median {d['latency_median']}, max {d['latency_max']} s",
                   "", f"rl_ppftc_fdi's default dead test is gated by tracking (a joint may be declared dead only while |e| > 0.5 x "
-                  f"its envelope, about {OFF_TRACK:g} rad): a dead joint that stays near its reference is not declared, by design. "
+                  f"its envelope, about {OFF_TRACK:g} rad, or while another joint's is and the joint was suspected since before): "
+                  "a dead joint that stays near its reference while the arm tracks is not declared, by design. "
                   "The faulty joint's largest |e| on t >= T_d is steady_MAE[joint] of results.csv; `first_off_track_s` (results "
                   f"from this column on) is when it first left half its envelope (|e| > {OFF_TRACK:g} rad) after the fault, the clock "
                   "of the column 'within ... of leaving half its envelope' (a declaration before that counts as within).", "",
