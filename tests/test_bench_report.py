@@ -60,7 +60,7 @@ def test_issue18_targets_judge_each_figure():
                                        {"cases": 832, "workers": 2, "wall": 1200.0}))
     assert missed.count("**missed**") == 5
     assert "by 2.31x" in missed  # the step: 3.0x against 1.3x
-    assert "by 1.60x" in missed  # the recommended loop: 0.5x against 0.8x
+    assert "by 1.600x" in missed  # the recommended loop: 0.5x against 0.8x
     assert "by 2.00 s" in missed  # compiling 12 s against 10 s
     assert "by 2.00x" in missed  # the campaign: 20 min against 10
     # a part of a campaign, or one on more workers, is not judged as the full one

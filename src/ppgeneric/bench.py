@@ -921,8 +921,8 @@ def issue18_targets(cold: dict, loops: dict, campaign: dict | None) -> list[str]
             f"{by['rl_ppftc']:.1f} us) | {verdict(fdi_step <= 1.3, f'{fdi_step / 1.3:.2f}x')} |",
             f"| RL-PPFTC closed loop on `panda_nofault` >= 1.0x the hand RK4 loop | {rl_loop:.2f}x | "
             f"{verdict(rl_loop >= 1.0, f'{1.0 / rl_loop:.2f}x')} |",
-            f"| the recommended `rl_ppftc_fdi` closed loop >= 0.8x the hand loop | {fdi_loop:.2f}x | "
-            f"{verdict(fdi_loop >= 0.8, f'{0.8 / fdi_loop:.2f}x')} |",
+            f"| the recommended `rl_ppftc_fdi` closed loop >= 0.8x the hand loop | {fdi_loop:.3f}x | "
+            f"{verdict(fdi_loop >= 0.8, f'{0.8 / fdi_loop:.3f}x')} |",  # 3 digits: this one sits near its target
             f"| cold `ppgeneric run` of the paper scenario <= 2x its warm simulation | {cw:.2f}x | "
             f"{verdict(cw <= 2.0, f'{cw / 2.0:.2f}x (the imports alone are above it, see the table of parts)')} |",
             f"| a fresh clone's first run compiles for <= 10 s | paper {paper['compile']:.2f} s, Panda {panda['compile']:.2f} s | "
