@@ -704,9 +704,9 @@ class Diagnoser:
         """Which joints are failing to track (told by the controller that wraps the diagnoser).
 
         While set, a joint is declared dead only while it is also off track, or (gains ``arm_gate``) while
-        any joint is: a command that cancels a slowly varying disturbance reads, in closed loop,
-        exactly like a dead actuator (the residual is minus the command), but an
-        arm that tracks needs no accommodation. ``None``: no such gate.
+        another joint is and this one was suspected since before: a command that cancels a slowly varying
+        disturbance reads, in closed loop, exactly like a dead actuator (the residual is minus the command),
+        but an arm that tracks needs no accommodation. ``None``: no such gate.
         """
         self.off_track = None if off_track is None else np.asarray(off_track, dtype=bool)
         if self._compiled:
