@@ -29,7 +29,7 @@ import tempfile
 import time
 import tracemalloc
 from pathlib import Path
-from typing import Callable
+from typing import Callable, Sequence
 
 import numpy as np
 import pinocchio as pin
@@ -270,49 +270,50 @@ def time_compute(controller, clock: Callable[[], float]) -> list:
     return spent
 
 
-def controller_steps(horizon: float = 1.0, rounds: int = 3) -> list[dict]:
-    """Every registered controller's ``compute`` [us per call] inside a closed-loop run of ``panda_nofault``.
+def _timed_steps(names: Sequence[str], horizon: float, rounds: int) -> list[tuple[str, object, float, bool]]:
+    """Each controller of ``names`` on ``panda_nofault`` with its registry defaults (the scenario's controller table
+    replaced by ``kind`` alone), its ``compute`` timed on :data:`CLOCK` inside closed-loop runs.
 
-    Each controller runs with its registry defaults (the scenario's controller table
-    replaced by ``kind`` alone), the call timed on :data:`CLOCK` around ``compute``. The
-    controllers take turns, ``rounds`` times (one run each per round), and each keeps its
-    best round: a slow spell of the machine then costs every controller a round, not one
-    controller its figure.
+    The controllers take turns, ``rounds`` times (one run each per round), and each keeps its best round: a slow
+    spell of the machine then costs every controller a round, not one controller its figure. Returns
+    ``(name, setup, us per call, the last run completed)`` per controller, the timer removed.
     """
     from .api import run_setup
-    from .controllers.registry import REGISTRY
     from .scenario import build, read_toml, scenario_from_dict
 
     path = REPO / "scenarios" / "panda_nofault.toml"
     base = read_toml(path)
     clock = _clock()
     timed_setups = []
-    for name in sorted(REGISTRY):
-        sc = scenario_from_dict({**base, "controller": {"kind": name}}, path.parent.resolve(), name)
-        setup = build(sc)
-        c = setup.controller
+    for name in names:
+        setup = build(scenario_from_dict({**base, "controller": {"kind": name}}, path.parent.resolve(), name))
         run_setup(setup, horizon=0.05)
-        timed_setups.append((name, setup, time_compute(c, clock)))
-    best = {name: np.inf for name, _, _ in timed_setups}
+        timed_setups.append((name, setup, time_compute(setup.controller, clock)))
+    best = {name: np.inf for name in names}
     completed = {}
     for _ in range(rounds):
         for name, setup, spent in timed_setups:
             spent[0], spent[1] = 0.0, 0
             completed[name] = run_setup(setup, horizon=horizon).completed
             best[name] = min(best[name], spent[0] / max(spent[1], 1) * 1e6)
-    rows = []
-    for name, setup, _ in timed_setups:
-        c = setup.controller
-        del c.compute
-        rows.append({"name": name, "step": best[name], "compiled": _compiled(c), "wrapped": hasattr(c, "inner"),
-                     "completed": completed[name]})
-    return rows
+    for _, setup, _ in timed_setups:
+        del setup.controller.compute
+    return [(name, setup, best[name], completed[name]) for name, setup, _ in timed_setups]
+
+
+def controller_steps(horizon: float = 1.0, rounds: int = 3) -> list[dict]:
+    """Every registered controller's ``compute`` [us per call] inside a closed-loop run of ``panda_nofault``
+    (:func:`_timed_steps`)."""
+    from .controllers.registry import REGISTRY
+
+    return [{"name": name, "step": step, "compiled": _compiled(setup.controller), "wrapped": hasattr(setup.controller, "inner"),
+             "completed": completed} for name, setup, step, completed in _timed_steps(sorted(REGISTRY), horizon, rounds)]
 
 
 def fdi_step_parts(horizon: float = 0.5, repeat: int = 2000) -> dict:
     """Where the recommended ``rl_ppftc_fdi`` step's time beyond a plain RL-PPFTC step goes, on ``panda_nofault`` [us].
 
-    Both steps are timed as :func:`controller_steps` times them (``compute`` inside a closed-loop run, best of
+    Both steps are timed by :func:`_timed_steps` (``compute`` inside closed-loop runs, best of
     rounds). The wrapper's fast path adds: Pinocchio's Coriolis matrix (the momentum observer's ``C0^T v``;
     its ``crba`` and gravity are the inner step's, shared, so not an addition), the drive loss's
     ``tanh(v / v_c)`` (numpy's, the numpy path's bits), and two kernels (the diagnoser's ``fast_step``:
@@ -324,23 +325,10 @@ def fdi_step_parts(horizon: float = 0.5, repeat: int = 2000) -> dict:
     from .api import run_setup
     from .controllers import _accommodated_kernels as AK
     from .diagnosis import _kernels as DK
-    from .scenario import build, read_toml, scenario_from_dict
 
-    path = REPO / "scenarios" / "panda_nofault.toml"
-    base = read_toml(path)
-    clock = _clock()
-    steps, setups = {}, {}
-    for name in ("rl_ppftc", "rl_ppftc_fdi"):
-        setup = build(scenario_from_dict({**base, "controller": {"kind": name}}, path.parent.resolve(), name))
-        run_setup(setup, horizon=0.05)
-        setups[name] = (setup, time_compute(setup.controller, clock))
-    for name in setups:
-        steps[name] = np.inf
-    for _ in range(3):
-        for name, (setup, spent) in setups.items():
-            spent[0], spent[1] = 0.0, 0
-            run_setup(setup, horizon=horizon)
-            steps[name] = min(steps[name], spent[0] / max(spent[1], 1) * 1e6)
+    timed = _timed_steps(("rl_ppftc", "rl_ppftc_fdi"), horizon, 3)
+    steps = {name: step for name, _, step, _ in timed}
+    setup = timed[1][1]
     captured: dict[str, tuple] = {}
     patched = [(DK, "fast_step"), (AK, "command")]
     originals = [getattr(mod, name) for mod, name in patched]
@@ -351,7 +339,6 @@ def fdi_step_parts(horizon: float = 0.5, repeat: int = 2000) -> dict:
             return f(*a)
         return wrapper
 
-    setup, _ = setups["rl_ppftc_fdi"]
     try:
         for (mod, name), f in zip(patched, originals):
             setattr(mod, name, capture(name, f))
